@@ -1,0 +1,30 @@
+"""Pure science of cdpr-bench: parameters, the three models, simulation and settling time.
+
+No hardware, no Qt, no file formats. Everything in SI units.
+"""
+
+from analysis.models import Friction, Model
+from analysis.parameters import ParameterError, Parameters
+from analysis.settling import DEFAULT_BAND, Settling, settling_time
+from analysis.simulation import (
+    SimulationError,
+    SimulationStatus,
+    Trajectory,
+    simulate,
+    simulated_settling_time,
+)
+
+__all__ = [
+    "DEFAULT_BAND",
+    "Friction",
+    "Model",
+    "ParameterError",
+    "Parameters",
+    "Settling",
+    "SimulationError",
+    "SimulationStatus",
+    "Trajectory",
+    "settling_time",
+    "simulate",
+    "simulated_settling_time",
+]

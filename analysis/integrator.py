@@ -1,0 +1,211 @@
+"""Compiled fixed-step integrator of the three models with exact stick-slip switching.
+
+The state is ``(z1, v1, z2, v2)``. Between switches the motion is smooth and advanced with the
+classical fourth-order Runge-Kutta method on sub-steps of the output interval. The dry friction
+makes the right-hand side switch between modes:
+
+``SLIP_POS`` / ``SLIP_NEG``
+    the damper slides, friction force on the damper ``+-F`` with ``F = mu m_a g`` and the sign of
+    the relative velocity ``w = v1 - v2``;
+``STICK``
+    both masses move as one (``w = 0``, ``z1 - z2`` constant); valid while the friction force the
+    damper needs to follow, ``m_a a - k_a (z1 - z2)``, stays within ``F``;
+``FREE``
+    no damper; ``REGULARISED`` the tanh friction law.
+
+A step that would carry ``w`` through zero (slip) or the needed force beyond ``F`` (stick) is cut
+at the switch, located by the Illinois method on the Runge-Kutta map itself, so the switch is as
+accurate as the integrator. Use through :func:`analysis.simulation.simulate`.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from analysis import cables
+
+FREE = 0
+SLIP_POS = 1
+SLIP_NEG = 2
+STICK = 3
+REGULARISED = 4
+
+# Indices into the coefficient vector built by ``analysis.simulation``.
+M_E, B_F, K_C, B_C, T_W, L_O, F_PT, M_A, K_A, C_REL, F_FRIC, V_EPS = range(12)
+N_COEFFS = 12
+
+# Statuses returned by ``integrate``.
+OK = 0
+STOPPED_BY_ENERGY = 1
+TOO_MANY_SWITCHES = 2
+
+MAX_SWITCHES_PER_STEP = 64
+ROOT_ITERATIONS = 80
+# Rounding-level tolerance of a switch margin (m/s in slip, N in stick): a step that ends within
+# it of a switch just after one was taken is not a new switch.
+MARGIN_TOLERANCE = 1e-15
+
+_spring = cables.spring_force
+_damping = cables.damping_force
+_potential = cables.potential_energy
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _cable_force(z, v, c):
+    return _spring(z, c[K_C], c[T_W], c[L_O], c[F_PT]) + _damping(z, v, c[B_C], c[L_O]) + c[B_F] * v
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _stuck_acceleration(z1, v1, c):
+    return -_cable_force(z1, v1, c) / (c[M_E] + c[M_A])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _needed_friction(z1, v1, z2, c):
+    """Friction force on the damper that keeps it stuck to the end effector (N)."""
+    return c[M_A] * _stuck_acceleration(z1, v1, c) - c[K_A] * (z1 - z2)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _rhs(mode, z1, v1, z2, v2, c):
+    if mode == FREE:
+        return v1, -_cable_force(z1, v1, c) / c[M_E], 0.0, 0.0
+    if mode == STICK:
+        a = _stuck_acceleration(z1, v1, c)
+        return v1, a, v1, a
+    w = v1 - v2
+    if mode == SLIP_POS:
+        friction = c[F_FRIC]
+    elif mode == SLIP_NEG:
+        friction = -c[F_FRIC]
+    else:
+        friction = c[F_FRIC] * np.tanh(w / c[V_EPS])
+    # force of the spring, viscous coupling and friction on the damper (eq. 26 / 32)
+    relative = c[K_A] * (z1 - z2) + c[C_REL] * w + friction
+    return v1, -(_cable_force(z1, v1, c) + relative) / c[M_E], v2, relative / c[M_A]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _rk4(mode, z1, v1, z2, v2, h, c):
+    a1, b1, c1, d1 = _rhs(mode, z1, v1, z2, v2, c)
+    hh = 0.5 * h
+    a2, b2, c2, d2 = _rhs(mode, z1 + hh * a1, v1 + hh * b1, z2 + hh * c1, v2 + hh * d1, c)
+    a3, b3, c3, d3 = _rhs(mode, z1 + hh * a2, v1 + hh * b2, z2 + hh * c2, v2 + hh * d2, c)
+    a4, b4, c4, d4 = _rhs(mode, z1 + h * a3, v1 + h * b3, z2 + h * c3, v2 + h * d3, c)
+    s = h / 6.0
+    return (
+        z1 + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4),
+        v1 + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
+        z2 + s * (c1 + 2.0 * c2 + 2.0 * c3 + c4),
+        v2 + s * (d1 + 2.0 * d2 + 2.0 * d3 + d4),
+    )
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _margin(mode, z1, v1, z2, v2, c):
+    """Signed distance to the next switch of ``mode``: positive inside, negative past it."""
+    if mode == SLIP_POS:
+        return v1 - v2
+    if mode == SLIP_NEG:
+        return v2 - v1
+    if mode == STICK:
+        return c[F_FRIC] - abs(_needed_friction(z1, v1, z2, c))
+    return 1.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def mode_at_rest(z1, v1, z2, c):
+    """Mode of a damper with zero relative velocity: stick if friction can hold it, else slip."""
+    need = _needed_friction(z1, v1, z2, c)
+    if abs(need) <= c[F_FRIC]:
+        return STICK
+    return SLIP_POS if need > 0.0 else SLIP_NEG
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _advance(mode, z1, v1, z2, v2, h, c):
+    """Advance by ``h`` seconds through any stick/slip switches; returns state, mode, switches."""
+    remaining = h
+    switches = 0
+    while remaining > 1e-12 * h:
+        n1, n2, n3, n4 = _rk4(mode, z1, v1, z2, v2, remaining, c)
+        if mode in (FREE, REGULARISED) or _margin(mode, n1, n2, n3, n4, c) >= -MARGIN_TOLERANCE:
+            return n1, n2, n3, n4, mode, switches
+        # A switch lies inside this step: bracket [lo, hi] with margin(lo) >= 0 > margin(hi).
+        lo, hi = 0.0, remaining
+        g_lo = _margin(mode, z1, v1, z2, v2, c)
+        g_hi = _margin(mode, n1, n2, n3, n4, c)
+        side = 0
+        for _ in range(ROOT_ITERATIONS):
+            if hi - lo <= 1e-14 * h:
+                break
+            denom = g_lo - g_hi
+            x = hi - g_hi * (hi - lo) / denom if denom > 0.0 else 0.5 * (lo + hi)
+            if not lo < x < hi:
+                x = 0.5 * (lo + hi)
+            t1, t2, t3, t4 = _rk4(mode, z1, v1, z2, v2, x, c)
+            g = _margin(mode, t1, t2, t3, t4, c)
+            if g >= 0.0:
+                lo, g_lo = x, g
+                if side == 1:
+                    g_hi *= 0.5
+                side = 1
+            else:
+                hi, g_hi = x, g
+                if side == -1:
+                    g_lo *= 0.5
+                side = -1
+        # Take the state just past the switch (margin < 0) so that the new mode is consistent.
+        z1, v1, z2, v2 = _rk4(mode, z1, v1, z2, v2, hi, c)
+        remaining -= hi
+        if mode == STICK:
+            mode = SLIP_POS if _needed_friction(z1, v1, z2, c) > 0.0 else SLIP_NEG
+        else:
+            # Zero relative velocity: both masses share the momentum-weighted velocity.
+            v = (c[M_E] * v1 + c[M_A] * v2) / (c[M_E] + c[M_A])
+            v1 = v
+            v2 = v
+            mode = mode_at_rest(z1, v1, z2, c)
+        switches += 1
+        if switches > MAX_SWITCHES_PER_STEP:
+            return z1, v1, z2, v2, -1, switches
+    return z1, v1, z2, v2, mode, switches
+
+
+@numba.njit(cache=True, error_model="numpy")
+def energy(z1, v1, z2, v2, has_damper, c):
+    """Mechanical energy (J): kinetic, cable potential and, with a damper, its spring."""
+    e = 0.5 * c[M_E] * v1 * v1 + _potential(z1, c[K_C], c[T_W], c[L_O], c[F_PT])
+    if has_damper:
+        d = z1 - z2
+        e += 0.5 * c[M_A] * v2 * v2 + 0.5 * c[K_A] * d * d
+    return e
+
+
+@numba.njit(cache=True, error_model="numpy")
+def integrate(state0, mode0, c, dt, n_sub, stop_energy, out):
+    """Integrate from ``state0`` and write ``out[:, k]`` = (z1, v1, z2, v2) at ``t = k dt``.
+
+    ``out`` has shape (4, n_samples). When ``stop_energy >= 0`` the run stops after the first
+    sample whose mechanical energy is below it. Returns (samples written, switches, status).
+    """
+    z1, v1, z2, v2 = state0[0], state0[1], state0[2], state0[3]
+    mode = mode0
+    has_damper = mode0 != FREE
+    n = out.shape[1]
+    h = dt / n_sub
+    switches = 0
+    out[0, 0], out[1, 0], out[2, 0], out[3, 0] = z1, v1, z2, v2
+    if stop_energy >= 0.0 and energy(z1, v1, z2, v2, has_damper, c) < stop_energy:
+        return 1, switches, STOPPED_BY_ENERGY
+    for k in range(1, n):
+        for _ in range(n_sub):
+            z1, v1, z2, v2, mode, s = _advance(mode, z1, v1, z2, v2, h, c)
+            switches += s
+            if mode < 0:
+                return k, switches, TOO_MANY_SWITCHES
+        out[0, k], out[1, k], out[2, k], out[3, k] = z1, v1, z2, v2
+        if stop_energy >= 0.0 and energy(z1, v1, z2, v2, has_damper, c) < stop_energy:
+            return k + 1, switches, STOPPED_BY_ENERGY
+    return n, switches, OK

@@ -1,0 +1,62 @@
+"""Settling time of a decay record.
+
+Definition used throughout cdpr-bench (the paper gives none): the last time at which
+``|z - z_eq|`` exceeds ``band * |z(0) - z_eq|``, located by linear interpolation between the
+last sample outside the band and the next one. A record whose last sample is outside the band has
+not settled.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+DEFAULT_BAND = 0.05
+
+
+@dataclass(frozen=True)
+class Settling:
+    """Settling of one record: ``time_s`` is NaN when the record never settled."""
+
+    time_s: float
+    band: float
+    threshold_m: float
+    """Half-width of the band, ``band * reference``, in m."""
+    z_eq_m: float
+    settled: bool
+
+
+def settling_time(
+    t: np.ndarray,
+    z: np.ndarray,
+    *,
+    band: float = DEFAULT_BAND,
+    z_eq: float = 0.0,
+    reference: float | None = None,
+) -> Settling:
+    """Settling time (s) of samples ``z`` (m) at times ``t`` (s) about ``z_eq``.
+
+    ``reference`` is the displacement the band is relative to; by default ``|z[0] - z_eq|``.
+    """
+    t = np.asarray(t, dtype=float)
+    z = np.asarray(z, dtype=float)
+    if t.shape != z.shape or t.ndim != 1 or t.size < 2:
+        raise ValueError(f"t and z must be 1-D of equal length >= 2, got {t.shape} and {z.shape}")
+    if not 0.0 < band < 1.0:
+        raise ValueError(f"band = {band!r}: must be a fraction in (0, 1)")
+    ref = abs(z[0] - z_eq) if reference is None else abs(float(reference))
+    if not math.isfinite(ref) or ref == 0.0:
+        raise ValueError("the reference displacement is zero: no band can be defined")
+    threshold = band * ref
+    excess = np.abs(z - z_eq) - threshold
+    outside = np.flatnonzero(excess > 0.0)
+    if outside.size == 0:
+        return Settling(float(t[0]), band, threshold, z_eq, True)
+    k = int(outside[-1])
+    if k == z.size - 1:
+        return Settling(math.nan, band, threshold, z_eq, False)
+    # excess[k] > 0 >= excess[k + 1]: linear interpolation of the crossing
+    frac = excess[k] / (excess[k] - excess[k + 1])
+    return Settling(float(t[k] + frac * (t[k + 1] - t[k])), band, threshold, z_eq, True)

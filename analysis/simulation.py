@@ -1,0 +1,246 @@
+"""Simulation of a free decay: one entry function returning a frozen result with named arrays.
+
+>>> from analysis import Model, simulate
+>>> run = simulate(Model.TMD, z1_0=0.03, duration=10.0)
+>>> run.z1.shape
+(5001,)
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from analysis import cables, integrator
+from analysis.models import Friction, Model
+from analysis.parameters import Parameters
+from analysis.settling import Settling, settling_time
+
+DEFAULT_RATE_HZ = 500.0
+DEFAULT_DURATION_S = 1200.0
+DEFAULT_FRICTION_VELOCITY = 1e-4
+# Largest product (fastest rate of the system) x (step) accepted for the RK4 sub-steps. At 0.1
+# (one 2 ms step per 500 Hz sample for Table 1) settling times agree within 2e-6 s with those
+# of 2e-5 s steps.
+STEP_RATE_PRODUCT = 0.1
+
+
+class SimulationError(ValueError):
+    """Arguments a simulation cannot run with (negative duration, non-finite state, ...)."""
+
+
+class SimulationStatus(enum.Enum):
+    COMPLETED = "completed"
+    """Ran for the whole duration."""
+    SETTLED = "settled"
+    """Stopped early: the energy bound proves the end effector never leaves the band again."""
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A simulated free decay sampled at ``rate`` (SI units: s, m, m/s, N).
+
+    ``z2`` and ``v2`` are ``None`` for the model without damper.
+    """
+
+    model: Model
+    parameters: Parameters
+    friction: Friction
+    rate: float
+    t: np.ndarray
+    z1: np.ndarray
+    v1: np.ndarray
+    z2: np.ndarray | None
+    v2: np.ndarray | None
+    status: SimulationStatus
+    switches: int = field(default=0)
+    """Number of stick/slip switches (EXACT friction)."""
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    @cached_property
+    def tensions(self) -> np.ndarray:
+        """Corner load-cell tensions, shape (4, n), in N (see ``cables.corner_tensions``)."""
+        p = self.parameters
+        return cables.corner_tensions(self.z1, self.v1, p.k_c, p.b_c, p.T_w, p.l_o, p.f_pt)
+
+    def energy(self) -> np.ndarray:
+        """Mechanical energy at each sample (J)."""
+        p = self.parameters
+        e = 0.5 * p.m_e * self.v1**2 + cables.potential_energy(self.z1, p.k_c, p.T_w, p.l_o, p.f_pt)
+        if self.z2 is not None and self.v2 is not None:
+            e = e + 0.5 * p.m_a * self.v2**2 + 0.5 * p.k_a * (self.z1 - self.z2) ** 2
+        return e
+
+    def settling(self, band: float = 0.05) -> Settling:
+        """Settling of z1 about z_eq = 0 (see ``analysis.settling``)."""
+        return settling_time(self.t, self.z1, band=band, z_eq=0.0)
+
+
+def _coefficients(model: Model, p: Parameters, friction_velocity: float) -> np.ndarray:
+    c = np.zeros(integrator.N_COEFFS)
+    c[integrator.M_E] = p.m_e
+    c[integrator.B_F] = p.b_f
+    c[integrator.K_C] = p.k_c
+    c[integrator.B_C] = p.b_c
+    c[integrator.T_W] = p.T_w
+    c[integrator.L_O] = p.l_o
+    c[integrator.F_PT] = p.f_pt
+    c[integrator.M_A] = p.m_a
+    c[integrator.K_A] = p.k_a
+    c[integrator.C_REL] = model.relative_damping(p)
+    c[integrator.F_FRIC] = p.friction_force
+    c[integrator.V_EPS] = friction_velocity
+    return c
+
+
+def fastest_rate(model: Model, p: Parameters, amplitude: float, friction: Friction,
+                 friction_velocity: float) -> float:
+    """Upper estimate of the system's fastest rate (1/s) for displacements up to ``amplitude``."""
+    z = abs(amplitude)
+    dz = max(1e-6, 1e-6 * z)
+    k_cable = (
+        cables.spring_force(z + dz, p.k_c, p.T_w, p.l_o, p.f_pt)
+        - cables.spring_force(z - dz, p.k_c, p.T_w, p.l_o, p.f_pt)
+    ) / (2 * dz)
+    c_cable = 8.0 * p.b_c * z * z / (p.l_o**2 + z * z) + p.b_f
+    rates = [math.sqrt(max(k_cable, 0.0) / p.m_e), c_cable / p.m_e]
+    if model.has_damper:
+        reduced = 1.0 / p.m_a + 1.0 / p.m_e
+        rates += [math.sqrt(p.k_a * reduced + k_cable / p.m_e), model.relative_damping(p) * reduced]
+        if friction is Friction.REGULARISED:
+            rates.append(p.friction_force / friction_velocity * reduced)
+    return max(rates)
+
+
+def _check(name: str, value: float, *, positive: bool = False) -> float:
+    value = float(value)
+    if not math.isfinite(value) or (positive and value <= 0.0):
+        kind = "finite and > 0" if positive else "finite"
+        raise SimulationError(f"{name} = {value!r}: must be {kind}")
+    return value
+
+
+def simulate(
+    model: Model,
+    parameters: Parameters | None = None,
+    *,
+    z1_0: float = 0.03,
+    z2_0: float | None = None,
+    v1_0: float = 0.0,
+    v2_0: float = 0.0,
+    duration: float = DEFAULT_DURATION_S,
+    rate: float = DEFAULT_RATE_HZ,
+    friction: Friction = Friction.EXACT,
+    friction_velocity: float = DEFAULT_FRICTION_VELOCITY,
+    stop_band: float | None = None,
+    max_step: float | None = None,
+) -> Trajectory:
+    """Simulate the free decay of ``model`` from the given initial state.
+
+    Parameters
+    ----------
+    z1_0, z2_0, v1_0, v2_0:
+        Initial displacements (m) and velocities (m/s). ``z2_0`` defaults to ``z1_0`` (the paper
+        releases both degrees of freedom from the same point); ignored without a damper.
+    duration, rate:
+        Simulated time (s) and output sample rate (Hz).
+    friction, friction_velocity:
+        Dry-friction treatment; ``friction_velocity`` (m/s) is the tanh scale of REGULARISED.
+    stop_band:
+        If given, stop as soon as the mechanical energy falls below the cable energy at
+        ``stop_band * |z1_0|``: from then on ``|z1|`` can never leave that band again, so the
+        settling time for that band is already known (status SETTLED).
+    max_step:
+        Largest integration sub-step (s); by default from the system's fastest rate.
+    """
+    p = parameters if parameters is not None else Parameters()
+    if not isinstance(model, Model):
+        raise SimulationError(f"model must be a Model, got {model!r}")
+    if not isinstance(friction, Friction):
+        raise SimulationError(f"friction must be a Friction, got {friction!r}")
+    z1_0 = _check("z1_0", z1_0)
+    z2_0 = z1_0 if z2_0 is None else _check("z2_0", z2_0)
+    v1_0, v2_0 = _check("v1_0", v1_0), _check("v2_0", v2_0)
+    duration = _check("duration", duration, positive=True)
+    rate = _check("rate", rate, positive=True)
+    friction_velocity = _check("friction_velocity", friction_velocity, positive=True)
+    if not model.has_damper:
+        z2_0, v2_0 = 0.0, 0.0
+
+    dt = 1.0 / rate
+    n_samples = math.floor(duration * rate + 1e-9) + 1
+    amplitude = max(abs(z1_0), abs(z2_0)) + abs(v1_0) / math.sqrt(p.linear_stiffness / p.m_e + 1)
+    step = STEP_RATE_PRODUCT / fastest_rate(model, p, amplitude, friction, friction_velocity)
+    if max_step is not None:
+        step = min(step, _check("max_step", max_step, positive=True))
+    n_sub = max(1, math.ceil(dt / step))
+
+    stop_energy = -1.0
+    if stop_band is not None:
+        stop_band = _check("stop_band", stop_band, positive=True)
+        stop_energy = float(
+            cables.potential_energy(stop_band * abs(z1_0), p.k_c, p.T_w, p.l_o, p.f_pt)
+        )
+
+    c = _coefficients(model, p, friction_velocity)
+    if not model.has_damper:
+        mode = integrator.FREE
+    elif friction is Friction.REGULARISED:
+        mode = integrator.REGULARISED
+    elif v1_0 == v2_0:
+        mode = integrator.mode_at_rest(z1_0, v1_0, z2_0, c)
+    else:
+        mode = integrator.SLIP_POS if v1_0 > v2_0 else integrator.SLIP_NEG
+
+    out = np.empty((4, n_samples))
+    state0 = np.array([z1_0, v1_0, z2_0, v2_0])
+    written, switches, code = integrator.integrate(state0, mode, c, dt, n_sub, stop_energy, out)
+    if code == integrator.TOO_MANY_SWITCHES:
+        raise SimulationError(
+            f"stick-slip chattering near t = {written * dt:.3f} s: more than "
+            f"{integrator.MAX_SWITCHES_PER_STEP} switches in one step; try a smaller max_step"
+        )
+    out = out[:, :written]
+    status = (
+        SimulationStatus.SETTLED if code == integrator.STOPPED_BY_ENERGY
+        else SimulationStatus.COMPLETED
+    )
+    return Trajectory(
+        model=model,
+        parameters=p,
+        friction=friction,
+        rate=rate,
+        t=np.arange(written) * dt,
+        z1=out[0],
+        v1=out[1],
+        z2=out[2] if model.has_damper else None,
+        v2=out[3] if model.has_damper else None,
+        status=status,
+        switches=int(switches),
+    )
+
+
+def simulated_settling_time(
+    model: Model,
+    parameters: Parameters | None = None,
+    *,
+    z1_0: float = 0.03,
+    z2_0: float | None = None,
+    band: float = 0.05,
+    duration: float = DEFAULT_DURATION_S,
+    rate: float = DEFAULT_RATE_HZ,
+    friction: Friction = Friction.EXACT,
+) -> Settling:
+    """Settling time of a simulated release, stopping as soon as the energy bound allows."""
+    run = simulate(
+        model, parameters, z1_0=z1_0, z2_0=z2_0, duration=duration, rate=rate,
+        friction=friction, stop_band=band,
+    )
+    return run.settling(band)

@@ -1,0 +1,122 @@
+"""``cdpr-bench simulate``: one simulated release of one model, its settling time and a plot."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from analysis import (
+    DEFAULT_BAND,
+    Friction,
+    Model,
+    ParameterError,
+    Parameters,
+    SimulationError,
+    simulate,
+)
+from analysis.simulation import DEFAULT_DURATION_S, DEFAULT_FRICTION_VELOCITY, DEFAULT_RATE_HZ
+from app import __version__
+from app.errors import EXIT_OK, UsageError
+from app.plots import DecayCurve, plot_decay
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "simulate",
+        help="simulate one release of a model and report its settling time",
+        description=(
+            "Simulate the free decay of the end effector after a release (paper eq. 15, 25-26, "
+            "31-32) with exact stick-slip friction, and report the settling time: the last time "
+            "|z1| exceeds BAND x |z1(0)|. Parameters default to the paper's Table 1 (SI units)."
+        ),
+        epilog=(
+            "parameters: " + ", ".join(f"{n} [{Parameters.unit(n)}]" for n in Parameters.names())
+            + ".  example: cdpr-bench simulate tmd --set k_a=10 --z0 0.02 --plot tmd.png"
+        ),
+    )
+    p.add_argument("model", choices=[m.value for m in Model], help="no damper, TMD or ETMD")
+    p.add_argument(
+        "--set", dest="assignments", action="append", default=[], metavar="NAME=VALUE",
+        help="change one parameter (SI units); repeatable",
+    )
+    p.add_argument("--z0", type=float, default=0.03, metavar="M",
+                   help="initial displacement of both degrees of freedom, m (default 0.03)")
+    p.add_argument("--z2-0", type=float, default=None, metavar="M",
+                   help="initial displacement of the damper mass, m (default: --z0)")
+    p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
+                   help=f"simulated time, s (default {DEFAULT_DURATION_S:g})")
+    p.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
+                   help=f"output sample rate, Hz (default {DEFAULT_RATE_HZ:g})")
+    p.add_argument("--band", type=float, default=DEFAULT_BAND, metavar="FRAC",
+                   help=f"settling band as a fraction of |z1(0)| (default {DEFAULT_BAND:g})")
+    p.add_argument("--friction", choices=[f.value for f in Friction], default="exact",
+                   help="dry friction: exact stick-slip (default) or the regularised tanh law")
+    p.add_argument("--friction-velocity", type=float, default=DEFAULT_FRICTION_VELOCITY,
+                   metavar="M_S", help="velocity scale of the regularised law, m/s")
+    p.add_argument("--stop-when-settled", action="store_true",
+                   help="stop as soon as the energy bound proves the band is never left again")
+    p.add_argument("--plot", type=Path, metavar="FILE.png",
+                   help="draw z1 (and z2) against time with the band")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    model = Model(args.model)
+    try:
+        params = Parameters().with_assignments(args.assignments)
+        if not 0.0 < args.band < 1.0:
+            raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
+        if args.z0 == 0.0 or not math.isfinite(args.z0):
+            raise UsageError(f"--z0 {args.z0}: must be a non-zero displacement in m")
+        if args.plot is not None and not args.plot.parent.is_dir():
+            raise UsageError(f"--plot {args.plot}: folder {args.plot.parent} does not exist")
+        trajectory = simulate(
+            model, params, z1_0=args.z0, z2_0=args.z2_0, duration=args.duration,
+            rate=args.rate, friction=Friction(args.friction),
+            friction_velocity=args.friction_velocity,
+            stop_band=args.band if args.stop_when_settled else None,
+        )
+    except (ParameterError, SimulationError) as err:
+        raise UsageError(str(err)) from err
+
+    settling = trajectory.settling(args.band)
+    if args.plot is not None:
+        curves = [DecayCurve(trajectory.t, trajectory.z1, "z1 end effector")]
+        if trajectory.z2 is not None:
+            curves.append(DecayCurve(trajectory.t, trajectory.z2, "z2 damper mass"))
+        plot_decay(args.plot, curves, settling, f"{model.value} (simulated)")
+
+    result = {
+        "model": model.value,
+        "settling_time_s": settling.time_s if settling.settled else None,
+        "settled": settling.settled,
+        "band": args.band,
+        "band_m": settling.threshold_m,
+        "duration_s": trajectory.duration,
+        "status": trajectory.status.value,
+        "rate_hz": args.rate,
+        "z1_0_m": args.z0,
+        "z2_0_m": None if not model.has_damper else (
+            args.z0 if args.z2_0 is None else args.z2_0
+        ),
+        "friction": trajectory.friction.value,
+        "stick_slip_switches": trajectory.switches,
+        "parameters": params.as_dict(),
+        "plot": str(args.plot) if args.plot is not None else None,
+        "software_version": __version__,
+    }
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        when = f"{settling.time_s:.2f} s" if settling.settled else "not settled"
+        print(f"model          {model.value} ({trajectory.friction.value} friction)")
+        print(f"release        z1 = {args.z0 * 1e3:g} mm, simulated {trajectory.duration:g} s "
+              f"({trajectory.status.value})")
+        band = f"band ±{args.band:.0%} = {settling.threshold_m * 1e3:.3f} mm"
+        print(f"settling time  {when} ({band})")
+        if args.plot is not None:
+            print(f"plot           {args.plot}")
+    return EXIT_OK
