@@ -41,6 +41,8 @@ STOPPED_BY_ENERGY = 1
 TOO_MANY_SWITCHES = 2
 
 MAX_SWITCHES_PER_STEP = 64
+# The energy early stop is checked every this many samples: any later stop gives the same answer.
+ENERGY_CHECK_INTERVAL = 16
 ROOT_ITERATIONS = 80
 # Rounding-level tolerance of a switch margin (m/s in slip, N in stick): a step that ends within
 # it of a switch just after one was taken is not a new switch.
@@ -187,8 +189,9 @@ def energy(z1, v1, z2, v2, has_damper, c):
 def integrate(state0, mode0, c, dt, n_sub, stop_energy, out):
     """Integrate from ``state0`` and write ``out[:, k]`` = (z1, v1, z2, v2) at ``t = k dt``.
 
-    ``out`` has shape (4, n_samples). When ``stop_energy >= 0`` the run stops after the first
-    sample whose mechanical energy is below it. Returns (samples written, switches, status).
+    ``out`` has shape (4, n_samples). When ``stop_energy >= 0`` the run stops at a sample whose
+    mechanical energy is below it (checked every ENERGY_CHECK_INTERVAL samples).
+    Returns (samples written, switches, status).
     """
     z1, v1, z2, v2 = state0[0], state0[1], state0[2], state0[3]
     mode = mode0
@@ -206,6 +209,10 @@ def integrate(state0, mode0, c, dt, n_sub, stop_energy, out):
             if mode < 0:
                 return k, switches, TOO_MANY_SWITCHES
         out[0, k], out[1, k], out[2, k], out[3, k] = z1, v1, z2, v2
-        if stop_energy >= 0.0 and energy(z1, v1, z2, v2, has_damper, c) < stop_energy:
+        if (
+            stop_energy >= 0.0
+            and k % ENERGY_CHECK_INTERVAL == 0
+            and energy(z1, v1, z2, v2, has_damper, c) < stop_energy
+        ):
             return k + 1, switches, STOPPED_BY_ENERGY
     return n, switches, OK
