@@ -5,7 +5,7 @@ No hardware, no Qt, no file formats. Everything in SI units.
 
 from analysis.models import Friction, Model
 from analysis.parameters import ParameterError, Parameters
-from analysis.settling import DEFAULT_BAND, Settling, settling_time
+from analysis.settling import DEFAULT_BAND, Settling, estimate_equilibrium, settling_time
 from analysis.simulation import (
     SimulationError,
     SimulationStatus,
@@ -24,6 +24,7 @@ __all__ = [
     "SimulationError",
     "SimulationStatus",
     "Trajectory",
+    "estimate_equilibrium",
     "settling_time",
     "simulate",
     "simulated_settling_time",

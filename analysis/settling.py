@@ -60,3 +60,12 @@ def settling_time(
     # excess[k] > 0 >= excess[k + 1]: linear interpolation of the crossing
     frac = excess[k] / (excess[k] - excess[k + 1])
     return Settling(float(t[k] + frac * (t[k + 1] - t[k])), band, threshold, z_eq, True)
+
+
+def estimate_equilibrium(z: np.ndarray, tail_fraction: float = 0.1) -> float:
+    """Rest position (m) of a decay record: the median of its last ``tail_fraction``."""
+    z = np.asarray(z, dtype=float)
+    if z.size == 0 or not 0.0 < tail_fraction <= 1.0:
+        raise ValueError("need samples and a tail fraction in (0, 1]")
+    tail = z[-max(1, round(z.size * tail_fraction)):]
+    return float(np.median(tail))

@@ -9,7 +9,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from app import __version__, simulate_command
+from app import __version__, record_command, simulate_command, validate_command
 from app.errors import EXIT_USAGE, UsageError
 
 
@@ -32,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     commands.required = True
     simulate_command.register(commands)
+    record_command.register(commands)
+    validate_command.register(commands)
     return parser
 
 

@@ -1,0 +1,172 @@
+"""``cdpr-bench record``: one release test into one HDF5 file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from analysis import Model, ParameterError, Parameters
+from app import __version__
+from app.decay import measured_settling, recorded_decay
+from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.terminal import ProgressLine, run_in_terminal
+from daq.acquisition import Acquisition, AcquisitionSettings
+from daq.channels import load_channel_map
+from daq.errors import ConfigurationError, DaqError
+from daq.reader import open_recording
+from daq.recording import RecordingWriter, RunMetadata, RunStatus
+from daq.simulated import Fault, FaultKind, Operator, SimulatedBench, parse_speed
+
+EXIT_ABORTED = 130
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "record",
+        help="record one release test into an HDF5 file",
+        description=(
+            "Record one release test: zero the sensors, wait for the operator to displace and "
+            "release the end effector, record the free decay. On the simulated bench the "
+            "operator holds briefly and releases by itself. Ctrl-C or SIGTERM saves the run "
+            "as aborted."
+        ),
+        epilog=(
+            "faults (simulated bench): device_lost@S, stall@S (reader stalls until the buffer "
+            "overflows), laser_range@S (z1 laser loses its target), no_release@S (the operator "
+            "never lets go; S is the release timeout).  example: cdpr-bench record "
+            "--simulated-hardware --model tmd --speed max --out run1.h5"
+        ),
+    )
+    hw = p.add_mutually_exclusive_group(required=True)
+    hw.add_argument("--simulated-hardware", dest="backend", action="store_const",
+                    const="simulated", help="use the simulated bench")
+    hw.add_argument("--backend", choices=["simulated", "ni"], help="which backend to use")
+    p.add_argument("--model", choices=[m.value for m in Model], default="tmd",
+                   help="configuration of the simulated bench (default tmd)")
+    p.add_argument("--set", dest="assignments", action="append", default=[],
+                   metavar="NAME=VALUE", help="change one model parameter (SI); repeatable")
+    p.add_argument("--duration", type=float, default=1200.0, metavar="S",
+                   help="decay recorded after the release, s (default 1200)")
+    p.add_argument("--stop-when-settled", type=float, default=None, metavar="MARGIN_S",
+                   help="stop once z1 has stayed in the band for MARGIN_S seconds")
+    p.add_argument("--band", type=float, default=0.05, metavar="FRAC",
+                   help="settling band as a fraction of the release displacement (default 0.05)")
+    p.add_argument("--speed", default="realtime", metavar="realtime|max|FACTOR",
+                   help="pace of the simulated bench (default realtime)")
+    p.add_argument("--hold", type=float, default=2.0, metavar="S",
+                   help="how long the simulated operator holds before releasing (default 2)")
+    p.add_argument("--release-timeout", type=float, default=120.0, metavar="S",
+                   help="fail when no release happened this long after the start (default 120)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
+                   help="inject a fault on the simulated bench; repeatable")
+    p.add_argument("--seed", type=int, default=None, help="seed of the simulated noise")
+    p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
+                   help="channel map (default: the repository's daq/bench.toml)")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE.h5",
+                   help="recording to create (an existing file is never overwritten)")
+    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    p.set_defaults(run=run)
+
+
+def _settings(args: argparse.Namespace, faults: list[Fault]) -> AcquisitionSettings:
+    timeout = args.release_timeout
+    for fault in faults:
+        if fault.kind is FaultKind.NO_RELEASE:
+            timeout = fault.at_s
+    try:
+        return AcquisitionSettings(
+            max_duration_s=args.duration,
+            release_timeout_s=timeout,
+            stop_when_settled=args.stop_when_settled is not None,
+            settle_margin_s=args.stop_when_settled or 30.0,
+            settle_band=args.band,
+        )
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.backend == "ni":
+        raise UsageError("the NI backend is not available yet; use --simulated-hardware")
+    model = Model(args.model)
+    try:
+        params = Parameters().with_assignments(args.assignments)
+        faults = [Fault.parse(text) for text in args.fault]
+        speed = parse_speed(args.speed)
+        channels = load_channel_map(args.bench)
+    except (ParameterError, ValueError, ConfigurationError) as err:
+        raise UsageError(str(err)) from err
+    if not model.has_damper:
+        channels = channels.without("z2")
+    if args.out.exists():
+        raise UsageError(f"{args.out} already exists: choose another --out (nothing overwritten)")
+    if not args.out.parent.is_dir():
+        raise UsageError(f"--out {args.out}: folder {args.out.parent} does not exist")
+    if not (math.isfinite(args.hold) and args.hold >= 0):
+        raise UsageError(f"--hold {args.hold}: must be >= 0 s")
+    settings = _settings(args, faults)
+
+    block = 1000 if math.isinf(speed) else 50
+    bench = SimulatedBench(model, params, operator=Operator(hold_s=args.hold), faults=faults,
+                           speed=speed, seed=args.seed, block_size=block,
+                           decay_s=args.duration + 60.0)
+
+    def writer(device):
+        meta = RunMetadata(
+            software_version=__version__, device=device, model=model, parameters=params,
+            title=f"{model.value} release test", settings=settings.as_dict(),
+        )
+        return RecordingWriter.create(args.out, channels, meta)
+
+    progress = ProgressLine()
+    acquisition = Acquisition(bench, channels, writer, settings, on_progress=progress)
+    try:
+        result, signals = run_in_terminal(acquisition, progress)
+    except DaqError as err:  # the recording could not even be created
+        raise UsageError(str(err)) from err
+
+    summary: dict[str, object] = {
+        "path": str(args.out),
+        "status": result.status.value,
+        "stop_reason": result.stop_reason.value,
+        "samples": result.samples,
+        "release_index": result.release_index,
+        "decay_samples": result.decay_samples,
+        "signals": signals,
+        "settling_time_s": None,
+        "band": args.band,
+        "error": None,
+    }
+    if result.error is not None:
+        e = result.error
+        summary["error"] = {"kind": e.kind, "code": e.code, "message": e.message,
+                            "sample_index": e.sample_index}
+    if result.path:
+        with open_recording(result.path) as rec:
+            decay = recorded_decay(rec)
+            if decay is not None:
+                settling = measured_settling(decay, args.band)
+                summary["settling_time_s"] = settling.time_s if settling.settled else None
+
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        when = summary["settling_time_s"]
+        print(f"recording      {args.out} ({result.status.value}: {result.stop_reason.value})")
+        print(f"samples        {result.samples} ({result.decay_samples} after the release)")
+        if when is not None:
+            print(f"settling time  {when:.2f} s (band ±{args.band:.0%}, measured)")
+    if result.status is RunStatus.COMPLETE:
+        return EXIT_OK
+    if result.status is RunStatus.ABORTED:
+        print(f"cdpr-bench record: aborted ({', '.join(signals) or 'stop requested'}) after "
+              f"{result.samples} samples; saved in {args.out} as aborted", file=sys.stderr)
+        return EXIT_ABORTED
+    err = result.error
+    where = f" at sample {err.sample_index}" if err and err.sample_index is not None else ""
+    print(f"cdpr-bench record: failed{where}: {err}; the samples before it are saved in "
+          f"{args.out}", file=sys.stderr)
+    return EXIT_FAILED

@@ -1,0 +1,377 @@
+"""The acquisition engine: one release test from the backend into the recording and the display.
+
+The engine runs the backend in a plain worker thread (no Qt). Each block is checked (contiguous
+sample indices, channel ranges), appended to the recording and to the live buffer, and drives the
+run's phases::
+
+    zeroing -> waiting for displacement -> armed (held) -> released -> decay -> stopped
+
+A gap, an overflow, a device error or a sensor out of range becomes an event in the file, the
+status ``failed`` and an error for the caller; nothing is lost silently. ``request_stop`` (Ctrl-C,
+SIGTERM, the GUI's Stop) ends the run as ``aborted`` with everything so far saved.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import enum
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from daq.backend import Backend, Block, DeviceInfo
+from daq.channels import ChannelMap
+from daq.errors import (
+    DaqError,
+    DaqTimeoutError,
+    RecordingError,
+    SampleGapError,
+    SensorRangeError,
+)
+from daq.live import LiveBuffer
+from daq.recording import Event, RecordingWriter, RunStatus
+
+# A sample belongs to the hold while within this fraction of release_drop_m of the hold level.
+RELEASE_TOLERANCE_FRACTION = 0.025
+HOLD_WINDOW_S = 0.1
+
+
+class Phase(enum.Enum):
+    STARTING = "starting"
+    ZEROING = "zeroing"
+    WAITING = "waiting for displacement"
+    ARMED = "armed"
+    DECAY = "recording decay"
+    DONE = "done"
+
+
+class StopReason(enum.Enum):
+    DURATION = "maximum duration reached"
+    SETTLED = "settled"
+    ABORTED = "aborted"
+    FAULT = "fault"
+
+
+@dataclass(frozen=True)
+class AcquisitionSettings:
+    """How one release test is acquired (SI units)."""
+
+    max_duration_s: float = 1200.0
+    """Decay recorded after the release, at most."""
+    release_displacement_m: float = 0.03
+    """Expected hold displacement; arming needs half of it."""
+    zero_s: float = 0.5
+    """Time at rest averaged for the zero of the channels marked ``zero``."""
+    release_timeout_s: float = 120.0
+    """Time allowed from the start for the operator to displace and release."""
+    release_drop_m: float = 0.002
+    """Fall from the hold level that detects the release."""
+    stop_when_settled: bool = False
+    settle_band: float = 0.05
+    settle_margin_s: float = 30.0
+    """With ``stop_when_settled``: stop once z1 stayed in the band this long after the release."""
+    read_timeout_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"acquisition setting {f.name} = {value!r}: must be finite > 0")
+        if not self.settle_band < 1.0:
+            raise ValueError(f"settle_band = {self.settle_band!r}: must be in (0, 1)")
+
+    def as_dict(self) -> dict[str, object]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class Progress:
+    """A snapshot for displays and progress lines."""
+
+    phase: Phase
+    samples: int
+    elapsed_s: float
+    """Acquisition time covered by the samples so far."""
+    since_release_s: float | None
+    amplitude_m: float
+    """Largest |z1| (zeroed) over the last second."""
+
+
+@dataclass(frozen=True)
+class AcquisitionResult:
+    status: RunStatus
+    stop_reason: StopReason
+    samples: int
+    release_index: int | None
+    path: str
+    error: DaqError | None = None
+
+    @property
+    def decay_samples(self) -> int:
+        return 0 if self.release_index is None else self.samples - self.release_index
+
+
+class Acquisition:
+    """One release test: ``start()`` runs it in a thread, ``wait()`` returns the result.
+
+    ``run()`` does the same in the calling thread.
+    """
+
+    def __init__(
+        self,
+        backend: Backend,
+        channels: ChannelMap,
+        writer_factory: Callable[[DeviceInfo], RecordingWriter],
+        settings: AcquisitionSettings | None = None,
+        *,
+        on_progress: Callable[[Progress], None] | None = None,
+        progress_interval_s: float = 0.25,
+        live_seconds: float = 60.0,
+    ):
+        self.backend = backend
+        self.channels = channels
+        self.settings = settings if settings is not None else AcquisitionSettings()
+        self._writer_factory = writer_factory
+        self._on_progress = on_progress
+        self._progress_interval = progress_interval_s
+        self.live = LiveBuffer(channels.names, int(live_seconds * channels.rate_hz),
+                               channels.rate_hz)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._result: AcquisitionResult | None = None
+        self._z1 = channels.index("z1")
+        self._ranges = np.array([[c.minimum, c.maximum] for c in channels.channels])
+        self.phase = Phase.STARTING
+
+    # -- control ------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self.run, name="acquisition", daemon=True)
+        self._thread.start()
+
+    def wait(self, timeout: float | None = None) -> AcquisitionResult | None:
+        if self._thread is not None:
+            self._thread.join(timeout)
+        return self._result
+
+    def request_stop(self) -> None:
+        """Cooperative stop: the run ends as aborted after the current block."""
+        self._stop.set()
+
+    @property
+    def result(self) -> AcquisitionResult | None:
+        return self._result
+
+    # -- the run ------------------------------------------------------------------------------
+
+    def run(self) -> AcquisitionResult:
+        s = self.settings
+        rate = self.channels.rate_hz
+        writer: RecordingWriter | None = None
+        state = _RunState(rate, s, self.channels)
+        reason, error = StopReason.DURATION, None
+        try:
+            info = self.backend.open(self.channels)
+            writer = self._writer_factory(info)
+            self.backend.start()
+            last_progress = -math.inf
+            while True:
+                if self._stop.is_set():
+                    reason = StopReason.ABORTED
+                    break
+                block = self.backend.read(s.read_timeout_s)
+                self._check(block, state.next_index)
+                events = state.advance(block, self._z1)
+                keep = state.next_index - block.first_index
+                if keep < block.n_samples:  # the decay's last block is cut
+                    block = Block(block.first_index, block.data[:, :keep])
+                writer.append(block)
+                self.live.append(block.first_index, block.data)
+                for event in events:
+                    if event.kind == "release":
+                        writer.set_release(event.sample_index)
+                    else:
+                        if event.kind == "zeroed":
+                            writer.set_zero_offsets(state.zero_offsets)
+                        writer.add_event(event)
+                self.phase = state.phase
+                now = time.monotonic()
+                if self._on_progress is not None and now - last_progress >= self._progress_interval:
+                    last_progress = now
+                    self._on_progress(state.progress())
+                if state.stop_reason is not None:
+                    reason = state.stop_reason
+                    break
+        except DaqError as err:
+            reason, error = StopReason.FAULT, err
+        finally:
+            self._shutdown()
+        status = {
+            StopReason.DURATION: RunStatus.COMPLETE,
+            StopReason.SETTLED: RunStatus.COMPLETE,
+            StopReason.ABORTED: RunStatus.ABORTED,
+            StopReason.FAULT: RunStatus.FAILED,
+        }[reason]
+        error = self._finish(writer, state, reason, status, error)
+        if error is not None:
+            status, reason = RunStatus.FAILED, StopReason.FAULT
+        self.phase = Phase.DONE
+        self._result = AcquisitionResult(
+            status, reason, state.next_index, state.release_index,
+            str(writer.path) if writer is not None else "", error,
+        )
+        if self._on_progress is not None:
+            self._on_progress(state.progress())
+        return self._result
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _check(self, block: Block, expected: int) -> None:
+        if block.first_index != expected:
+            raise SampleGapError(
+                f"samples {expected}..{block.first_index - 1} are missing: the backend delivered "
+                f"a block starting at {block.first_index}", sample_index=expected,
+            )
+        data = block.data
+        outside = (data < self._ranges[:, :1]) | (data > self._ranges[:, 1:]) | ~np.isfinite(data)
+        if outside.any():
+            row, col = np.argwhere(outside)[0]
+            spec = self.channels.channels[row]
+            raise SensorRangeError(
+                f"channel {spec.name} ({spec.physical_channel}) read {data[row, col]:g} "
+                f"{spec.units}, outside its range [{spec.minimum:g}, {spec.maximum:g}]",
+                sample_index=block.first_index + int(col),
+            )
+
+    def _shutdown(self) -> None:
+        for action in (self.backend.stop, self.backend.close):
+            with contextlib.suppress(DaqError):
+                action()
+
+    def _finish(self, writer, state, reason, status, error) -> DaqError | None:
+        """Write the final events and status; a write failure becomes the run's error."""
+        if writer is None:
+            return error
+        try:
+            if error is not None:
+                index = error.sample_index if error.sample_index is not None else state.next_index
+                if not isinstance(error, RecordingError):
+                    writer.add_event(Event(index, f"fault:{error.kind}", str(error)))
+            writer.add_event(Event(state.next_index, "stop", reason.value))
+            message = str(error) if error is not None else reason.value
+            writer.close(status, message)
+            return error
+        except RecordingError as err:
+            writer.abandon()
+            return error if error is not None else err
+
+
+class _RunState:
+    """Phases of one release test, advanced block by block (no I/O)."""
+
+    def __init__(self, rate: float, settings: AcquisitionSettings, channels: ChannelMap):
+        self.rate = rate
+        self.s = settings
+        self.channels = channels
+        self.phase = Phase.ZEROING
+        self.next_index = 0
+        self.zero_offsets: dict[str, float] = {}
+        self.release_index: int | None = None
+        self.stop_reason: StopReason | None = None
+        self._zero_rows: list[np.ndarray] = []
+        self._zero_target = math.ceil(settings.zero_s * rate)
+        self._sign = 1.0
+        self._recent = np.zeros(0)
+        self._release_threshold = 0.0
+        self._last_outside = 0
+
+    def advance(self, block: Block, z1_row: int) -> list[Event]:
+        events: list[Event] = []
+        self.next_index = block.end_index
+        z1 = block.data[z1_row] - self.zero_offsets.get("z1", 0.0)
+        # the current block and the second before it
+        self._recent = np.concatenate([self._recent, z1])[-(z1.size + int(self.rate)):]
+        if self.phase is Phase.ZEROING:
+            self._zero_rows.append(block.data)
+            if sum(b.shape[1] for b in self._zero_rows) >= self._zero_target:
+                rest = np.concatenate(self._zero_rows, axis=1)[:, : self._zero_target]
+                for spec, row in zip(self.channels.channels, rest, strict=True):
+                    self.zero_offsets[spec.name] = float(row.mean()) if spec.zero else 0.0
+                self._zero_rows = []
+                self._recent = self._recent - self.zero_offsets["z1"]
+                self.phase = Phase.WAITING
+                events.append(Event(self._zero_target, "zeroed",
+                                    f"zero from {self._zero_target} samples at rest"))
+        elif self.phase is Phase.WAITING:
+            hold = np.flatnonzero(np.abs(z1) >= 0.5 * self.s.release_displacement_m)
+            if hold.size:
+                self.phase = Phase.ARMED
+                self._sign = 1.0 if z1[hold[0]] > 0 else -1.0
+                events.append(Event(block.first_index + int(hold[0]), "armed",
+                                    "end effector displaced and held"))
+        elif self.phase is Phase.ARMED:
+            events += self._watch_release(block.first_index, z1)
+        elif self.phase is Phase.DECAY:
+            self._watch_decay(block.first_index, z1)
+        waited = self.next_index / self.rate
+        if self.release_index is None and waited > self.s.release_timeout_s:
+            raise DaqTimeoutError(
+                f"no release within {self.s.release_timeout_s:g} s of the start",
+                sample_index=self.next_index,
+            )
+        return events
+
+    def _watch_release(self, first: int, z1: np.ndarray) -> list[Event]:
+        """Release: the first fall of more than ``release_drop_m`` below the highest position of
+        the preceding 0.1 s (a slowly moving hand is followed); the release sample is the last
+        one before it still within RELEASE_TOLERANCE_FRACTION of the drop of that level."""
+        y = self._sign * self._recent
+        window = max(1, int(HOLD_WINDOW_S * self.rate))
+        offset = y.size - z1.size  # index in y of the block's first sample
+        start = max(offset, window)
+        if start >= y.size:
+            return []
+        level = sliding_window_view(y[:-1], window).max(axis=1)  # level[i] = max(y[i:i+window])
+        positions = np.arange(start, y.size)
+        hits = np.flatnonzero(level[positions - window] - y[positions] > self.s.release_drop_m)
+        if not hits.size:
+            return []
+        trigger = int(positions[hits[0]])
+        hold = level[trigger - window]
+        tolerance = RELEASE_TOLERANCE_FRACTION * self.s.release_drop_m
+        near = np.flatnonzero(hold - y[: trigger + 1] <= tolerance)
+        local = int(near[-1]) if near.size else trigger
+        self.release_index = first - offset + local
+        self._release_threshold = self.s.settle_band * abs(float(self._recent[local]))
+        self._last_outside = self.release_index
+        self.phase = Phase.DECAY
+        self._watch_decay(first, z1)
+        return [Event(self.release_index, "release", "")]
+
+    def _watch_decay(self, first: int, z1: np.ndarray) -> None:
+        assert self.release_index is not None
+        index = np.arange(first, first + z1.size)
+        outside = index[(np.abs(z1) > self._release_threshold) & (index >= self.release_index)]
+        if outside.size:
+            self._last_outside = int(outside[-1])
+        end = first + z1.size
+        last = self.release_index + round(self.s.max_duration_s * self.rate)
+        if end >= last:
+            self.next_index = last
+            self.stop_reason = StopReason.DURATION
+        elif (self.s.stop_when_settled
+              and end - self._last_outside >= self.s.settle_margin_s * self.rate):
+            self.stop_reason = StopReason.SETTLED
+
+    def progress(self) -> Progress:
+        since = None
+        if self.release_index is not None:
+            since = (self.next_index - self.release_index) / self.rate
+        amplitude = float(np.max(np.abs(self._recent))) if self._recent.size else 0.0
+        return Progress(self.phase, self.next_index, self.next_index / self.rate, since, amplitude)

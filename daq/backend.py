@@ -1,0 +1,68 @@
+"""The hardware-abstraction interface every backend implements (simulated bench, NI-DAQmx)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from daq.channels import ChannelMap
+
+
+@dataclass(frozen=True)
+class Block:
+    """Consecutive samples of every channel: ``data`` has shape (n_channels, n), SI units.
+
+    ``first_index`` is the index of the first sample since the acquisition started, so that a
+    reader can prove that no sample is missing between blocks.
+    """
+
+    first_index: int
+    data: np.ndarray
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.data.shape[1])
+
+    @property
+    def end_index(self) -> int:
+        return self.first_index + self.n_samples
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    """What a backend tells about the hardware it drives, written into every recording."""
+
+    backend: str
+    devices: dict[str, str] = field(default_factory=dict)
+    """Device name -> product type (``PXI1Slot2`` -> ``PXIe-4330``)."""
+    synchronisation: str = ""
+    """How the modules share one timebase, in words."""
+    details: dict[str, str] = field(default_factory=dict)
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """A source of sample blocks. Used from one thread, in the order open, start, read..., stop,
+    close. Errors are the typed ``daq.errors`` exceptions."""
+
+    def open(self, channels: ChannelMap) -> DeviceInfo:
+        """Configure the channels and the sample clock; nothing is acquired yet."""
+        ...
+
+    def start(self) -> None:
+        """Start continuous acquisition; sample 0 is the first one after this call."""
+        ...
+
+    def read(self, timeout: float) -> Block:
+        """The next block, waiting at most ``timeout`` seconds (DaqTimeoutError otherwise)."""
+        ...
+
+    def stop(self) -> None:
+        """Stop acquiring; safe to call more than once."""
+        ...
+
+    def close(self) -> None:
+        """Release the hardware; safe to call more than once."""
+        ...

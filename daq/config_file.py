@@ -1,0 +1,147 @@
+"""Reading TOML configuration files with errors that name the file, the key and what was expected.
+
+Configuration is data: nothing in a file is executed. Used for the bench's channel map and for
+protocols.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+
+class ConfigFileError(ValueError):
+    """A configuration file that cannot be used; the message names file and key."""
+
+
+def load_toml(path: Path) -> dict[str, Any]:
+    """Parse ``path``; syntax errors and unreadable files become ConfigFileError."""
+    path = Path(path)
+    try:
+        with path.open("rb") as handle:
+            return tomllib.load(handle)
+    except FileNotFoundError:
+        raise ConfigFileError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigFileError(f"{path}: is a folder, not a TOML file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigFileError(f"{path}: TOML syntax error: {err}") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigFileError(f"{path}: cannot be read: {err}") from None
+
+
+class Table:
+    """One TOML table being read: typed getters, and a check that no unknown key is left."""
+
+    def __init__(self, source: Path | str, where: str, data: Any):
+        self.source = str(source)
+        self.where = where
+        if not isinstance(data, Mapping):
+            self.fail(f"{where}: expected a table, got {_kind(data)}")
+        self.data: Mapping[str, Any] = data
+        self._used: set[str] = set()
+
+    def fail(self, message: str) -> None:
+        raise ConfigFileError(f"{self.source}: {message}")
+
+    def _key(self, key: str) -> str:
+        return f"{self.where}.{key}" if self.where else key
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str, default: Any = ..., *, expected: str = "a value") -> Any:
+        self._used.add(key)
+        if key not in self.data:
+            if default is ...:
+                self.fail(f"missing key {self._key(key)!r} ({expected})")
+            return default
+        return self.data[key]
+
+    def string(self, key: str, default: Any = ..., *, choices: Iterable[str] | None = None) -> Any:
+        value = self.raw(key, default, expected="a string")
+        if value is default and default is not ...:
+            return value
+        if not isinstance(value, str):
+            self.fail(f"key {self._key(key)!r}: expected a string, got {_kind(value)}")
+        if choices is not None:
+            allowed = list(choices)
+            if value not in allowed:
+                self.fail(f"key {self._key(key)!r}: {value!r} is not one of {', '.join(allowed)}")
+        return value
+
+    def number(
+        self, key: str, default: Any = ..., *, minimum: float | None = None,
+        exclusive_minimum: float | None = None, maximum: float | None = None,
+    ) -> Any:
+        value = self.raw(key, default, expected="a number")
+        if value is default and default is not ...:
+            return value
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            self.fail(f"key {self._key(key)!r}: expected a number, got {_kind(value)}")
+        value = float(value)
+        name = repr(self._key(key))
+        if not math.isfinite(value):
+            self.fail(f"key {name}: {value} is not finite")
+        if minimum is not None and value < minimum:
+            self.fail(f"key {name}: {value:g} is below the minimum {minimum:g}")
+        if exclusive_minimum is not None and value <= exclusive_minimum:
+            self.fail(f"key {name}: {value:g} must be > {exclusive_minimum:g}")
+        if maximum is not None and value > maximum:
+            self.fail(f"key {name}: {value:g} is above the maximum {maximum:g}")
+        return value
+
+    def integer(self, key: str, default: Any = ..., *, minimum: int | None = None) -> Any:
+        value = self.raw(key, default, expected="an integer")
+        if value is default and default is not ...:
+            return value
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(f"key {self._key(key)!r}: expected an integer, got {_kind(value)}")
+        if minimum is not None and value < minimum:
+            self.fail(f"key {self._key(key)!r}: {value} is below the minimum {minimum}")
+        return value
+
+    def boolean(self, key: str, default: Any = ...) -> Any:
+        value = self.raw(key, default, expected="true or false")
+        if value is default and default is not ...:
+            return value
+        if not isinstance(value, bool):
+            self.fail(f"key {self._key(key)!r}: expected true or false, got {_kind(value)}")
+        return value
+
+    def table(self, key: str, default: Any = ...) -> Table | Any:
+        value = self.raw(key, default, expected="a table")
+        if value is default and default is not ...:
+            return value
+        return Table(self.source, self._key(key), value)
+
+    def tables(self, key: str) -> list[Table]:
+        """An array of tables (``[[key]]``)."""
+        value = self.raw(key, expected="an array of tables")
+        if not isinstance(value, list) or not value:
+            self.fail(f"key {self._key(key)!r}: expected a non-empty array of tables ([[{key}]])")
+        return [Table(self.source, f"{self._key(key)}[{i}]", item) for i, item in enumerate(value)]
+
+    def finish(self) -> None:
+        """Refuse keys that were never read (typos, unsupported options)."""
+        unknown = sorted(set(self.data) - self._used)
+        if unknown:
+            known = ", ".join(sorted(self._used))
+            self.fail(f"unknown key {self._key(unknown[0])!r} (known here: {known})")
+
+
+def _kind(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int | float):
+        return f"the number {value!r}"
+    if isinstance(value, str):
+        return f"the string {value!r}"
+    if isinstance(value, list):
+        return "an array"
+    if isinstance(value, Mapping):
+        return "a table"
+    return type(value).__name__

@@ -1,0 +1,88 @@
+"""Typed acquisition errors. Each keeps the backend's own code and message.
+
+``code`` is the vendor error code where there is one (DAQmx codes are negative integers; the
+simulated bench uses the same codes for the same situations), ``sample_index`` the first sample
+that was not delivered, when known.
+"""
+
+from __future__ import annotations
+
+
+class DaqError(Exception):
+    """Any failure of the acquisition chain."""
+
+    def __init__(self, message: str, *, code: int | None = None, sample_index: int | None = None):
+        super().__init__(message)
+        self.message = message
+        self.code = code
+        self.sample_index = sample_index
+
+    @property
+    def kind(self) -> str:
+        """Short name used for events in recordings (``device_lost``, ``overflow``, ...)."""
+        return "error"
+
+    def __str__(self) -> str:
+        return self.message if self.code is None else f"{self.message} (code {self.code})"
+
+
+class ConfigurationError(DaqError):
+    """A channel map, bench file or backend setting that cannot be used."""
+
+    @property
+    def kind(self) -> str:
+        return "configuration"
+
+
+class DeviceLostError(DaqError):
+    """The device disappeared or stopped answering during a run."""
+
+    @property
+    def kind(self) -> str:
+        return "device_lost"
+
+
+class BufferOverflowError(DaqError):
+    """The reader fell behind and samples were overwritten or discarded."""
+
+    @property
+    def kind(self) -> str:
+        return "overflow"
+
+
+class SensorRangeError(DaqError):
+    """A sensor reading left its channel's range (target lost, overload)."""
+
+    @property
+    def kind(self) -> str:
+        return "sensor_range"
+
+
+class DaqTimeoutError(DaqError):
+    """Nothing arrived in time: no samples, or no release by the operator."""
+
+    @property
+    def kind(self) -> str:
+        return "timeout"
+
+
+class SampleGapError(DaqError):
+    """A block did not start where the previous one ended: samples are missing."""
+
+    @property
+    def kind(self) -> str:
+        return "gap"
+
+
+class RecordingError(DaqError):
+    """The recording could not be written (disk full, permission, ...)."""
+
+    @property
+    def kind(self) -> str:
+        return "recording"
+
+
+# DAQmx error codes used by the simulated bench for the same situations.
+DAQMX_SAMPLES_NO_LONGER_AVAILABLE = -200279
+DAQMX_DEVICE_NOT_AVAILABLE = -201003
+DAQMX_READ_TIMEOUT = -200284

@@ -1,0 +1,267 @@
+"""The one reader of recordings, and the validator.
+
+Files are always opened with ``swmr=True``: that reads complete files, files still being written
+(call ``refresh``), and files whose writer died (HDF5 refuses a plain read-only open of those).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from analysis import Model, Parameters
+from daq.recording import FORMAT_NAME, FORMAT_VERSION, Event, RunStatus
+
+
+class RecordingFormatError(ValueError):
+    """A file that is not a readable cdpr-bench recording; the message says why."""
+
+
+def _text(value: object) -> str:
+    if isinstance(value, bytes | np.bytes_):
+        return bytes(value).decode("utf-8", errors="replace")
+    if isinstance(value, np.ndarray):
+        return _text(value[()])
+    return str(value)
+
+
+class Recording:
+    """A recording opened for reading. Use as a context manager."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise RecordingFormatError(f"{self.path}: no such file")
+        if not h5py.is_hdf5(self.path):
+            raise RecordingFormatError(f"{self.path}: not an HDF5 file")
+        try:
+            self._file = h5py.File(self.path, "r", swmr=True)
+        except OSError as err:
+            raise RecordingFormatError(f"{self.path}: HDF5 file cannot be opened: {err}") from err
+        try:
+            if self._file.attrs.get("cdpr_bench_format") != FORMAT_NAME:
+                raise RecordingFormatError(f"{self.path}: not a cdpr-bench recording")
+            self.format_version = int(self._file.attrs["cdpr_bench_format_version"])
+            if self.format_version > FORMAT_VERSION:
+                raise RecordingFormatError(
+                    f"{self.path}: format version {self.format_version} is newer than this "
+                    f"program reads ({FORMAT_VERSION}); update cdpr-bench"
+                )
+            self._entry = self._file["entry"]
+            self._data = self._entry["data"]
+            self._acq = self._entry["acquisition"]
+            self.channel_names: tuple[str, ...] = tuple(
+                _text(n) for n in self._acq["zero_offset"].attrs["channels"]
+            )
+        except RecordingFormatError:
+            self._file.close()
+            raise
+        except (KeyError, OSError, ValueError) as err:
+            self._file.close()
+            raise RecordingFormatError(f"{self.path}: damaged recording: {err}") from err
+
+    # -- lifecycle ----------------------------------------------------------------------------
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def refresh(self) -> None:
+        """See what a writer in another process has flushed since opening."""
+        for name in ("time", *self.channel_names):
+            self._data[name].refresh()
+        for name in ("samples_written", "release_index", "zero_offset"):
+            self._acq[name].refresh()
+        for name in ("events", "status", "status_message", "end_time"):
+            self._entry[name].refresh()
+
+    def __repr__(self) -> str:
+        return f"<Recording {self.path} ({self.status.value}, {self.n_samples} samples)>"
+
+    # -- state --------------------------------------------------------------------------------
+
+    @property
+    def status(self) -> RunStatus:
+        return RunStatus(_text(self._entry["status"][()]))
+
+    @property
+    def status_message(self) -> str:
+        return _text(self._entry["status_message"][()])
+
+    @property
+    def start_time(self) -> str:
+        return _text(self._entry["start_time"][()])
+
+    @property
+    def end_time(self) -> str:
+        return _text(self._entry["end_time"][()])
+
+    @property
+    def n_samples(self) -> int:
+        """Samples present in the file (all channels have this length)."""
+        return int(self._data["time"].shape[0])
+
+    @property
+    def samples_written(self) -> int:
+        """The writer's own counter at its last flush."""
+        return int(self._acq["samples_written"][()])
+
+    @property
+    def rate_hz(self) -> float:
+        return float(self._acq["sample_rate"][()])
+
+    @property
+    def release_index(self) -> int | None:
+        value = int(self._acq["release_index"][()])
+        return None if value < 0 else value
+
+    @property
+    def zero_offsets(self) -> dict[str, float]:
+        values = self._acq["zero_offset"][()]
+        return {n: float(v) for n, v in zip(self.channel_names, values, strict=True)}
+
+    @property
+    def events(self) -> list[Event]:
+        return [
+            Event(int(row["sample_index"]), _text(row["kind"]), _text(row["message"]))
+            for row in self._entry["events"][()]
+        ]
+
+    # -- metadata -----------------------------------------------------------------------------
+
+    @property
+    def model(self) -> Model | None:
+        name = _text(self._entry["sample/model"][()])
+        return Model(name) if name else None
+
+    @property
+    def parameters(self) -> Parameters:
+        group = self._entry["sample/parameters"]
+        return Parameters.from_mapping({k: float(group[k][()]) for k in group})
+
+    @property
+    def software_version(self) -> str:
+        return _text(self._entry["program_name"].attrs["version"])
+
+    @property
+    def synchronisation(self) -> str:
+        return _text(self._acq["synchronisation"][()])
+
+    @property
+    def backend(self) -> str:
+        return _text(self._acq["backend"][()])
+
+    @property
+    def devices(self) -> dict[str, str]:
+        return json.loads(_text(self._acq["devices"][()]))
+
+    @property
+    def settings(self) -> dict[str, object]:
+        return json.loads(_text(self._acq["settings"][()]))
+
+    @property
+    def protocol_text(self) -> str:
+        return _text(self._entry["protocol"][()]) if "protocol" in self._entry else ""
+
+    @property
+    def channel_attributes(self) -> dict[str, dict[str, object]]:
+        group = self._entry["instrument"]
+        return {n: {k: v for k, v in group[n].attrs.items()} for n in self.channel_names}
+
+    # -- data ---------------------------------------------------------------------------------
+
+    @property
+    def time(self) -> np.ndarray:
+        """Seconds since the start of acquisition."""
+        return self._data["time"][: self.n_samples]
+
+    def signal(self, name: str, *, zeroed: bool = True) -> np.ndarray:
+        """One channel in SI units; by default minus the zero offset taken before the release."""
+        if name not in self.channel_names:
+            known = ", ".join(self.channel_names)
+            raise KeyError(f"{self.path}: no channel {name!r} (has {known})")
+        n = self.n_samples
+        values = self._data[name][:n]
+        offset = self.zero_offsets[name]
+        if zeroed and np.isfinite(offset):
+            values = values - offset
+        return values
+
+
+def open_recording(path: Path | str) -> Recording:
+    return Recording(Path(path))
+
+
+@dataclass(frozen=True)
+class Validation:
+    """The validator's verdict on one file: ``ok`` only for a complete, consistent run."""
+
+    path: Path
+    ok: bool
+    verdict: str
+    n_samples: int = 0
+
+
+def validate_recording(path: Path | str) -> Validation:  # noqa: PLR0911 (one verdict each)
+    """Check one file's structure, consistency and status; never raises for a bad file."""
+    path = Path(path)
+    try:
+        with open_recording(path) as rec:
+            problems = _consistency_problems(rec)
+            n = rec.n_samples
+            if problems:
+                return Validation(path, False, "corrupt: " + "; ".join(problems), n)
+            status = rec.status
+            seconds = n / rec.rate_hz
+            if status is RunStatus.RUNNING:
+                return Validation(
+                    path, False,
+                    f"interrupted at sample {n} ({seconds:.1f} s): the writer stopped without "
+                    "closing the file; the data up to there are readable", n,
+                )
+            if status is RunStatus.ABORTED:
+                why = f": {rec.status_message}" if rec.status_message else ""
+                return Validation(path, False, f"aborted at sample {n} ({seconds:.1f} s){why}", n)
+            if status is RunStatus.FAILED:
+                return Validation(
+                    path, False, f"failed at sample {n} ({seconds:.1f} s): {rec.status_message}", n
+                )
+            release = rec.release_index
+            released = f", release at sample {release}" if release is not None else ", no release"
+            return Validation(path, True, f"complete: {n} samples ({seconds:.1f} s){released}", n)
+    except RecordingFormatError as err:
+        return Validation(path, False, str(err).removeprefix(f"{path}: "))
+    except (OSError, KeyError, ValueError) as err:
+        return Validation(path, False, f"corrupt: {type(err).__name__}: {err}")
+
+
+def _consistency_problems(rec: Recording) -> list[str]:
+    problems = []
+    n = rec.n_samples
+    for name in rec.channel_names:
+        length = rec._data[name].shape[0]
+        if length != n:
+            problems.append(f"channel {name} has {length} samples, time has {n}")
+    if rec.samples_written > n:
+        problems.append(f"counter says {rec.samples_written} samples written, file holds {n}")
+    if n:
+        t = rec._data["time"]
+        expected_last = (n - 1) / rec.rate_hz
+        if abs(float(t[0])) > 1e-9 or abs(float(t[n - 1]) - expected_last) > 1e-6:
+            problems.append("time axis does not match the sample rate")
+    release = rec.release_index
+    if release is not None and not 0 <= release < max(n, 1):
+        problems.append(f"release index {release} outside the data")
+    for event in rec.events:
+        if event.sample_index < 0 or event.sample_index > n:
+            problems.append(f"event {event.kind} at sample {event.sample_index} outside the data")
+    return problems

@@ -1,0 +1,359 @@
+"""Writing a run into one HDF5 file while it runs: chunked, SWMR, flushed at least once a second.
+
+Layout and rules: ``docs/recording-format.md``. Everything static (channel map, parameters,
+protocol, software version) is written when the file is created; then the file switches to SWMR
+mode, after which only the data, the events and a few fixed-size fields (status, counters, zero
+offsets, release index, end time) change. A reader in another process sees the data grow, and a
+file whose writer died is readable up to the last flush with status ``running``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime as dt
+import enum
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from analysis import Model, Parameters
+from daq.backend import Block, DeviceInfo
+from daq.channels import ChannelMap
+from daq.errors import RecordingError
+
+FORMAT_NAME = "cdpr-bench recording"
+FORMAT_VERSION = 1
+CHUNK_SAMPLES = 5000
+EVENT_DTYPE = np.dtype(
+    [("sample_index", "<i8"), ("time_s", "<f8"), ("kind", "S32"), ("message", "S256")]
+)
+STATUS_DTYPE = "S16"
+MESSAGE_DTYPE = "S256"
+TIME_DTYPE = "S40"
+
+
+class RunStatus(enum.Enum):
+    RUNNING = "running"
+    COMPLETE = "complete"
+    ABORTED = "aborted"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened at a sample: zeroed, release, a fault, a gap, the stop."""
+
+    sample_index: int
+    kind: str
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class RunMetadata:
+    """Static description of a run, written when the recording is created."""
+
+    software_version: str
+    device: DeviceInfo
+    model: Model | None = None
+    parameters: Parameters | None = None
+    title: str = "release test"
+    protocol_name: str = ""
+    protocol_text: str = ""
+    settings: dict[str, object] = field(default_factory=dict)
+    imported_from: str = ""
+
+
+def _utc_now() -> str:
+    return dt.datetime.now(dt.UTC).isoformat(timespec="milliseconds")
+
+
+def _fixed(text: str, dtype: str) -> np.bytes_:
+    size = np.dtype(dtype).itemsize
+    return np.bytes_(text.encode("utf-8")[:size])
+
+
+class RecordingWriter:
+    """One run's HDF5 file, open for appending. Use as a context manager, or call ``close``."""
+
+    def __init__(self, handle: h5py.File, path: Path, channels: ChannelMap,
+                 flush_interval_s: float, clock: Callable[[], float]):
+        self._file = handle
+        self.path = path
+        self.channels = channels
+        self._flush_interval = flush_interval_s
+        self._clock = clock
+        self._last_flush = clock()
+        self._pending: list[Block] = []
+        self._written = 0
+        self._closed = False
+        entry = handle["entry"]
+        data = entry["data"]
+        self._time = data["time"]
+        self._signals = [data[name] for name in channels.names]
+        acq = entry["acquisition"]
+        self._samples_written = acq["samples_written"]
+        self._release_index = acq["release_index"]
+        self._zero_offset = acq["zero_offset"]
+        self._events = entry["events"]
+        self._status = entry["status"]
+        self._message = entry["status_message"]
+        self._end_time = entry["end_time"]
+
+    # -- creation -----------------------------------------------------------------------------
+
+    @classmethod
+    def create(
+        cls,
+        path: Path,
+        channels: ChannelMap,
+        metadata: RunMetadata,
+        *,
+        flush_interval_s: float = 0.5,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> RecordingWriter:
+        """Create ``path`` (never overwriting an existing file) and switch it to SWMR mode."""
+        path = Path(path)
+        if path.exists():
+            raise RecordingError(f"{path} already exists: refusing to overwrite a recording")
+        if not path.parent.is_dir():
+            raise RecordingError(f"{path.parent} does not exist: cannot create {path.name}")
+        try:
+            handle = h5py.File(path, "x", libver="latest")
+        except FileExistsError:
+            raise RecordingError(f"{path} already exists: refusing to overwrite") from None
+        except OSError as err:
+            raise RecordingError(f"cannot create {path}: {err}") from err
+        try:
+            _write_layout(handle, channels, metadata)
+            handle.swmr_mode = True
+            handle.flush()
+        except Exception as err:
+            handle.close()
+            path.unlink(missing_ok=True)
+            raise RecordingError(f"cannot initialise {path}: {err}") from err
+        return cls(handle, path, channels, flush_interval_s, clock)
+
+    # -- appending ----------------------------------------------------------------------------
+
+    @property
+    def samples_written(self) -> int:
+        """Samples appended so far (flushed or pending)."""
+        return self._written + sum(b.n_samples for b in self._pending)
+
+    def append(self, block: Block) -> None:
+        """Queue a block; it reaches the file at the next flush (at least every interval)."""
+        expected = self.samples_written
+        if block.first_index != expected:
+            raise RecordingError(
+                f"block starts at sample {block.first_index}, expected {expected}: "
+                "the recording must be contiguous (record a gap as an event)"
+            )
+        if block.data.shape[0] != len(self._signals):
+            raise RecordingError(
+                f"block has {block.data.shape[0]} channels, the recording {len(self._signals)}"
+            )
+        self._pending.append(block)
+        if self._clock() - self._last_flush >= self._flush_interval:
+            self.flush()
+
+    def add_event(self, event: Event) -> None:
+        """Append an event and flush at once (events are rare and matter after a crash)."""
+        self._guard()
+        row = np.array(
+            [(event.sample_index, event.sample_index / self.channels.rate_hz,
+              _fixed(event.kind, "S32"), _fixed(event.message, "S256"))],
+            dtype=EVENT_DTYPE,
+        )
+        self._io(lambda: self._append_rows(self._events, row))
+        self.flush()
+
+    def set_zero_offsets(self, offsets: dict[str, float]) -> None:
+        values = np.array([offsets.get(name, 0.0) for name in self.channels.names])
+        self._io(lambda: self._zero_offset.__setitem__(slice(None), values))
+
+    def set_release(self, sample_index: int) -> None:
+        self._io(lambda: self._release_index.__setitem__((), sample_index))
+        self.add_event(Event(sample_index, "release", "operator released the end effector"))
+
+    def flush(self) -> None:
+        """Write pending samples and make everything visible to readers and durable."""
+        self._guard()
+        if self._pending:
+            data = np.concatenate([b.data for b in self._pending], axis=1)
+            start = self._pending[0].first_index
+            self._pending = []
+            self._io(lambda: self._write_samples(start, data))
+        self._io(self._flush_file)
+        self._last_flush = self._clock()
+
+    def close(self, status: RunStatus, message: str = "") -> None:
+        """Flush, write the final status and end time, and close. Safe to call twice."""
+        if self._closed:
+            return
+        try:
+            self.flush()
+            self._status[()] = _fixed(status.value, STATUS_DTYPE)
+            self._message[()] = _fixed(message, MESSAGE_DTYPE)
+            self._end_time[()] = _fixed(_utc_now(), TIME_DTYPE)
+            self._file.flush()
+        except (OSError, RecordingError) as err:
+            raise RecordingError(f"cannot finish {self.path}: {err}") from err
+        finally:
+            self._closed = True
+            with contextlib.suppress(OSError):
+                self._file.close()
+
+    def abandon(self) -> None:
+        """Close the file handle without writing anything more (after a write error)."""
+        if not self._closed:
+            self._closed = True
+            with contextlib.suppress(OSError):
+                self._file.close()
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if not self._closed:
+            if exc is None:
+                self.close(RunStatus.COMPLETE)
+            else:
+                try:
+                    self.close(RunStatus.FAILED, f"{type(exc).__name__}: {exc}")
+                except RecordingError:
+                    self.abandon()
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else "open"
+        return f"<RecordingWriter {self.path} ({state}, {self.samples_written} samples)>"
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _guard(self) -> None:
+        if self._closed:
+            raise RecordingError(f"{self.path} is closed")
+
+    def _io(self, action: Callable[[], object]) -> None:
+        try:
+            action()
+        except OSError as err:
+            raise RecordingError(f"cannot write {self.path}: {err}") from err
+
+    def _write_samples(self, start: int, data: np.ndarray) -> None:
+        end = start + data.shape[1]
+        self._time.resize((end,))
+        self._time[start:end] = np.arange(start, end) / self.channels.rate_hz
+        for dataset, row in zip(self._signals, data, strict=True):
+            dataset.resize((end,))
+            dataset[start:end] = row
+        self._written = end
+
+    def _flush_file(self) -> None:
+        self._samples_written[()] = self._written
+        self._file.flush()
+
+    @staticmethod
+    def _append_rows(dataset: h5py.Dataset, rows: np.ndarray) -> None:
+        n = dataset.shape[0]
+        dataset.resize((n + rows.shape[0],))
+        dataset[n:] = rows
+
+
+def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None:
+    """Create every group, dataset and attribute (before SWMR mode forbids new ones)."""
+    f.attrs["default"] = "entry"
+    f.attrs["creator"] = f"cdpr-bench {meta.software_version}"
+    f.attrs["file_time"] = _utc_now()
+    f.attrs["cdpr_bench_format"] = FORMAT_NAME
+    f.attrs["cdpr_bench_format_version"] = FORMAT_VERSION
+
+    entry = f.create_group("entry")
+    entry.attrs["NX_class"] = "NXentry"
+    entry.attrs["default"] = "data"
+    entry["title"] = meta.title
+    entry["start_time"] = _utc_now()
+    entry.create_dataset("end_time", data=_fixed("", TIME_DTYPE), dtype=TIME_DTYPE)
+    entry.create_dataset("status", data=_fixed(RunStatus.RUNNING.value, STATUS_DTYPE),
+                         dtype=STATUS_DTYPE)
+    entry.create_dataset("status_message", data=_fixed("", MESSAGE_DTYPE), dtype=MESSAGE_DTYPE)
+    program = entry.create_dataset("program_name", data="cdpr-bench")
+    program.attrs["version"] = meta.software_version
+    if meta.imported_from:
+        entry["imported_from"] = meta.imported_from
+
+    data = entry.create_group("data")
+    data.attrs["NX_class"] = "NXdata"
+    data.attrs["signal"] = "z1"
+    data.attrs["axes"] = "time"
+    others = [n for n in channels.names if n != "z1"]
+    if others:
+        data.attrs["auxiliary_signals"] = others
+    chunks = (CHUNK_SAMPLES,)
+    t = data.create_dataset("time", shape=(0,), maxshape=(None,), chunks=chunks, dtype="f8")
+    t.attrs["units"] = "s"
+    t.attrs["long_name"] = "time since the start of acquisition (s)"
+    for spec in channels.channels:
+        d = data.create_dataset(spec.name, shape=(0,), maxshape=(None,), chunks=chunks,
+                                dtype="f8")
+        d.attrs["units"] = spec.units
+        d.attrs["long_name"] = f"{spec.name} ({spec.units}), not zeroed"
+
+    acq = entry.create_group("acquisition")
+    acq.attrs["NX_class"] = "NXcollection"
+    rate = acq.create_dataset("sample_rate", data=channels.rate_hz)
+    rate.attrs["units"] = "Hz"
+    acq.create_dataset("samples_written", data=np.int64(0))
+    acq.create_dataset("release_index", data=np.int64(-1))
+    zero = acq.create_dataset("zero_offset", data=np.full(len(channels.names), np.nan))
+    zero.attrs["channels"] = list(channels.names)
+    acq["backend"] = meta.device.backend
+    acq["synchronisation"] = meta.device.synchronisation or "not stated by the backend"
+    acq["devices"] = json.dumps(meta.device.devices)
+    acq["device_details"] = json.dumps(meta.device.details)
+    acq["settings"] = json.dumps(meta.settings, default=str)
+
+    events = entry.create_dataset("events", shape=(0,), maxshape=(None,), chunks=(64,),
+                                  dtype=EVENT_DTYPE)
+    events.attrs["description"] = "sample_index, time_s, kind, message"
+
+    instrument = entry.create_group("instrument")
+    instrument.attrs["NX_class"] = "NXinstrument"
+    instrument["name"] = channels.name
+    for spec in channels.channels:
+        g = instrument.create_group(spec.name)
+        g.attrs["NX_class"] = "NXsensor"
+        g.attrs["kind"] = spec.kind.value
+        g.attrs["physical_channel"] = spec.physical_channel
+        g.attrs["units"] = spec.units
+        g.attrs["minimum"] = spec.minimum
+        g.attrs["maximum"] = spec.maximum
+        g.attrs["resolution"] = spec.resolution
+        g.attrs["zero"] = spec.zero
+        g.attrs["description"] = spec.description
+        for part in (spec.scale, spec.bridge):
+            if part is not None:
+                for key, value in dataclasses.asdict(part).items():
+                    g.attrs[key] = value
+
+    sample = entry.create_group("sample")
+    sample.attrs["NX_class"] = "NXsample"
+    sample["model"] = meta.model.value if meta.model is not None else ""
+    params = sample.create_group("parameters")
+    params.attrs["NX_class"] = "NXparameters"
+    if meta.parameters is not None:
+        for name, value in meta.parameters.as_dict().items():
+            d = params.create_dataset(name, data=value)
+            d.attrs["units"] = Parameters.unit(name)
+            d.attrs["description"] = Parameters.description(name)
+
+    if meta.protocol_text:
+        proto = entry.create_dataset("protocol", data=meta.protocol_text)
+        proto.attrs["name"] = meta.protocol_name
+        proto.attrs["sha256"] = hashlib.sha256(meta.protocol_text.encode()).hexdigest()

@@ -1,0 +1,346 @@
+"""The simulated bench: a backend whose samples come from the analysis models.
+
+It behaves like the real bench: an operator holds the end effector (and the damper mass) at the
+release displacement with a little hand tremor and lets go; the decay after the release is the
+nonlinear model's; lasers add noise, a zero offset and 0.002 mm quantisation; load cells read the
+model's corner tensions plus noise. Blocks are paced in real time, at any speed factor, or as fast
+as possible; faults happen on request. Reproducible with a seed.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from analysis import Model, Parameters, Trajectory, cables, simulate
+from daq.backend import Block, DeviceInfo
+from daq.channels import ChannelKind, ChannelMap
+from daq.errors import (
+    DAQMX_DEVICE_NOT_AVAILABLE,
+    DAQMX_READ_TIMEOUT,
+    DAQMX_SAMPLES_NO_LONGER_AVAILABLE,
+    BufferOverflowError,
+    ConfigurationError,
+    DaqTimeoutError,
+    DeviceLostError,
+)
+
+REALTIME = 1.0
+AS_FAST_AS_POSSIBLE = math.inf
+
+
+def parse_speed(text: str) -> float:
+    """``realtime`` -> 1, ``max`` -> inf, or a positive factor such as ``20``."""
+    if text == "realtime":
+        return REALTIME
+    if text == "max":
+        return AS_FAST_AS_POSSIBLE
+    try:
+        factor = float(text)
+    except ValueError:
+        raise ValueError(f"speed {text!r}: expected realtime, max or a positive factor") from None
+    if not math.isfinite(factor) or factor <= 0.0:
+        raise ValueError(f"speed {text!r}: expected realtime, max or a positive factor")
+    return factor
+
+
+class FaultKind(enum.Enum):
+    DEVICE_LOST = "device_lost"
+    """The chassis stops answering at the given time."""
+    STALL = "stall"
+    """The reader stalls at the given time for longer than the driver buffer holds."""
+    LASER_RANGE = "laser_range"
+    """The z1 laser loses its target at the given time and reads beyond its range."""
+    NO_RELEASE = "no_release"
+    """The operator never lets go; the given time is the release timeout of the run."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: FaultKind
+    at_s: float
+
+    @classmethod
+    def parse(cls, text: str) -> Fault:
+        """``KIND@SECONDS``, e.g. ``device_lost@12.5``."""
+        kind, sep, seconds = text.partition("@")
+        kinds = ", ".join(k.value for k in FaultKind)
+        try:
+            fault_kind = FaultKind(kind)
+        except ValueError:
+            raise ValueError(f"fault {text!r}: unknown kind {kind!r} (known: {kinds})") from None
+        try:
+            at = float(seconds) if sep else math.nan
+        except ValueError:
+            at = math.nan
+        if not math.isfinite(at) or at < 0.0:
+            raise ValueError(f"fault {text!r}: expected KIND@SECONDS with SECONDS >= 0")
+        return cls(fault_kind, at)
+
+
+@dataclass(frozen=True)
+class Operator:
+    """What the simulated operator does: rest, displace (smooth ramp), hold with tremor, release.
+
+    With ``release_after_hold`` false the operator holds until ``SimulatedBench.release()``.
+    """
+
+    displacement_m: float = 0.03
+    rest_s: float = 1.0
+    ramp_s: float = 1.0
+    hold_s: float = 2.0
+    tremor_m: float = 2e-5
+    release_after_hold: bool = True
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """Imperfections of the simulated sensors (SI). Resolutions come from the channel map."""
+
+    laser_noise_m: float = 2e-6
+    laser_zero_offsets_m: tuple[float, float] = (3e-5, -2e-5)
+    load_cell_noise_n: float = 0.01
+
+
+TREMOR_HZ = (5.3, 7.9, 11.2)
+
+
+class SimulatedBench:
+    """Backend driven by the models of ``analysis`` (see module docstring)."""
+
+    def __init__(
+        self,
+        model: Model,
+        parameters: Parameters | None = None,
+        *,
+        operator: Operator | None = None,
+        sensors: Sensors | None = None,
+        faults: Sequence[Fault] = (),
+        speed: float = REALTIME,
+        block_size: int = 50,
+        buffer_s: float = 10.0,
+        decay_s: float = 1800.0,
+        seed: int | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
+        if not speed > 0.0:
+            raise ConfigurationError(f"speed {speed!r}: must be > 0")
+        if block_size < 1:
+            raise ConfigurationError(f"block_size {block_size!r}: must be >= 1")
+        self.model = model
+        self.parameters = parameters if parameters is not None else Parameters()
+        self.operator = operator if operator is not None else Operator()
+        self.sensors = sensors if sensors is not None else Sensors()
+        self.faults = tuple(faults)
+        self.speed = speed
+        self.block_size = block_size
+        self.buffer_s = buffer_s
+        self.decay_s = decay_s
+        self.seed = seed
+        self._clock = clock
+        self._sleep = sleep
+        self._rng = np.random.default_rng(seed)
+        phases = self._rng.uniform(0.0, 2 * np.pi, size=len(TREMOR_HZ))
+        self._tremor_phases = phases
+        self._channels: ChannelMap | None = None
+        self._started_at: float | None = None
+        self._next = 0
+        self._lag = 0  # samples the hardware ran ahead because of an injected stall
+        self._release_lock = threading.Lock()
+        self._release_index: int | None = None
+        self._trajectory: Trajectory | None = None
+        self._stalled = False
+
+    # -- Backend interface ----------------------------------------------------------------------
+
+    def open(self, channels: ChannelMap) -> DeviceInfo:
+        if "z2" in channels and not self.model.has_damper:
+            raise ConfigurationError(
+                f"model {self.model.value!r} has no damper mass: remove channel z2 from the map"
+            )
+        self._channels = channels
+        self.rate = channels.rate_hz
+        # The driver buffer holds buffer_s of wall-clock time at the bench's pace.
+        pace = 1.0 if math.isinf(self.speed) else self.speed
+        self._capacity = int(self.buffer_s * self.rate * pace)
+        simulate(self.model, self.parameters, duration=0.01)  # compile / load the kernel now
+        devices = {}
+        for spec in channels.channels:
+            product = "PXIe-6363" if spec.kind is ChannelKind.LASER else "PXIe-4330"
+            devices[spec.device] = f"{product} (simulated)"
+        return DeviceInfo(
+            backend="simulated",
+            devices=devices,
+            synchronisation="simulated bench: all channels on one sample clock",
+            details={
+                "model": self.model.value,
+                "seed": "none" if self.seed is None else str(self.seed),
+                "speed": "max" if math.isinf(self.speed) else f"{self.speed:g}",
+                "faults": ",".join(f"{f.kind.value}@{f.at_s:g}" for f in self.faults) or "none",
+            },
+        )
+
+    def start(self) -> None:
+        if self._channels is None:
+            raise ConfigurationError("start() before open()")
+        self._next = 0
+        if self.operator.release_after_hold:  # the decay is known in advance: compute it now
+            self._release_if_due(self._scripted_release_index() + 1)
+        self._started_at = self._clock()
+
+    def read(self, timeout: float) -> Block:
+        if self._channels is None or self._started_at is None:
+            raise ConfigurationError("read() before start()")
+        first = self._next
+        n = self.block_size
+        lost_at = self._fault_index(FaultKind.DEVICE_LOST)
+        if lost_at is not None:
+            if first >= lost_at:
+                raise DeviceLostError(
+                    "device PXI1Slot2 cannot be accessed: it was removed or lost power (simulated)",
+                    code=DAQMX_DEVICE_NOT_AVAILABLE, sample_index=first,
+                )
+            n = min(n, lost_at - first)
+        stall_at = self._fault_index(FaultKind.STALL)
+        if stall_at is not None and first >= stall_at and not self._stalled:
+            self._stalled = True
+            self._lag += self._capacity + self.block_size
+        self._wait_for(first + n, timeout)
+        if self._acquired() - first > self._capacity:
+            raise BufferOverflowError(
+                "samples were overwritten before they were read: the reader fell more than "
+                f"{self.buffer_s:g} s behind (simulated)",
+                code=DAQMX_SAMPLES_NO_LONGER_AVAILABLE, sample_index=first,
+            )
+        self._next = first + n
+        return Block(first, self._samples(first, first + n))
+
+    def stop(self) -> None:
+        self._started_at = None
+
+    def close(self) -> None:
+        self._started_at = None
+        self._channels = None
+
+    # -- the operator -----------------------------------------------------------------------
+
+    def release(self) -> None:
+        """The operator lets go now (for ``release_after_hold = False``)."""
+        with self._release_lock:
+            if self._release_index is None and not self._never_releases:
+                self._release_index = max(self._next, self._earliest_release_index())
+
+    @property
+    def release_index(self) -> int | None:
+        """Index of the first sample of the free decay (known from the start when scripted)."""
+        return self._release_index
+
+    # -- internals --------------------------------------------------------------------------
+
+    @property
+    def _never_releases(self) -> bool:
+        return any(f.kind is FaultKind.NO_RELEASE for f in self.faults)
+
+    def _fault_index(self, kind: FaultKind) -> int | None:
+        times = [f.at_s for f in self.faults if f.kind is kind]
+        return math.ceil(min(times) * self.rate) if times else None
+
+    def _earliest_release_index(self) -> int:
+        o = self.operator
+        return math.ceil((o.rest_s + o.ramp_s) * self.rate)
+
+    def _scripted_release_index(self) -> int:
+        o = self.operator
+        return math.ceil((o.rest_s + o.ramp_s + o.hold_s) * self.rate)
+
+    def _acquired(self) -> int:
+        """Samples the (simulated) hardware has acquired by now."""
+        if math.isinf(self.speed):
+            return self._next + self.block_size + self._lag
+        assert self._started_at is not None
+        elapsed = (self._clock() - self._started_at) * self.speed
+        return math.floor(elapsed * self.rate) + self._lag
+
+    def _wait_for(self, needed: int, timeout: float) -> None:
+        missing = needed - self._acquired()
+        if missing <= 0:
+            return
+        wait = missing / (self.rate * self.speed)
+        if wait > timeout:
+            self._sleep(timeout)
+            raise DaqTimeoutError(
+                f"no samples within {timeout:g} s (simulated)", code=DAQMX_READ_TIMEOUT,
+                sample_index=self._next,
+            )
+        self._sleep(wait)
+
+    def _held_position(self, t: np.ndarray) -> np.ndarray:
+        o = self.operator
+        ramp = np.clip((t - o.rest_s) / o.ramp_s, 0.0, 1.0)
+        position = o.displacement_m * 0.5 * (1.0 - np.cos(np.pi * ramp))
+        phases = zip(TREMOR_HZ, self._tremor_phases, strict=True)
+        tremor = sum(np.sin(2 * np.pi * f * t + p) for f, p in phases)
+        holding = t >= o.rest_s + o.ramp_s
+        return position + np.where(holding, o.tremor_m / math.sqrt(len(TREMOR_HZ)) * tremor, 0.0)
+
+    def _release_if_due(self, end: int) -> None:
+        with self._release_lock:
+            if (self._release_index is None and self.operator.release_after_hold
+                    and not self._never_releases):
+                due = self._scripted_release_index()
+                if due < end:
+                    self._release_index = due
+        if self._release_index is not None and self._trajectory is None:
+            z0 = float(self._held_position(np.array([self._release_index / self.rate]))[0])
+            self._trajectory = simulate(
+                self.model, self.parameters, z1_0=z0, z2_0=z0, duration=self.decay_s,
+                rate=self.rate,
+            )
+
+    def _motion(self, first: int, end: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """True z1, v1 and z2 of samples [first, end)."""
+        self._release_if_due(end)
+        index = np.arange(first, end)
+        z1 = self._held_position(index / self.rate)
+        v1 = np.zeros_like(z1)
+        z2 = z1.copy()
+        r = self._release_index
+        if r is not None and end > r:
+            traj = self._trajectory
+            assert traj is not None
+            after = index >= r
+            k = np.minimum(index[after] - r, traj.t.size - 1)
+            z1[after] = traj.z1[k]
+            v1[after] = traj.v1[k]
+            z2[after] = traj.z2[k] if traj.z2 is not None else traj.z1[k]
+        return z1, v1, z2
+
+    def _samples(self, first: int, end: int) -> np.ndarray:
+        assert self._channels is not None
+        z1, v1, z2 = self._motion(first, end)
+        p = self.parameters
+        tensions = cables.corner_tensions(z1, v1, p.k_c, p.b_c, p.T_w, p.l_o, p.f_pt)
+        out = np.empty((len(self._channels.channels), end - first))
+        range_lost = self._fault_index(FaultKind.LASER_RANGE)
+        s = self.sensors
+        for row, spec in enumerate(self._channels.channels):
+            if spec.kind is ChannelKind.LASER:
+                laser = 0 if spec.name == "z1" else 1
+                truth = z1 if laser == 0 else z2
+                value = truth + s.laser_zero_offsets_m[laser]
+                value = value + self._rng.normal(0.0, s.laser_noise_m, value.size)
+                if spec.name == "z1" and range_lost is not None:
+                    value = np.where(np.arange(first, end) >= range_lost,
+                                     spec.maximum + 0.01, value)
+            else:
+                corner = int(spec.name.rsplit("_", 1)[1]) - 1
+                value = tensions[corner] + self._rng.normal(0.0, s.load_cell_noise_n, end - first)
+            out[row] = np.round(value / spec.resolution) * spec.resolution
+        return out
