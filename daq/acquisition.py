@@ -186,7 +186,15 @@ class Acquisition:
                     reason = StopReason.ABORTED
                     break
                 block = self.backend.read(s.read_timeout_s)
-                self._check(block, state.next_index)
+                self._check_contiguous(block, state.next_index)
+                bad = self._out_of_range(block)
+                if bad is not None:  # keep the good samples before the bad one, then fail
+                    keep = int(bad.sample_index or 0) - block.first_index
+                    good = Block(block.first_index, block.data[:, :keep])
+                    writer.append(good)
+                    self.live.append(good.first_index, good.data)
+                    state.next_index = good.end_index
+                    raise bad
                 events = state.advance(block, self._z1)
                 keep = state.next_index - block.first_index
                 if keep < block.n_samples:  # the decay's last block is cut
@@ -201,6 +209,11 @@ class Acquisition:
                             writer.set_zero_offsets(state.zero_offsets)
                         writer.add_event(event)
                 self.phase = state.phase
+                if state.release_overdue():
+                    raise DaqTimeoutError(
+                        f"no release within {s.release_timeout_s:g} s of the start",
+                        sample_index=state.next_index,
+                    )
                 now = time.monotonic()
                 if self._on_progress is not None and now - last_progress >= self._progress_interval:
                     last_progress = now
@@ -232,22 +245,28 @@ class Acquisition:
 
     # -- internals ----------------------------------------------------------------------------
 
-    def _check(self, block: Block, expected: int) -> None:
+    @staticmethod
+    def _check_contiguous(block: Block, expected: int) -> None:
         if block.first_index != expected:
             raise SampleGapError(
                 f"samples {expected}..{block.first_index - 1} are missing: the backend delivered "
                 f"a block starting at {block.first_index}", sample_index=expected,
             )
+
+    def _out_of_range(self, block: Block) -> SensorRangeError | None:
+        """The error for the first sample outside its channel's range, if any."""
         data = block.data
         outside = (data < self._ranges[:, :1]) | (data > self._ranges[:, 1:]) | ~np.isfinite(data)
-        if outside.any():
-            row, col = np.argwhere(outside)[0]
-            spec = self.channels.channels[row]
-            raise SensorRangeError(
-                f"channel {spec.name} ({spec.physical_channel}) read {data[row, col]:g} "
-                f"{spec.units}, outside its range [{spec.minimum:g}, {spec.maximum:g}]",
-                sample_index=block.first_index + int(col),
-            )
+        if not outside.any():
+            return None
+        col = int(np.flatnonzero(outside.any(axis=0))[0])
+        row = int(np.flatnonzero(outside[:, col])[0])
+        spec = self.channels.channels[row]
+        return SensorRangeError(
+            f"channel {spec.name} ({spec.physical_channel}) read {data[row, col]:g} "
+            f"{spec.units}, outside its range [{spec.minimum:g}, {spec.maximum:g}]",
+            sample_index=block.first_index + col,
+        )
 
     def _shutdown(self) -> None:
         for action in (self.backend.stop, self.backend.close):
@@ -319,13 +338,10 @@ class _RunState:
             events += self._watch_release(block.first_index, z1)
         elif self.phase is Phase.DECAY:
             self._watch_decay(block.first_index, z1)
-        waited = self.next_index / self.rate
-        if self.release_index is None and waited > self.s.release_timeout_s:
-            raise DaqTimeoutError(
-                f"no release within {self.s.release_timeout_s:g} s of the start",
-                sample_index=self.next_index,
-            )
         return events
+
+    def release_overdue(self) -> bool:
+        return self.release_index is None and self.next_index / self.rate > self.s.release_timeout_s
 
     def _watch_release(self, first: int, z1: np.ndarray) -> list[Event]:
         """Release: the first fall of more than ``release_drop_m`` below the highest position of

@@ -209,9 +209,12 @@ class SimulatedBench:
                 )
             n = min(n, lost_at - first)
         stall_at = self._fault_index(FaultKind.STALL)
-        if stall_at is not None and first >= stall_at and not self._stalled:
-            self._stalled = True
-            self._lag += self._capacity + self.block_size
+        if stall_at is not None and not self._stalled:
+            if first >= stall_at:
+                self._stalled = True
+                self._lag += self._capacity + self.block_size
+            else:
+                n = min(n, stall_at - first)
         self._wait_for(first + n, timeout)
         if self._acquired() - first > self._capacity:
             raise BufferOverflowError(
