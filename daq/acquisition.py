@@ -234,7 +234,7 @@ class Acquisition:
         error = self._finish(writer, state, reason, status, error)
         if error is not None:
             status, reason = RunStatus.FAILED, StopReason.FAULT
-        self.phase = Phase.DONE
+        self.phase = state.phase = Phase.DONE
         self._result = AcquisitionResult(
             status, reason, state.next_index, state.release_index,
             str(writer.path) if writer is not None else "", error,
@@ -278,11 +278,12 @@ class Acquisition:
         if writer is None:
             return error
         try:
+            saved = writer.samples_written
+            state.next_index = min(state.next_index, saved)
             if error is not None:
-                index = error.sample_index if error.sample_index is not None else state.next_index
-                if not isinstance(error, RecordingError):
-                    writer.add_event(Event(index, f"fault:{error.kind}", str(error)))
-            writer.add_event(Event(state.next_index, "stop", reason.value))
+                index = error.sample_index if error.sample_index is not None else saved
+                writer.add_event(Event(min(index, saved), f"fault:{error.kind}", str(error)))
+            writer.add_event(Event(saved, "stop", reason.value))
             message = str(error) if error is not None else reason.value
             writer.close(status, message)
             return error

@@ -246,6 +246,10 @@ def validate_recording(path: Path | str) -> Validation:  # noqa: PLR0911 (one ve
 
 def _consistency_problems(rec: Recording) -> list[str]:
     problems = []
+    on_disk = rec.path.stat().st_size
+    allocated = rec._file.id.get_filesize()  # the end of the file as HDF5 recorded it
+    if on_disk < allocated:
+        return [f"truncated: {on_disk} bytes on disk, the file's own end is at {allocated}"]
     n = rec.n_samples
     for name in rec.channel_names:
         length = rec._data[name].shape[0]
@@ -254,10 +258,11 @@ def _consistency_problems(rec: Recording) -> list[str]:
     if rec.samples_written > n:
         problems.append(f"counter says {rec.samples_written} samples written, file holds {n}")
     if n:
-        t = rec._data["time"]
-        expected_last = (n - 1) / rec.rate_hz
-        if abs(float(t[0])) > 1e-9 or abs(float(t[n - 1]) - expected_last) > 1e-6:
+        t = rec.time  # reads every chunk of the time axis
+        if not np.allclose(t, np.arange(n) / rec.rate_hz, rtol=0.0, atol=1e-6):
             problems.append("time axis does not match the sample rate")
+        for name in rec.channel_names:
+            rec.signal(name, zeroed=False)  # every chunk of every channel must be readable
     release = rec.release_index
     if release is not None and not 0 <= release < max(n, 1):
         problems.append(f"release index {release} outside the data")

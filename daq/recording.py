@@ -15,6 +15,7 @@ import datetime as dt
 import enum
 import hashlib
 import json
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,6 +32,12 @@ from daq.errors import RecordingError
 FORMAT_NAME = "cdpr-bench recording"
 FORMAT_VERSION = 1
 CHUNK_SAMPLES = 5000
+# Pending samples are written at least every flush interval, and sooner when this many wait
+# (at "as fast as possible" speeds), so that memory stays bounded and a full disk shows early.
+MAX_PENDING = 4 * CHUNK_SAMPLES
+# Free space kept on the recording's disk: a flush that would leave less ends the run with a
+# clear error while the file can still be closed properly (status failed, nothing half-written).
+RESERVE_BYTES = 512 * 1024
 EVENT_DTYPE = np.dtype(
     [("sample_index", "<i8"), ("time_s", "<f8"), ("kind", "S32"), ("message", "S256")]
 )
@@ -160,7 +167,8 @@ class RecordingWriter:
                 f"block has {block.data.shape[0]} channels, the recording {len(self._signals)}"
             )
         self._pending.append(block)
-        if self._clock() - self._last_flush >= self._flush_interval:
+        pending = self.samples_written - self._written
+        if self._clock() - self._last_flush >= self._flush_interval or pending >= MAX_PENDING:
             self.flush()
 
     def add_event(self, event: Event) -> None:
@@ -189,6 +197,7 @@ class RecordingWriter:
             data = np.concatenate([b.data for b in self._pending], axis=1)
             start = self._pending[0].first_index
             self._pending = []
+            self._check_space(data.nbytes * (1 + 1 / data.shape[0]))  # channels + time axis
             self._io(lambda: self._write_samples(start, data))
         self._io(self._flush_file)
         self._last_flush = self._clock()
@@ -203,18 +212,18 @@ class RecordingWriter:
             self._message[()] = _fixed(message, MESSAGE_DTYPE)
             self._end_time[()] = _fixed(_utc_now(), TIME_DTYPE)
             self._file.flush()
-        except (OSError, RecordingError) as err:
+        except (OSError, RuntimeError, RecordingError) as err:
             raise RecordingError(f"cannot finish {self.path}: {err}") from err
         finally:
             self._closed = True
-            with contextlib.suppress(OSError):
+            with contextlib.suppress(OSError, RuntimeError):
                 self._file.close()
 
     def abandon(self) -> None:
         """Close the file handle without writing anything more (after a write error)."""
         if not self._closed:
             self._closed = True
-            with contextlib.suppress(OSError):
+            with contextlib.suppress(OSError, RuntimeError):
                 self._file.close()
 
     def __enter__(self) -> RecordingWriter:
@@ -240,10 +249,18 @@ class RecordingWriter:
         if self._closed:
             raise RecordingError(f"{self.path} is closed")
 
+    def _check_space(self, needed: float) -> None:
+        free = shutil.disk_usage(self.path.parent).free
+        if free - needed < RESERVE_BYTES:
+            raise RecordingError(
+                f"disk full: {free / 1e6:.1f} MB free on the disk of {self.path}; the recording "
+                "stopped before filling it"
+            )
+
     def _io(self, action: Callable[[], object]) -> None:
         try:
             action()
-        except OSError as err:
+        except (OSError, RuntimeError) as err:  # h5py reports a failed write as either
             raise RecordingError(f"cannot write {self.path}: {err}") from err
 
     def _write_samples(self, start: int, data: np.ndarray) -> None:

@@ -269,7 +269,7 @@ class SimulatedBench:
             return self._next + self.block_size + self._lag
         assert self._started_at is not None
         elapsed = (self._clock() - self._started_at) * self.speed
-        return math.floor(elapsed * self.rate) + self._lag
+        return math.floor(elapsed * self.rate + 1e-9) + self._lag
 
     def _wait_for(self, needed: int, timeout: float) -> None:
         missing = needed - self._acquired()

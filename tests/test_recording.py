@@ -1,0 +1,265 @@
+"""The HDF5 recording: layout, flushing, crash safety, a live follower, bad files, full disk."""
+
+import datetime as dt
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from analysis import Model, Parameters
+from daq.backend import Block, DeviceInfo
+from daq.channels import load_channel_map
+from daq.errors import RecordingError
+from daq.reader import RecordingFormatError, open_recording, validate_recording
+from daq.recording import FORMAT_VERSION, Event, RecordingWriter, RunMetadata, RunStatus
+
+CHANNELS = load_channel_map()
+CLI = [sys.executable, "-m", "app.cli"]
+
+
+class FakeClock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def metadata(**kw):
+    kw.setdefault("software_version", "9.9")
+    kw.setdefault("device", DeviceInfo(backend="test", devices={"PXI1Slot2": "PXIe-4330"},
+                                       synchronisation="4330 sample clock exported to 6363"))
+    kw.setdefault("model", Model.ETMD)
+    kw.setdefault("parameters", Parameters(R_l=7.5))
+    return RunMetadata(**kw)
+
+
+def block(first, n, value=0.0):
+    return Block(first, np.full((len(CHANNELS.names), n), value) + np.arange(first, first + n))
+
+
+def test_layout_is_self_describing_and_nexus(tmp_path):
+    path = tmp_path / "r.h5"
+    meta = metadata(protocol_name="tmd", protocol_text='name = "tmd"\n', settings={"a": 1})
+    with RecordingWriter.create(path, CHANNELS, meta) as w:
+        w.append(block(0, 100))
+        w.set_zero_offsets({"z1": 1e-5})
+        w.set_release(40)
+    with h5py.File(path, "r") as f:  # a cleanly closed file opens with plain h5py
+        assert f.attrs["default"] == "entry"
+        entry = f["entry"]
+        assert entry.attrs["NX_class"] == "NXentry" and entry.attrs["default"] == "data"
+        data = entry["data"]
+        assert data.attrs["NX_class"] == "NXdata" and data.attrs["signal"] == "z1"
+        assert data.attrs["axes"] == "time" and data["time"].attrs["units"] == "s"
+        assert data["z1"].attrs["units"] == "m" and data["tension_2"].attrs["units"] == "N"
+        assert entry["instrument/tension_2"].attrs["physical_channel"] == "PXI1Slot2/ai1"
+        assert entry["instrument/z1"].attrs["slope"] == pytest.approx(0.03)
+        assert entry["sample/parameters/R_l"][()] == 7.5
+        assert entry["sample/parameters/R_l"].attrs["units"] == "ohm"
+        assert f.attrs["cdpr_bench_format_version"] == FORMAT_VERSION
+    with open_recording(path) as rec:
+        assert rec.status is RunStatus.COMPLETE and rec.n_samples == 100
+        assert rec.model is Model.ETMD and rec.parameters == Parameters(R_l=7.5)
+        assert rec.software_version == "9.9" and rec.rate_hz == 500.0
+        assert rec.synchronisation == "4330 sample clock exported to 6363"
+        assert rec.devices == {"PXI1Slot2": "PXIe-4330"} and rec.settings == {"a": 1}
+        assert rec.protocol_text == 'name = "tmd"\n' and rec.release_index == 40
+        assert rec.signal("z1")[0] == pytest.approx(-1e-5)
+        assert rec.signal("z1", zeroed=False)[0] == 0.0
+        assert [e.kind for e in rec.events] == ["release"]
+        assert rec.start_time <= rec.end_time
+        with pytest.raises(KeyError, match="no channel 'z3'"):
+            rec.signal("z3")
+
+
+def test_existing_file_is_never_overwritten(tmp_path):
+    path = tmp_path / "r.h5"
+    path.write_bytes(b"precious")
+    with pytest.raises(RecordingError, match="already exists"):
+        RecordingWriter.create(path, CHANNELS, metadata())
+    assert path.read_bytes() == b"precious"
+
+
+def test_flush_at_least_every_interval(tmp_path):
+    clock = FakeClock()
+    path = tmp_path / "r.h5"
+    w = RecordingWriter.create(path, CHANNELS, metadata(), flush_interval_s=0.5, clock=clock)
+    w.append(block(0, 50))
+    clock.now = 0.3
+    w.append(block(50, 50))
+    assert w._file["entry/data/z1"].shape == (0,)  # still pending
+    clock.now = 0.6
+    w.append(block(100, 50))
+    assert w._file["entry/data/z1"].shape == (150,)
+    assert w._file["entry/acquisition/samples_written"][()] == 150
+    with pytest.raises(RecordingError, match="contiguous"):
+        w.append(block(200, 50))
+    w.close(RunStatus.ABORTED, "stopped by the operator")
+    assert "aborted at sample 150 (0.3 s): stopped by the operator" in (
+        validate_recording(path).verdict
+    )
+
+
+def test_exception_inside_the_block_marks_the_run_failed(tmp_path):
+    path = tmp_path / "r.h5"
+    with pytest.raises(ZeroDivisionError), RecordingWriter.create(path, CHANNELS, metadata()) as w:
+        w.append(block(0, 10))
+        w.add_event(Event(10, "note", "about to fail"))
+        1 / 0  # noqa: B018
+    with open_recording(path) as rec:
+        assert rec.status is RunStatus.FAILED and "ZeroDivisionError" in rec.status_message
+        assert rec.n_samples == 10
+
+
+def start_realtime_recording(path, *extra):
+    return subprocess.Popen(
+        [*CLI, "record", "--simulated-hardware", "--speed", "realtime", "--seed", "1",
+         "--out", str(path), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def wait_for_samples(path, n, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists():
+            try:
+                with open_recording(path) as rec:
+                    if rec.n_samples >= n:
+                        return
+            except (RecordingFormatError, OSError, KeyError):
+                pass
+        time.sleep(0.1)
+    raise AssertionError(f"{path} never reached {n} samples")
+
+
+def test_kill_minus_9_leaves_a_readable_interrupted_file(tmp_path):
+    path = tmp_path / "killed.h5"
+    proc = start_realtime_recording(path)
+    try:
+        wait_for_samples(path, 1000)
+        time.sleep(1.3)
+        killed_at = time.time()
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(10)
+    # plain h5py opens it (swmr=True is how HDF5 reads a file whose SWMR writer died)
+    with h5py.File(path, "r", swmr=True) as f:
+        n = f["entry/data/z1"].shape[0]
+        assert f["entry/data/time"].shape[0] == n
+        assert f["entry/status"][()] == b"running"
+        start = f["entry/start_time"][()].decode()
+    started = dt.datetime.fromisoformat(start).timestamp()
+    expected = (killed_at - started) * 500
+    assert n >= expected - 500, f"{n} samples, {expected:.0f} acquired before the kill"
+    verdict = validate_recording(path)
+    assert not verdict.ok and verdict.verdict.startswith(f"interrupted at sample {n}")
+    assert "corrupt" not in verdict.verdict
+
+
+def test_a_second_process_follows_a_running_recording(tmp_path):
+    path = tmp_path / "live.h5"
+    proc = start_realtime_recording(path, "--duration", "3", "--hold", "0.5")
+    try:
+        wait_for_samples(path, 100)
+        counts = []
+        with open_recording(path) as rec:
+            for _ in range(12):
+                rec.refresh()
+                counts.append(rec.n_samples)
+                time.sleep(0.25)
+            assert rec.status is RunStatus.RUNNING or counts[-1] > counts[0]
+    finally:
+        proc.wait(30)
+    assert counts == sorted(counts) and counts[-1] - counts[0] >= 500
+    assert proc.returncode == 0, proc.stderr.read()
+    assert validate_recording(path).ok
+
+
+def test_validator_on_bad_files(tmp_path):
+    text = tmp_path / "notes.txt"
+    text.write_text("hello")
+    foreign = tmp_path / "other.h5"
+    with h5py.File(foreign, "w") as f:
+        f["x"] = [1, 2, 3]
+    good = tmp_path / "good.h5"
+    with RecordingWriter.create(good, CHANNELS, metadata()) as w:
+        w.append(block(0, 20000))
+    truncated = tmp_path / "truncated.h5"
+    raw = good.read_bytes()
+    truncated.write_bytes(raw[: len(raw) // 2])
+    verdicts = {p.name: validate_recording(p) for p in (text, foreign, good, truncated)}
+    assert verdicts["good.h5"].ok
+    assert verdicts["notes.txt"].verdict == "not an HDF5 file"
+    assert verdicts["other.h5"].verdict == "not a cdpr-bench recording"
+    assert not verdicts["truncated.h5"].ok
+    assert verdicts["truncated.h5"].verdict.startswith(("corrupt", "HDF5 file cannot be opened"))
+    assert validate_recording(tmp_path / "missing.h5").verdict == "no such file"
+
+
+def test_validate_command_exit_codes(tmp_path):
+    good = tmp_path / "good.h5"
+    with RecordingWriter.create(good, CHANNELS, metadata()) as w:
+        w.append(block(0, 10))
+    bad = tmp_path / "bad.h5"
+    bad.write_text("x")
+    ok = subprocess.run([*CLI, "validate", str(good)], capture_output=True, text=True, check=False)
+    assert ok.returncode == 0 and "complete: 10 samples" in ok.stdout
+    mixed = subprocess.run([*CLI, "validate", str(good), str(bad), "--json"],
+                           capture_output=True, text=True, check=False)
+    assert mixed.returncode == 1
+    assert [r["ok"] for r in json.loads(mixed.stdout)] == [True, False]
+
+
+@pytest.fixture
+def tiny_filesystem(tmp_path):
+    mount = tmp_path / "tiny"
+    mount.mkdir()
+    if shutil.which("mount") is None or os.geteuid() != 0:
+        pytest.skip("needs root and mount(8) to make a small tmpfs")
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount)],
+                          capture_output=True, text=True, check=False)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.strip()}")
+    yield mount
+    subprocess.run(["umount", str(mount)], check=False)
+
+
+def test_full_disk_gives_a_clear_error_and_a_readable_file(tiny_filesystem):
+    path = tiny_filesystem / "full.h5"
+    run = subprocess.run(
+        [*CLI, "record", "--simulated-hardware", "--speed", "max", "--out", str(path)],
+        capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert run.returncode == 1
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "disk full" in lines[0], run.stderr
+    assert "Traceback" not in run.stderr
+    with open_recording(path) as rec:
+        n = rec.n_samples
+        assert n > 5000 and np.all(np.isfinite(rec.signal("z1")))
+    assert not validate_recording(path).ok
+
+
+def test_reader_refuses_a_newer_format(tmp_path):
+    path = tmp_path / "future.h5"
+    with RecordingWriter.create(path, CHANNELS, metadata()) as w:
+        w.append(block(0, 10))
+    with h5py.File(path, "r+") as f:
+        f.attrs["cdpr_bench_format_version"] = FORMAT_VERSION + 1
+    with pytest.raises(RecordingFormatError, match="newer than this program"):
+        open_recording(path)
+
+
+def test_writer_refuses_a_missing_folder(tmp_path):
+    with pytest.raises(RecordingError, match="does not exist"):
+        RecordingWriter.create(Path(tmp_path / "no" / "r.h5"), CHANNELS, metadata())
