@@ -46,8 +46,9 @@ def main() -> None:
     print(f"1200 s TMD release test, 6 channels at 500 Hz ({seconds:.0f} s of bench time):")
     print(f"  wall time            {wall:.2f} s (median of 3)")
     print(f"  faster than realtime {seconds / wall:.0f}x (target >= 200x)")
-    print(f"  recording size       {size / 1e6:.1f} MB, {size / seconds / 1e3:.1f} kB per bench second "
-          f"({size / seconds / (6 * 500):.1f} bytes per sample and channel)")
+    per_second = size / seconds
+    print(f"  recording size       {size / 1e6:.1f} MB, {per_second / 1e3:.1f} kB per bench "
+          f"second ({per_second / (6 * 500):.1f} bytes per sample and channel)")
 
 
 if __name__ == "__main__":
