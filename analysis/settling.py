@@ -63,9 +63,19 @@ def settling_time(
 
 
 def estimate_equilibrium(z: np.ndarray, tail_fraction: float = 0.1) -> float:
-    """Rest position (m) of a decay record: the median of its last ``tail_fraction``."""
+    """Rest position (m) of a decay record, from its last ``tail_fraction``.
+
+    The tail may still oscillate: the estimate is the mean over the whole cycles it contains
+    (between its first and last upward crossing of its median), which a partial cycle cannot
+    bias; the median when it holds fewer than one cycle.
+    """
     z = np.asarray(z, dtype=float)
     if z.size == 0 or not 0.0 < tail_fraction <= 1.0:
         raise ValueError("need samples and a tail fraction in (0, 1]")
     tail = z[-max(1, round(z.size * tail_fraction)):]
-    return float(np.median(tail))
+    centre = float(np.median(tail))
+    above = tail >= centre
+    up = np.flatnonzero(~above[:-1] & above[1:]) + 1
+    if up.size < 2:
+        return centre
+    return float(np.mean(tail[up[0]:up[-1]]))

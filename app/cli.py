@@ -9,7 +9,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from app import __version__, record_command, simulate_command, validate_command
+from app import __version__, record_command, run_command, simulate_command, validate_command
 from app.errors import EXIT_USAGE, UsageError
 
 
@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands.required = True
     simulate_command.register(commands)
     record_command.register(commands)
+    run_command.register(commands)
     validate_command.register(commands)
     return parser
 

@@ -68,3 +68,86 @@ def plot_decay(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def envelope(t: np.ndarray, z: np.ndarray, bins: int = 3000) -> tuple[np.ndarray, np.ndarray]:
+    """Min/max per bin, interleaved: draws like the full curve with a few thousand points."""
+    if z.size <= 2 * bins:
+        return t, z
+    edges = np.linspace(0, z.size, bins + 1).astype(int)
+    lo = np.minimum.reduceat(z, edges[:-1])
+    hi = np.maximum.reduceat(z, edges[:-1])
+    tt = np.repeat(t[edges[:-1]], 2)
+    zz = np.empty(2 * bins)
+    zz[0::2], zz[1::2] = lo, hi
+    return tt, zz
+
+
+@dataclass(frozen=True)
+class RepetitionCurves:
+    """One recorded decay beside its simulation (t from the release, z about equilibrium, m)."""
+
+    label: str
+    t: np.ndarray
+    z1: np.ndarray
+    z2: np.ndarray | None
+    simulated_z1: np.ndarray | None
+    band_m: float
+
+
+def plot_repetitions(path: Path, title: str, rows: list[RepetitionCurves]) -> Path:
+    """One row per repetition: measured z1 (z2) with the simulation dashed, whole record and
+    the first 3.5 s (like the paper's Figures 12 and 14)."""
+    fig, axes = plt.subplots(len(rows), 2, figsize=(12, 2.6 * len(rows) + 0.6), squeeze=False,
+                             gridspec_kw={"width_ratios": [2.2, 1]}, constrained_layout=True)
+    for (full, detail), row in zip(axes, rows, strict=True):
+        detail_part = row.t <= DETAIL_SECONDS
+
+        def first_seconds(t, z, part=detail_part):
+            return t[part[: t.size]], z[part[: t.size]]
+
+        for axis in (full, detail):
+            pick = first_seconds if axis is detail else envelope
+            if row.z2 is not None:
+                axis.plot(*pick(row.t, row.z2 * MM), lw=0.6, color="C1", label="z2 measured")
+            axis.plot(*pick(row.t, row.z1 * MM), lw=0.6, color="C0", label="z1 measured")
+            if row.simulated_z1 is not None:
+                n = min(row.t.size, row.simulated_z1.size)
+                axis.plot(*pick(row.t[:n], row.simulated_z1[:n] * MM), lw=0.8, ls="--",
+                          color="k", label="z1 simulated")
+            for sign in (1, -1):
+                axis.axhline(sign * row.band_m * MM, color="0.4", lw=0.7, ls=":")
+            axis.grid(alpha=0.3)
+            axis.set_ylabel("displacement (mm)")
+        full.set_title(row.label, loc="left", fontsize=10)
+    axes[-1][0].set_xlabel("time after release (s)")
+    axes[-1][1].set_xlabel("time after release (s)")
+    axes[0][0].legend(loc="upper right", fontsize=8)
+    axes[0][1].set_title(f"first {DETAIL_SECONDS} s", fontsize=10)
+    fig.suptitle(title)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_settling_comparison(path: Path, names: list[str], simulated: list[float | None],
+                             measured: list[list[float | None]]) -> Path:
+    """Settling times per configuration: simulated bar and one bar per test (paper Figure 15)."""
+    fig, axis = plt.subplots(figsize=(1.6 + 1.8 * len(names), 4), constrained_layout=True)
+    width = 0.8 / (1 + max((len(m) for m in measured), default=0))
+    for i in range(len(names)):
+        values = [simulated[i], *measured[i]]
+        for j, value in enumerate(values):
+            if value is None:
+                continue
+            colour = "0.3" if j == 0 else f"C{j - 1}"
+            axis.bar(i + (j - (len(values) - 1) / 2) * width, value, width * 0.9, color=colour,
+                     label=("simulated" if j == 0 else f"test {j}") if i == 0 else None)
+    axis.set_xticks(range(len(names)), names)
+    axis.set_ylabel("settling time (s)")
+    axis.grid(axis="y", alpha=0.3)
+    axis.legend(fontsize=8)
+    axis.set_title("settling times")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)

@@ -12,7 +12,7 @@ from analysis import Model, ParameterError, Parameters
 from app import __version__
 from app.decay import measured_settling, recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
-from app.terminal import ProgressLine, run_in_terminal
+from app.terminal import ProgressLine, run_with_signals
 from daq.acquisition import Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError, DaqError
@@ -124,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
     progress = ProgressLine()
     acquisition = Acquisition(bench, channels, writer, settings, on_progress=progress)
     try:
-        result, signals = run_in_terminal(acquisition, progress)
+        result, signals = run_with_signals(acquisition.run, acquisition.request_stop)
+        progress.finish()
     except DaqError as err:  # the recording could not even be created
         raise UsageError(str(err)) from err
 

@@ -1,15 +1,17 @@
-"""Running an acquisition from a terminal: progress line, Ctrl-C and SIGTERM as a clean abort."""
+"""Long work from a terminal: a progress line, and Ctrl-C / SIGTERM as a clean, cooperative stop."""
 
 from __future__ import annotations
 
 import signal
 import sys
-import time
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import TextIO
+from typing import TextIO, TypeVar
 
-from daq.acquisition import Acquisition, AcquisitionResult, Progress
+from daq.acquisition import Progress
+
+T = TypeVar("T")
 
 
 class ProgressLine:
@@ -41,13 +43,14 @@ class ProgressLine:
 
 
 @contextmanager
-def stop_on_signals(acquisition: Acquisition) -> Iterator[list[str]]:
-    """While inside, SIGINT and SIGTERM ask the acquisition to stop; yields the signals seen."""
+def stop_on_signals(stop: Callable[[], None]) -> Iterator[list[str]]:
+    """While inside, SIGINT and SIGTERM call ``stop`` (a cooperative stop); yields the signals
+    seen."""
     seen: list[str] = []
 
     def handler(signum, _frame):
         seen.append(signal.Signals(signum).name)
-        acquisition.request_stop()
+        stop()
 
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -57,13 +60,23 @@ def stop_on_signals(acquisition: Acquisition) -> Iterator[list[str]]:
             signal.signal(s, h)
 
 
-def run_in_terminal(acquisition: Acquisition, progress: ProgressLine) -> tuple[
-    AcquisitionResult, list[str]
-]:
-    """Run the acquisition in its worker thread; the main thread only waits and takes signals."""
-    with stop_on_signals(acquisition) as seen:
-        acquisition.start()
-        while (result := acquisition.wait(timeout=0.2)) is None:
-            time.sleep(0)
-    progress.finish()
-    return result, seen
+def run_with_signals(work: Callable[[], T], stop: Callable[[], None]) -> tuple[T, list[str]]:
+    """Run ``work`` in a worker thread while the main thread waits and turns SIGINT / SIGTERM
+    into ``stop()``. Returns work's result and the names of the signals received."""
+    outcome: list[T] = []
+    failure: list[BaseException] = []
+
+    def target() -> None:
+        try:
+            outcome.append(work())
+        except BaseException as err:  # handed to the main thread below
+            failure.append(err)
+
+    with stop_on_signals(stop) as seen:
+        worker = threading.Thread(target=target, name="cdpr-bench-worker", daemon=True)
+        worker.start()
+        while worker.is_alive():
+            worker.join(timeout=0.2)
+    if failure:
+        raise failure[0]
+    return outcome[0], seen

@@ -37,8 +37,6 @@ from daq.errors import (
 from daq.live import LiveBuffer
 from daq.recording import Event, RecordingWriter, RunStatus
 
-# A sample belongs to the hold while within this fraction of release_drop_m of the hold level.
-RELEASE_TOLERANCE_FRACTION = 0.025
 HOLD_WINDOW_S = 0.1
 
 
@@ -346,8 +344,10 @@ class _RunState:
 
     def _watch_release(self, first: int, z1: np.ndarray) -> list[Event]:
         """Release: the first fall of more than ``release_drop_m`` below the highest position of
-        the preceding 0.1 s (a slowly moving hand is followed); the release sample is the last
-        one before it still within RELEASE_TOLERANCE_FRACTION of the drop of that level."""
+        the preceding 0.1 s (a slowly moving hand is followed). The release sample is the vertex
+        of the parabola fitted to the start of the fall (the samples fallen by 10 % to 100 % of
+        ``release_drop_m``): the end effector leaves the hand at rest and falls with a nearly
+        constant acceleration over those few milliseconds."""
         y = self._sign * self._recent
         window = max(1, int(HOLD_WINDOW_S * self.rate))
         offset = y.size - z1.size  # index in y of the block's first sample
@@ -361,9 +361,16 @@ class _RunState:
             return []
         trigger = int(positions[hits[0]])
         hold = level[trigger - window]
-        tolerance = RELEASE_TOLERANCE_FRACTION * self.s.release_drop_m
-        near = np.flatnonzero(hold - y[: trigger + 1] <= tolerance)
-        local = int(near[-1]) if near.size else trigger
+        begin = trigger
+        while begin > 0 and hold - y[begin - 1] > 0.1 * self.s.release_drop_m:
+            begin -= 1
+        local = begin
+        if trigger - begin >= 2:
+            fall = np.arange(begin, trigger + 1)
+            curvature, slope, _ = np.polyfit(fall - begin, y[fall], 2)
+            if curvature < 0:
+                vertex = begin - slope / (2 * curvature)
+                local = int(np.clip(round(vertex), begin - window, begin))
         self.release_index = first - offset + local
         self._release_threshold = self.s.settle_band * abs(float(self._recent[local]))
         self._last_outside = self.release_index

@@ -1,0 +1,216 @@
+"""Protocol files: one bench configuration, its release procedure and its acceptance criterion.
+
+A protocol is TOML data (nothing in it is executed); ``docs/protocols.md`` describes the keys.
+Every mistake in a file raises ProtocolError with the file, the key and what was expected.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from analysis import Model, ParameterError, Parameters
+from daq.channels import KNOWN_CHANNELS
+from daq.config_file import ConfigFileError, Table, load_toml
+
+
+class ProtocolError(ValueError):
+    """A protocol file that cannot be used; the message names file and key."""
+
+
+@dataclass(frozen=True)
+class Adjustable:
+    """A parameter the operator may change within limits (SI)."""
+
+    name: str
+    minimum: float
+    maximum: float
+
+
+@dataclass(frozen=True)
+class Release:
+    displacement_m: float = 0.03
+    max_duration_s: float = 1200.0
+    band: float = 0.05
+    settle_margin_s: float = 30.0
+    release_timeout_s: float = 120.0
+    hold_s: float = 2.0
+    """How long the simulated operator holds before letting go."""
+
+
+@dataclass(frozen=True)
+class Acceptance:
+    """Every criterion that is set must hold for a repetition to pass."""
+
+    max_settling_time_s: float | None = None
+    simulated_tolerance: float | None = None
+    """Largest |measured - simulated| / simulated settling time."""
+    reference_settling_time_s: float | None = None
+    min_reduction: float | None = None
+    """Smallest (reference - measured) / reference."""
+
+    def describe(self) -> str:
+        parts = []
+        if self.max_settling_time_s is not None:
+            parts.append(f"settling time < {self.max_settling_time_s:g} s")
+        if self.simulated_tolerance is not None:
+            parts.append(f"within {self.simulated_tolerance:.0%} of the simulated settling time")
+        if self.min_reduction is not None:
+            parts.append(f"at least {self.min_reduction:.0%} shorter than "
+                         f"{self.reference_settling_time_s:g} s")
+        return "; ".join(parts)
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    title: str
+    model: Model
+    parameters: Parameters
+    repetitions: int
+    release: Release
+    acceptance: Acceptance
+    required_sensors: tuple[str, ...]
+    adjustable: tuple[Adjustable, ...] = ()
+    description: str = ""
+    path: str = ""
+    text: str = field(default="", repr=False)
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    def with_adjustments(self, assignments: list[str]) -> Protocol:
+        """The protocol with operator changes (``NAME=VALUE``), each within its limits."""
+        if not assignments:
+            return self
+        limits = {a.name: a for a in self.adjustable}
+        try:
+            changed = Parameters().with_assignments(assignments).as_dict()
+        except ParameterError as err:
+            raise ProtocolError(f"{self.path}: {err}") from None
+        values = {}
+        for text in assignments:
+            name = text.partition("=")[0].strip()
+            limit = limits.get(name)
+            if limit is None:
+                allowed = ", ".join(limits) or "none"
+                raise ProtocolError(
+                    f"{self.path}: parameter {name!r} is not adjustable in this protocol "
+                    f"(adjustable: {allowed})"
+                )
+            value = changed[name]
+            if not limit.minimum <= value <= limit.maximum:
+                raise ProtocolError(
+                    f"{self.path}: {name} = {value:g} is outside the protocol's limits "
+                    f"[{limit.minimum:g}, {limit.maximum:g}]"
+                )
+            values[name] = value
+        return replace(self, parameters=self.parameters.replace(**values))
+
+
+def _positive(table: Table, key: str, default: float) -> float:
+    return table.number(key, default, exclusive_minimum=0.0)
+
+
+def load_protocol(path: Path | str) -> Protocol:
+    """Read and validate one protocol file."""
+    path = Path(path)
+    try:
+        data = load_toml(path)
+        text = path.read_text(encoding="utf-8")
+        root = Table(path, "", data)
+        head = root.table("protocol")
+        name = head.string("name")
+        if not name.replace("_", "").replace("-", "").isalnum():
+            head.fail(f"key 'protocol.name': {name!r} must be letters, digits, - and _ only")
+        protocol = dict(
+            name=name,
+            title=head.string("title", name),
+            description=head.string("description", ""),
+            model=Model(head.string("model", choices=[m.value for m in Model])),
+            repetitions=head.integer("repetitions", 3, minimum=1),
+        )
+        head.finish()
+
+        values: dict[str, float] = {}
+        if root.has("parameters"):
+            params_table = root.table("parameters")
+            for key in params_table.data:
+                if key not in Parameters.names():
+                    params_table.fail(
+                        f"unknown parameter 'parameters.{key}' (known: "
+                        f"{', '.join(Parameters.names())})"
+                    )
+                values[key] = params_table.number(key)
+            params_table.finish()
+        try:
+            parameters = Parameters.from_mapping(values)
+        except ParameterError as err:
+            raise ConfigFileError(f"{path}: [parameters]: {err}") from None
+
+        adjustable = []
+        if root.has("adjustable"):
+            adj = root.table("adjustable")
+            for key in list(adj.data):
+                if key not in Parameters.names():
+                    adj.fail(f"unknown parameter 'adjustable.{key}'")
+                limits = adj.table(key)
+                low, high = limits.number("min"), limits.number("max")
+                limits.finish()
+                if not low <= getattr(parameters, key) <= high:
+                    adj.fail(f"'adjustable.{key}': the protocol's value "
+                             f"{getattr(parameters, key):g} is outside [{low:g}, {high:g}]")
+                adjustable.append(Adjustable(key, low, high))
+            adj.finish()
+
+        rel = root.table("release")
+        release = Release(
+            displacement_m=rel.number("displacement_m", exclusive_minimum=0.0, maximum=0.15),
+            max_duration_s=_positive(rel, "max_duration_s", 1200.0),
+            band=rel.number("band", 0.05, exclusive_minimum=0.0, maximum=0.5),
+            settle_margin_s=_positive(rel, "settle_margin_s", 30.0),
+            release_timeout_s=_positive(rel, "release_timeout_s", 120.0),
+            hold_s=rel.number("hold_s", 2.0, minimum=0.0),
+        )
+        rel.finish()
+
+        sensors = root.table("sensors")
+        required = sensors.raw("required", expected="a list of channel names")
+        if not isinstance(required, list) or not required or not all(
+            isinstance(s, str) for s in required
+        ):
+            sensors.fail("key 'sensors.required': expected a non-empty list of channel names")
+        for s in required:
+            if s not in KNOWN_CHANNELS:
+                sensors.fail(f"key 'sensors.required': unknown channel {s!r} "
+                             f"(known: {', '.join(KNOWN_CHANNELS)})")
+        if "z1" not in required:
+            sensors.fail("key 'sensors.required': z1 is always required")
+        if "z2" in required and not protocol["model"].has_damper:
+            sensors.fail("key 'sensors.required': z2 needs a damper (model is 'free')")
+        sensors.finish()
+
+        acc = root.table("acceptance")
+        acceptance = Acceptance(
+            max_settling_time_s=acc.number("max_settling_time_s", None, exclusive_minimum=0.0),
+            simulated_tolerance=acc.number("simulated_tolerance", None, exclusive_minimum=0.0),
+            reference_settling_time_s=acc.number("reference_settling_time_s", None,
+                                                 exclusive_minimum=0.0),
+            min_reduction=acc.number("min_reduction", None, exclusive_minimum=0.0, maximum=1.0),
+        )
+        if (acceptance.min_reduction is None) != (acceptance.reference_settling_time_s is None):
+            acc.fail("[acceptance]: min_reduction and reference_settling_time_s go together")
+        if not acceptance.describe():
+            acc.fail("[acceptance]: set at least one of max_settling_time_s, "
+                     "simulated_tolerance, min_reduction")
+        acc.finish()
+        root.finish()
+    except ConfigFileError as err:
+        raise ProtocolError(str(err)) from None
+    return Protocol(
+        parameters=parameters, release=release, acceptance=acceptance,
+        required_sensors=tuple(required), adjustable=tuple(adjustable), path=str(path),
+        text=text, **protocol,
+    )

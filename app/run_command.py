@@ -1,0 +1,120 @@
+"""``cdpr-bench run``: release tests per protocol, one recording each, a verdict and a report."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import sys
+from pathlib import Path
+
+from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.protocol import Protocol, ProtocolError, load_protocol
+from app.report import summary_dict, write_report
+from app.runner import ProtocolRunner, RunnerProgress, RunnerStage
+from app.terminal import ProgressLine, run_with_signals
+from daq.channels import load_channel_map
+from daq.errors import ConfigurationError
+from daq.simulated import Operator, SimulatedBench, parse_speed
+
+EXIT_ABORTED = 130
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "run",
+        help="run release tests per protocol and write a report",
+        description=(
+            "Run each protocol's repetitions: zero, wait for the release, record until settled "
+            "plus a margin (or the maximum duration), analyse against the simulation of the "
+            "protocol's parameters, judge by its acceptance criterion. One HDF5 recording per "
+            "repetition, summary.json and report.md (with plots) in --out. Exit code 0 when "
+            "every repetition passes, 1 when one does not, 2 for bad input, 130 when stopped."
+        ),
+        epilog="example: cdpr-bench run protocols/tmd.toml --simulated-hardware --speed max",
+    )
+    p.add_argument("protocols", nargs="+", type=Path, metavar="PROTOCOL.toml")
+    hw = p.add_mutually_exclusive_group(required=True)
+    hw.add_argument("--simulated-hardware", dest="backend", action="store_const",
+                    const="simulated", help="use the simulated bench")
+    hw.add_argument("--backend", choices=["simulated", "ni"], help="which backend to use")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="folder for recordings and report (new or empty; default out/run-TIME)")
+    p.add_argument("--speed", default="max", metavar="realtime|max|FACTOR",
+                   help="pace of the simulated bench (default max)")
+    p.add_argument("--seed", type=int, default=1,
+                   help="seed of the simulated noise; repetition k uses seed + k (default 1)")
+    p.add_argument("--set", dest="assignments", action="append", default=[],
+                   metavar="NAME=VALUE", help="change an adjustable parameter of the protocols")
+    p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
+                   help="channel map (default: the repository's daq/bench.toml)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(run=run)
+
+
+def _out_dir(args: argparse.Namespace) -> Path:
+    if args.out is None:
+        stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+        return Path("out") / f"run-{stamp}"
+    return args.out
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.backend == "ni":
+        raise UsageError("the NI backend is not available yet; use --simulated-hardware")
+    try:
+        protocols: list[Protocol] = [
+            load_protocol(path).with_adjustments(args.assignments) for path in args.protocols
+        ]
+        speed = parse_speed(args.speed)
+        channels = load_channel_map(args.bench)
+    except (ProtocolError, ValueError, ConfigurationError) as err:
+        raise UsageError(str(err)) from err
+    names = [p.name for p in protocols]
+    if len(set(names)) != len(names):
+        raise UsageError("the same protocol name appears twice; its recordings would collide")
+    out = _out_dir(args)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise UsageError(f"--out {out}: exists and is not an empty folder (nothing overwritten)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out {out}: cannot create it: {err}") from err
+
+    def backend(protocol: Protocol, k: int) -> SimulatedBench:
+        operator = Operator(displacement_m=protocol.release.displacement_m,
+                            hold_s=protocol.release.hold_s)
+        return SimulatedBench(protocol.model, protocol.parameters, operator=operator,
+                              speed=speed, seed=args.seed + k,
+                              block_size=1000 if math.isinf(speed) else 50,
+                              decay_s=protocol.release.max_duration_s + 60.0)
+
+    line = ProgressLine()
+
+    def show(p: RunnerProgress) -> None:
+        line.prefix = f"[{p.protocol} {p.repetition}/{p.repetitions}] "
+        if p.stage is RunnerStage.ACQUIRING and p.acquisition is not None:
+            line(p.acquisition)
+        elif p.stage is RunnerStage.REPETITION_DONE and p.result is not None and not args.json:
+            line.finish()
+            r = p.result
+            when = f"settling {r.settling_time_s:.2f} s" if r.settling_time_s else "no settling"
+            sim = (f" (simulated {r.simulated_settling_time_s:.2f} s)"
+                   if r.simulated_settling_time_s else "")
+            print(f"{p.protocol} {p.repetition}/{p.repetitions}: {r.verdict.value}, {when}{sim}"
+                  f" -> {r.path}", flush=True)
+
+    runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show)
+    summary, signals = run_with_signals(runner.run, runner.request_stop)
+    line.finish()
+    report = write_report(summary, out)
+    if args.json:
+        print(json.dumps(summary_dict(summary, report), indent=2))
+    else:
+        print(f"report: {report}")
+    if summary.aborted:
+        print(f"cdpr-bench run: stopped ({', '.join(signals) or 'stop requested'}); the current "
+              f"recording is saved as aborted, the report says so: {report}", file=sys.stderr)
+        return EXIT_ABORTED
+    return EXIT_OK if summary.all_passed else EXIT_FAILED
