@@ -14,12 +14,11 @@ $(STAMP): pyproject.toml
 	rm -f $(VENV)/.installed-*
 	touch $(STAMP)
 
+# The paper's three protocols on the simulated bench at full speed; prints the report's path.
 demo: $(STAMP)
-	@mkdir -p $(DEMO_DIR)
-	@for model in free tmd etmd; do \
-		$(BIN)/cdpr-bench simulate $$model --plot $(DEMO_DIR)/$$model.png || exit 1; echo; \
-	done
-	@echo "plots written to $(DEMO_DIR)/"
+	@rm -rf $(DEMO_DIR)
+	$(BIN)/cdpr-bench run protocols/free.toml protocols/tmd.toml protocols/etmd.toml \
+		--simulated-hardware --speed max --out $(DEMO_DIR)
 
 test: $(STAMP)
 	$(BIN)/ruff check .

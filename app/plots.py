@@ -70,17 +70,21 @@ def plot_decay(
     return path
 
 
+def bounds(t: np.ndarray, z: np.ndarray, bins: int = 3000) -> tuple[np.ndarray, ...]:
+    """(bin start times, min per bin, max per bin) of a long record."""
+    bins = max(1, min(bins, z.size))
+    edges = np.linspace(0, z.size, bins + 1).astype(int)[:-1]
+    return t[edges], np.minimum.reduceat(z, edges), np.maximum.reduceat(z, edges)
+
+
 def envelope(t: np.ndarray, z: np.ndarray, bins: int = 3000) -> tuple[np.ndarray, np.ndarray]:
     """Min/max per bin, interleaved: draws like the full curve with a few thousand points."""
     if z.size <= 2 * bins:
         return t, z
-    edges = np.linspace(0, z.size, bins + 1).astype(int)
-    lo = np.minimum.reduceat(z, edges[:-1])
-    hi = np.maximum.reduceat(z, edges[:-1])
-    tt = np.repeat(t[edges[:-1]], 2)
-    zz = np.empty(2 * bins)
+    tb, lo, hi = bounds(t, z, bins)
+    zz = np.empty(2 * tb.size)
     zz[0::2], zz[1::2] = lo, hi
-    return tt, zz
+    return np.repeat(tb, 2), zz
 
 
 @dataclass(frozen=True)
@@ -113,8 +117,14 @@ def plot_repetitions(path: Path, title: str, rows: list[RepetitionCurves]) -> Pa
             axis.plot(*pick(row.t, row.z1 * MM), lw=0.6, color="C0", label="z1 measured")
             if row.simulated_z1 is not None:
                 n = min(row.t.size, row.simulated_z1.size)
-                axis.plot(*pick(row.t[:n], row.simulated_z1[:n] * MM), lw=0.8, ls="--",
-                          color="k", label="z1 simulated")
+                t, z = row.t[:n], row.simulated_z1[:n] * MM
+                if axis is detail:
+                    axis.plot(*first_seconds(t, z), lw=0.8, ls="--", color="k",
+                              label="z1 simulated")
+                else:  # the simulated envelope as two lines over the measured band
+                    tb, lo, hi = bounds(t, z, 600)
+                    axis.plot(tb, hi, lw=0.8, color="k", label="z1 simulated (envelope)")
+                    axis.plot(tb, lo, lw=0.8, color="k")
             for sign in (1, -1):
                 axis.axhline(sign * row.band_m * MM, color="0.4", lw=0.7, ls=":")
             axis.grid(alpha=0.3)

@@ -116,12 +116,14 @@ class ProtocolRunner:
         out_dir: Path,
         *,
         on_progress: Callable[[RunnerProgress], None] | None = None,
+        progress_interval_s: float = 0.25,
     ):
         self.protocols = tuple(protocols)
         self.backend_factory = backend_factory
         self.channels = channels
         self.out_dir = Path(out_dir)
         self._on_progress = on_progress or (lambda _p: None)
+        self._progress_interval = progress_interval_s
         self._stop = threading.Event()
         self._current: Acquisition | None = None
         self._lock = threading.Lock()
@@ -199,7 +201,8 @@ class ProtocolRunner:
             self._on_progress(RunnerProgress(RunnerStage.ACQUIRING, name, k, n, progress))
 
         acquisition = Acquisition(self.backend_factory(protocol, k), channels, writer, settings,
-                                  on_progress=forward)
+                                  on_progress=forward,
+                                  progress_interval_s=self._progress_interval)
         with self._lock:
             self._current = acquisition
             if self._stop.is_set():

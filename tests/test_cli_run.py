@@ -1,0 +1,87 @@
+"""`cdpr-bench run` from the outside: exit codes, report, signals."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from daq.reader import validate_recording
+
+ROOT = Path(__file__).parent.parent
+CLI = [sys.executable, "-m", "app.cli", "run"]
+
+
+def run(*argv, timeout=180):
+    return subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=timeout,
+                          check=False, cwd=ROOT)
+
+
+def test_tmd_protocol_headless(tmp_path):
+    out = tmp_path / "out"
+    done = run("protocols/tmd.toml", "--simulated-hardware", "--speed", "max", "--json",
+               "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    tmd = summary["protocols"][0]
+    assert summary["status"] == "complete" and tmd["verdict"] == "pass"
+    assert [r["verdict"] for r in tmd["repetitions"]] == ["pass"] * 3
+    for rep in tmd["repetitions"]:
+        assert validate_recording(rep["path"]).ok
+        assert abs(rep["settling_time_s"] - rep["simulated_settling_time_s"]) < 3.0
+    assert Path(summary["report"]).exists() and (out / "tmd.png").exists()
+
+
+def test_a_failed_criterion_exits_1(tmp_path):
+    text = (ROOT / "protocols/free.toml").read_text().replace(
+        "simulated_tolerance = 0.10", "max_settling_time_s = 100")
+    strict = tmp_path / "strict.toml"
+    strict.write_text(text.replace("repetitions = 3", "repetitions = 1"))
+    done = run(str(strict), "--simulated-hardware", "--out", str(tmp_path / "o"))
+    assert done.returncode == 1
+    assert "free 1/1: fail" in done.stdout
+
+
+def test_bad_protocol_exits_2_with_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((ROOT / "protocols/tmd.toml").read_text().replace("k_a = 12.0", "k_a = 'x'"))
+    done = run(str(bad), "--simulated-hardware", "--out", str(tmp_path / "o"))
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "'parameters.k_a': expected a number" in done.stderr
+    assert str(bad) in done.stderr and not (tmp_path / "o").exists()
+
+
+def test_refusals(tmp_path):
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "old.h5").write_bytes(b"x")
+    done = run("protocols/tmd.toml", "--simulated-hardware", "--out", str(busy))
+    assert done.returncode == 2 and "not an empty folder" in done.stderr
+    done = run("protocols/tmd.toml", "--simulated-hardware", "--set", "mu=0.3",
+               "--out", str(tmp_path / "o"))
+    assert done.returncode == 2 and "'mu' is not adjustable" in done.stderr
+    done = run("protocols/nope.toml", "--simulated-hardware", "--out", str(tmp_path / "o2"))
+    assert done.returncode == 2 and "no such file" in done.stderr
+
+
+def test_sigterm_during_the_second_repetition(tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.Popen([*CLI, "protocols/tmd.toml", "--simulated-hardware", "--speed", "150",
+                             "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out / "tmd_rep2.h5").exists():
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert validate_recording(out / "tmd_rep1.h5").ok
+    assert validate_recording(out / "tmd_rep2.h5").verdict.startswith("aborted")
+    assert not (out / "tmd_rep3.h5").exists()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "aborted"
+    assert [r["status"] for r in summary["protocols"][0]["repetitions"]] == ["complete", "aborted"]
+    assert "ABORTED" in (out / "report.md").read_text()
+    assert "stopped (SIGTERM)" in stderr

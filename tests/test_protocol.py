@@ -1,0 +1,109 @@
+"""Protocol files: the shipped ones load, and every kind of mistake is one clear message."""
+
+from pathlib import Path
+
+import pytest
+
+from analysis import Model
+from app.protocol import ProtocolError, load_protocol
+
+PROTOCOLS = sorted((Path(__file__).parent.parent / "protocols").glob("*.toml"))
+BASE = """\
+[protocol]
+name = "t"
+model = "tmd"
+repetitions = 2
+
+[parameters]
+k_a = 10.0
+
+[adjustable]
+k_a = { min = 5.0, max = 20.0 }
+
+[release]
+displacement_m = 0.03
+
+[sensors]
+required = ["z1", "z2"]
+
+[acceptance]
+simulated_tolerance = 0.1
+"""
+
+
+def write(tmp_path, text):
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    return path
+
+
+def test_the_paper_protocols_and_variants_load():
+    names = {p.stem for p in PROTOCOLS}
+    assert {"free", "tmd", "etmd", "free_10mm", "free_20mm"} <= names
+    assert len([n for n in names if n.startswith("etmd_R_l_")]) >= 3
+    for path in PROTOCOLS:
+        p = load_protocol(path)
+        assert p.repetitions == 3 and p.release.max_duration_s == 1200.0
+        assert p.acceptance.describe()
+    tmd = load_protocol(Path(__file__).parent.parent / "protocols/tmd.toml")
+    assert tmd.model is Model.TMD and tmd.parameters.m_a == 0.067 and tmd.parameters.k_a == 12
+    assert load_protocol(Path(__file__).parent.parent / "protocols/free_10mm.toml"
+                         ).release.displacement_m == 0.01
+
+
+def test_base_protocol(tmp_path):
+    p = load_protocol(write(tmp_path, BASE))
+    assert (p.name, p.model, p.repetitions, p.parameters.k_a) == ("t", Model.TMD, 2, 10.0)
+    assert p.release.band == 0.05 and p.required_sensors == ("z1", "z2")
+    assert len(p.sha256) == 64 and p.text == BASE
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ('model = "tmd"', 'model = "tmd"\ncolour = "red"', "unknown key 'protocol.colour'"),
+        ('model = "tmd"', 'model = "tdm"', "'protocol.model': 'tdm' is not one of free, tmd, etmd"),
+        ("repetitions = 2", 'repetitions = "two"', "'protocol.repetitions': expected an integer"),
+        ("repetitions = 2", "repetitions = 0", "'protocol.repetitions': 0 is below the minimum 1"),
+        ("k_a = 10.0\n", "k_a = -3.0\n", "'k_a' = -3.0 is out of range"),
+        ("k_a = 10.0\n", "k_b = 1.0\n", "unknown parameter 'parameters.k_b'"),
+        ("displacement_m = 0.03", "displacement_m = 0.5", "above the maximum 0.15"),
+        ("displacement_m = 0.03", "", "missing key 'release.displacement_m'"),
+        ('["z1", "z2"]', '["z1", "z7"]', "unknown channel 'z7'"),
+        ('["z1", "z2"]', '["z2"]', "z1 is always required"),
+        ("simulated_tolerance = 0.1", "", "set at least one of"),
+        ("simulated_tolerance = 0.1", "min_reduction = 0.1", "go together"),
+        ("{ min = 5.0, max = 20.0 }", "{ min = 11.0, max = 20.0 }", "outside [11, 20]"),
+        ('name = "t"', 'name = "a b"', "must be letters, digits"),
+        ("[release]", "[release", "TOML syntax error"),
+        ('name = "t"\n', "", "missing key 'protocol.name'"),
+    ],
+)
+def test_bad_protocols(tmp_path, old, new, message):
+    assert old in BASE
+    path = write(tmp_path, BASE.replace(old, new, 1))
+    with pytest.raises(ProtocolError) as err:
+        load_protocol(path)
+    assert message in str(err.value)
+    assert str(path) in str(err.value)
+
+
+def test_free_model_cannot_require_the_damper_laser(tmp_path):
+    path = write(tmp_path, BASE.replace('model = "tmd"', 'model = "free"'))
+    with pytest.raises(ProtocolError, match="z2 needs a damper"):
+        load_protocol(path)
+
+
+def test_adjustments_within_limits_only(tmp_path):
+    p = load_protocol(write(tmp_path, BASE))
+    assert p.with_adjustments(["k_a=15"]).parameters.k_a == 15.0
+    with pytest.raises(ProtocolError, match="outside the protocol's limits"):
+        p.with_adjustments(["k_a=30"])
+    with pytest.raises(ProtocolError, match="'mu' is not adjustable"):
+        p.with_adjustments(["mu=0.2"])
+
+
+def test_protocols_are_data(tmp_path):
+    """Nothing in a protocol is executed: a string that looks like code stays a string."""
+    path = write(tmp_path, BASE.replace('name = "t"', 'name = "t"\ntitle = "__import__(\'os\')"'))
+    assert load_protocol(path).title == "__import__('os')"

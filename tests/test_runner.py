@@ -1,0 +1,91 @@
+"""The protocol runner on the simulated bench: repetitions, verdicts, reports, stopping."""
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+from app.protocol import Acceptance, load_protocol
+from app.report import write_report
+from app.runner import ProtocolRunner, RunnerStage, Verdict
+from daq.channels import load_channel_map
+from daq.reader import validate_recording
+from daq.recording import RunStatus
+from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, FaultKind, Operator, SimulatedBench
+
+ROOT = Path(__file__).parent.parent
+CHANNELS = load_channel_map()
+
+
+def simulated(protocol, k):
+    return SimulatedBench(protocol.model, protocol.parameters,
+                          operator=Operator(displacement_m=protocol.release.displacement_m),
+                          speed=AS_FAST_AS_POSSIBLE, seed=k, block_size=1000)
+
+
+def test_three_repetitions_pass_and_are_reported(tmp_path):
+    tmd = load_protocol(ROOT / "protocols/tmd.toml")
+    stages = []
+    runner = ProtocolRunner([tmd], simulated, CHANNELS, tmp_path,
+                            on_progress=lambda p: stages.append(p.stage))
+    summary = runner.run()
+    assert summary.all_passed and not summary.aborted
+    result = summary.protocols[0]
+    assert result.verdict is Verdict.PASS and len(result.repetitions) == 3
+    for rep in result.repetitions:
+        assert validate_recording(rep.path).ok
+        # the simulated bench is the model: measured and simulated agree within the noise
+        assert abs(rep.settling_time_s - rep.simulated_settling_time_s) < 3.0
+        assert rep.rms_residual_m < 2e-5
+    assert result.simulated_settling_time_s is not None
+    assert stages.count(RunnerStage.REPETITION_DONE) == 3 and stages[-1] is RunnerStage.FINISHED
+    report = write_report(summary, tmp_path)
+    text = report.read_text()
+    assert "| Simulated |" in text and "| Test 3 |" in text and tmd.sha256 in text
+    assert summary.software_version in text
+    for png in ("tmd.png", "settling_times.png"):
+        assert (tmp_path / png).read_bytes()[:4] == b"\x89PNG"
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert data["protocols"][0]["sha256"] == tmd.sha256 and data["all_passed"]
+
+
+def test_a_failing_criterion_fails(tmp_path):
+    tmd = load_protocol(ROOT / "protocols/tmd.toml")
+    strict = replace(tmd, repetitions=1, acceptance=Acceptance(max_settling_time_s=100.0))
+    summary = ProtocolRunner([strict], simulated, CHANNELS, tmp_path).run()
+    rep = summary.protocols[0].repetitions[0]
+    assert rep.verdict is Verdict.FAIL and ">= 100" in rep.reasons[0]
+    assert not summary.all_passed
+
+
+def test_stop_during_the_second_repetition(tmp_path):
+    tmd = load_protocol(ROOT / "protocols/tmd.toml")
+    runner = None
+
+    def progress(p):
+        if p.repetition == 2 and p.acquisition is not None and p.acquisition.samples > 20000:
+            runner.request_stop()
+
+    runner = ProtocolRunner([tmd], simulated, CHANNELS, tmp_path, on_progress=progress,
+                            progress_interval_s=0.0)
+    summary = runner.run()
+    reps = summary.protocols[0].repetitions
+    assert summary.aborted and len(reps) == 2
+    assert reps[0].status is RunStatus.COMPLETE and reps[0].verdict is Verdict.PASS
+    assert reps[1].status is RunStatus.ABORTED and reps[1].verdict is Verdict.ABORTED
+    assert validate_recording(reps[1].path).verdict.startswith("aborted")
+    assert not (tmp_path / "tmd_rep3.h5").exists()
+    text = write_report(summary, tmp_path).read_text()
+    assert "ABORTED" in text and "not run" in text
+
+
+def test_a_fault_gives_an_error_verdict_not_a_physics_one(tmp_path):
+    free = load_protocol(ROOT / "protocols/free.toml")
+
+    def faulty(protocol, k):
+        return SimulatedBench(protocol.model, protocol.parameters, speed=AS_FAST_AS_POSSIBLE,
+                              faults=[Fault(FaultKind.DEVICE_LOST, 100.0)] if k == 2 else [])
+
+    summary = ProtocolRunner([free], faulty, CHANNELS, tmp_path).run()
+    verdicts = [r.verdict for r in summary.protocols[0].repetitions]
+    assert verdicts == [Verdict.PASS, Verdict.ERROR, Verdict.PASS]
+    assert "cannot be accessed" in summary.protocols[0].repetitions[1].reasons[0]
