@@ -9,7 +9,14 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from app import __version__, record_command, run_command, simulate_command, validate_command
+from app import (
+    __version__,
+    devices_command,
+    record_command,
+    run_command,
+    simulate_command,
+    validate_command,
+)
 from app.errors import EXIT_USAGE, UsageError
 
 
@@ -35,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     record_command.register(commands)
     run_command.register(commands)
     validate_command.register(commands)
+    devices_command.register(commands)
     return parser
 
 

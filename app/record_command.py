@@ -16,6 +16,7 @@ from app.terminal import ProgressLine, run_with_signals
 from daq.acquisition import Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError, DaqError
+from daq.ni import NiBackend, SyncMode
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
 from daq.simulated import Fault, FaultKind, Operator, SimulatedBench, parse_speed
@@ -44,8 +45,12 @@ def register(commands: argparse._SubParsersAction) -> None:
     hw.add_argument("--simulated-hardware", dest="backend", action="store_const",
                     const="simulated", help="use the simulated bench")
     hw.add_argument("--backend", choices=["simulated", "ni"], help="which backend to use")
+    p.add_argument("--ni-grpc", metavar="HOST:PORT", default=None,
+                   help="NI backend: talk to an NI gRPC Device Server instead of the local driver")
+    p.add_argument("--sync", choices=[m.value for m in SyncMode], default="sample_clock",
+                   help="NI backend: share the 4330's sample clock or only its start trigger")
     p.add_argument("--model", choices=[m.value for m in Model], default="tmd",
-                   help="configuration of the simulated bench (default tmd)")
+                   help="configuration of the bench (the simulated one runs it; default tmd)")
     p.add_argument("--set", dest="assignments", action="append", default=[],
                    metavar="NAME=VALUE", help="change one model parameter (SI); repeatable")
     p.add_argument("--duration", type=float, default=1200.0, metavar="S",
@@ -89,8 +94,6 @@ def _settings(args: argparse.Namespace, faults: list[Fault]) -> AcquisitionSetti
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.backend == "ni":
-        raise UsageError("the NI backend is not available yet; use --simulated-hardware")
     model = Model(args.model)
     try:
         params = Parameters().with_assignments(args.assignments)
@@ -109,10 +112,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--hold {args.hold}: must be >= 0 s")
     settings = _settings(args, faults)
 
-    block = 1000 if math.isinf(speed) else 50
-    bench = SimulatedBench(model, params, operator=Operator(hold_s=args.hold), faults=faults,
-                           speed=speed, seed=args.seed, block_size=block,
-                           decay_s=args.duration + 60.0)
+    if args.backend == "ni":
+        if faults:
+            raise UsageError("--fault is for the simulated bench only")
+        backend = NiBackend(grpc_address=args.ni_grpc, sync=SyncMode(args.sync))
+    else:
+        backend = SimulatedBench(model, params, operator=Operator(hold_s=args.hold),
+                                 faults=faults, speed=speed, seed=args.seed,
+                                 block_size=1000 if math.isinf(speed) else 50,
+                                 decay_s=args.duration + 60.0)
 
     def writer(device):
         meta = RunMetadata(
@@ -122,13 +130,16 @@ def run(args: argparse.Namespace) -> int:
         return RecordingWriter.create(args.out, channels, meta)
 
     progress = ProgressLine()
-    acquisition = Acquisition(bench, channels, writer, settings, on_progress=progress)
+    acquisition = Acquisition(backend, channels, writer, settings, on_progress=progress)
     try:
         result, signals = run_with_signals(acquisition.run, acquisition.request_stop)
         progress.finish()
     except DaqError as err:  # the recording could not even be created
         raise UsageError(str(err)) from err
 
+    if not result.path:  # the backend could not even be opened: no recording was made
+        print(f"cdpr-bench record: {result.error}; no recording was made", file=sys.stderr)
+        return EXIT_FAILED
     summary: dict[str, object] = {
         "path": str(args.out),
         "status": result.status.value,
@@ -145,12 +156,11 @@ def run(args: argparse.Namespace) -> int:
         e = result.error
         summary["error"] = {"kind": e.kind, "code": e.code, "message": e.message,
                             "sample_index": e.sample_index}
-    if result.path:
-        with open_recording(result.path) as rec:
-            decay = recorded_decay(rec)
-            if decay is not None:
-                settling = measured_settling(decay, args.band)
-                summary["settling_time_s"] = settling.time_s if settling.settled else None
+    with open_recording(result.path) as rec:
+        decay = recorded_decay(rec)
+        if decay is not None:
+            settling = measured_settling(decay, args.band)
+            summary["settling_time_s"] = settling.time_s if settling.settled else None
 
     if args.json:
         print(json.dumps(summary, indent=2))

@@ -14,8 +14,10 @@ from app.protocol import Protocol, ProtocolError, load_protocol
 from app.report import summary_dict, write_report
 from app.runner import ProtocolRunner, RunnerProgress, RunnerStage
 from app.terminal import ProgressLine, run_with_signals
+from daq.backend import Backend
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError
+from daq.ni import NiBackend
 from daq.simulated import Operator, SimulatedBench, parse_speed
 
 EXIT_ABORTED = 130
@@ -39,6 +41,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     hw.add_argument("--simulated-hardware", dest="backend", action="store_const",
                     const="simulated", help="use the simulated bench")
     hw.add_argument("--backend", choices=["simulated", "ni"], help="which backend to use")
+    p.add_argument("--ni-grpc", metavar="HOST:PORT", default=None,
+                   help="NI backend: talk to an NI gRPC Device Server instead of the local driver")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="folder for recordings and report (new or empty; default out/run-TIME)")
     p.add_argument("--speed", default="max", metavar="realtime|max|FACTOR",
@@ -61,8 +65,6 @@ def _out_dir(args: argparse.Namespace) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.backend == "ni":
-        raise UsageError("the NI backend is not available yet; use --simulated-hardware")
     try:
         protocols: list[Protocol] = [
             load_protocol(path).with_adjustments(args.assignments) for path in args.protocols
@@ -82,7 +84,9 @@ def run(args: argparse.Namespace) -> int:
     except OSError as err:
         raise UsageError(f"--out {out}: cannot create it: {err}") from err
 
-    def backend(protocol: Protocol, k: int) -> SimulatedBench:
+    def backend(protocol: Protocol, k: int) -> Backend:
+        if args.backend == "ni":
+            return NiBackend(grpc_address=args.ni_grpc)
         operator = Operator(displacement_m=protocol.release.displacement_m,
                             hold_s=protocol.release.hold_s)
         return SimulatedBench(protocol.model, protocol.parameters, operator=operator,
