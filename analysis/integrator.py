@@ -142,12 +142,15 @@ def _advance(mode, z1, v1, z2, v2, h, c):
         for _ in range(ROOT_ITERATIONS):
             if hi - lo <= 1e-14 * h:
                 break
-            denom = g_lo - g_hi
-            x = hi - g_hi * (hi - lo) / denom if denom > 0.0 else 0.5 * (lo + hi)
+            denom = g_lo - g_hi  # > 0: the secant's root lies inside the bracket
+            x = hi + g_hi * (hi - lo) / denom if denom > 0.0 else 0.5 * (lo + hi)
             if not lo < x < hi:
                 x = 0.5 * (lo + hi)
             t1, t2, t3, t4 = _rk4(mode, z1, v1, z2, v2, x, c)
             g = _margin(mode, t1, t2, t3, t4, c)
+            if g < 0.0 and g > -MARGIN_TOLERANCE:  # converged just past the switch
+                hi = x
+                break
             if g >= 0.0:
                 lo, g_lo = x, g
                 if side == 1:

@@ -49,7 +49,7 @@ def settling_time(
     ref = abs(z[0] - z_eq) if reference is None else abs(float(reference))
     if not math.isfinite(ref) or ref == 0.0:
         raise ValueError("the reference displacement is zero: no band can be defined")
-    threshold = band * ref
+    threshold = float(band * ref)
     excess = np.abs(z - z_eq) - threshold
     outside = np.flatnonzero(excess > 0.0)
     if outside.size == 0:

@@ -27,6 +27,8 @@ DEFAULT_FRICTION_VELOCITY = 1e-4
 # (one 2 ms step per 500 Hz sample for Table 1) settling times agree within 2e-6 s with those
 # of 2e-5 s steps.
 STEP_RATE_PRODUCT = 0.1
+# Largest number of RK4 steps one simulation may take (about a minute of computing).
+MAX_STEPS = 1_000_000_000
 
 
 class SimulationError(ValueError):
@@ -79,8 +81,19 @@ class Trajectory:
         return e
 
     def settling(self, band: float = 0.05) -> Settling:
-        """Settling of z1 about z_eq = 0 (see ``analysis.settling``)."""
-        return settling_time(self.t, self.z1, band=band, z_eq=0.0)
+        """Settling of z1 about z_eq = 0 (see ``analysis.settling``).
+
+        A simulation counts as settled only when its energy at the last sample proves that z1
+        can never leave the band again (not merely because the last sample is inside it).
+        """
+        result = settling_time(self.t, self.z1, band=band, z_eq=0.0)
+        if result.settled and self.energy()[-1] >= self._band_energy(band):
+            return Settling(math.nan, band, float(result.threshold_m), 0.0, False)
+        return result
+
+    def _band_energy(self, band: float) -> float:
+        p = self.parameters
+        return float(cables.potential_energy(band * abs(self.z1[0]), p.k_c, p.T_w, p.l_o, p.f_pt))
 
 
 def _coefficients(model: Model, p: Parameters, friction_velocity: float) -> np.ndarray:
@@ -176,15 +189,26 @@ def simulate(
 
     dt = 1.0 / rate
     n_samples = math.floor(duration * rate + 1e-9) + 1
-    amplitude = max(abs(z1_0), abs(z2_0)) + abs(v1_0) / math.sqrt(p.linear_stiffness / p.m_e + 1)
+    # displacement the initial velocities can add: v / w0 with w0 the linearised frequency (1/s)
+    w0 = math.sqrt(max(p.linear_stiffness, 1e-12) / p.m_e)
+    amplitude = max(abs(z1_0), abs(z2_0)) + max(abs(v1_0), abs(v2_0)) / w0
     step = STEP_RATE_PRODUCT / fastest_rate(model, p, amplitude, friction, friction_velocity)
     if max_step is not None:
         step = min(step, _check("max_step", max_step, positive=True))
     n_sub = max(1, math.ceil(dt / step))
+    if n_sub * n_samples > MAX_STEPS:
+        raise SimulationError(
+            f"the system is too stiff for this run: its fastest rate "
+            f"({STEP_RATE_PRODUCT / step:.3g} 1/s, from the damper or cable parameters) needs "
+            f"{n_sub * n_samples:.3g} integration steps (limit {MAX_STEPS:.0e}); check m_a, k_a, "
+            "b_a, C_em and R_l"
+        )
 
     stop_energy = -1.0
     if stop_band is not None:
         stop_band = _check("stop_band", stop_band, positive=True)
+        if stop_band >= 1.0:
+            raise SimulationError(f"stop_band = {stop_band!r}: must be a fraction in (0, 1)")
         stop_energy = float(
             cables.potential_energy(stop_band * abs(z1_0), p.k_c, p.T_w, p.l_o, p.f_pt)
         )
@@ -238,7 +262,12 @@ def simulated_settling_time(
     rate: float = DEFAULT_RATE_HZ,
     friction: Friction = Friction.EXACT,
 ) -> Settling:
-    """Settling time of a simulated release, stopping as soon as the energy bound allows."""
+    """Settling time of a simulated release, stopping as soon as the energy bound allows.
+
+    Not settled (time NaN) when the energy bound was not reached within ``duration``.
+    """
+    if z1_0 == 0.0:
+        raise SimulationError("z1_0 = 0: a release from rest at equilibrium never settles")
     run = simulate(
         model, parameters, z1_0=z1_0, z2_0=z2_0, duration=duration, rate=rate,
         friction=friction, stop_band=band,

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
 
 from analysis import (
     Friction,
@@ -15,6 +16,7 @@ from analysis import (
     simulated_settling_time,
 )
 from tests.helpers import mean_period, upward_zero_crossings
+from tests.reference_stick_slip import reference_run
 
 P = Parameters()
 
@@ -217,3 +219,77 @@ def test_bad_simulation_arguments(kwargs, message):
 def test_model_must_be_an_enum():
     with pytest.raises(SimulationError, match="model must be a Model"):
         simulate("tmd")  # type: ignore[arg-type]
+
+
+REFERENCE_CASES = {
+    "table1_tmd": (Model.TMD, P, {}),
+    "table1_etmd": (Model.ETMD, P, {}),
+    "initial_slip": (Model.TMD, P, {"v1_0": 0.1, "v2_0": 0.5}),
+    "damper_only_displaced": (Model.TMD, P, {"z1_0": 0.0, "z2_0": 0.02}),
+    "negative_release": (Model.TMD, P, {"z1_0": -0.03}),
+    "shorted_strong_coil": (Model.ETMD, P.replace(R_l=0.0, C_em=8.0), {}),
+    "light_friction_stiff_spring": (Model.TMD, P.replace(mu=0.02, k_a=30.0), {}),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REFERENCE_CASES))
+def test_against_an_independent_event_driven_reference(case):
+    """Stick-slip switches (both directions) and the motion agree with scipy DOP853 + events."""
+    model, params, kwargs = REFERENCE_CASES[case]
+    _, ref, ref_switches = reference_run(model, params, duration=4.0, **kwargs)
+    run = simulate(model, params, duration=4.0, **kwargs)
+    assert run.switches == ref_switches
+    assert np.max(np.abs(run.z1 - ref[0])) < 5e-8
+    assert np.max(np.abs(run.z2 - ref[2])) < 5e-8
+
+
+def test_locked_damper_against_an_independent_one_mass_solution():
+    p = P.replace(mu=1e4)
+    mass = p.m_e + p.m_a
+
+    def rhs(_t, y):
+        z, v = y
+        length = math.sqrt(p.l_o**2 + z * z)
+        force = z * (8 * p.f_pt + 4 * p.T_w + 8 * p.k_c * (length - p.l_o)) / length
+        return [v, -(force + 8 * p.b_c * z * z / length**2 * v + p.b_f * v) / mass]
+
+    t = np.arange(10001) / 500.0
+    ref = solve_ivp(rhs, (0, 20), [0.03, 0.0], method="DOP853", t_eval=t, rtol=1e-11,
+                    atol=1e-13).y[0]
+    locked = simulate(Model.TMD, p, duration=20.0)
+    assert locked.switches == 0 and np.max(np.abs(locked.z1 - ref)) < 1e-7  # RK4 at 2 ms
+
+
+def test_open_circuit_converges_to_the_tmd():
+    tmd = simulate(Model.TMD, P, duration=10.0)
+    gaps = [np.max(np.abs(simulate(Model.ETMD, P.replace(R_l=r), duration=10.0).z1 - tmd.z1))
+            for r in (1e2, 1e4, 1e6)]
+    assert gaps[0] > 1e-5 and gaps[1] < gaps[0] / 20 and gaps[2] < gaps[1] / 20
+
+
+@pytest.mark.parametrize("model", list(Model))
+@pytest.mark.parametrize("kwargs", [{"z1_0": -0.03}, {"z1_0": 0.01, "band": 0.02},
+                                    {"friction": Friction.REGULARISED, "friction_velocity": 1e-2}])
+def test_early_stop_more_cases(model, kwargs):
+    band = kwargs.pop("band", 0.05)
+    full = simulate(model, duration=1200.0, **kwargs).settling(band)
+    early = simulate(model, duration=1200.0, stop_band=band, **kwargs)
+    assert early.status is SimulationStatus.SETTLED and full.settled
+    assert early.settling(band).time_s == pytest.approx(full.time_s, abs=1e-9)
+
+
+def test_settled_only_when_the_energy_proves_it():
+    """A record cut before the energy bound is not called settled, whatever its last sample."""
+    assert not simulated_settling_time(Model.TMD, duration=349.5).settled
+    assert not simulate(Model.TMD, duration=0.282).settling().settled
+    early = simulate(Model.TMD, stop_band=0.05)
+    assert early.settling(0.05).settled and not early.settling(0.02).settled
+
+
+def test_bad_stop_band_and_stiff_systems_are_refused():
+    with pytest.raises(SimulationError, match="stop_band"):
+        simulate(Model.TMD, stop_band=1.5)
+    with pytest.raises(SimulationError, match="too stiff"):
+        simulate(Model.TMD, P.replace(m_a=1e-9), duration=5.0)
+    with pytest.raises(SimulationError, match="z1_0 = 0"):
+        simulated_settling_time(Model.FREE, z1_0=0.0)

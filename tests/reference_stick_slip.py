@@ -1,0 +1,88 @@
+"""An independent event-driven stick-slip reference: scipy's DOP853 with terminal events.
+
+Written separately from ``analysis.integrator`` (different integrator, different switch location),
+to check the compiled kernel against it. Slow (Python right-hand side): keep runs to seconds.
+"""
+
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from analysis import Model, Parameters
+
+
+def reference_run(model: Model, p: Parameters, *, z1_0=0.03, z2_0=None, v1_0=0.0, v2_0=0.0,
+                  duration=5.0, rate=500.0, rtol=1e-11, atol=1e-13):
+    """(t, state (4, n), switches) at ``rate``, switching exactly between stick and slip."""
+    z2_0 = z1_0 if z2_0 is None else z2_0
+    pre = 8 * p.f_pt + 4 * p.T_w
+    c = p.b_a + (p.C_em**2 / (p.R_e + p.R_l) if model is Model.ETMD else 0.0)
+    limit = p.mu * p.m_a * p.g
+    total = p.m_e + p.m_a
+
+    def cable(z, v):
+        length = math.sqrt(p.l_o**2 + z * z)
+        return (z * (pre + 8 * p.k_c * (length - p.l_o)) / length
+                + 8 * p.b_c * z * z / (length * length) * v + p.b_f * v)
+
+    def need(z1, v1, gap):
+        return p.m_a * (-cable(z1, v1) / total) - p.k_a * gap
+
+    def at_rest(y):
+        n = need(y[0], y[1], y[0] - y[2])
+        return 0 if abs(n) <= limit else (1 if n > 0 else -1)
+
+    t_eval = np.arange(round(duration * rate) + 1) / rate
+    t, y = 0.0, np.array([z1_0, v1_0, z2_0, v2_0], dtype=float)
+    mode = at_rest(y) if v1_0 == v2_0 else (1 if v1_0 > v2_0 else -1)
+    times, states, switches = [], [], 0
+    while t < duration:
+        te = t_eval[(t_eval >= t) & (t_eval <= duration)]
+        if mode == 0:
+            gap = y[0] - y[2]
+
+            def rhs(_t, u, gap=gap):
+                return [u[1], -cable(u[0], u[1]) / total]
+
+            def high(_t, u, gap=gap):
+                return need(u[0], u[1], gap) - limit
+
+            def low(_t, u, gap=gap):
+                return need(u[0], u[1], gap) + limit
+
+            high.terminal, high.direction = True, 1
+            low.terminal, low.direction = True, -1
+            sol = solve_ivp(rhs, (t, duration), y[:2], method="DOP853", t_eval=te,
+                            events=[high, low], rtol=rtol, atol=atol, max_step=2e-4)
+            times.append(sol.t)
+            states.append(np.vstack([sol.y[0], sol.y[1], sol.y[0] - gap, sol.y[1]]))
+            if sol.status != 1:
+                break
+            k = 0 if sol.t_events[0].size else 1
+            t, u = sol.t_events[k][0], sol.y_events[k][0]
+            y = np.array([u[0], u[1], u[0] - gap, u[1]])
+            mode = 1 if k == 0 else -1
+        else:
+            s = mode
+
+            def rhs(_t, u, s=s):
+                rel = p.k_a * (u[0] - u[2]) + c * (u[1] - u[3]) + s * limit
+                return [u[1], -(cable(u[0], u[1]) + rel) / p.m_e, u[3], rel / p.m_a]
+
+            def reversal(_t, u):
+                return u[1] - u[3]
+
+            reversal.terminal, reversal.direction = True, -s
+            sol = solve_ivp(rhs, (t, duration), y, method="DOP853", t_eval=te,
+                            events=[reversal], rtol=rtol, atol=atol, max_step=2e-4)
+            times.append(sol.t)
+            states.append(sol.y)
+            if sol.status != 1:
+                break
+            t, y = sol.t_events[0][0], sol.y_events[0][0].copy()
+            y[1] = y[3] = (p.m_e * y[1] + p.m_a * y[3]) / total
+            mode = at_rest(y)
+        switches += 1
+    tt, index = np.unique(np.concatenate(times), return_index=True)
+    return tt, np.hstack(states)[:, index], switches
