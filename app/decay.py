@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -31,6 +32,17 @@ def recorded_decay(rec: Recording, tail_fraction: float = 0.1) -> Decay | None:
     return Decay(t, z1, z2, estimate_equilibrium(z1, tail_fraction))
 
 
-def measured_settling(decay: Decay, band: float) -> Settling:
-    """Settling time of a recorded decay about the equilibrium estimated from its tail."""
-    return settling_time(decay.t, decay.z1, band=band, z_eq=decay.z_eq)
+MIN_TAIL_S = 10.0
+
+
+def measured_settling(decay: Decay, band: float, min_tail_s: float = MIN_TAIL_S) -> Settling:
+    """Settling time of a recorded decay about the equilibrium estimated from its tail.
+
+    A record counts as settled only when it stayed inside the band for at least ``min_tail_s``
+    after the settling time (a record cut short is not settled just because its last sample
+    happens to be inside).
+    """
+    result = settling_time(decay.t, decay.z1, band=band, z_eq=decay.z_eq)
+    if result.settled and decay.t[-1] - result.time_s < min_tail_s:
+        return replace(result, time_s=math.nan, settled=False)
+    return result

@@ -38,6 +38,8 @@ listed in ``IMPLEMENTED_RPCS`` answers UNIMPLEMENTED (and is recorded), so a cli
 more fails loudly. Binds 127.0.0.1 only.
 """
 
+# ruff: noqa: N802 - the RPC methods keep the service's names
+
 from __future__ import annotations
 
 import argparse
@@ -50,6 +52,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent import futures
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import grpc
@@ -70,9 +73,11 @@ from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.utils import unflatten_channel_string
 from session_pb2 import Session, SessionInitializationBehavior
 
+from analysis import Model
 from daq.backend import Backend
 from daq.channels import ChannelKind, ChannelMap, ChannelSpec, load_channel_map
 from daq.errors import DaqError, DaqTimeoutError
+from daq.simulated import Fault, SimulatedBench, parse_speed
 
 PRODUCTS = {ChannelKind.LOAD_CELL: "PXIe-4330", ChannelKind.LASER: "PXIe-6363"}
 DRIVER_VERSION = (25, 5, 0)
@@ -94,6 +99,7 @@ _TASK_NAME, _TASK_CHANNELS = 0x1276, 0x1273
 _CHAN_TYPE, _CHAN_AI_FILTER_DELAY = 0x187F, 0x2FED
 _READ_OVERWRITE, _READ_NUM_CHANS, _READ_TOTAL_ACQUIRED = 0x1211, 0x217B, 0x192A
 _ANALOG_INPUT = 10100
+_NOT_RUNNING = DAQmxErrors.CANNOT_READ_WHEN_AUTO_START_FALSE_AND_TASK_NOT_RUNNING_OR_COMMITTED
 
 _NEWTONS_PER_UNIT = {
     ForceUnits.NEWTONS.value: 1.0,
@@ -104,16 +110,15 @@ _ELECTRICAL_PER_MV_PER_V = {
     BridgeElectricalUnits.MILLIVOLTS_PER_VOLT.value: 1.0,
     BridgeElectricalUnits.VOLTS_PER_VOLT.value: 1e-3,
 }
-assert set(_NEWTONS_PER_UNIT) == {BridgePhysicalUnits.NEWTONS.value,
-                                  BridgePhysicalUnits.POUNDS.value,
-                                  BridgePhysicalUnits.KILOGRAM_FORCE.value}
+# BridgePhysicalUnits N, lb and kgf have the ForceUnits values: one table for both.
+assert BridgePhysicalUnits.POUNDS.value == ForceUnits.POUNDS.value
 _INTERNAL_CLOCK = ("", "onboardclock")
 _INIT_NEW = SessionInitializationBehavior.SESSION_INITIALIZATION_BEHAVIOR_INITIALIZE_NEW
 _ATTACH = SessionInitializationBehavior.SESSION_INITIALIZATION_BEHAVIOR_ATTACH_TO_EXISTING
 
 
-class _Fault(Exception):
-    """A DAQmx error to send to the client (``samps_read`` only for reads)."""
+class _Error(Exception):
+    """A DAQmx error (code, message) to send to the client (``samps_read`` only for reads)."""
 
     def __init__(self, code: int, message: str, samps_read: int | None = None):
         super().__init__(message)
@@ -159,7 +164,7 @@ class _Task:
     first_index: int | None = None
     """Acquisition index of this task's first sample; None while waiting for the clock master."""
     position: int = 0
-    error: _Fault | None = None
+    error: _Error | None = None
 
     @property
     def is_clock_master(self) -> bool:
@@ -169,7 +174,7 @@ class _Task:
 class _Acquisition:
     """The running simulated hardware: one bench, its generated samples not yet read by all."""
 
-    def __init__(self, bench: Backend, channels: ChannelMap, error: _Fault | None,
+    def __init__(self, bench: Backend, channels: ChannelMap, error: _Error | None,
                  error_index: int | None, speed: float):
         self.bench = bench
         self.channels = channels
@@ -179,6 +184,8 @@ class _Acquisition:
         self.error = error
         self.error_index = error_index
         self.speed = speed
+        self.owner = ""
+        """The clock master whose start started this acquisition."""
         self.started_at = time.monotonic()
 
     @property
@@ -192,7 +199,7 @@ class _Acquisition:
         elapsed = (time.monotonic() - self.started_at) * self.speed
         return max(self.end, math.floor(elapsed * self.channels.rate_hz))
 
-    def fail_at(self, index: int, fault: _Fault) -> None:
+    def fail_at(self, index: int, fault: _Error) -> None:
         if self.error_index is None or index < self.error_index:
             self.error, self.error_index = fault, index
 
@@ -217,9 +224,10 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         self.calls: list[tuple[str, Any]] = []
         self._calls_lock = threading.Lock()
         for name in dir(pb_grpc.NiDAQmxServicer):
-            if name.startswith("_") or name in IMPLEMENTED_RPCS:
+            if name.startswith("_"):
                 continue
-            setattr(self, name, self._unimplemented(name))
+            implemented = name in IMPLEMENTED_RPCS
+            setattr(self, name, _rpc(self, name) if implemented else self._unimplemented(name))
 
     # -- plumbing --------------------------------------------------------------------------------
 
@@ -244,27 +252,27 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
     def _task(self, session: Session) -> _Task:
         task = self._tasks.get(session.name)
         if task is None:
-            raise _Fault(DAQmxErrors.INVALID_TASK,
+            raise _Error(DAQmxErrors.INVALID_TASK,
                          f"Task specified is invalid or does not exist: {session.name!r}")
         return task
 
     @staticmethod
     def _not_running(task: _Task) -> None:
         if task.running:
-            raise _Fault(DAQmxErrors.CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING,
+            raise _Error(DAQmxErrors.CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING,
                          f"Specified operation cannot be performed while the task is running. "
                          f"Task Name: {task.name}")
 
     @staticmethod
-    def _unsupported_attribute(attribute: int, where: str) -> _Fault:
-        return _Fault(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+    def _unsupported_attribute(attribute: int, where: str) -> _Error:
+        return _Error(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
                       f"{where} attribute 0x{attribute:X} is not supported by the simulated "
                       "NI-DAQmx server")
 
     def _terminal_device(self, terminal: str, what: str) -> None:
         device = terminal.lstrip("/").split("/", 1)[0].casefold()
         if device not in self._devices:
-            raise _Fault(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
+            raise _Error(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
                          f"{what} {terminal!r}: no device {device!r} in the simulated chassis "
                          f"(devices: {', '.join(sorted(self.devices))})")
 
@@ -287,7 +295,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         attribute = _enum(request, "attribute")
         device = self._devices.get(request.device_name.casefold())
         if device is None:
-            raise _Fault(DAQmxErrors.INVALID_DEVICE_ID,
+            raise _Error(DAQmxErrors.INVALID_DEVICE_ID,
                          f"Device identifier is invalid. Device Specified: {request.device_name}")
         if attribute != _DEV_PRODUCT_TYPE:
             raise self._unsupported_attribute(attribute, "device")
@@ -295,7 +303,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
 
     def CreateLinScale(self, request, context):
         if not request.name:
-            raise _Fault(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, "a custom scale needs a name")
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, "a custom scale needs a name")
         self._scales[request.name.casefold()] = request
         return pb.CreateLinScaleResponse()
 
@@ -306,11 +314,11 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         behaviour = request.initialization_behavior
         if name and name in self._tasks:
             if behaviour == _INIT_NEW:
-                raise _Fault(DAQmxErrors.DUPLICATE_TASK,
+                raise _Error(DAQmxErrors.DUPLICATE_TASK,
                              f"Task name specified conflicts with an existing task name: {name}")
             return pb.CreateTaskResponse(task=Session(name=name), new_session_initialized=False)
         if behaviour == _ATTACH:
-            raise _Fault(DAQmxErrors.INVALID_TASK, f"no task {name!r} to attach to")
+            raise _Error(DAQmxErrors.INVALID_TASK, f"no task {name!r} to attach to")
         if not name:
             name = f"_unnamedTask<{self._unnamed}>"
             self._unnamed += 1
@@ -338,7 +346,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
     def _new_channels(self, task: _Task, request: Any, kind: ChannelKind) -> list[_Chan]:
         self._not_running(task)
         if request.min_val >= request.max_val:
-            raise _Fault(DAQmxErrors.MIN_NOT_LESS_THAN_MAX,
+            raise _Error(DAQmxErrors.MIN_NOT_LESS_THAN_MAX,
                          f"Minimum is not less than maximum: min {request.min_val:g}, "
                          f"max {request.max_val:g}")
         physicals = unflatten_channel_string(request.physical_channel)
@@ -353,21 +361,22 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         for physical, name in zip(physicals, names, strict=True):
             spec = self._specs.get(physical.lstrip("/").casefold())
             if spec is None:
-                raise _Fault(DAQmxErrors.PHYSICAL_CHAN_DOES_NOT_EXIST,
+                raise _Error(DAQmxErrors.PHYSICAL_CHAN_DOES_NOT_EXIST,
                              f"Physical channel specified does not exist on this device. "
                              f"Physical Channel Name: {physical}")
             if spec.kind is not kind:
-                raise _Fault(DAQmxErrors.INVALID_PHYS_CHAN_TYPE,
+                raise _Error(DAQmxErrors.INVALID_PHYS_CHAN_TYPE,
                              f"{physical} carries a {spec.kind.value} ({spec.name}) on a "
                              f"{PRODUCTS[spec.kind]}: not a {kind.value} channel")
             owner = used.get(spec.physical_channel.casefold())
             if owner is not None or name.casefold() in taken:
-                raise _Fault(
+                raise _Error(
                     DAQmxErrors.CHAN_ALREADY_IN_TASK if owner in (None, task.name)
                     else DAQmxErrors.PAL_RESOURCE_RESERVED,
                     f"{physical} ({name}) is already in task {owner or task.name}",
                 )
             taken.add(name.casefold())
+            used[spec.physical_channel.casefold()] = task.name
             chans.append(_Chan(name, spec))
         return chans
 
@@ -379,13 +388,13 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         electrical = _enum(request, "electrical_units")
         if (units not in _NEWTONS_PER_UNIT or physical not in _NEWTONS_PER_UNIT
                 or electrical not in _ELECTRICAL_PER_MV_PER_V):
-            raise _Fault(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                          f"force units {units}, physical units {physical}, electrical units "
                          f"{electrical}: the simulated server supports N, lb and kgf, mV/V and V/V")
         e1, e2 = request.first_electrical_val, request.second_electrical_val
         p1, p2 = request.first_physical_val, request.second_physical_val
         if e1 == e2:
-            raise _Fault(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                          "the two electrical values of a two-point calibration are equal")
         ratio = _NEWTONS_PER_UNIT[physical] / _NEWTONS_PER_UNIT[units]
         for chan in chans:
@@ -407,15 +416,15 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         elif units == VoltageUnits.FROM_CUSTOM_SCALE.value:
             scale = self._scales.get(request.custom_scale_name.casefold())
             if scale is None:
-                raise _Fault(DAQmxErrors.CUSTOM_SCALE_DOES_NOT_EXIST,
+                raise _Error(DAQmxErrors.CUSTOM_SCALE_DOES_NOT_EXIST,
                              f"Custom scale specified does not exist: "
                              f"{request.custom_scale_name!r}")
             if _enum(scale, "pre_scaled_units") != UnitsPreScaled.VOLTS.value:
-                raise _Fault(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                              f"custom scale {scale.name!r} does not take volts")
             slope, intercept = scale.slope, scale.y_intercept
         else:
-            raise _Fault(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                          f"voltage units {units}: the simulated server supports volts and a "
                          "custom scale")
         for chan in chans:
@@ -434,7 +443,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         by_name = {c.name.casefold(): c for c in task.channels}
         missing = [n for n in wanted if n.casefold() not in by_name]
         if missing:
-            raise _Fault(DAQmxErrors.LAB_VIEW_INVALID_TASK_OR_CHANS,
+            raise _Error(DAQmxErrors.LAB_VIEW_INVALID_TASK_OR_CHANS,
                          f"channel {missing[0]!r} is not in task {task.name}")
         return [by_name[n.casefold()] for n in wanted]
 
@@ -461,7 +470,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         self._not_running(task)
         self._channels_of(task, request.channel)
         if not task.channels:
-            raise _Fault(DAQmxErrors.CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK,
+            raise _Error(DAQmxErrors.CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK,
                          f"task {task.name} has no channels")
         return pb.PerformBridgeOffsetNullingCalExResponse()
 
@@ -472,10 +481,10 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         self._not_running(task)
         mode = _enum(request, "sample_mode")
         if mode != AcquisitionType.CONTINUOUS.value:
-            raise _Fault(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                          f"sample mode {mode}: the simulated server acquires continuously only")
         if not math.isclose(request.rate, self._map.rate_hz, rel_tol=1e-9):
-            raise _Fault(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                          f"sample rate {request.rate:g} S/s: the simulated bench runs at the "
                          f"channel map's {self._map.rate_hz:g} S/s")
         if request.source.casefold() not in _INTERNAL_CLOCK:
@@ -507,7 +516,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         if attribute != _READ_OVERWRITE:
             raise self._unsupported_attribute(attribute, "read")
         if value not in {m.value for m in OverwriteMode}:
-            raise _Fault(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"overwrite mode {value}")
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"overwrite mode {value}")
         task.overwrite = value
         return pb.SetReadAttributeInt32Response()
 
@@ -534,10 +543,10 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         task = self._task(request.task)
         self._not_running(task)
         if not task.channels:
-            raise _Fault(DAQmxErrors.CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK,
+            raise _Error(DAQmxErrors.CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK,
                          f"task {task.name} has no channels")
         if task.clock_source is None:
-            raise _Fault(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                          f"task {task.name}: configure the sample clock (CfgSampClkTiming); the "
                          "simulated server has no on-demand timing")
         acq = self._acq
@@ -545,12 +554,13 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
             missing = [c.name for c in task.channels
                        if c.spec.physical_channel.casefold() not in acq.rows]
             if missing:
-                raise _Fault(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                              f"task {task.name}: channels {', '.join(missing)} were added after "
                              "the acquisition started; stop the clock master first")
             task.first_index = task.position = acq.hardware_index()
         elif task.is_clock_master:
             self._acq = self._start_acquisition()
+            self._acq.owner = task.name
             task.first_index = task.position = 0
             for other in self._tasks.values():
                 if other.running:
@@ -574,11 +584,13 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
             bench.start()
         except DaqError as err:
             bench.close()
-            raise _Fault(err.code or DAQmxErrors.INVALID_ATTRIBUTE_VALUE, err.message) from None
+            code = err.code or DAQmxErrors.INVALID_ATTRIBUTE_VALUE
+            raise _Error(code, err.message) from None
         error = index = None
         if self._read_error is not None:
             code, index = self._read_error
-            error = _Fault(code, f"simulated DAQmx error {code}, injected at sample {index}", 0)
+            message = f"simulated DAQmx error {code}, injected at sample {index}"
+            error = _Error(code, message, 0)
         return _Acquisition(bench, channels, error, index,
                             float(getattr(bench, "speed", math.inf)))
 
@@ -592,7 +604,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         acq.bench.close()
 
     def _stop(self, task: _Task) -> None:
-        was_master = task.running and task.is_clock_master and task.first_index == 0
+        was_master = self._acq is not None and self._acq.owner == task.name
         task.running, task.first_index = False, None
         if was_master or not any(t.running for t in self._tasks.values()):
             self._stop_acquisition()
@@ -605,9 +617,8 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
     def ReadAnalogF64(self, request, context):
         task = self._task(request.task)
         if not task.running:
-            raise _Fault(DAQmxErrors.CANNOT_READ_WHEN_AUTO_START_FALSE_AND_TASK_NOT_RUNNING_OR_COMMITTED,
-                         f"task {task.name} is not running (the simulated server does not "
-                         "auto-start tasks)", 0)
+            raise _Error(_NOT_RUNNING, f"task {task.name} is not running (the simulated "
+                         "server does not auto-start tasks)", 0)
         if task.error is not None:
             raise task.error
         timeout = math.inf if request.timeout < 0 else request.timeout
@@ -615,25 +626,25 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         while task.running and task.first_index is None:  # waiting for the clock master
             left = deadline - time.monotonic()
             if left <= 0:
-                raise _Fault(DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE,
+                raise _Error(DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE,
                              f"task {task.name}: no samples within {timeout:g} s: its sample "
                              "clock or start trigger never came (the clock master did not start)",
                              0)
             self._cond.wait(None if math.isinf(left) else left)
         acq = self._acq
         if not task.running or acq is None:
-            raise _Fault(DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE,
+            raise _Error(DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE,
                          f"task {task.name} stopped while reading", 0)
         n = int(request.num_samps_per_chan)
         if n < 0:  # DAQmx_Val_Auto: all available
             n = max(0, acq.end - task.position)
         if request.array_size_in_samps < n * len(task.channels):
-            raise _Fault(DAQmxErrors.READ_BUFFER_TOO_SMALL,
+            raise _Error(DAQmxErrors.READ_BUFFER_TOO_SMALL,
                          f"read array of {request.array_size_in_samps} samples is too small "
                          f"for {n} samples of {len(task.channels)} channels", 0)
         lag = acq.hardware_index() - task.position
         if lag > task.buffer_size:
-            task.error = _Fault(
+            task.error = _Error(
                 DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE,
                 f"Attempted to read samples that are no longer available: task {task.name} is "
                 f"{lag} samples behind, more than its buffer of {task.buffer_size} (simulated)", 0)
@@ -645,12 +656,12 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
             try:
                 block = acq.bench.read(max(0.0, deadline - time.monotonic()))
             except DaqTimeoutError as err:
-                raise _Fault(err.code or DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE, err.message,
+                raise _Error(err.code or DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE, err.message,
                              0) from None
             except DaqError as err:
                 code = err.code if err.code is not None else DAQmxErrors.UNKNOWN
-                at = acq.end if err.sample_index is None else err.sample_index
-                acq.fail_at(at, _Fault(code, err.message, 0))
+                at = acq.end if err.sample_index is None else min(err.sample_index, acq.end)
+                acq.fail_at(at, _Error(code, err.message, 0))
                 continue
             if block.first_index != acq.end:
                 raise RuntimeError(f"bench block starts at {block.first_index}, "
@@ -673,10 +684,10 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         """Drop the samples every running task has read."""
         readers = [t.position for t in self._tasks.values()
                    if t.running and t.first_index is not None and t.error is None]
-        keep_from = min(readers, default=acq.end)
+        keep_from = min(min(readers, default=acq.end), acq.end)
         if keep_from > acq.base:
-            acq.data = acq.data[:, min(keep_from, acq.end) - acq.base:]
-            acq.base = min(keep_from, acq.end)
+            acq.data = acq.data[:, keep_from - acq.base:]
+            acq.base = keep_from
 
 
 def _rpc(servicer: _Servicer, name: str) -> Callable[[Any, grpc.ServicerContext], Any]:
@@ -689,7 +700,7 @@ def _rpc(servicer: _Servicer, name: str) -> Callable[[Any, grpc.ServicerContext]
         try:
             with servicer._cond:
                 return method(request, context)
-        except _Fault as fault:
+        except _Error as fault:
             metadata = [("ni-error", str(fault.code))]
             if fault.samps_read is not None:
                 metadata.append(("ni-samps-per-chan-read", str(fault.samps_read)))
@@ -770,8 +781,6 @@ class SimulatedDaqmxServer:
             raise RuntimeError("the server is already started")
         server = grpc.server(futures.ThreadPoolExecutor(max_workers=self._max_workers),
                              options=[("grpc.so_reuseport", 0)])
-        for name in IMPLEMENTED_RPCS:
-            setattr(self._servicer, name, _rpc(self._servicer, name))
         pb_grpc.add_NiDAQmxServicer_to_server(self._servicer, server)
         try:
             bound = server.add_insecure_port(f"127.0.0.1:{port}")
@@ -788,8 +797,6 @@ class SimulatedDaqmxServer:
         server, self._server = self._server, None
         if server is not None:
             server.stop(grace).wait()
-            for name in IMPLEMENTED_RPCS:  # unwrap, so that start() can wrap again
-                self._servicer.__dict__.pop(name, None)
         self._servicer.shutdown()
 
     def wait(self, timeout: float | None = None) -> bool:
@@ -821,11 +828,6 @@ def _read_error(text: str) -> tuple[int, int]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m daq.ni_sim_server``: serve the simulated chassis until Ctrl-C or SIGTERM."""
-    from pathlib import Path
-
-    from analysis import Model
-    from daq.simulated import Fault, SimulatedBench, parse_speed
-
     parser = argparse.ArgumentParser(
         prog="python -m daq.ni_sim_server",
         description="Simulated NI gRPC Device Server (NiDAQmx service) backed by the simulated "

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from analysis import settling_time
+from app.decay import Decay, measured_settling
 
 
 def test_exponential_decay_has_the_analytic_settling_time():
@@ -49,3 +50,12 @@ def test_bad_band(band):
 def test_zero_reference_is_an_error():
     with pytest.raises(ValueError, match="reference"):
         settling_time(np.arange(3.0), np.zeros(3))
+
+
+def test_a_recording_cut_short_is_not_settled():
+    t = np.arange(0, 60, 0.01)
+    z = 0.03 * np.exp(-t / 10) * np.cos(2 * np.pi * t)
+    whole = measured_settling(Decay(t, z, None, 0.0), 0.05)
+    assert whole.settled and whole.time_s == pytest.approx(10 * math.log(20), abs=0.6)
+    cut = t < whole.time_s + 5  # only 5 s inside the band: not enough to call it settled
+    assert not measured_settling(Decay(t[cut], z[cut], None, 0.0), 0.05).settled
