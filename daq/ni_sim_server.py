@@ -35,7 +35,8 @@ Not simulated: the bridge offset nulling calibration is accepted and recorded bu
 the cable pretension included); ``ai_filter_delay`` is ``bridge_filter_delay_s`` for load-cell
 channels (default 0: the simulated samples have no delay) and 0 for the lasers. Every RPC not
 listed in ``IMPLEMENTED_RPCS`` answers UNIMPLEMENTED (and is recorded), so a client that needs
-more fails loudly. Binds 127.0.0.1 only.
+more fails loudly. RPCs are served one at a time (one lock): a read waiting for a paced bench
+holds the others back for at most a block. Binds 127.0.0.1 only.
 """
 
 # ruff: noqa: N802 - the RPC methods keep the service's names
@@ -859,7 +860,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     stopping = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stopping.set())
     print(server.address, flush=True)
-    print(f"simulated chassis: {', '.join(f'{d} {p}' for d, p in server.devices.items())}; "
+    print(f"simulated chassis: {', '.join(f'{d} {p}' for d, p in sorted(server.devices.items()))}; "
           f"model {model.value}, seed {args.seed}, speed {args.speed:g}; Ctrl-C to stop",
           file=sys.stderr, flush=True)
     try:
