@@ -49,6 +49,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="NI backend: talk to an NI gRPC Device Server instead of the local driver")
     p.add_argument("--sync", choices=[m.value for m in SyncMode], default="sample_clock",
                    help="NI backend: share the 4330's sample clock or only its start trigger")
+    p.add_argument("--null-bridges", action="store_true",
+                   help="NI backend: null the load cells' bridge offsets before the run (only "
+                        "with the cables unloaded: it zeroes whatever tension is present)")
     p.add_argument("--model", choices=[m.value for m in Model], default="tmd",
                    help="configuration of the bench (the simulated one runs it; default tmd)")
     p.add_argument("--set", dest="assignments", action="append", default=[],
@@ -115,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
     if args.backend == "ni":
         if faults:
             raise UsageError("--fault is for the simulated bench only")
-        backend = NiBackend(grpc_address=args.ni_grpc, sync=SyncMode(args.sync))
+        backend = NiBackend(grpc_address=args.ni_grpc, sync=SyncMode(args.sync),
+                            null_bridge_offsets=args.null_bridges)
     else:
         backend = SimulatedBench(model, params, operator=Operator(hold_s=args.hold),
                                  faults=faults, speed=speed, seed=args.seed,

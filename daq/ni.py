@@ -129,6 +129,11 @@ class NiBackend:
         except ni_errors.DaqNotFoundError:
             raise ConfigurationError(DRIVER_MISSING) from None
         except ni_errors.RpcError as err:
+            if err.rpc_code == grpc.StatusCode.UNIMPLEMENTED:
+                raise ConfigurationError(
+                    f"the NI gRPC Device Server at {self.grpc_address} does not implement a "
+                    f"call this backend needs: {err.description}"
+                ) from err
             raise DeviceLostError(
                 f"NI gRPC Device Server at {self.grpc_address} does not answer: {err}"
             ) from err

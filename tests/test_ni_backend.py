@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import nidaqmx.task
 import numpy as np
 import pytest
 
@@ -121,3 +122,23 @@ def test_command_line_through_the_server(server, tmp_path):
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout)["decay_samples"] == 5000
     assert validate_recording(out).ok
+
+
+def test_a_call_the_server_lacks_fails_clearly(server, writer_factory, monkeypatch):
+    """A backend call the server does not implement fails the run, with a clear message."""
+    def not_served(self):
+        return self.is_task_done()  # IsTaskDone is not implemented by the simulated server
+
+    monkeypatch.setattr(nidaqmx.task.Task, "start", not_served)
+    result = record(NiBackend(grpc_address=server.address), writer_factory("u.h5", CHANNELS))
+    assert result.status is RunStatus.FAILED
+    assert isinstance(result.error, ConfigurationError)
+    assert "does not implement a call" in str(result.error)
+
+
+def test_bridge_offset_nulling_is_requested_only_when_asked(server, writer_factory):
+    record(NiBackend(grpc_address=server.address), writer_factory("a.h5", CHANNELS), 1.0)
+    assert not requests(server, "PerformBridgeOffsetNullingCalEx")
+    record(NiBackend(grpc_address=server.address, null_bridge_offsets=True),
+           writer_factory("b.h5", CHANNELS), 1.0)
+    assert len(requests(server, "PerformBridgeOffsetNullingCalEx")) == 1
