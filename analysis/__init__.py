@@ -3,6 +3,7 @@
 No hardware, no Qt, no file formats. Everything in SI units.
 """
 
+from analysis.decay_analysis import Backbone, Envelope, backbone, envelope
 from analysis.models import Friction, Model
 from analysis.parameters import ParameterError, Parameters
 from analysis.settling import DEFAULT_BAND, Settling, estimate_equilibrium, settling_time
@@ -16,6 +17,8 @@ from analysis.simulation import (
 
 __all__ = [
     "DEFAULT_BAND",
+    "Backbone",
+    "Envelope",
     "Friction",
     "Model",
     "ParameterError",
@@ -24,6 +27,8 @@ __all__ = [
     "SimulationError",
     "SimulationStatus",
     "Trajectory",
+    "backbone",
+    "envelope",
     "estimate_equilibrium",
     "settling_time",
     "simulate",

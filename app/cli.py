@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 from app import (
     __version__,
+    analyze_command,
     devices_command,
     record_command,
     run_command,
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     record_command.register(commands)
     run_command.register(commands)
     validate_command.register(commands)
+    analyze_command.register(commands)
     devices_command.register(commands)
     return parser
 

@@ -7,7 +7,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from analysis import Settling, estimate_equilibrium, settling_time
+from analysis import (
+    Model,
+    Parameters,
+    Settling,
+    estimate_equilibrium,
+    settling_time,
+    simulate,
+    simulated_settling_time,
+)
 from daq.reader import Recording
 
 
@@ -46,3 +54,30 @@ def measured_settling(decay: Decay, band: float, min_tail_s: float = MIN_TAIL_S)
     if result.settled and decay.t[-1] - result.time_s < min_tail_s:
         return replace(result, time_s=math.nan, settled=False)
     return result
+
+
+@dataclass(frozen=True)
+class ModelComparison:
+    """A recorded decay against the model of its own parameters, from the measured release."""
+
+    simulated: Settling
+    rms_residual_m: float
+    release_displacement_m: float
+    simulated_z1: np.ndarray
+
+
+def compare_with_model(decay: Decay, model: Model, parameters: Parameters, band: float,
+                       max_duration_s: float = 2400.0) -> ModelComparison:
+    """Simulate ``model`` from the measured release (z1, z2 about equilibrium, at rest) for the
+    length of the record; settling time (longer if needed to settle) and RMS residual."""
+    z1_0 = float(decay.z1[0] - decay.z_eq)
+    z2_0 = float(decay.z2[0] - decay.z_eq) if decay.z2 is not None else None
+    rate = 1.0 / (decay.t[1] - decay.t[0])
+    run = simulate(model, parameters, z1_0=z1_0, z2_0=z2_0, duration=decay.t[-1], rate=rate)
+    n = min(run.z1.size, decay.z1.size)
+    residual = float(np.sqrt(np.mean((decay.z1[:n] - decay.z_eq - run.z1[:n]) ** 2)))
+    simulated = run.settling(band)
+    if not simulated.settled:  # the record stopped before the simulation settled
+        simulated = simulated_settling_time(model, parameters, z1_0=z1_0, z2_0=z2_0, band=band,
+                                            duration=max_duration_s, rate=rate)
+    return ModelComparison(simulated, residual, z1_0, run.z1)

@@ -161,3 +161,30 @@ def plot_settling_comparison(path: Path, names: list[str], simulated: list[float
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return Path(path)
+
+
+def plot_decay_character(path: Path, title: str, measured_envelope, simulated_envelope,
+                         measured_backbone, simulated_backbone) -> Path:
+    """Amplitude envelope against time (log scale) and the backbone (frequency against
+    amplitude), measured beside simulated."""
+    fig, (env, bone) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    env.semilogy(measured_envelope.t, measured_envelope.amplitude * MM, ".", ms=1.5,
+                 label="measured")
+    env.semilogy(simulated_envelope.t, simulated_envelope.amplitude * MM, lw=0.8, color="k",
+                 label="simulated")
+    env.set_xlabel("time after release (s)")
+    env.set_ylabel("amplitude (mm)")
+    bone.plot(measured_backbone.amplitude * MM, measured_backbone.frequency, ".", ms=2,
+              label="measured")
+    bone.plot(simulated_backbone.amplitude * MM, simulated_backbone.frequency, lw=0.8,
+              color="k", label="simulated")
+    bone.set_xscale("log")
+    bone.set_xlabel("amplitude (mm)")
+    bone.set_ylabel("frequency (Hz)")
+    for axis in (env, bone):
+        axis.grid(alpha=0.3, which="both")
+        axis.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis import Settling, simulate, simulated_settling_time
+from analysis import Settling, simulated_settling_time
 from app import __version__
-from app.decay import Decay, measured_settling, recorded_decay
+from app.decay import Decay, compare_with_model, measured_settling, recorded_decay
 from app.protocol import Protocol
 from daq.acquisition import Acquisition, AcquisitionSettings, Progress
 from daq.backend import Backend
@@ -239,25 +239,18 @@ class ProtocolRunner:
             return RepetitionResult(**base, verdict=Verdict.ERROR,
                                     reasons=(error or "no release recorded",), decay=decay)
         measured = measured_settling(decay, protocol.release.band)
-        z1_0 = float(decay.z1[0] - decay.z_eq)
-        z2_0 = float(decay.z2[0] - decay.z_eq) if decay.z2 is not None else None
-        model = simulate(protocol.model, protocol.parameters, z1_0=z1_0, z2_0=z2_0,
-                         duration=decay.t[-1], rate=1.0 / (decay.t[1] - decay.t[0]))
-        n = min(model.z1.size, decay.z1.size)
-        residual = float(np.sqrt(np.mean((decay.z1[:n] - decay.z_eq - model.z1[:n]) ** 2)))
-        simulated = model.settling(protocol.release.band)
-        if not simulated.settled:  # the record stopped before the simulation settled
-            simulated = simulated_settling_time(
-                protocol.model, protocol.parameters, z1_0=z1_0, z2_0=z2_0,
-                band=protocol.release.band, duration=protocol.release.max_duration_s * 2,
-            )
+        comparison = compare_with_model(decay, protocol.model, protocol.parameters,
+                                        protocol.release.band,
+                                        2 * protocol.release.max_duration_s)
+        simulated = comparison.simulated
         verdict, reasons = judge(protocol, measured, simulated)
         return RepetitionResult(
             **base, verdict=verdict, reasons=reasons,
             settling_time_s=measured.time_s if measured.settled else None,
             simulated_settling_time_s=simulated.time_s if simulated.settled else None,
-            rms_residual_m=residual, release_displacement_m=z1_0, decay=decay,
-            simulated_z1=model.z1,
+            rms_residual_m=comparison.rms_residual_m,
+            release_displacement_m=comparison.release_displacement_m, decay=decay,
+            simulated_z1=comparison.simulated_z1,
         )
 
 

@@ -262,7 +262,10 @@ def _consistency_problems(rec: Recording) -> list[str]:
         if not np.allclose(t, np.arange(n) / rec.rate_hz, rtol=0.0, atol=1e-6):
             problems.append("time axis does not match the sample rate")
         for name in rec.channel_names:
-            rec.signal(name, zeroed=False)  # every chunk of every channel must be readable
+            values = rec.signal(name, zeroed=False)  # every chunk must read and pass its checksum
+            bad = int(np.count_nonzero(~np.isfinite(values)))
+            if bad:
+                problems.append(f"channel {name} has {bad} non-finite samples")
     release = rec.release_index
     if release is not None and not 0 <= release < max(n, 1):
         problems.append(f"release index {release} outside the data")

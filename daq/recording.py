@@ -313,12 +313,14 @@ def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None
     if others:
         data.attrs["auxiliary_signals"] = others
     chunks = (CHUNK_SAMPLES,)
-    t = data.create_dataset("time", shape=(0,), maxshape=(None,), chunks=chunks, dtype="f8")
+    # fletcher32: every chunk carries a checksum, so a damaged chunk fails to read
+    t = data.create_dataset("time", shape=(0,), maxshape=(None,), chunks=chunks, dtype="f8",
+                            fletcher32=True)
     t.attrs["units"] = "s"
     t.attrs["long_name"] = "time since the start of acquisition (s)"
     for spec in channels.channels:
         d = data.create_dataset(spec.name, shape=(0,), maxshape=(None,), chunks=chunks,
-                                dtype="f8")
+                                dtype="f8", fletcher32=True)
         d.attrs["units"] = spec.units
         d.attrs["long_name"] = f"{spec.name} ({spec.units}), not zeroed"
 

@@ -1,0 +1,92 @@
+"""`cdpr-bench analyze` over a folder with good and bad files; envelope and backbone."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from analysis import Model, Parameters, backbone, envelope, simulate
+from daq.acquisition import Acquisition, AcquisitionSettings
+from daq.channels import load_channel_map
+from daq.recording import RecordingWriter, RunMetadata
+from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
+
+CLI = [sys.executable, "-m", "app.cli", "analyze"]
+
+
+def test_envelope_and_backbone_of_a_known_oscillation():
+    t = np.arange(0, 20, 0.002)
+    z = 0.01 * np.exp(-t / 5) * np.sin(2 * np.pi * 2.0 * t)
+    env = envelope(t, z)
+    assert np.allclose(env.amplitude, 0.01 * np.exp(-env.t / 5), rtol=2e-3)
+    bone = backbone(t, z)
+    assert np.allclose(bone.frequency, 2.0, rtol=2e-3)
+    assert bone.amplitude.size == 38  # upward crossings at 0.5, 1.0, ... 19.5 s
+
+
+def test_backbone_shows_the_hardening_of_the_cables():
+    lossless = Parameters(b_c=0.0, b_f=0.0)
+    small_run = simulate(Model.FREE, lossless, z1_0=0.002, duration=5)
+    large_run = simulate(Model.FREE, lossless, z1_0=0.03, duration=5)
+    small = backbone(small_run.t, small_run.z1)
+    large = backbone(large_run.t, large_run.z1)
+    linear = math.sqrt(lossless.linear_stiffness / lossless.m_e) / (2 * math.pi)
+    assert small.frequency.mean() == pytest.approx(linear, rel=2e-3)
+    assert large.frequency.mean() > 1.2 * linear
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("runs")
+    channels = load_channel_map()
+    for model, seed in ((Model.TMD, 1), (Model.FREE, 2)):
+        chans = channels if model.has_damper else channels.without("z2")
+        path = folder / f"{model.value}.h5"
+
+        def writer(device, path=path, model=model, chans=chans):
+            return RecordingWriter.create(path, chans, RunMetadata(
+                software_version="t", device=device, model=model, parameters=Parameters()))
+
+        bench = SimulatedBench(model, speed=AS_FAST_AS_POSSIBLE, seed=seed, block_size=1000)
+        Acquisition(bench, chans, writer, AcquisitionSettings(max_duration_s=450.0)).run()
+    (folder / "notes.h5").write_text("not a recording")
+    raw = (folder / "tmd.h5").read_bytes()
+    (folder / "truncated.h5").write_bytes(raw[: len(raw) // 3])
+    corrupt = bytearray(raw)
+    corrupt[len(raw) // 2: len(raw) // 2 + 200_000] = b"\xff" * 200_000
+    (folder / "corrupt.h5").write_bytes(bytes(corrupt))
+    return folder
+
+
+def test_bad_files_get_their_own_rows_and_the_rest_is_analysed(folder, tmp_path):
+    csv = tmp_path / "t.csv"
+    done = subprocess.run([*CLI, str(folder), "--json", "--csv", str(csv), "--plots",
+                           str(tmp_path / "plots")], capture_output=True, text=True, check=False)
+    assert done.returncode == 1, done.stderr
+    rows = {r["file"].rsplit("/", 1)[1]: r for r in json.loads(done.stdout)}
+    assert set(rows) == {"tmd.h5", "free.h5", "notes.h5", "truncated.h5", "corrupt.h5"}
+    for good in ("tmd.h5", "free.h5"):
+        row = rows[good]
+        assert row["ok"] and abs(row["difference_s"]) < 3.0 and row["rms_residual_mm"] < 0.02
+        assert row["f_start_hz"] > row["f_end_hz"] > 1.9  # hardening: faster at large amplitude
+    assert rows["notes.h5"]["reason"] == "not an HDF5 file"
+    assert rows["truncated.h5"]["reason"].startswith("corrupt: truncated")
+    assert not rows["corrupt.h5"]["ok"] and rows["corrupt.h5"]["reason"]
+    assert csv.read_text().count("\n") == 6
+    assert (tmp_path / "plots" / "tmd.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_all_good_exits_0_with_a_table(folder):
+    done = subprocess.run([*CLI, str(folder / "tmd.h5"), str(folder / "free.h5")],
+                          capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert "| file | ok | model |" in done.stdout and "2 of 2 recordings analysed" in done.stdout
+
+
+def test_bad_arguments(tmp_path):
+    done = subprocess.run([*CLI, str(tmp_path / "missing")], capture_output=True, text=True,
+                          check=False)
+    assert done.returncode == 2 and "no such file or folder" in done.stderr
