@@ -13,6 +13,7 @@ from app import (
     __version__,
     analyze_command,
     devices_command,
+    import_command,
     record_command,
     run_command,
     simulate_command,
@@ -44,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     run_command.register(commands)
     validate_command.register(commands)
     analyze_command.register(commands)
+    import_command.register(commands)
     devices_command.register(commands)
     return parser
 
