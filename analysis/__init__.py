@@ -4,6 +4,13 @@ No hardware, no Qt, no file formats. Everything in SI units.
 """
 
 from analysis.decay_analysis import Backbone, Envelope, backbone, envelope
+from analysis.identification import (
+    DecayRecord,
+    Identification,
+    TensionCheck,
+    identify,
+    tension_check,
+)
 from analysis.models import Friction, Model
 from analysis.parameters import ParameterError, Parameters
 from analysis.settling import DEFAULT_BAND, Settling, estimate_equilibrium, settling_time
@@ -18,19 +25,24 @@ from analysis.simulation import (
 __all__ = [
     "DEFAULT_BAND",
     "Backbone",
+    "DecayRecord",
     "Envelope",
     "Friction",
+    "Identification",
     "Model",
     "ParameterError",
     "Parameters",
     "Settling",
     "SimulationError",
     "SimulationStatus",
+    "TensionCheck",
     "Trajectory",
     "backbone",
     "envelope",
     "estimate_equilibrium",
+    "identify",
     "settling_time",
     "simulate",
     "simulated_settling_time",
+    "tension_check",
 ]

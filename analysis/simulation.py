@@ -96,7 +96,8 @@ class Trajectory:
         return float(cables.potential_energy(band * abs(self.z1[0]), p.k_c, p.T_w, p.l_o, p.f_pt))
 
 
-def _coefficients(model: Model, p: Parameters, friction_velocity: float) -> np.ndarray:
+def coefficients(model: Model, p: Parameters, friction_velocity: float) -> np.ndarray:
+    """The coefficient vector of the compiled integrator for ``model`` with ``p``."""
     c = np.zeros(integrator.N_COEFFS)
     c[integrator.M_E] = p.m_e
     c[integrator.B_F] = p.b_f
@@ -213,7 +214,7 @@ def simulate(
             cables.potential_energy(stop_band * abs(z1_0), p.k_c, p.T_w, p.l_o, p.f_pt)
         )
 
-    c = _coefficients(model, p, friction_velocity)
+    c = coefficients(model, p, friction_velocity)
     if not model.has_damper:
         mode = integrator.FREE
     elif friction is Friction.REGULARISED:

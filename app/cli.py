@@ -13,6 +13,7 @@ from app import (
     __version__,
     analyze_command,
     devices_command,
+    identify_command,
     import_command,
     record_command,
     run_command,
@@ -46,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     validate_command.register(commands)
     analyze_command.register(commands)
     import_command.register(commands)
+    identify_command.register(commands)
     devices_command.register(commands)
     return parser
 

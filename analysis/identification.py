@@ -1,0 +1,239 @@
+"""Identification of k_c, b_c, mu, b_a and C_em from decay records by multiple shooting.
+
+A direct fit of a 1200 s record is badly non-convex: a frequency error of a fraction of a
+millihertz already puts the model half a cycle out. Here every record is cut into short windows
+(one second: two cycles) whose initial states are free nuisance values, so that each window only
+has to match its own two cycles; the physical parameters are shared by all windows of all
+records. Each record also has a constant zero offset per laser. The windows' states start from
+the data (positions from the samples, velocities from a local fit), the parameters from Table 1,
+and scipy's ``least_squares`` (trust region, sparse Jacobian) refines everything together.
+Standard errors come from the Jacobian at the solution.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import lil_matrix
+
+from analysis import integrator
+from analysis.models import Friction, Model
+from analysis.parameters import Parameters
+from analysis.simulation import STEP_RATE_PRODUCT, coefficients, fastest_rate
+
+FITTABLE = ("k_c", "b_c", "mu", "b_a", "C_em")
+# Scales that make the unknowns and the residuals of order one.
+STATE_SCALE = np.array([0.01, 0.1, 0.01, 0.1])  # window states: m, m/s, m, m/s
+OFFSET_SCALE = 1e-4  # laser zero offsets, m
+NOISE_SCALE = 1e-5  # residuals, m
+
+
+@dataclass(frozen=True)
+class DecayRecord:
+    """One release test for identification: ``t`` (s) from the release, ``z1``/``z2`` (m)."""
+
+    model: Model
+    parameters: Parameters
+    """Known settings (m_a, k_a, R_l, ...) and starting values of the fitted ones."""
+    t: np.ndarray
+    z1: np.ndarray
+    z2: np.ndarray | None = None
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class Identification:
+    parameters: Parameters
+    values: dict[str, float]
+    stderr: dict[str, float]
+    correlation: np.ndarray
+    names: tuple[str, ...]
+    rms_residual_m: dict[str, float]
+    warnings: tuple[str, ...]
+    success: bool
+    message: str
+    evaluations: int = 0
+    offsets_m: dict[str, tuple[float, ...]] = field(default_factory=dict)
+
+
+def _window_starts(duration: float, window: float, dense_s: float, sparse_every: float):
+    starts = list(np.arange(0.0, min(dense_s, duration - window) + 1e-9, window))
+    t = dense_s + sparse_every
+    while t + window <= duration:
+        starts.append(t)
+        t += sparse_every
+    return starts
+
+
+def _velocity(t: np.ndarray, z: np.ndarray, k: int, half: int = 5) -> float:
+    a, b = max(0, k - half), min(z.size, k + half + 1)
+    coeffs = np.polyfit(t[a:b] - t[k], z[a:b], 3)
+    return float(coeffs[-2])
+
+
+def identify(
+    records: Sequence[DecayRecord],
+    fit: Sequence[str] = FITTABLE,
+    *,
+    window_s: float = 1.0,
+    dense_s: float = 10.0,
+    sparse_every_s: float = 40.0,
+) -> Identification:
+    """Fit the parameters ``fit`` shared by all records (see the module docstring).
+
+    Windows of ``window_s`` cover the first ``dense_s`` of each record (the slip phase of a
+    damper, the large, strongly nonlinear amplitudes) and then one every ``sparse_every_s``.
+    """
+    fit = tuple(fit)
+    unknown = [n for n in fit if n not in FITTABLE]
+    if unknown:
+        raise ValueError(f"cannot fit {unknown[0]!r}: fittable are {', '.join(FITTABLE)}")
+    if not records:
+        raise ValueError("no records to identify from")
+    start = records[0].parameters
+    x_params = np.array([getattr(start, n) for n in fit])
+    scale_params = np.where(x_params != 0, np.abs(x_params), 1.0)
+
+    # Layout of the unknown vector: params, then per record: offsets, then window states.
+    windows = []  # (record index, sample slice, state column)
+    columns = len(fit)
+    offsets_col = []
+    x0 = [x_params / scale_params]
+    for r, rec in enumerate(records):
+        lasers = 2 if rec.z2 is not None else 1
+        offsets_col.append(columns)
+        x0.append(np.zeros(lasers))
+        columns += lasers
+        rate = 1.0 / (rec.t[1] - rec.t[0])
+        n = round(window_s * rate) + 1
+        for s in _window_starts(rec.t[-1], window_s, dense_s, sparse_every_s):
+            k = round(s * rate)
+            if k + n > rec.t.size:
+                continue
+            state = [rec.z1[k], _velocity(rec.t, rec.z1, k)]
+            if rec.z2 is not None:
+                state += [rec.z2[k], _velocity(rec.t, rec.z2, k)]
+            windows.append((r, slice(k, k + n), columns, len(state)))
+            x0.append(np.array(state) / STATE_SCALE[: len(state)])
+            columns += len(state)
+    x0 = np.concatenate(x0)
+    rows = sum((2 if records[r].z2 is not None else 1) * (sl.stop - sl.start)
+               for r, sl, _, _ in windows)
+    sparsity = lil_matrix((rows, columns), dtype=int)
+    row = 0
+    for r, sl, col, width in windows:
+        m = (2 if records[r].z2 is not None else 1) * (sl.stop - sl.start)
+        sparsity[row:row + m, : len(fit)] = 1
+        lasers = 2 if records[r].z2 is not None else 1
+        sparsity[row:row + m, offsets_col[r]: offsets_col[r] + lasers] = 1
+        sparsity[row:row + m, col: col + width] = 1
+        row += m
+    evaluations = [0]
+
+    def params_of(x, rec):
+        values = dict(zip(fit, x[: len(fit)] * scale_params, strict=True))
+        return rec.parameters.replace(**{k: max(v, 0.0) for k, v in values.items()})
+
+    def residuals(x):
+        evaluations[0] += 1
+        out = np.empty(rows)
+        row = 0
+        cache = {}
+        for r, sl, col, width in windows:
+            rec = records[r]
+            if r not in cache:
+                p = params_of(x, rec)
+                c = coefficients(rec.model, p, 1e-4)
+                step = STEP_RATE_PRODUCT / fastest_rate(rec.model, p, 0.04, Friction.EXACT, 1e-4)
+                dt = rec.t[1] - rec.t[0]
+                cache[r] = (c, dt, max(1, math.ceil(dt / step)))
+            c, dt, n_sub = cache[r]
+            state = x[col: col + width] * STATE_SCALE[:width]
+            n = sl.stop - sl.start
+            sim = np.empty((4, n))
+            if width == 2:
+                s0 = np.array([state[0], state[1], 0.0, 0.0])
+                mode = integrator.FREE
+            else:
+                s0 = state.copy()
+                mode = (integrator.mode_at_rest(s0[0], s0[1], s0[2], c) if s0[1] == s0[3]
+                        else integrator.SLIP_POS if s0[1] > s0[3] else integrator.SLIP_NEG)
+            integrator.integrate(s0, mode, c, dt, n_sub, -1.0, sim)
+            lasers = 2 if rec.z2 is not None else 1
+            off = x[offsets_col[r]: offsets_col[r] + lasers] * OFFSET_SCALE
+            out[row: row + n] = (sim[0] + off[0] - rec.z1[sl]) / NOISE_SCALE
+            row += n
+            if rec.z2 is not None:
+                out[row: row + n] = (sim[2] + off[1] - rec.z2[sl]) / NOISE_SCALE
+                row += n
+        return out
+
+    result = least_squares(residuals, x0, jac_sparsity=sparsity, method="trf",
+                           x_scale="jac", xtol=1e-8, ftol=1e-6, gtol=1e-8, max_nfev=100)
+    x = result.x
+    final = params_of(x, records[0])
+    values = {n: getattr(final, n) for n in fit}
+    jac = result.jac.toarray() if hasattr(result.jac, "toarray") else result.jac
+    dof = max(1, rows - columns)
+    s2 = float(np.sum(result.fun**2)) / dof
+    try:
+        cov = np.linalg.pinv(jac.T @ jac) * s2
+    except np.linalg.LinAlgError:
+        cov = np.full((columns, columns), np.nan)
+    cov_p = cov[: len(fit), : len(fit)] * np.outer(scale_params, scale_params)
+    stderr = {n: float(math.sqrt(max(cov_p[i, i], 0.0))) for i, n in enumerate(fit)}
+    d = np.sqrt(np.diag(cov_p))
+    corr = cov_p / np.outer(d, d) if np.all(d > 0) else np.full_like(cov_p, np.nan)
+
+    rms = {}
+    row = 0
+    sq: dict[int, list[float]] = {}
+    for r, sl, _, _ in windows:
+        m = (2 if records[r].z2 is not None else 1) * (sl.stop - sl.start)
+        sq.setdefault(r, []).extend((result.fun[row: row + m] * NOISE_SCALE) ** 2)
+        row += m
+    for r, rec in enumerate(records):
+        rms[rec.name or f"run{r}"] = float(math.sqrt(np.mean(sq[r]))) if r in sq else math.nan
+    warnings = []
+    resistances = {rec.parameters.R_l for rec in records if rec.model is Model.ETMD}
+    if {"b_a", "C_em"} <= set(fit) and len(resistances) < 2:
+        warnings.append("b_a and C_em cannot be separated without ETMD runs at two or more "
+                        "load resistances (and a TMD run)")
+    for i, a in enumerate(fit):
+        for j in range(i + 1, len(fit)):
+            if abs(corr[i, j]) > 0.95:
+                warnings.append(f"{a} and {fit[j]} are strongly correlated ({corr[i, j]:+.2f})")
+    offsets = {rec.name or f"run{r}": tuple(
+        x[offsets_col[r]: offsets_col[r] + (2 if rec.z2 is not None else 1)] * OFFSET_SCALE)
+        for r, rec in enumerate(records)}
+    return Identification(final, values, stderr, corr, fit, rms, tuple(warnings),
+                          bool(result.success), str(result.message), evaluations[0], offsets)
+
+
+@dataclass(frozen=True)
+class TensionCheck:
+    """k_c and f_pt from the lower corners' load cells against the cable elongation."""
+
+    k_c: float
+    f_pt: float
+    b_c: float
+    rms_residual_n: float
+
+
+def tension_check(t: np.ndarray, z1: np.ndarray, lower_tension: np.ndarray,
+                  l_o: float) -> TensionCheck:
+    """Least-squares fit of a lower corner's tension (N), the sum of its two segments,
+    ``2 (f_pt + k_c (L - l_o) + b_c z v / L)``, to the measured displacement (independent of
+    the dynamics: the cable elongation relation of eq. 3-5)."""
+    z = np.asarray(z1, float)
+    v = np.gradient(z, t)
+    length = np.sqrt(l_o**2 + z * z)
+    design = np.column_stack([2 * (length - l_o), 2 * z * v / length, 2 * np.ones_like(z)])
+    coeffs, *_ = np.linalg.lstsq(design, np.asarray(lower_tension, float), rcond=None)
+    residual = lower_tension - design @ coeffs
+    return TensionCheck(k_c=float(coeffs[0]), f_pt=float(coeffs[2]), b_c=float(coeffs[1]),
+                        rms_residual_n=float(np.sqrt(np.mean(residual**2))))

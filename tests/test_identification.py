@@ -1,0 +1,101 @@
+"""Identification: recover known, non-default parameters from noisy, offset, quantised decays."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis import Model, Parameters, cables, identify, simulate, tension_check
+from analysis.identification import DecayRecord
+
+TRUTH = Parameters(k_c=22_000.0, b_c=80.0, mu=0.12, b_a=0.35, C_em=3.0)
+RUNS = [("free", Model.FREE, 20.0), ("tmd", Model.TMD, 20.0), ("etmd_5", Model.ETMD, 5.0),
+        ("etmd_100", Model.ETMD, 100.0)]
+
+
+def measured(z, offset, rng):
+    """0.01 mm noise, a zero offset, 0.002 mm quantisation."""
+    return np.round((z + offset + rng.normal(0.0, 1e-5, z.size)) / 2e-6) * 2e-6
+
+
+@pytest.fixture(scope="module")
+def runs():
+    rng = np.random.default_rng(7)
+    out = {}
+    for name, model, r_l in RUNS:
+        run = simulate(model, TRUTH.replace(R_l=r_l), duration=1200.0)
+        z1 = measured(run.z1, 2e-5, rng)
+        z2 = measured(run.z2, -2e-5, rng) if run.z2 is not None else None
+        out[name] = (model, r_l, run, z1, z2)
+    return out
+
+
+def test_joint_fit_recovers_the_truth_within_one_percent(runs):
+    records = [DecayRecord(model, Parameters(R_l=r_l), run.t, z1, z2, name)
+               for name, (model, r_l, run, z1, z2) in runs.items()]
+    result = identify(records)
+    assert result.success
+    for name in ("k_c", "b_c", "mu", "b_a", "C_em"):
+        truth = getattr(TRUTH, name)
+        assert result.values[name] == pytest.approx(truth, rel=0.01), name
+        assert 0 < result.stderr[name] < 0.01 * truth
+    assert all(9e-6 < rms < 1.2e-5 for rms in result.rms_residual_m.values())  # = the noise
+    assert result.correlation.shape == (5, 5) and not result.warnings
+    for name, offsets in result.offsets_m.items():
+        assert offsets[0] == pytest.approx(2e-5, abs=3e-6), name
+
+
+def test_one_load_resistance_cannot_separate_b_a_and_c_em(runs):
+    model, r_l, run, z1, z2 = runs["etmd_5"]
+    short = slice(0, 50_001)
+    records = [DecayRecord(model, Parameters(R_l=r_l), run.t[short], z1[short], z2[short])]
+    result = identify(records, ("b_a", "C_em"))
+    assert any("cannot be separated" in w for w in result.warnings)
+
+
+def test_load_cells_give_k_c_and_f_pt_independently(runs):
+    _, _, run, _, _ = runs["free"]
+    rng = np.random.default_rng(3)
+    tension = cables.corner_tensions(run.z1, run.v1, TRUTH.k_c, TRUTH.b_c, TRUTH.T_w,
+                                     TRUTH.l_o, TRUTH.f_pt)[2] + rng.normal(0, 0.01, run.t.size)
+    check = tension_check(run.t, run.z1, tension, TRUTH.l_o)
+    assert check.k_c == pytest.approx(TRUTH.k_c, rel=0.01)
+    assert check.f_pt == pytest.approx(TRUTH.f_pt, rel=0.001)
+
+
+def test_fit_names_are_checked():
+    with pytest.raises(ValueError, match="cannot fit 'm_e'"):
+        identify([DecayRecord(Model.FREE, Parameters(), np.arange(3.0), np.zeros(3))], ["m_e"])
+
+
+def test_identify_command_on_imported_recordings(runs, tmp_path):
+    paths = []
+    part = slice(0, 150_001)  # 300 s: the plumbing; the accuracy is checked above
+    for name, (model, r_l, run, z1, z2) in runs.items():
+        frame = {"time_s": run.t[part], "z1_m": z1[part]}
+        if z2 is not None:
+            frame["z2_m"] = z2[part]
+        csv = tmp_path / f"{name}.csv"
+        pd.DataFrame(frame).to_csv(csv, index=False)
+        out = tmp_path / f"{name}.h5"
+        done = subprocess.run([sys.executable, "-m", "app.cli", "import", str(csv), "--model",
+                               model.value, "--set", f"R_l={r_l}", "--out", str(out)],
+                              capture_output=True, text=True, check=False)
+        assert done.returncode == 0, done.stderr
+        paths.append(str(out))
+    done = subprocess.run([sys.executable, "-m", "app.cli", "identify", *paths, "--json",
+                           "--plot", str(tmp_path / "fit.png")],
+                          capture_output=True, text=True, check=False, timeout=300)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    for name in ("k_c", "b_c", "mu", "b_a", "C_em"):
+        assert summary["parameters"][name]["value"] == pytest.approx(getattr(TRUTH, name),
+                                                                     rel=0.01)
+    assert set(summary["rms_residual_m"]) == {"free", "tmd", "etmd_5", "etmd_100"}
+    assert len(summary["runs"]) == 4 and (tmp_path / "fit.png").exists()
+    bad = subprocess.run([sys.executable, "-m", "app.cli", "identify", paths[0], "--fit", "m_e"],
+                         capture_output=True, text=True, check=False)
+    assert bad.returncode == 2 and "fittable parameters are" in bad.stderr
