@@ -123,6 +123,20 @@ def _markdown(df: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def settling_table(df: pd.DataFrame) -> pd.DataFrame | None:
+    """Models as columns, a Simulated row and one row per test (the paper's Table 2)."""
+    good = df[df["ok"]]
+    if good["model"].nunique() < 2:
+        return None
+    columns = {}
+    for model, group in good.groupby("model", sort=False):
+        values = [group["simulated_settling_time_s"].mean(), *group["settling_time_s"]]
+        columns[model] = pd.Series(values)
+    table = pd.DataFrame(columns)
+    table.insert(0, "", ["Simulated"] + [f"Test {k}" for k in range(1, len(table))])
+    return table
+
+
 def run(args: argparse.Namespace) -> int:
     if not 0.0 < args.band < 1.0:
         raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
@@ -154,6 +168,10 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(clean.to_dict(orient="records"), indent=2, default=_plain))
     else:
         print(_markdown(df))
+        table2 = settling_table(df)
+        if table2 is not None:
+            print("\nsettling times (s), like the paper's Table 2:\n")
+            print(_markdown(table2))
         failed = int((~df["ok"]).sum())
         print(f"\n{len(df) - failed} of {len(df)} recordings analysed"
               + (f"; {failed} could not be (see 'reason')" if failed else ""))

@@ -84,6 +84,7 @@ def test_all_good_exits_0_with_a_table(folder):
                           capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stderr
     assert "| file | ok | model |" in done.stdout and "2 of 2 recordings analysed" in done.stdout
+    assert "like the paper's Table 2" in done.stdout and "| Simulated |" in done.stdout
 
 
 def test_bad_arguments(tmp_path):
