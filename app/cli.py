@@ -60,6 +60,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as err:
         print(f"cdpr-bench {args.command}: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:  # output piped into a program that stopped reading (| head)
+        sys.stderr.close()
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"cdpr-bench {args.command}: interrupted", file=sys.stderr)
         return 130

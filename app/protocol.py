@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from analysis import Model, ParameterError, Parameters
+from app.decay import MIN_TAIL_S
 from daq.channels import KNOWN_CHANNELS
 from daq.config_file import ConfigFileError, Table, load_toml
 
@@ -167,10 +168,11 @@ def load_protocol(path: Path | str) -> Protocol:
 
         rel = root.table("release")
         release = Release(
-            displacement_m=rel.number("displacement_m", exclusive_minimum=0.0, maximum=0.15),
-            max_duration_s=_positive(rel, "max_duration_s", 1200.0),
+            displacement_m=rel.number("displacement_m", minimum=0.005, maximum=0.15),
+            max_duration_s=rel.number("max_duration_s", 1200.0, exclusive_minimum=0.0,
+                                      maximum=7200.0),
             band=rel.number("band", 0.05, exclusive_minimum=0.0, maximum=0.5),
-            settle_margin_s=_positive(rel, "settle_margin_s", 30.0),
+            settle_margin_s=rel.number("settle_margin_s", 30.0, minimum=MIN_TAIL_S),
             release_timeout_s=_positive(rel, "release_timeout_s", 120.0),
             hold_s=rel.number("hold_s", 2.0, minimum=0.0),
         )

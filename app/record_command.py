@@ -10,8 +10,8 @@ from pathlib import Path
 
 from analysis import Model, ParameterError, Parameters
 from app import __version__
-from app.decay import measured_settling, recorded_decay
-from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.decay import MIN_TAIL_S, measured_settling, recorded_decay
+from app.errors import EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.terminal import ProgressLine, run_with_signals
 from daq.acquisition import Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
@@ -22,6 +22,7 @@ from daq.recording import RecordingWriter, RunMetadata, RunStatus
 from daq.simulated import Fault, FaultKind, Operator, SimulatedBench, parse_speed
 
 EXIT_ABORTED = 130
+MAX_DURATION_S = 7200.0
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -70,7 +71,8 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="fail when no release happened this long after the start (default 120)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
                    help="inject a fault on the simulated bench; repeatable")
-    p.add_argument("--seed", type=int, default=None, help="seed of the simulated noise")
+    p.add_argument("--seed", type=non_negative_int, default=None,
+                   help="seed of the simulated noise (an integer >= 0)")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
                    help="channel map (default: the repository's daq/bench.toml)")
     p.add_argument("--out", type=Path, required=True, metavar="FILE.h5",
@@ -89,7 +91,7 @@ def _settings(args: argparse.Namespace, faults: list[Fault]) -> AcquisitionSetti
             max_duration_s=args.duration,
             release_timeout_s=timeout,
             stop_when_settled=args.stop_when_settled is not None,
-            settle_margin_s=args.stop_when_settled or 30.0,
+            settle_margin_s=30.0 if args.stop_when_settled is None else args.stop_when_settled,
             settle_band=args.band,
         )
     except ValueError as err:
@@ -113,6 +115,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: folder {args.out.parent} does not exist")
     if not (math.isfinite(args.hold) and args.hold >= 0):
         raise UsageError(f"--hold {args.hold}: must be >= 0 s")
+    if not 0 < args.duration <= MAX_DURATION_S:
+        raise UsageError(f"--duration {args.duration:g}: must be in (0, {MAX_DURATION_S:g}] s")
+    if args.stop_when_settled is not None and args.stop_when_settled < MIN_TAIL_S:
+        raise UsageError(f"--stop-when-settled {args.stop_when_settled:g}: the margin must be at "
+                         f"least {MIN_TAIL_S:g} s (what the analysis needs to call a run settled)")
     settings = _settings(args, faults)
 
     if args.backend == "ni":

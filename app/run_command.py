@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as dt
 import json
 import math
 import sys
 from pathlib import Path
 
-from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.errors import EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.protocol import Protocol, ProtocolError, load_protocol
 from app.report import summary_dict, write_report
 from app.runner import ProtocolRunner, RunnerProgress, RunnerStage
@@ -47,7 +48,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="folder for recordings and report (new or empty; default out/run-TIME)")
     p.add_argument("--speed", default="max", metavar="realtime|max|FACTOR",
                    help="pace of the simulated bench (default max)")
-    p.add_argument("--seed", type=int, default=1,
+    p.add_argument("--seed", type=non_negative_int, default=1,
                    help="seed of the simulated noise; repetition k uses seed + k (default 1)")
     p.add_argument("--set", dest="assignments", action="append", default=[],
                    metavar="NAME=VALUE", help="change an adjustable parameter of the protocols")
@@ -97,6 +98,10 @@ def run(args: argparse.Namespace) -> int:
     line = ProgressLine()
 
     def show(p: RunnerProgress) -> None:
+        with contextlib.suppress(BrokenPipeError, OSError):  # the pipe went away: keep recording
+            _show(p)
+
+    def _show(p: RunnerProgress) -> None:
         line.prefix = f"[{p.protocol} {p.repetition}/{p.repetitions}] "
         if p.stage is RunnerStage.ACQUIRING and p.acquisition is not None:
             line(p.acquisition)

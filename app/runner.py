@@ -150,7 +150,11 @@ class ProtocolRunner:
             if self._stop.is_set():
                 break
             results.append(self._run_protocol(protocol))
-        summary = RunSummary(tuple(results), started, _now(), aborted=self._stop.is_set())
+        incomplete = len(results) < len(self.protocols) or any(
+            len(r.repetitions) < r.protocol.repetitions
+            or any(rep.verdict is Verdict.ABORTED for rep in r.repetitions) for r in results)
+        summary = RunSummary(tuple(results), started, _now(),
+                             aborted=self._stop.is_set() and incomplete)
         self._on_progress(RunnerProgress(RunnerStage.FINISHED, "", 0, 0))
         return summary
 

@@ -38,6 +38,7 @@ from daq.live import LiveBuffer
 from daq.recording import Event, RecordingWriter, RunStatus
 
 HOLD_WINDOW_S = 0.1
+RELEASE_CONFIRM_S = 0.02
 
 
 class Phase(enum.Enum):
@@ -188,17 +189,16 @@ class Acquisition:
                 bad = self._out_of_range(block)
                 if bad is not None:  # keep the good samples before the bad one, then fail
                     keep = int(bad.sample_index or 0) - block.first_index
-                    good = Block(block.first_index, block.data[:, :keep])
-                    writer.append(good)
-                    self.live.append(good.first_index, good.data)
-                    state.next_index = good.end_index
-                    raise bad
-                events = state.advance(block, self._z1)
-                keep = state.next_index - block.first_index
+                    block = Block(block.first_index, block.data[:, :keep])
+                events = state.advance(block, self._z1) if block.n_samples else []
+                keep = max(0, state.next_index - block.first_index)
                 if keep < block.n_samples:  # the decay's last block is cut
                     block = Block(block.first_index, block.data[:, :keep])
                 writer.append(block)
                 self.live.append(block.first_index, block.data)
+                if bad is not None and state.stop_reason is None:
+                    state.next_index = block.end_index
+                    raise bad
                 for event in events:
                     if event.kind == "release":
                         writer.set_release(event.sample_index)
@@ -221,6 +221,10 @@ class Acquisition:
                     break
         except DaqError as err:
             reason, error = StopReason.FAULT, err
+        except Exception as err:  # a bug or a callback's error must not leave the file open
+            reason = StopReason.FAULT
+            error = DaqError(f"internal error: {type(err).__name__}: {err}",
+                             sample_index=state.next_index)
         finally:
             self._shutdown()
         status = {
@@ -238,7 +242,8 @@ class Acquisition:
             str(writer.path) if writer is not None else "", error,
         )
         if self._on_progress is not None:
-            self._on_progress(state.progress())
+            with contextlib.suppress(Exception):  # the run is saved; a display error is not ours
+                self._on_progress(state.progress())
         return self._result
 
     # -- internals ----------------------------------------------------------------------------
@@ -276,12 +281,12 @@ class Acquisition:
         if writer is None:
             return error
         try:
-            saved = writer.samples_written
+            saved = writer.samples_saved if isinstance(error, RecordingError) else (
+                writer.samples_written)
             state.next_index = min(state.next_index, saved)
             if error is not None:
                 index = error.sample_index if error.sample_index is not None else saved
                 writer.add_event(Event(min(index, saved), f"fault:{error.kind}", str(error)))
-            writer.add_event(Event(saved, "stop", reason.value))
             message = str(error) if error is not None else reason.value
             writer.close(status, message)
             return error
@@ -305,16 +310,21 @@ class _RunState:
         self._zero_rows: list[np.ndarray] = []
         self._zero_target = math.ceil(settings.zero_s * rate)
         self._sign = 1.0
+        self._search_from = 0
         self._recent = np.zeros(0)
         self._release_threshold = 0.0
         self._last_outside = 0
 
     def advance(self, block: Block, z1_row: int) -> list[Event]:
+        """Move through the phases; several may pass within one (large) block."""
         events: list[Event] = []
+        first = block.first_index
         self.next_index = block.end_index
-        z1 = block.data[z1_row] - self.zero_offsets.get("z1", 0.0)
+        raw = block.data[z1_row]
+        z1 = raw - self.zero_offsets.get("z1", 0.0)
         # the current block and the second before it
         self._recent = np.concatenate([self._recent, z1])[-(z1.size + int(self.rate)):]
+        begin = 0  # first sample of this block that belongs to the current phase
         if self.phase is Phase.ZEROING:
             self._zero_rows.append(block.data)
             if sum(b.shape[1] for b in self._zero_rows) >= self._zero_target:
@@ -322,47 +332,64 @@ class _RunState:
                 for spec, row in zip(self.channels.channels, rest, strict=True):
                     self.zero_offsets[spec.name] = float(row.mean()) if spec.zero else 0.0
                 self._zero_rows = []
-                self._recent = self._recent - self.zero_offsets["z1"]
+                offset = self.zero_offsets["z1"]
+                self._recent = self._recent - offset
+                z1 = raw - offset
                 self.phase = Phase.WAITING
+                begin = max(0, self._zero_target - first)
                 events.append(Event(self._zero_target, "zeroed",
                                     f"zero from {self._zero_target} samples at rest"))
-        elif self.phase is Phase.WAITING:
-            hold = np.flatnonzero(np.abs(z1) >= 0.5 * self.s.release_displacement_m)
+        if self.phase is Phase.WAITING:
+            hold = np.flatnonzero(np.abs(z1[begin:]) >= 0.5 * self.s.release_displacement_m)
             if hold.size:
+                begin += int(hold[0])
                 self.phase = Phase.ARMED
-                self._sign = 1.0 if z1[hold[0]] > 0 else -1.0
-                events.append(Event(block.first_index + int(hold[0]), "armed",
-                                    "end effector displaced and held"))
-        elif self.phase is Phase.ARMED:
-            events += self._watch_release(block.first_index, z1)
+                self._sign = 1.0 if z1[begin] > 0 else -1.0
+                self._search_from = first + begin
+                events.append(Event(first + begin, "armed", "end effector displaced and held"))
+        if self.phase is Phase.ARMED:
+            events += self._watch_release(first, z1)
         elif self.phase is Phase.DECAY:
-            self._watch_decay(block.first_index, z1)
+            self._watch_decay(first, z1)
         return events
+
+    @property
+    def drop(self) -> float:
+        """Fall that detects the release: release_drop_m, or a tenth of a small release."""
+        return min(self.s.release_drop_m, 0.1 * self.s.release_displacement_m)
 
     def release_overdue(self) -> bool:
         return self.release_index is None and self.next_index / self.rate > self.s.release_timeout_s
 
     def _watch_release(self, first: int, z1: np.ndarray) -> list[Event]:
-        """Release: the first fall of more than ``release_drop_m`` below the highest position of
-        the preceding 0.1 s (a slowly moving hand is followed). The release sample is the vertex
-        of the parabola fitted to the start of the fall (the samples fallen by 10 % to 100 % of
-        ``release_drop_m``): the end effector leaves the hand at rest and falls with a nearly
-        constant acceleration over those few milliseconds."""
+        """Release: the first fall of more than ``drop`` below the highest position of the
+        preceding 0.1 s (a slowly moving hand is followed) that RELEASE_CONFIRM_S later has
+        doubled. The release sample is the vertex of the parabola fitted to the start of the fall
+        (the samples fallen by 10 % to 100 % of ``drop``): the end effector leaves the hand at
+        rest and falls with a nearly constant acceleration over those few milliseconds."""
         y = self._sign * self._recent
         window = max(1, int(HOLD_WINDOW_S * self.rate))
-        offset = y.size - z1.size  # index in y of the block's first sample
-        start = max(offset, window)
+        confirm = max(1, round(RELEASE_CONFIRM_S * self.rate))
+        drop = self.drop
+        origin = first - (y.size - z1.size)  # absolute index of y[0]
+        start = max(window, self._search_from - origin)
         if start >= y.size:
             return []
         level = sliding_window_view(y[:-1], window).max(axis=1)  # level[i] = max(y[i:i+window])
         positions = np.arange(start, y.size)
-        hits = np.flatnonzero(level[positions - window] - y[positions] > self.s.release_drop_m)
-        if not hits.size:
+        hits = positions[level[positions - window] - y[positions] > drop]
+        # A release keeps falling: RELEASE_CONFIRM_S later it is down by twice the drop. A
+        # glitch, a short dip or a slow drift of the hand is not.
+        known = hits[hits + confirm < y.size]
+        confirmed = known[level[known - window] - y[known + confirm] >= 2 * drop]
+        if not confirmed.size:
+            waiting = hits[hits + confirm >= y.size]
+            self._search_from = origin + int(waiting[0] if waiting.size else y.size)
             return []
-        trigger = int(positions[hits[0]])
+        trigger = int(confirmed[0])
         hold = level[trigger - window]
         begin = trigger
-        while begin > 0 and hold - y[begin - 1] > 0.1 * self.s.release_drop_m:
+        while begin > 0 and hold - y[begin - 1] > 0.1 * drop:
             begin -= 1
         local = begin
         if trigger - begin >= 2:
@@ -371,7 +398,7 @@ class _RunState:
             if curvature < 0:
                 vertex = begin - slope / (2 * curvature)
                 local = int(np.clip(round(vertex), begin - window, begin))
-        self.release_index = first - offset + local
+        self.release_index = origin + local
         self._release_threshold = self.s.settle_band * abs(float(self._recent[local]))
         self._last_outside = self.release_index
         self.phase = Phase.DECAY
@@ -387,7 +414,7 @@ class _RunState:
         end = first + z1.size
         last = self.release_index + round(self.s.max_duration_s * self.rate)
         if end >= last:
-            self.next_index = last
+            self.next_index = max(last, first)
             self.stop_reason = StopReason.DURATION
         elif (self.s.stop_when_settled
               and end - self._last_outside >= self.s.settle_margin_s * self.rate):

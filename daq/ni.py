@@ -132,10 +132,11 @@ class NiBackend:
             if err.rpc_code == grpc.StatusCode.UNIMPLEMENTED:
                 raise ConfigurationError(
                     f"the NI gRPC Device Server at {self.grpc_address} does not implement a "
-                    f"call this backend needs: {err.description}"
+                    f"call this backend needs: {_first_line(err.description)}"
                 ) from err
             raise DeviceLostError(
-                f"NI gRPC Device Server at {self.grpc_address} does not answer: {err}"
+                f"NI gRPC Device Server at {self.grpc_address} does not answer: "
+                f"{_first_line(str(err))}"
             ) from err
         except ni_errors.DaqError as err:
             mapped = map_daqmx_error(err, sample_index=self._next)
@@ -325,6 +326,10 @@ class NiBackend:
             task.in_stream.overwrite = c.OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES
 
         self._call(keep_unread, configuring=True)
+
+
+def _first_line(text: str) -> str:
+    return text.strip().splitlines()[0] if text.strip() else ""
 
 
 def _const() -> Any:

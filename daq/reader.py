@@ -107,8 +107,9 @@ class Recording:
 
     @property
     def n_samples(self) -> int:
-        """Samples present in the file (all channels have this length)."""
-        return int(self._data["time"].shape[0])
+        """Samples present in every channel and the time axis (a writer that died in the middle
+        of a flush may leave some datasets longer than others; the extra samples are unusable)."""
+        return min(int(self._data[name].shape[0]) for name in ("time", *self.channel_names))
 
     @property
     def samples_written(self) -> int:
@@ -251,13 +252,16 @@ def _consistency_problems(rec: Recording) -> list[str]:
     if on_disk < allocated:
         return [f"truncated: {on_disk} bytes on disk, the file's own end is at {allocated}"]
     n = rec.n_samples
-    for name in rec.channel_names:
+    finished = rec.status is not RunStatus.RUNNING  # a dead writer may leave uneven lengths
+    for name in ("time", *rec.channel_names):
         length = rec._data[name].shape[0]
-        if length != n:
-            problems.append(f"channel {name} has {length} samples, time has {n}")
-    if rec.samples_written > n:
+        if length != n and finished:
+            problems.append(f"{name} has {length} samples, the shortest dataset {n}")
+    if finished and rec.samples_written != n:
         problems.append(f"counter says {rec.samples_written} samples written, file holds {n}")
-    if n:
+    if rec.status is RunStatus.COMPLETE:
+        problems += _complete_run_problems(rec)
+    if n and rec.rate_hz > 0:
         t = rec.time  # reads every chunk of the time axis
         if not np.allclose(t, np.arange(n) / rec.rate_hz, rtol=0.0, atol=1e-6):
             problems.append("time axis does not match the sample rate")
@@ -269,7 +273,32 @@ def _consistency_problems(rec: Recording) -> list[str]:
     release = rec.release_index
     if release is not None and not 0 <= release < max(n, 1):
         problems.append(f"release index {release} outside the data")
+    if not rec.rate_hz > 0:
+        problems.append(f"sample rate {rec.rate_hz} is not positive")
     for event in rec.events:
         if event.sample_index < 0 or event.sample_index > n:
             problems.append(f"event {event.kind} at sample {event.sample_index} outside the data")
+    return problems
+
+
+def _complete_run_problems(rec: Recording) -> list[str]:
+    """What a run that ended cleanly must also have."""
+    problems = []
+    if not rec.end_time:
+        problems.append("complete run without an end time")
+    events = rec.events
+    if not events or events[-1].kind != "stop":
+        problems.append("complete run whose last event is not the stop")
+    indices = [e.sample_index for e in events]
+    if indices != sorted(indices):
+        problems.append("events out of order")
+    releases = [e.sample_index for e in events if e.kind == "release"]
+    if len(releases) > 1 or (releases and releases[0] != rec.release_index) or (
+            not releases and rec.release_index is not None):
+        problems.append("release index and release event disagree")
+    for group in ("sample/parameters", "instrument"):
+        if group not in rec._entry:
+            problems.append(f"/entry/{group} is missing")
+    if rec.format_version < 1:
+        problems.append(f"format version {rec.format_version} is not valid")
     return problems

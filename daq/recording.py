@@ -15,6 +15,7 @@ import datetime as dt
 import enum
 import hashlib
 import json
+import os
 import shutil
 import time
 from collections.abc import Callable
@@ -131,19 +132,25 @@ class RecordingWriter:
             raise RecordingError(f"{path} already exists: refusing to overwrite a recording")
         if not path.parent.is_dir():
             raise RecordingError(f"{path.parent} does not exist: cannot create {path.name}")
+        # Built under a temporary name and linked into place only once it is a valid SWMR file,
+        # so that a crash during creation never leaves a half-made recording under its name.
+        temporary = path.with_name(f".{path.name}.{os.getpid()}.creating")
         try:
-            handle = h5py.File(path, "x", libver="latest")
-        except FileExistsError:
-            raise RecordingError(f"{path} already exists: refusing to overwrite") from None
-        except OSError as err:
+            handle = h5py.File(temporary, "x", libver="latest")
+        except (FileExistsError, OSError) as err:
             raise RecordingError(f"cannot create {path}: {err}") from err
         try:
             _write_layout(handle, channels, metadata)
             handle.swmr_mode = True
             handle.flush()
+            _link_without_overwriting(temporary, path)
+        except FileExistsError:
+            handle.close()
+            temporary.unlink(missing_ok=True)
+            raise RecordingError(f"{path} already exists: refusing to overwrite") from None
         except Exception as err:
             handle.close()
-            path.unlink(missing_ok=True)
+            temporary.unlink(missing_ok=True)
             raise RecordingError(f"cannot initialise {path}: {err}") from err
         return cls(handle, path, channels, flush_interval_s, clock)
 
@@ -153,6 +160,11 @@ class RecordingWriter:
     def samples_written(self) -> int:
         """Samples appended so far (flushed or pending)."""
         return self._written + sum(b.n_samples for b in self._pending)
+
+    @property
+    def samples_saved(self) -> int:
+        """Samples written to the file at the last flush."""
+        return self._written
 
     def append(self, block: Block) -> None:
         """Queue a block; it reaches the file at the next flush (at least every interval)."""
@@ -173,7 +185,7 @@ class RecordingWriter:
 
     def add_event(self, event: Event) -> None:
         """Append an event and flush at once (events are rare and matter after a crash)."""
-        self._guard()
+        self.flush()  # the samples the event refers to go first
         row = np.array(
             [(event.sample_index, event.sample_index / self.channels.rate_hz,
               _fixed(event.kind, "S32"), _fixed(event.message, "S256"))],
@@ -187,6 +199,7 @@ class RecordingWriter:
         self._io(lambda: self._zero_offset.__setitem__(slice(None), values))
 
     def set_release(self, sample_index: int) -> None:
+        self.flush()
         self._io(lambda: self._release_index.__setitem__((), sample_index))
         self.add_event(Event(sample_index, "release", "operator released the end effector"))
 
@@ -196,18 +209,23 @@ class RecordingWriter:
         if self._pending:
             data = np.concatenate([b.data for b in self._pending], axis=1)
             start = self._pending[0].first_index
-            self._pending = []
+            self._pending = []  # written now or lost with the error below, never twice
             self._check_space(data.nbytes * (1 + 1 / data.shape[0]))  # channels + time axis
-            self._io(lambda: self._write_samples(start, data))
+            try:
+                self._io(lambda: self._write_samples(start, data))
+            except RecordingError:
+                self._truncate_to_saved()
+                raise
         self._io(self._flush_file)
         self._last_flush = self._clock()
 
     def close(self, status: RunStatus, message: str = "") -> None:
-        """Flush, write the final status and end time, and close. Safe to call twice."""
+        """Write the final ``stop`` event, status and end time, flush and close. Safe to call
+        twice."""
         if self._closed:
             return
         try:
-            self.flush()
+            self.add_event(Event(self.samples_written, "stop", message or status.value))
             self._status[()] = _fixed(status.value, STATUS_DTYPE)
             self._message[()] = _fixed(message, MESSAGE_DTYPE)
             self._end_time[()] = _fixed(_utc_now(), TIME_DTYPE)
@@ -263,6 +281,12 @@ class RecordingWriter:
         except (OSError, RuntimeError) as err:  # h5py reports a failed write as either
             raise RecordingError(f"cannot write {self.path}: {err}") from err
 
+    def _truncate_to_saved(self) -> None:
+        """After a failed write, bring every dataset back to the samples saved before it."""
+        for dataset in (self._time, *self._signals):
+            with contextlib.suppress(OSError, RuntimeError):
+                dataset.resize((self._written,))
+
     def _write_samples(self, start: int, data: np.ndarray) -> None:
         end = start + data.shape[1]
         self._time.resize((end,))
@@ -281,6 +305,20 @@ class RecordingWriter:
         n = dataset.shape[0]
         dataset.resize((n + rows.shape[0],))
         dataset[n:] = rows
+
+
+def _link_without_overwriting(source: Path, target: Path) -> None:
+    """Give ``source`` the name ``target``; FileExistsError if ``target`` exists."""
+    try:
+        os.link(source, target)
+    except FileExistsError:
+        raise
+    except OSError:  # no hard links on this file system: a rename after a check
+        if target.exists():
+            raise FileExistsError(target) from None
+        os.replace(source, target)
+        return
+    source.unlink()
 
 
 def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None:

@@ -11,7 +11,14 @@ from daq.channels import load_channel_map
 from daq.errors import BufferOverflowError, DeviceLostError, SampleGapError, SensorRangeError
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
-from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, FaultKind, Sensors, SimulatedBench
+from daq.simulated import (
+    AS_FAST_AS_POSSIBLE,
+    Fault,
+    FaultKind,
+    Operator,
+    Sensors,
+    SimulatedBench,
+)
 
 CHANNELS = load_channel_map()
 
@@ -178,3 +185,74 @@ def test_settings_are_validated():
         AcquisitionSettings(max_duration_s=0.0)
     with pytest.raises(ValueError, match="settle_band"):
         AcquisitionSettings(settle_band=1.5)
+
+
+@pytest.mark.parametrize("block", [1, 50, 1000])
+@pytest.mark.parametrize("hold", [0.0, 0.3, 1.5])
+def test_release_found_in_any_block_layout(writer_factory, block, hold):
+    """Zeroing, arming and the release may all fall inside one large block."""
+    b = bench(operator=Operator(hold_s=hold), block_size=block)
+    _, result = run(b, writer_factory(f"b{block}-{hold}.h5", CHANNELS), max_duration_s=2.0)
+    assert abs(result.release_index - b.release_index) <= 1
+
+
+class ScriptedBackend:
+    """z1 from an array (other channels at rest values), in blocks of 50."""
+
+    def __init__(self, z1):
+        self.z1 = z1
+
+    def open(self, channels):
+        self.n, self.next = len(channels.names), 0
+        return DeviceInfo(backend="scripted")
+
+    def start(self):
+        pass
+
+    def read(self, timeout):
+        first = self.next
+        self.next += 50
+        data = np.zeros((self.n, 50))
+        data[0] = self.z1[first:first + 50]
+        data[2:] = 20.0
+        return Block(first, data)
+
+    def stop(self):
+        pass
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("disturbance", ["glitch", "dip", "drift"])
+def test_short_disturbances_during_the_hold_are_not_releases(writer_factory, disturbance):
+    rate = 500.0
+    t = np.arange(20_000) / rate
+    decay = simulate(Model.TMD, z1_0=0.03, duration=t[-1] - 4.0 + 1 / rate)
+    z1 = np.where(t < 0.5, 0.0, 0.03)
+    z1[2000:] = decay.z1[: z1.size - 2000]  # released at sample 2000
+    if disturbance == "glitch":
+        z1[1500] -= 0.003
+    elif disturbance == "dip":
+        z1[1500:1530] -= 0.0025
+    else:  # the hand drifts down at 25 mm/s for 0.2 s
+        z1[1300:1400] -= 0.025 * np.arange(100) / rate
+        z1[1400:2000] -= 0.025 * 100 / rate
+    _, result = run(ScriptedBackend(z1), writer_factory(f"{disturbance}.h5", CHANNELS),
+                    max_duration_s=10.0)
+    assert abs(result.release_index - 2000) <= 1
+
+
+def test_an_unexpected_error_still_closes_the_file_as_failed(writer_factory):
+    factory = writer_factory("boom.h5", CHANNELS)
+
+    def broken_display(progress):
+        if progress.samples > 3000:
+            raise ZeroDivisionError("display bug")
+
+    acquisition = Acquisition(bench(), CHANNELS, factory, AcquisitionSettings(),
+                              on_progress=broken_display, progress_interval_s=0.0)
+    result = acquisition.run()
+    assert result.status is RunStatus.FAILED and "display bug" in str(result.error)
+    verdict = validate_recording(factory.path)
+    assert verdict.verdict.startswith("failed at sample") and verdict.n_samples > 3000

@@ -64,7 +64,7 @@ def test_existing_output_is_refused_and_untouched(tmp_path):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [(["--speed", "warp"], "speed 'warp'"), (["--fault", "melt@3"], "unknown kind 'melt'"),
-     (["--set", "k_c=-1"], "'k_c'"), (["--duration", "0"], "max_duration_s"),
+     (["--set", "k_c=-1"], "'k_c'"), (["--duration", "0"], "--duration"),
      (["--bench", "/nonexistent.toml"], "no such file")],
 )
 def test_bad_arguments_exit_2(tmp_path, argv, message):
@@ -88,3 +88,10 @@ def test_signal_saves_the_run_as_aborted(tmp_path, signum):
     assert "aborted" in err and "Traceback" not in err
     verdict = validate_recording(out)
     assert verdict.verdict.startswith("aborted at sample") and verdict.n_samples > 250
+
+
+def test_negative_seed_and_huge_duration_are_bad_input(tmp_path):
+    for argv, message in ((["--seed", "-1"], "negative"), (["--duration", "1e9"], "--duration"),
+                          (["--stop-when-settled", "5"], "at least 10 s")):
+        run = record(*argv, "--out", str(tmp_path / "x.h5"))
+        assert run.returncode == 2 and message in run.stderr and "Traceback" not in run.stderr

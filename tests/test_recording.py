@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from analysis import Model, Parameters
+from daq import recording
 from daq.backend import Block, DeviceInfo
 from daq.channels import load_channel_map
 from daq.errors import RecordingError
@@ -75,7 +76,7 @@ def test_layout_is_self_describing_and_nexus(tmp_path):
         assert rec.protocol_text == 'name = "tmd"\n' and rec.release_index == 40
         assert rec.signal("z1")[0] == pytest.approx(-1e-5)
         assert rec.signal("z1", zeroed=False)[0] == 0.0
-        assert [e.kind for e in rec.events] == ["release"]
+        assert [e.kind for e in rec.events] == ["release", "stop"]
         assert rec.start_time <= rec.end_time
         with pytest.raises(KeyError, match="no channel 'z3'"):
             rec.signal("z3")
@@ -263,3 +264,46 @@ def test_reader_refuses_a_newer_format(tmp_path):
 def test_writer_refuses_a_missing_folder(tmp_path):
     with pytest.raises(RecordingError, match="does not exist"):
         RecordingWriter.create(Path(tmp_path / "no" / "r.h5"), CHANNELS, metadata())
+
+
+def test_a_writer_dying_mid_flush_leaves_an_interrupted_file(tmp_path):
+    """Datasets of uneven length (the writer died between two of them) read up to the
+    shortest, and the validator calls the file interrupted, not corrupt."""
+    path = tmp_path / "mid.h5"
+    w = RecordingWriter.create(path, CHANNELS, metadata())
+    w.append(block(0, 1000))
+    w.flush()
+    w._time.resize((1500,))  # as if killed after growing the time axis only
+    w._signals[0].resize((1500,))
+    w._file.flush()
+    w._file.close()
+    with open_recording(path) as rec:
+        assert rec.n_samples == 1000
+    verdict = validate_recording(path)
+    assert verdict.verdict.startswith("interrupted at sample 1000")
+
+
+def test_complete_runs_must_be_consistent(tmp_path):
+    path = tmp_path / "r.h5"
+    with RecordingWriter.create(path, CHANNELS, metadata()) as w:
+        w.append(block(0, 100))
+        w.set_release(40)
+    assert validate_recording(path).ok
+    with h5py.File(path, "r+") as f:
+        f["entry/acquisition/release_index"][()] = 5
+    assert "release index and release event disagree" in validate_recording(path).verdict
+    with h5py.File(path, "r+") as f:
+        f["entry/acquisition/release_index"][()] = 40
+        f["entry/acquisition/samples_written"][()] = 90
+    assert "counter says 90" in validate_recording(path).verdict
+
+
+def test_creation_never_leaves_a_half_made_file_under_the_name(tmp_path, monkeypatch):
+
+    def failing_layout(*args):
+        raise RuntimeError("crash while writing the layout")
+
+    monkeypatch.setattr(recording, "_write_layout", failing_layout)
+    with pytest.raises(RecordingError, match="cannot initialise"):
+        RecordingWriter.create(tmp_path / "r.h5", CHANNELS, metadata())
+    assert list(tmp_path.iterdir()) == []
