@@ -7,6 +7,7 @@ import argparse
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
+EXIT_ABORTED = 130  # stopped by Ctrl-C or SIGTERM, everything saved
 
 
 class UsageError(Exception):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from analysis import Model, ParameterError, Parameters
 from app.decay import MIN_TAIL_S
+from daq.acquisition import MAX_DURATION_S
 from daq.channels import KNOWN_CHANNELS
 from daq.config_file import ConfigFileError, Table, load_toml
 
@@ -170,7 +171,7 @@ def load_protocol(path: Path | str) -> Protocol:
         release = Release(
             displacement_m=rel.number("displacement_m", minimum=0.005, maximum=0.15),
             max_duration_s=rel.number("max_duration_s", 1200.0, exclusive_minimum=0.0,
-                                      maximum=7200.0),
+                                      maximum=MAX_DURATION_S),
             band=rel.number("band", 0.05, exclusive_minimum=0.0, maximum=0.5),
             settle_margin_s=rel.number("settle_margin_s", 30.0, minimum=MIN_TAIL_S),
             release_timeout_s=_positive(rel, "release_timeout_s", 120.0),

@@ -10,19 +10,17 @@ from pathlib import Path
 
 from analysis import Model, ParameterError, Parameters
 from app import __version__
+from app.backend_options import add_backend_arguments
 from app.decay import MIN_TAIL_S, measured_settling, recorded_decay
-from app.errors import EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.terminal import ProgressLine, run_with_signals
-from daq.acquisition import Acquisition, AcquisitionSettings
+from daq.acquisition import MAX_DURATION_S, Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError, DaqError
 from daq.ni import NiBackend, SyncMode
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
 from daq.simulated import Fault, FaultKind, Operator, SimulatedBench, parse_speed
-
-EXIT_ABORTED = 130
-MAX_DURATION_S = 7200.0
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -42,12 +40,7 @@ def register(commands: argparse._SubParsersAction) -> None:
             "--simulated-hardware --model tmd --speed max --out run1.h5"
         ),
     )
-    hw = p.add_mutually_exclusive_group(required=True)
-    hw.add_argument("--simulated-hardware", dest="backend", action="store_const",
-                    const="simulated", help="use the simulated bench")
-    hw.add_argument("--backend", choices=["simulated", "ni"], help="which backend to use")
-    p.add_argument("--ni-grpc", metavar="HOST:PORT", default=None,
-                   help="NI backend: talk to an NI gRPC Device Server instead of the local driver")
+    add_backend_arguments(p)
     p.add_argument("--sync", choices=[m.value for m in SyncMode], default="sample_clock",
                    help="NI backend: share the 4330's sample clock or only its start trigger")
     p.add_argument("--null-bridges", action="store_true",

@@ -10,7 +10,8 @@ import math
 import sys
 from pathlib import Path
 
-from app.errors import EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.backend_options import add_backend_arguments
+from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.protocol import Protocol, ProtocolError, load_protocol
 from app.report import summary_dict, write_report
 from app.runner import ProtocolRunner, RunnerProgress, RunnerStage
@@ -20,8 +21,6 @@ from daq.channels import load_channel_map
 from daq.errors import ConfigurationError
 from daq.ni import NiBackend
 from daq.simulated import Operator, SimulatedBench, parse_speed
-
-EXIT_ABORTED = 130
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -38,12 +37,7 @@ def register(commands: argparse._SubParsersAction) -> None:
         epilog="example: cdpr-bench run protocols/tmd.toml --simulated-hardware --speed max",
     )
     p.add_argument("protocols", nargs="+", type=Path, metavar="PROTOCOL.toml")
-    hw = p.add_mutually_exclusive_group(required=True)
-    hw.add_argument("--simulated-hardware", dest="backend", action="store_const",
-                    const="simulated", help="use the simulated bench")
-    hw.add_argument("--backend", choices=["simulated", "ni"], help="which backend to use")
-    p.add_argument("--ni-grpc", metavar="HOST:PORT", default=None,
-                   help="NI backend: talk to an NI gRPC Device Server instead of the local driver")
+    add_backend_arguments(p)
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="folder for recordings and report (new or empty; default out/run-TIME)")
     p.add_argument("--speed", default="max", metavar="realtime|max|FACTOR",

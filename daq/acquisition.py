@@ -38,6 +38,7 @@ from daq.live import LiveBuffer
 from daq.recording import Event, RecordingWriter, RunStatus
 
 HOLD_WINDOW_S = 0.1
+MAX_DURATION_S = 7200.0  # the bench records up to 20 minutes; two hours is the hard limit
 RELEASE_CONFIRM_S = 0.02
 
 
@@ -84,6 +85,10 @@ class AcquisitionSettings:
                 raise ValueError(f"acquisition setting {f.name} = {value!r}: must be finite > 0")
         if not self.settle_band < 1.0:
             raise ValueError(f"settle_band = {self.settle_band!r}: must be in (0, 1)")
+        if self.max_duration_s > MAX_DURATION_S:
+            raise ValueError(
+                f"max_duration_s = {self.max_duration_s!r}: at most {MAX_DURATION_S:g} s"
+            )
 
     def as_dict(self) -> dict[str, object]:
         return dataclasses.asdict(self)
