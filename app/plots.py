@@ -156,7 +156,8 @@ def plot_settling_comparison(path: Path, names: list[str], simulated: list[float
     axis.set_xticks(range(len(names)), names)
     axis.set_ylabel("settling time (s)")
     axis.grid(axis="y", alpha=0.3)
-    axis.legend(fontsize=8)
+    if axis.get_legend_handles_labels()[0]:  # nothing settled: nothing to label
+        axis.legend(fontsize=8)
     axis.set_title("settling times")
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -183,7 +184,8 @@ def plot_decay_character(path: Path, title: str, measured_envelope, simulated_en
     bone.set_ylabel("frequency (Hz)")
     for axis in (env, bone):
         axis.grid(alpha=0.3, which="both")
-        axis.legend(fontsize=8)
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(fontsize=8)
     fig.suptitle(title)
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -144,6 +144,7 @@ class ProtocolRunner:
         return self.out_dir / f"{protocol.name}_rep{repetition}.h5"
 
     def run(self) -> RunSummary:
+        self._stop.clear()
         started = _now()
         results = []
         for protocol in self.protocols:

@@ -255,10 +255,15 @@ class Acquisition:
 
     @staticmethod
     def _check_contiguous(block: Block, expected: int) -> None:
-        if block.first_index != expected:
+        if block.first_index > expected:
             raise SampleGapError(
                 f"samples {expected}..{block.first_index - 1} are missing: the backend delivered "
                 f"a block starting at {block.first_index}", sample_index=expected,
+            )
+        if block.first_index < expected:
+            raise SampleGapError(
+                f"the backend delivered samples {block.first_index}..{expected - 1} twice",
+                sample_index=expected,
             )
 
     def _out_of_range(self, block: Block) -> SensorRangeError | None:

@@ -1,6 +1,6 @@
 """The live buffer that displays poll: preallocated, channel-major, lock-guarded.
 
-The acquisition thread appends blocks; a GUI timer calls ``latest`` or ``snapshot`` at 20-30 Hz.
+The acquisition thread appends blocks; a GUI timer calls ``latest`` at 20-30 Hz.
 No Qt here and no signal per block (see ../shared/gui-notes.md for the measured reasons).
 """
 

@@ -8,8 +8,8 @@ Two tasks, because a delta-sigma module (4330) and a SAR module (6363) cannot sh
   the 4330's sample clock (``SyncMode.SAMPLE_CLOCK``, NI's recommendation) or its start trigger
   (``SyncMode.START_TRIGGER``) and is started first.
 
-Reads go into preallocated arrays; every read checks the driver's acquired-sample counter against
-the samples read (lost samples) and that both tasks stay aligned. DAQmx errors become the typed
+Reads go into preallocated arrays, the same number of samples from each task in turn; every read
+checks each task's acquired-sample counter against the samples read (lost samples). DAQmx errors become the typed
 errors of ``daq.errors`` with the DAQmx code kept. With ``grpc_address`` the same code drives a
 remote NI gRPC Device Server (or the simulated one in ``daq.ni_sim_server``).
 """

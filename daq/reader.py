@@ -34,6 +34,8 @@ class Recording:
 
     def __init__(self, path: Path):
         self.path = Path(path)
+        if self.path.is_dir():
+            raise RecordingFormatError(f"{self.path}: is a folder, not a recording")
         if not self.path.is_file():
             raise RecordingFormatError(f"{self.path}: no such file")
         if not h5py.is_hdf5(self.path):
@@ -227,7 +229,8 @@ def validate_recording(path: Path | str) -> Validation:  # noqa: PLR0911 (one ve
                 return Validation(
                     path, False,
                     f"interrupted at sample {n} ({seconds:.1f} s): the writer stopped without "
-                    "closing the file; the data up to there are readable", n,
+                    "closing the file, or is still writing it; the data up to there are "
+                    "readable", n,
                 )
             if status is RunStatus.ABORTED:
                 why = f": {rec.status_message}" if rec.status_message else ""
