@@ -9,9 +9,9 @@ Two tasks, because a delta-sigma module (4330) and a SAR module (6363) cannot sh
   (``SyncMode.START_TRIGGER``) and is started first.
 
 Reads go into preallocated arrays, the same number of samples from each task in turn; every read
-checks each task's acquired-sample counter against the samples read (lost samples). DAQmx errors become the typed
-errors of ``daq.errors`` with the DAQmx code kept. With ``grpc_address`` the same code drives a
-remote NI gRPC Device Server (or the simulated one in ``daq.ni_sim_server``).
+checks each task's acquired-sample counter against the samples read (lost samples). DAQmx errors
+become the typed errors of ``daq.errors`` with the DAQmx code kept. With ``grpc_address`` the same
+code drives a remote NI gRPC Device Server (or the simulated one in ``daq.ni_sim_server``).
 """
 
 from __future__ import annotations
