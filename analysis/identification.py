@@ -23,7 +23,7 @@ from scipy.sparse import lil_matrix
 from analysis import integrator
 from analysis.models import Friction, Model
 from analysis.parameters import Parameters
-from analysis.simulation import STEP_RATE_PRODUCT, coefficients, fastest_rate
+from analysis.simulation import coefficients, initial_mode, sub_steps
 
 FITTABLE = ("k_c", "b_c", "mu", "b_a", "C_em")
 # Scales that make the unknowns and the residuals of order one.
@@ -148,20 +148,14 @@ def identify(
             if r not in cache:
                 p = params_of(x, rec)
                 c = coefficients(rec.model, p, 1e-4)
-                step = STEP_RATE_PRODUCT / fastest_rate(rec.model, p, 0.04, Friction.EXACT, 1e-4)
                 dt = rec.t[1] - rec.t[0]
-                cache[r] = (c, dt, max(1, math.ceil(dt / step)))
+                cache[r] = (c, dt, sub_steps(rec.model, p, 0.04, Friction.EXACT, 1e-4, dt))
             c, dt, n_sub = cache[r]
             state = x[col: col + width] * STATE_SCALE[:width]
             n = sl.stop - sl.start
             sim = np.empty((4, n))
-            if width == 2:
-                s0 = np.array([state[0], state[1], 0.0, 0.0])
-                mode = integrator.FREE
-            else:
-                s0 = state.copy()
-                mode = (integrator.mode_at_rest(s0[0], s0[1], s0[2], c) if s0[1] == s0[3]
-                        else integrator.SLIP_POS if s0[1] > s0[3] else integrator.SLIP_NEG)
+            s0 = state.copy() if width == 4 else np.array([state[0], state[1], 0.0, 0.0])
+            mode = initial_mode(rec.model, Friction.EXACT, *s0, c)
             integrator.integrate(s0, mode, c, dt, n_sub, -1.0, sim)
             lasers = 2 if rec.z2 is not None else 1
             off = x[offsets_col[r]: offsets_col[r] + lasers] * OFFSET_SCALE

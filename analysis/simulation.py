@@ -133,6 +133,27 @@ def fastest_rate(model: Model, p: Parameters, amplitude: float, friction: Fricti
     return max(rates)
 
 
+def sub_steps(model: Model, p: Parameters, amplitude: float, friction: Friction,
+              friction_velocity: float, dt: float, max_step: float | None = None) -> int:
+    """RK4 sub-steps per output interval ``dt`` (s) for displacements up to ``amplitude``."""
+    step = STEP_RATE_PRODUCT / fastest_rate(model, p, amplitude, friction, friction_velocity)
+    if max_step is not None:
+        step = min(step, max_step)
+    return max(1, math.ceil(dt / step))
+
+
+def initial_mode(model: Model, friction: Friction, z1: float, v1: float, z2: float, v2: float,
+                 c: np.ndarray) -> int:
+    """Integrator mode of a starting state: stuck or slipping by the relative velocity."""
+    if not model.has_damper:
+        return integrator.FREE
+    if friction is Friction.REGULARISED:
+        return integrator.REGULARISED
+    if v1 == v2:
+        return integrator.mode_at_rest(z1, v1, z2, c)
+    return integrator.SLIP_POS if v1 > v2 else integrator.SLIP_NEG
+
+
 def _check(name: str, value: float, *, positive: bool = False) -> float:
     value = float(value)
     if not math.isfinite(value) or (positive and value <= 0.0):
@@ -193,16 +214,14 @@ def simulate(
     # displacement the initial velocities can add: v / w0 with w0 the linearised frequency (1/s)
     w0 = math.sqrt(max(p.linear_stiffness, 1e-12) / p.m_e)
     amplitude = max(abs(z1_0), abs(z2_0)) + max(abs(v1_0), abs(v2_0)) / w0
-    step = STEP_RATE_PRODUCT / fastest_rate(model, p, amplitude, friction, friction_velocity)
     if max_step is not None:
-        step = min(step, _check("max_step", max_step, positive=True))
-    n_sub = max(1, math.ceil(dt / step))
+        max_step = _check("max_step", max_step, positive=True)
+    n_sub = sub_steps(model, p, amplitude, friction, friction_velocity, dt, max_step)
     if n_sub * n_samples > MAX_STEPS:
         raise SimulationError(
-            f"the system is too stiff for this run: its fastest rate "
-            f"({STEP_RATE_PRODUCT / step:.3g} 1/s, from the damper or cable parameters) needs "
-            f"{n_sub * n_samples:.3g} integration steps (limit {MAX_STEPS:.0e}); check m_a, k_a, "
-            "b_a, C_em and R_l"
+            f"the system is too stiff for this run: {n_sub} sub-steps per sample (from the "
+            f"damper or cable parameters), {n_sub * n_samples:.3g} integration steps "
+            f"(limit {MAX_STEPS:.0e}); check m_a, k_a, b_a, C_em and R_l"
         )
 
     stop_energy = -1.0
@@ -215,14 +234,7 @@ def simulate(
         )
 
     c = coefficients(model, p, friction_velocity)
-    if not model.has_damper:
-        mode = integrator.FREE
-    elif friction is Friction.REGULARISED:
-        mode = integrator.REGULARISED
-    elif v1_0 == v2_0:
-        mode = integrator.mode_at_rest(z1_0, v1_0, z2_0, c)
-    else:
-        mode = integrator.SLIP_POS if v1_0 > v2_0 else integrator.SLIP_NEG
+    mode = initial_mode(model, friction, z1_0, v1_0, z2_0, v2_0, c)
 
     out = np.empty((4, n_samples))
     state0 = np.array([z1_0, v1_0, z2_0, v2_0])

@@ -17,10 +17,8 @@ class DaqError(Exception):
         self.code = code
         self.sample_index = sample_index
 
-    @property
-    def kind(self) -> str:
-        """Short name used for events in recordings (``device_lost``, ``overflow``, ...)."""
-        return "error"
+    kind = "error"
+    """Short name used for events in recordings (``device_lost``, ``overflow``, ...)."""
 
     def __str__(self) -> str:
         return self.message if self.code is None else f"{self.message} (code {self.code})"
@@ -29,57 +27,43 @@ class DaqError(Exception):
 class ConfigurationError(DaqError):
     """A channel map, bench file or backend setting that cannot be used."""
 
-    @property
-    def kind(self) -> str:
-        return "configuration"
+    kind = "configuration"
 
 
 class DeviceLostError(DaqError):
     """The device disappeared or stopped answering during a run."""
 
-    @property
-    def kind(self) -> str:
-        return "device_lost"
+    kind = "device_lost"
 
 
 class BufferOverflowError(DaqError):
     """The reader fell behind and samples were overwritten or discarded."""
 
-    @property
-    def kind(self) -> str:
-        return "overflow"
+    kind = "overflow"
 
 
 class SensorRangeError(DaqError):
     """A sensor reading left its channel's range (target lost, overload)."""
 
-    @property
-    def kind(self) -> str:
-        return "sensor_range"
+    kind = "sensor_range"
 
 
 class DaqTimeoutError(DaqError):
     """Nothing arrived in time: no samples, or no release by the operator."""
 
-    @property
-    def kind(self) -> str:
-        return "timeout"
+    kind = "timeout"
 
 
 class SampleGapError(DaqError):
     """A block did not start where the previous one ended: samples are missing."""
 
-    @property
-    def kind(self) -> str:
-        return "gap"
+    kind = "gap"
 
 
 class RecordingError(DaqError):
     """The recording could not be written (disk full, permission, ...)."""
 
-    @property
-    def kind(self) -> str:
-        return "recording"
+    kind = "recording"
 
 
 # DAQmx error codes used by the simulated bench for the same situations.
