@@ -1,11 +1,14 @@
 """The one reader of recordings, and the validator.
 
-Files are always opened with ``swmr=True``: that reads complete files, files still being written
-(call ``refresh``), and files whose writer died (HDF5 refuses a plain read-only open of those).
+Files are opened by ``daq.hdf5_file.open_for_reading``: in SWMR mode (with bounded metadata
+retries) when a SWMR writer has the file open or died with it open, plainly when it was closed
+cleanly. That reads complete files, files still being written (call ``refresh``) and files whose
+writer died, and answers in bounded time for damaged ones.
 """
 
 from __future__ import annotations
 
+import enum
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,12 +16,45 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from analysis import Model, Parameters
+from analysis import Model, ParameterError, Parameters
+from daq.hdf5_file import HDF5FileError, first_line, open_for_reading
 from daq.recording import FORMAT_NAME, FORMAT_VERSION, Event, RunStatus
+
+
+class VerdictKind(enum.Enum):
+    """The class of a file's verdict; only ``COMPLETE`` is a run to analyse."""
+
+    COMPLETE = "complete"
+    INTERRUPTED = "interrupted"
+    ABORTED = "aborted"
+    FAILED = "failed"
+    INVALID = "invalid metadata"
+    TRUNCATED = "truncated"
+    CORRUPT = "corrupt"
+    NEWER_FORMAT = "newer format"
+    NOT_A_RECORDING = "not a recording"
+    MISSING = "missing"
 
 
 class RecordingFormatError(ValueError):
     """A file that is not a readable cdpr-bench recording; the message says why."""
+
+    def __init__(self, message: str, kind: VerdictKind = VerdictKind.CORRUPT):
+        super().__init__(message)
+        self.kind = kind
+
+
+# Errors h5py raises for damaged metadata or data (a checksum, an address, a decoding that fails).
+READ_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError, IndexError,
+               OverflowError)
+_FILE_KINDS = {"not_hdf5": VerdictKind.NOT_A_RECORDING, "truncated": VerdictKind.TRUNCATED,
+               "corrupt": VerdictKind.CORRUPT}
+# Every recording has these from its creation on (the layout is complete before it gets its name).
+REQUIRED = ("entry/status", "entry/status_message", "entry/start_time", "entry/end_time",
+            "entry/events", "entry/data/time", "entry/acquisition/sample_rate",
+            "entry/acquisition/samples_written", "entry/acquisition/release_index",
+            "entry/acquisition/zero_offset", "entry/sample/model", "entry/sample/parameters")
+SAMPLE_BYTES = 8  # f8, uncompressed: a dataset of n samples needs at least 8 n bytes of file
 
 
 def _text(value: object) -> str:
@@ -35,36 +71,54 @@ class Recording:
     def __init__(self, path: Path):
         self.path = Path(path)
         if self.path.is_dir():
-            raise RecordingFormatError(f"{self.path}: is a folder, not a recording")
+            raise RecordingFormatError(f"{self.path}: is a folder, not a recording",
+                                       VerdictKind.NOT_A_RECORDING)
         if not self.path.is_file():
-            raise RecordingFormatError(f"{self.path}: no such file")
-        if not h5py.is_hdf5(self.path):
-            raise RecordingFormatError(f"{self.path}: not an HDF5 file")
+            raise RecordingFormatError(f"{self.path}: no such file", VerdictKind.MISSING)
         try:
-            self._file = h5py.File(self.path, "r", swmr=True)
-        except OSError as err:
-            raise RecordingFormatError(f"{self.path}: HDF5 file cannot be opened: {err}") from err
+            self._file = open_for_reading(self.path)
+        except HDF5FileError as err:
+            raise RecordingFormatError(f"{self.path}: {err}", _FILE_KINDS[err.kind]) from err
         try:
-            if self._file.attrs.get("cdpr_bench_format") != FORMAT_NAME:
-                raise RecordingFormatError(f"{self.path}: not a cdpr-bench recording")
-            self.format_version = int(self._file.attrs["cdpr_bench_format_version"])
-            if self.format_version > FORMAT_VERSION:
-                raise RecordingFormatError(
-                    f"{self.path}: format version {self.format_version} is newer than this "
-                    f"program reads ({FORMAT_VERSION}); update cdpr-bench"
-                )
-            self._entry = self._file["entry"]
-            self._data = self._entry["data"]
-            self._acq = self._entry["acquisition"]
-            self.channel_names: tuple[str, ...] = tuple(
-                _text(n) for n in self._acq["zero_offset"].attrs["channels"]
-            )
+            self._read_layout()
         except RecordingFormatError:
             self._file.close()
             raise
-        except (KeyError, OSError, ValueError) as err:
+        except READ_ERRORS as err:
             self._file.close()
-            raise RecordingFormatError(f"{self.path}: damaged recording: {err}") from err
+            raise RecordingFormatError(f"{self.path}: corrupt: {first_line(err)}") from err
+
+    def _read_layout(self) -> None:
+        if self._file.attrs.get("cdpr_bench_format") != FORMAT_NAME:
+            raise RecordingFormatError(f"{self.path}: not a cdpr-bench recording",
+                                       VerdictKind.NOT_A_RECORDING)
+        self.format_version = int(self._file.attrs["cdpr_bench_format_version"])
+        if self.format_version > FORMAT_VERSION:
+            raise RecordingFormatError(
+                f"{self.path}: format version {self.format_version} is newer than this "
+                f"program reads ({FORMAT_VERSION}); update cdpr-bench",
+                VerdictKind.NEWER_FORMAT)
+        missing = [name for name in REQUIRED if name not in self._file]
+        if missing:
+            raise RecordingFormatError(f"{self.path}: corrupt: /{missing[0]} is missing")
+        self._entry = self._file["entry"]
+        self._data = self._entry["data"]
+        self._acq = self._entry["acquisition"]
+        self.channel_names: tuple[str, ...] = tuple(
+            _text(n) for n in self._acq["zero_offset"].attrs["channels"]
+        )
+        if self._acq["zero_offset"].shape != (len(self.channel_names),):
+            raise RecordingFormatError(f"{self.path}: corrupt: zero offsets do not match the "
+                                       f"{len(self.channel_names)} channels")
+        size = self.path.stat().st_size
+        for name in ("time", *self.channel_names):
+            if name not in self._data:
+                raise RecordingFormatError(f"{self.path}: corrupt: /entry/data/{name} is missing")
+            dataset = self._data[name]
+            if dataset.ndim != 1 or dataset.shape[0] * SAMPLE_BYTES > size:
+                raise RecordingFormatError(
+                    f"{self.path}: corrupt: /entry/data/{name} claims shape {dataset.shape}, "
+                    f"more than the file's {size} bytes can hold")
 
     # -- lifecycle ----------------------------------------------------------------------------
 
@@ -86,6 +140,22 @@ class Recording:
         for name in ("events", "status", "status_message", "end_time"):
             self._entry[name].refresh()
 
+    def _string(self, dataset: h5py.Dataset) -> str:
+        """A string dataset's value; its stored length is checked first (variable-length
+        strings live in HDF5's global heap, unprotected by checksums: a damaged length would
+        make HDF5 allocate and fill gigabytes)."""
+        if dataset.dtype.kind == "O" and dataset.shape == ():
+            offset = dataset.id.get_offset()  # None for compact storage (in the checksummed header)
+            if offset is not None:
+                with self.path.open("rb") as stream:
+                    stream.seek(offset)
+                    length = int.from_bytes(stream.read(4), "little")
+                if length > self.path.stat().st_size:
+                    raise RecordingFormatError(
+                        f"{self.path}: corrupt: {dataset.name} claims a {length}-byte string, "
+                        "longer than the file")
+        return _text(dataset[()])
+
     def __repr__(self) -> str:
         return f"<Recording {self.path} ({self.status.value}, {self.n_samples} samples)>"
 
@@ -93,19 +163,19 @@ class Recording:
 
     @property
     def status(self) -> RunStatus:
-        return RunStatus(_text(self._entry["status"][()]))
+        return RunStatus(self._string(self._entry["status"]))
 
     @property
     def status_message(self) -> str:
-        return _text(self._entry["status_message"][()])
+        return self._string(self._entry["status_message"])
 
     @property
     def start_time(self) -> str:
-        return _text(self._entry["start_time"][()])
+        return self._string(self._entry["start_time"])
 
     @property
     def end_time(self) -> str:
-        return _text(self._entry["end_time"][()])
+        return self._string(self._entry["end_time"])
 
     @property
     def n_samples(self) -> int:
@@ -143,13 +213,26 @@ class Recording:
 
     @property
     def model(self) -> Model | None:
-        name = _text(self._entry["sample/model"][()])
-        return Model(name) if name else None
+        """The configuration recorded; RecordingFormatError for a name this program lacks."""
+        name = self._string(self._entry["sample/model"])
+        if not name:
+            return None
+        try:
+            return Model(name)
+        except ValueError:
+            known = ", ".join(m.value for m in Model)
+            raise RecordingFormatError(f"{self.path}: unknown model {name!r} (known: {known})",
+                                       VerdictKind.INVALID) from None
 
     @property
     def parameters(self) -> Parameters:
+        """The model's parameters; RecordingFormatError when they are not a valid set."""
         group = self._entry["sample/parameters"]
-        return Parameters.from_mapping({k: float(group[k][()]) for k in group})
+        try:
+            values = {k: float(group[k][()]) for k in group}
+            return Parameters.from_mapping(values)
+        except (ParameterError, TypeError, ValueError) as err:
+            raise RecordingFormatError(f"{self.path}: {err}", VerdictKind.INVALID) from err
 
     @property
     def software_version(self) -> str:
@@ -157,23 +240,23 @@ class Recording:
 
     @property
     def synchronisation(self) -> str:
-        return _text(self._acq["synchronisation"][()])
+        return self._string(self._acq["synchronisation"])
 
     @property
     def backend(self) -> str:
-        return _text(self._acq["backend"][()])
+        return self._string(self._acq["backend"])
 
     @property
     def devices(self) -> dict[str, str]:
-        return json.loads(_text(self._acq["devices"][()]))
+        return json.loads(self._string(self._acq["devices"]))
 
     @property
     def settings(self) -> dict[str, object]:
-        return json.loads(_text(self._acq["settings"][()]))
+        return json.loads(self._string(self._acq["settings"]))
 
     @property
     def protocol_text(self) -> str:
-        return _text(self._entry["protocol"][()]) if "protocol" in self._entry else ""
+        return self._string(self._entry["protocol"]) if "protocol" in self._entry else ""
 
     @property
     def channel_attributes(self) -> dict[str, dict[str, object]]:
@@ -209,51 +292,87 @@ class Validation:
     """The validator's verdict on one file: ``ok`` only for a complete, consistent run."""
 
     path: Path
-    ok: bool
+    kind: VerdictKind
     verdict: str
+    """One line starting with what the file is: ``complete: ...``, ``interrupted at ...``,
+    ``truncated: ...``, ``corrupt: ...``, ``invalid metadata: ...``, ``not an HDF5 file``..."""
     n_samples: int = 0
 
+    @property
+    def ok(self) -> bool:
+        return self.kind is VerdictKind.COMPLETE
 
-def validate_recording(path: Path | str) -> Validation:  # noqa: PLR0911 (one verdict each)
-    """Check one file's structure, consistency and status; never raises for a bad file."""
+
+def validate_recording(path: Path | str) -> Validation:
+    """Check one file's structure, consistency, metadata and status; never raises for a bad
+    file, and answers in bounded time whatever the damage."""
     path = Path(path)
     try:
         with open_recording(path) as rec:
-            problems = _consistency_problems(rec)
-            n = rec.n_samples
-            if problems:
-                return Validation(path, False, "corrupt: " + "; ".join(problems), n)
-            status = rec.status
-            seconds = n / rec.rate_hz
-            if status is RunStatus.RUNNING:
-                return Validation(
-                    path, False,
-                    f"interrupted at sample {n} ({seconds:.1f} s): the writer stopped without "
-                    "closing the file, or is still writing it; the data up to there are "
-                    "readable", n,
-                )
-            if status is RunStatus.ABORTED:
-                why = f": {rec.status_message}" if rec.status_message else ""
-                return Validation(path, False, f"aborted at sample {n} ({seconds:.1f} s){why}", n)
-            if status is RunStatus.FAILED:
-                return Validation(
-                    path, False, f"failed at sample {n} ({seconds:.1f} s): {rec.status_message}", n
-                )
-            release = rec.release_index
-            released = f", release at sample {release}" if release is not None else ", no release"
-            return Validation(path, True, f"complete: {n} samples ({seconds:.1f} s){released}", n)
+            return _judge(rec)
     except RecordingFormatError as err:
-        return Validation(path, False, str(err).removeprefix(f"{path}: "))
-    except (OSError, KeyError, ValueError) as err:
-        return Validation(path, False, f"corrupt: {type(err).__name__}: {err}")
+        return Validation(path, err.kind, first_line(err).removeprefix(f"{path}: "))
+    except READ_ERRORS as err:  # damage found while reading past the layout
+        return Validation(path, VerdictKind.CORRUPT,
+                          f"corrupt: {type(err).__name__}: {first_line(err)}")
+
+
+def _judge(rec: Recording) -> Validation:
+    path = rec.path
+    problems = _consistency_problems(rec)
+    n = rec.n_samples
+    if problems:
+        return Validation(path, VerdictKind.CORRUPT, "corrupt: " + "; ".join(problems), n)
+    invalid = metadata_problems(rec)
+    if invalid:
+        return Validation(path, VerdictKind.INVALID, "invalid metadata: " + "; ".join(invalid), n)
+    status = rec.status
+    seconds = n / rec.rate_hz
+    if status is RunStatus.RUNNING:
+        return Validation(
+            path, VerdictKind.INTERRUPTED,
+            f"interrupted at sample {n} ({seconds:.1f} s): the writer stopped without closing "
+            "the file, or is still writing it; the data up to there are readable", n,
+        )
+    if status is RunStatus.ABORTED:
+        why = f": {rec.status_message}" if rec.status_message else ""
+        return Validation(path, VerdictKind.ABORTED,
+                          f"aborted at sample {n} ({seconds:.1f} s){why}", n)
+    if status is RunStatus.FAILED:
+        return Validation(path, VerdictKind.FAILED,
+                          f"failed at sample {n} ({seconds:.1f} s): {rec.status_message}", n)
+    release = rec.release_index
+    released = f", release at sample {release}" if release is not None else ", no release"
+    return Validation(path, VerdictKind.COMPLETE,
+                      f"complete: {n} samples ({seconds:.1f} s){released}", n)
+
+
+def metadata_problems(rec: Recording) -> list[str]:
+    """What makes a recording's description unusable for analysis (an unknown model, a
+    parameter set the models refuse, no z1): the one judgement validate and analyze share."""
+    problems = []
+    try:
+        if rec.model is None:
+            problems.append("the recording names no model")
+    except RecordingFormatError as err:
+        problems.append(_invalid(err, rec.path))
+    try:
+        rec.parameters  # noqa: B018 (reading them is the check)
+    except RecordingFormatError as err:
+        problems.append(_invalid(err, rec.path))
+    if "z1" not in rec.channel_names:
+        problems.append("no z1 channel")
+    return problems
+
+
+def _invalid(err: RecordingFormatError, path: Path) -> str:
+    if err.kind is not VerdictKind.INVALID:  # damage, not a description this program refuses
+        raise err
+    return first_line(err).removeprefix(f"{path}: ")
 
 
 def _consistency_problems(rec: Recording) -> list[str]:
     problems = []
-    on_disk = rec.path.stat().st_size
-    allocated = rec._file.id.get_filesize()  # the end of the file as HDF5 recorded it
-    if on_disk < allocated:
-        return [f"truncated: {on_disk} bytes on disk, the file's own end is at {allocated}"]
     n = rec.n_samples
     finished = rec.status is not RunStatus.RUNNING  # a dead writer may leave uneven lengths
     for name in ("time", *rec.channel_names):

@@ -203,7 +203,7 @@ def test_validator_on_bad_files(tmp_path):
     assert verdicts["notes.txt"].verdict == "not an HDF5 file"
     assert verdicts["other.h5"].verdict == "not a cdpr-bench recording"
     assert not verdicts["truncated.h5"].ok
-    assert verdicts["truncated.h5"].verdict.startswith(("corrupt", "HDF5 file cannot be opened"))
+    assert verdicts["truncated.h5"].verdict.startswith(f"truncated: {len(raw) // 2} bytes")
     assert validate_recording(tmp_path / "missing.h5").verdict == "no such file"
 
 
