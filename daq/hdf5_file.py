@@ -85,7 +85,7 @@ def _parse(body: bytes, base: int, size: int) -> Superblock:
     def cut(needed: int) -> HDF5FileError:
         return HDF5FileError(
             f"truncated: {size} bytes, cut inside the HDF5 superblock (it needs "
-            f"{base + len(SIGNATURE) + needed})", "truncated")
+            f"at least {base + len(SIGNATURE) + needed})", "truncated")
 
     if not body:
         raise cut(1)
@@ -139,7 +139,8 @@ def open_for_reading(path: Path) -> h5py.File:
 
 def first_line(err: BaseException) -> str:
     """An exception's message as one line (HDF5's can span several)."""
-    text = str(err).strip() or type(err).__name__
+    text = str(err.args[0] if isinstance(err, KeyError) and err.args else err).strip()
+    text = text or type(err).__name__
     return text.splitlines()[0]
 
 
