@@ -26,6 +26,12 @@ from analysis.parameters import Parameters
 from analysis.simulation import coefficients, initial_mode, sub_steps
 
 FITTABLE = ("k_c", "b_c", "mu", "b_a", "C_em")
+# Parameters that act only in some configurations: what a run must be for the data to show them.
+SHOWN_BY = {
+    "mu": ((Model.TMD, Model.ETMD), "the damper's dry friction acts only with a damper"),
+    "b_a": ((Model.TMD, Model.ETMD), "the damper's viscous friction acts only with a damper"),
+    "C_em": ((Model.ETMD,), "the coil's coupling acts only in the ETMD"),
+}
 # Scales that make the unknowns and the residuals of order one.
 STATE_SCALE = np.array([0.01, 0.1, 0.01, 0.1])  # window states: m, m/s, m, m/s
 OFFSET_SCALE = 1e-4  # laser zero offsets, m
@@ -58,6 +64,18 @@ class Identification:
     message: str
     evaluations: int = 0
     offsets_m: dict[str, tuple[float, ...]] = field(default_factory=dict)
+
+
+def unidentifiable(records: Sequence[DecayRecord], fit: Sequence[str]) -> dict[str, str]:
+    """Fitted parameters that no record can show (zero sensitivity), each with the reason."""
+    models = {rec.model for rec in records}
+    out = {}
+    for name in fit:
+        needed, why = SHOWN_BY.get(name, ((), ""))
+        if needed and not models & set(needed):
+            runs = " or ".join(m.value.upper() for m in needed)
+            out[name] = f"{why}; no {runs} run among the recordings"
+    return out
 
 
 def _window_starts(duration: float, window: float, dense_s: float, sparse_every: float):
@@ -94,6 +112,10 @@ def identify(
         raise ValueError(f"cannot fit {unknown[0]!r}: fittable are {', '.join(FITTABLE)}")
     if not records:
         raise ValueError("no records to identify from")
+    hidden = unidentifiable(records, fit)
+    if hidden:
+        name, why = next(iter(hidden.items()))
+        raise ValueError(f"cannot fit {name}: {why}")
     start = records[0].parameters
     x_params = np.array([getattr(start, n) for n in fit])
     scale_params = np.where(x_params != 0, np.abs(x_params), 1.0)
@@ -193,6 +215,14 @@ def identify(
     for r, rec in enumerate(records):
         rms[rec.name or f"run{r}"] = float(math.sqrt(np.mean(sq[r]))) if r in sq else math.nan
     warnings = []
+    # pinv gives a zero variance along a direction the data do not constrain: no sensitivity
+    # means not identifiable, never "known exactly".
+    sensitivity = np.linalg.norm(jac[:, : len(fit)], axis=0)
+    for i, name in enumerate(fit):
+        if not sensitivity[i] > 1e-9 * max(float(sensitivity.max()), 1e-300):
+            stderr[name] = math.nan
+            warnings.append(f"{name} is not identifiable from these runs: the fit is insensitive "
+                            "to it (its standard error is undefined)")
     resistances = {rec.parameters.R_l for rec in records if rec.model is Model.ETMD}
     if {"b_a", "C_em"} <= set(fit) and len(resistances) < 2:
         warnings.append("b_a and C_em cannot be separated without ETMD runs at two or more "

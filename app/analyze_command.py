@@ -7,6 +7,7 @@ import json
 import math
 import os
 import sys
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -50,19 +51,38 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def collect(paths: list[Path]) -> list[Path]:
+    """The recordings named or inside the folders named, each once, in the order given."""
     files: list[Path] = []
     for path in paths:
-        if path.is_dir():
-            files += sorted(f for f in path.rglob("*") if f.is_file() and f.suffix in SUFFIXES)
-        elif path.exists():
+        if path.is_dir() and path.suffix not in SUFFIXES:
+            files += sorted(f for f in path.rglob("*") if f.suffix in SUFFIXES)  # folders too:
+            # a folder named like a recording gets its row saying so
+        elif path.exists() or path.is_symlink():
             files.append(path)
         else:
             raise UsageError(f"{path}: no such file or folder")
-    return files
+    seen: set[Path] = set()
+    return [f for f in files if not (f.resolve() in seen or seen.add(f.resolve()))]
 
 
-def analyse_file(path: Path, band: float, plot_dir: Path | None) -> dict[str, object]:
-    """One row of the table; never raises for a bad file (the row says why)."""
+def labels(files: list[Path]) -> dict[Path, str]:
+    """A unique name per file for plots and results: its stem, or where stems repeat its path
+    below the folder common to all (``a/run.h5``, ``b/run.h5`` -> ``a__run``, ``b__run``)."""
+    stems = Counter(f.stem for f in files)
+    root = Path(os.path.commonpath([f.resolve().parent for f in files])) if files else Path()
+    out = {}
+    for f in files:
+        if stems[f.stem] == 1:
+            out[f] = f.stem
+        else:
+            out[f] = "__".join(f.resolve().relative_to(root).with_suffix("").parts)
+    return out
+
+
+def analyse_file(path: Path, band: float, plot_dir: Path | None,
+                 label: str = "") -> dict[str, object]:
+    """One row of the table; never raises for a bad file (the row says why). The plot is
+    ``plot_dir/label.png`` (label: the file's stem by default)."""
     row: dict[str, object] = dict.fromkeys(COLUMNS)
     row.update(file=str(path), ok=False)
     verdict = validate_recording(path)
@@ -76,9 +96,6 @@ def analyse_file(path: Path, band: float, plot_dir: Path | None) -> dict[str, ob
         row["samples"] = samples
         if decay is None:
             row["reason"] = "no release in the recording"
-            return row
-        if model is None:
-            row["reason"] = "the recording names no model"
             return row
         z = decay.z1 - decay.z_eq
         measured = measured_settling(decay, band)
@@ -101,7 +118,7 @@ def analyse_file(path: Path, band: float, plot_dir: Path | None) -> dict[str, ob
         if plot_dir is not None:
             n = comparison.simulated_z1.size
             plot_decay_character(
-                plot_dir / f"{path.stem}.png", f"{path.name} ({model.value})",
+                plot_dir / f"{label or path.stem}.png", f"{path.name} ({model.value})",
                 envelope(decay.t, z), envelope(decay.t[:n], comparison.simulated_z1),
                 bone, backbone(decay.t[:n], comparison.simulated_z1, min_amplitude=1e-5),
             )
@@ -150,7 +167,8 @@ def run(args: argparse.Namespace) -> int:
     show = sys.stderr.isatty()
     rows = []
     with ProcessPoolExecutor(max_workers=min(args.jobs, len(files))) as pool:
-        futures = [pool.submit(analyse_file, f, args.band, args.plots) for f in files]
+        names = labels(files)
+        futures = [pool.submit(analyse_file, f, args.band, args.plots, names[f]) for f in files]
         for done, future in enumerate(futures, start=1):
             rows.append(future.result())
             if show:

@@ -4,13 +4,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 from analysis import ParameterError, Parameters, simulate
-from analysis.identification import FITTABLE, DecayRecord, identify, tension_check
-from app.analyze_command import collect
+from analysis.identification import (
+    FITTABLE,
+    DecayRecord,
+    identify,
+    tension_check,
+    unidentifiable,
+)
+from app.analyze_command import collect, labels
 from app.decay import recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
 from app.plots import RepetitionCurves, plot_repetitions
@@ -47,31 +54,42 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 def load_records(paths: list[Path], fit: tuple[str, ...], fixes: list[str]):
     """Decay records for identification: known settings from each file, fitted ones from
-    Table 1, ``--fix`` values for all."""
+    Table 1, ``--fix`` values for all. Every file that cannot be used is named at once."""
+    files = collect(paths)
+    if not files:
+        raise UsageError("no recordings found")
+    verdicts = [validate_recording(path) for path in files]
+    bad = [f"{v.path} ({v.verdict})" for v in verdicts if not v.ok]
+    if bad:
+        raise UsageError(f"{len(bad)} of {len(files)} recordings cannot be used: "
+                         + "; ".join(bad))
     table1 = Parameters()
-    records, checks = [], {}
-    for path in collect(paths):
-        verdict = validate_recording(path)
-        if not verdict.ok:
-            raise UsageError(f"{path}: {verdict.verdict}")
+    names = labels(files)
+    records, checks, no_release = [], {}, []
+    for path in files:
         with open_recording(path) as rec:
             decay = recorded_decay(rec)
-            if decay is None or rec.model is None:
-                raise UsageError(f"{path}: no release or no model in the recording")
+            if decay is None:
+                no_release.append(str(path))
+                continue
             try:
                 settings = rec.parameters.replace(
                     **{n: getattr(table1, n) for n in fit}).with_assignments(fixes)
             except ParameterError as err:
                 raise UsageError(str(err)) from err
             records.append(DecayRecord(rec.model, settings, decay.t, decay.z1, decay.z2,
-                                       path.stem))
+                                       names[path]))
             lower = [n for n in ("tension_3", "tension_4") if n in rec.channel_names]
             if lower:
                 tension = np.mean([rec.signal(n)[rec.release_index:] for n in lower], axis=0)
-                checks[path.stem] = tension_check(decay.t, decay.z1 - decay.z_eq, tension,
-                                                  settings.l_o)
-    if not records:
-        raise UsageError("no recordings found")
+                checks[names[path]] = tension_check(decay.t, decay.z1 - decay.z_eq, tension,
+                                                    settings.l_o)
+    if no_release:
+        raise UsageError(f"no release in {len(no_release)} recordings: {', '.join(no_release)}")
+    hidden = unidentifiable(records, fit)
+    if hidden:
+        raise UsageError("; ".join(f"--fit {n}: not identifiable from these recordings ({why})"
+                                   for n, why in hidden.items()))
     return records, checks
 
 
@@ -96,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
                                          0.05 * abs(float(rec.z1[0]))))
         plot_repetitions(args.plot, "measured and identified model", rows)
     summary = {
-        "parameters": {n: {"value": result.values[n], "stderr": result.stderr[n]} for n in fit},
+        "parameters": {n: {"value": result.values[n], "stderr": _number(result.stderr[n])}
+                       for n in fit},
         "correlation": {"names": list(fit), "matrix": np.round(result.correlation, 4).tolist()},
         "rms_residual_m": result.rms_residual_m,
         "runs": [{"name": r.name, "model": r.model.value, "R_l": r.parameters.R_l,
@@ -115,7 +134,9 @@ def run(args: argparse.Namespace) -> int:
               f"{'converged' if result.success else 'NOT converged'} ({result.message})")
         for n in fit:
             unit = Parameters.unit(n)
-            print(f"  {n:5s} = {result.values[n]:.6g} ± {result.stderr[n]:.2g} {unit}")
+            error = result.stderr[n]
+            spread = f"± {error:.2g}" if math.isfinite(error) else "(not identifiable)"
+            print(f"  {n:5s} = {result.values[n]:.6g} {spread} {unit}")
         for name, rms in result.rms_residual_m.items():
             print(f"  RMS residual {name}: {rms * 1e3:.4f} mm")
         for name, c in checks.items():
@@ -124,3 +145,8 @@ def run(args: argparse.Namespace) -> int:
         for warning in result.warnings:
             print(f"  warning: {warning}")
     return EXIT_OK if result.success else EXIT_FAILED
+
+
+def _number(value: float) -> float | None:
+    """JSON has no NaN: an undefined value is null."""
+    return value if math.isfinite(value) else None

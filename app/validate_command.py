@@ -27,8 +27,9 @@ def register(commands: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     results = [validate_recording(path) for path in args.files]
     if args.json:
-        print(json.dumps([{"path": str(r.path), "ok": r.ok, "verdict": r.verdict,
-                           "samples": r.n_samples} for r in results], indent=2))
+        print(json.dumps([{"path": str(r.path), "ok": r.ok, "kind": r.kind.value,
+                           "verdict": r.verdict, "samples": r.n_samples} for r in results],
+                         indent=2))
     else:
         for r in results:
             print(f"{r.path}: {'OK ' if r.ok else ''}{r.verdict}")

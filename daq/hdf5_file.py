@@ -16,6 +16,7 @@ metadata read whose checksum fails up to 100 times, sleeping 1 ns, 2 ns, 4 ns, .
 from __future__ import annotations
 
 import ctypes
+import mmap
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,8 @@ from pathlib import Path
 import h5py
 
 SIGNATURE = b"\x89HDF\r\n\x1a\n"
+# A global heap collection: "GCOL", version 1, three reserved zero bytes.
+GLOBAL_HEAP_SIGNATURE = b"GCOL\x01\x00\x00\x00"
 # HDF5 looks for the signature at 0 and at 512, 1024, 2048, ... (after a user block).
 FIRST_USER_BLOCK = 512
 # Superblock status flags (versions 3+): a writer has the file open, a SWMR writer has it open.
@@ -53,6 +56,8 @@ class Superblock:
     end_of_file: int
     """End-of-file address recorded by the writer, absolute bytes; ``UNDEFINED`` if unset."""
     flags: int
+    length_size: int = 8
+    """Bytes of a length field."""
 
     @property
     def swmr_writer(self) -> bool:
@@ -93,23 +98,24 @@ def _parse(body: bytes, base: int, size: int) -> Superblock:
     if version in (0, 1):
         if len(body) < 8:
             raise cut(8)
-        offsets, flags = body[5], int.from_bytes(body[12:16], "little")
+        offsets, lengths, flags = body[5], body[6], int.from_bytes(body[12:16], "little")
         addresses = 16 if version == 0 else 20
     elif version in (2, 3):
         if len(body) < 4:
             raise cut(4)
-        offsets, flags, addresses = body[1], body[3], 4
+        offsets, lengths, flags, addresses = body[1], body[2], body[3], 4
     else:  # a newer superblock: leave the judgement to HDF5
         return Superblock(version, base, UNDEFINED, 0)
-    if offsets not in OFFSET_SIZES:
-        raise HDF5FileError(f"corrupt: superblock gives {offsets}-byte addresses", "corrupt")
+    if offsets not in OFFSET_SIZES or lengths not in OFFSET_SIZES:
+        raise HDF5FileError(f"corrupt: superblock gives {offsets}-byte addresses and "
+                            f"{lengths}-byte lengths", "corrupt")
     needed = addresses + 3 * offsets
     if len(body) < needed:
         raise cut(needed)
     start = addresses + 2 * offsets  # base address, then one more address, then the end of file
     raw_eof = body[start: start + offsets]
     eof = UNDEFINED if raw_eof == b"\xff" * offsets else base + int.from_bytes(raw_eof, "little")
-    return Superblock(version, base, eof, flags)
+    return Superblock(version, base, eof, flags, lengths)
 
 
 def open_for_reading(path: Path) -> h5py.File:
@@ -123,6 +129,9 @@ def open_for_reading(path: Path) -> h5py.File:
         raise HDF5FileError(
             f"truncated: {size} bytes on disk, the file's own end is at "
             f"{superblock.end_of_file} (a copy cut short?)", "truncated")
+    problem = global_heap_problem(path, superblock.length_size)
+    if problem:
+        raise HDF5FileError(f"corrupt: {problem}", "corrupt")
     fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
     fapl.set_libver_bounds(h5py.h5f.LIBVER_EARLIEST, h5py.h5f.LIBVER_LATEST)
     flags = h5py.h5f.ACC_RDONLY
@@ -135,6 +144,34 @@ def open_for_reading(path: Path) -> h5py.File:
         raise HDF5FileError(f"corrupt: HDF5 cannot open it: {first_line(err)}",
                             "corrupt") from err
     return h5py.File(fid)
+
+
+def global_heap_problem(path: Path, length_size: int) -> str:
+    """Why a global heap collection of the file would trap HDF5, or "" (section III.E).
+
+    Variable-length strings live in global heap collections, which carry no checksum; HDF5
+    loops forever on an object whose size does not advance its parser (a zeroed byte run), so
+    every collection is walked here first. Collections are found by their signature.
+    """
+    header = 8 + length_size  # index, reference count, reserved, size
+    with path.open("rb") as stream, mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+        at = buf.find(GLOBAL_HEAP_SIGNATURE)
+        while at >= 0:
+            size = int.from_bytes(buf[at + 8: at + 8 + length_size], "little")
+            end = at + size
+            if size < 8 + length_size or end > len(buf):
+                return f"global heap collection at byte {at} claims {size} bytes"
+            p = at + 8 + length_size
+            while p + header <= end:
+                index = int.from_bytes(buf[p: p + 2], "little")
+                length = int.from_bytes(buf[p + 8: p + header], "little")
+                need = header + -(-length // 8) * 8 if index else length
+                if need <= 0 or p + need > end:
+                    return f"global heap collection at byte {at}: object {index} at byte {p} " \
+                           f"claims {length} bytes"
+                p += need
+            at = buf.find(GLOBAL_HEAP_SIGNATURE, at + 1)
+    return ""
 
 
 def first_line(err: BaseException) -> str:

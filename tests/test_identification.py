@@ -1,15 +1,19 @@
 """Identification: recover known, non-default parameters from noisy, offset, quantised decays."""
 
 import json
+import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from analysis import Model, Parameters, cables, identify, simulate, tension_check
-from analysis.identification import DecayRecord
+from analysis.identification import FITTABLE, DecayRecord, unidentifiable
+
+FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 
 TRUTH = Parameters(k_c=22_000.0, b_c=80.0, mu=0.12, b_a=0.35, C_em=3.0)
 RUNS = [("free", Model.FREE, 20.0), ("tmd", Model.TMD, 20.0), ("etmd_5", Model.ETMD, 5.0),
@@ -99,3 +103,52 @@ def test_identify_command_on_imported_recordings(runs, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "app.cli", "identify", paths[0], "--fit", "m_e"],
                          capture_output=True, text=True, check=False)
     assert bad.returncode == 2 and "fittable parameters are" in bad.stderr
+
+
+# Which parameters act in which configuration (the equations of motion, eq. 25-26 and 31-32):
+# the damper's frictions need a damper, the coupling C_em the ETMD's coil.
+HIDDEN = {Model.FREE: {"mu", "b_a", "C_em"}, Model.TMD: {"C_em"}, Model.ETMD: set()}
+
+
+@pytest.mark.parametrize("model", list(Model))
+def test_a_parameter_no_run_can_show_is_refused(model):
+    """Every parameter × every configuration in which it does not act: refused before fitting,
+    naming it, instead of "converged, C_em = 2.65 ± 0"."""
+    run = simulate(model, TRUTH, duration=5.0)
+    record = DecayRecord(model, Parameters(), run.t, run.z1, run.z2)
+    assert set(unidentifiable([record], FITTABLE)) == HIDDEN[model]
+    for name in HIDDEN[model]:
+        with pytest.raises(ValueError, match=f"cannot fit {name}: .*no .*run"):
+            identify([record], ("k_c", name))
+    other = {Model.FREE: Model.ETMD, Model.TMD: Model.ETMD, Model.ETMD: Model.FREE}[model]
+    mixed = [record, DecayRecord(other, Parameters(), run.t, run.z1, run.z2)]
+    assert set(unidentifiable(mixed, FITTABLE)) == HIDDEN[model] & HIDDEN[other]
+
+
+def test_a_parameter_the_fit_is_insensitive_to_has_no_standard_error():
+    """An ETMD with an open coil (R_l huge): C_em has no effect; it is flagged, never ± 0."""
+    p = TRUTH.replace(R_l=1e15)
+    run = simulate(Model.ETMD, p, duration=12.0)
+    result = identify([DecayRecord(Model.ETMD, Parameters(R_l=1e15), run.t, run.z1, run.z2)],
+                      ("k_c", "C_em"))
+    assert math.isnan(result.stderr["C_em"]) and result.stderr["k_c"] > 0
+    assert any("C_em is not identifiable" in w for w in result.warnings)
+
+
+def test_identify_command_refuses_unidentifiable_parameters_and_names_every_bad_file():
+    recordings = FIXTURES / "recordings"
+    for files, fit in (([recordings / "free.h5"], "C_em"), ([recordings / "tmd.h5"], "C_em"),
+                       ([recordings / "free.h5"], "k_c,b_a")):
+        done = subprocess.run([sys.executable, "-m", "app.cli", "identify", *map(str, files),
+                               "--fit", fit], capture_output=True, text=True, check=False)
+        hidden = fit.split(",")[-1]
+        assert done.returncode == 2 and f"--fit {hidden}: not identifiable" in done.stderr
+        assert "± 0" not in done.stdout
+    bad = ["truncated_100.h5", "flip_data.h5", "negative_k_a.h5", "killed.h5"]
+    done = subprocess.run([sys.executable, "-m", "app.cli", "identify",
+                           str(recordings / "tmd.h5"), *(str(recordings / b) for b in bad)],
+                          capture_output=True, text=True, check=False)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and "4 of 5 recordings" in done.stderr
+    for name in bad:
+        assert name in done.stderr
