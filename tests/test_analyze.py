@@ -2,8 +2,10 @@
 
 import json
 import math
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,7 +75,7 @@ def test_bad_files_get_their_own_rows_and_the_rest_is_analysed(folder, tmp_path)
         assert row["ok"] and abs(row["difference_s"]) < 3.0 and row["rms_residual_mm"] < 0.02
         assert row["f_start_hz"] > row["f_end_hz"] > 1.9  # hardening: faster at large amplitude
     assert rows["notes.h5"]["reason"] == "not an HDF5 file"
-    assert rows["truncated.h5"]["reason"].startswith("corrupt: truncated")
+    assert rows["truncated.h5"]["reason"].startswith("truncated: ")
     assert not rows["corrupt.h5"]["ok"] and rows["corrupt.h5"]["reason"]
     assert csv.read_text().count("\n") == 6
     assert (tmp_path / "plots" / "tmd.png").read_bytes()[:4] == b"\x89PNG"
@@ -91,3 +93,23 @@ def test_bad_arguments(tmp_path):
     done = subprocess.run([*CLI, str(tmp_path / "missing")], capture_output=True, text=True,
                           check=False)
     assert done.returncode == 2 and "no such file or folder" in done.stderr
+
+
+def test_files_of_the_same_name_in_two_folders_keep_both_results(tmp_path):
+    """a/run.h5 and b/run.h5: two rows, two plots, two identified runs (nothing lost)."""
+    good = Path(__file__).resolve().parent.parent / "fixtures" / "recordings" / "tmd.h5"
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+        shutil.copyfile(good, tmp_path / folder / "run.h5")
+    files = [str(tmp_path / "a" / "run.h5"), str(tmp_path / "b" / "run.h5")]
+    plots = tmp_path / "plots"
+    done = subprocess.run([*CLI, *files, "--json", "--plots", str(plots)], capture_output=True,
+                          text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert sorted(r["file"] for r in json.loads(done.stdout)) == sorted(files)
+    assert sorted(p.name for p in plots.iterdir()) == ["a__run.png", "b__run.png"]
+    fit = subprocess.run([sys.executable, "-m", "app.cli", "identify", *files, "--fit", "k_c",
+                          "--json"], capture_output=True, text=True, check=False, timeout=300)
+    summary = json.loads(fit.stdout)
+    assert sorted(summary["rms_residual_m"]) == ["a__run", "b__run"]
+    assert sorted(r["name"] for r in summary["runs"]) == ["a__run", "b__run"]
