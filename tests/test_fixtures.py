@@ -54,8 +54,8 @@ def test_analyze_gives_every_recording_a_row():
     assert set(rows) == {p.name for p in files}  # the folder named *.h5 too
     for name, row in rows.items():
         assert row["ok"] == (EXPECTED[name] == "complete"), (name, row["reason"])
-        if not row["ok"]:
-            assert row["reason"] and "\n" not in row["reason"]
+        if not row["ok"]:  # one judgement: analyze gives validate's verdict as its reason
+            assert row["reason"] == validate_recording(RECORDINGS / name).verdict, name
 
 
 @pytest.mark.parametrize("source", ["small.h5", "killed.h5"])
@@ -105,3 +105,16 @@ def test_import_sources_import_to_valid_recordings(tmp_path):
     assert tdms.returncode == 0, tdms.stderr
     for name in ("csv.h5", "tdms.h5"):
         assert validate_recording(tmp_path / name).ok
+
+
+def test_a_damaged_header_in_a_file_a_swmr_writer_held_is_corrupt(tmp_path):
+    """Opened in SWMR mode, HDF5 would retry the failing checksum 100 times with doubling
+    sleeps (hours); the bounded retries give the verdict at once."""
+    raw = bytearray((RECORDINGS / "killed.h5").read_bytes())
+    assert raw[11] & 0x04  # superblock v3 status flags: a SWMR writer had it open
+    root_header = int.from_bytes(raw[36:44], "little")
+    raw[root_header + 8] ^= 0xFF
+    damaged = tmp_path / "header.h5"
+    damaged.write_bytes(bytes(raw))
+    verdict = validate_recording(damaged)
+    assert verdict.kind is VerdictKind.CORRUPT and "checksum" in verdict.verdict
