@@ -42,6 +42,21 @@ def potential_energy(z, k_c, T_w, l_o, f_pt):
     return (8.0 * f_pt + 4.0 * T_w) * e + 4.0 * k_c * e * e
 
 
+@register_jitable
+def amplitude_at_energy(energy, k_c, T_w, l_o, f_pt):
+    """The ``|z|`` (m) at which ``potential_energy`` equals ``energy`` (J); 0 for ``energy <= 0``.
+
+    ``potential_energy`` is even and increasing in ``|z|``, so ``|z1| <= amplitude_at_energy(E)``
+    whenever ``V(z1) <= E``. Solves ``4 k_c e^2 + (8 f_pt + 4 T_w) e = energy`` for the elongation
+    ``e`` (in the form without cancellation), then ``z^2 = e (2 l_o + e)``.
+    """
+    if energy <= 0.0:
+        return 0.0
+    pre = 8.0 * f_pt + 4.0 * T_w
+    e = 2.0 * energy / (pre + np.sqrt(pre * pre + 16.0 * k_c * energy))
+    return np.sqrt(e * (2.0 * l_o + e))
+
+
 def corner_tensions(z, v, k_c, b_c, T_w, l_o, f_pt):
     """Tension read by the load cell of each workspace corner, shape ``(4,) + shape(z)``, in N.
 

@@ -38,11 +38,22 @@ N_COEFFS = 12
 # Statuses returned by ``integrate``.
 OK = 0
 STOPPED_BY_ENERGY = 1
+"""Stopped by a settling proof (``settling_proof``): the energy bound or the locked damper."""
 TOO_MANY_SWITCHES = 2
 
+# Results of ``settling_proof``.
+NOT_PROVEN = 0
+PROVEN_BY_ENERGY = 1
+"""The mechanical energy is below the cable energy at the band edge."""
+PROVEN_BY_LOCK = 2
+"""The damper is stuck, can never slip again, and the stuck system's energy is below it."""
+# Relative margin by which the friction a locked damper can ever need must stay below mu m_a g
+# for the proof that it never slips again: covers the rounding of the bound and of the integration.
+LOCK_SAFETY = 1e-9
+
 MAX_SWITCHES_PER_STEP = 64
-# The energy early stop is checked every this many samples: any later stop gives the same answer.
 ENERGY_CHECK_INTERVAL = 16
+"""The settling proof is checked every this many samples: any later stop gives the same answer."""
 ROOT_ITERATIONS = 80
 # Rounding-level tolerance of a switch margin (m/s in slip, N in stick): a step that ends within
 # it of a switch just after one was taken is not a new switch.
@@ -51,6 +62,7 @@ MARGIN_TOLERANCE = 1e-15
 _spring = cables.spring_force
 _damping = cables.damping_force
 _potential = cables.potential_energy
+_amplitude = cables.amplitude_at_energy
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -189,21 +201,70 @@ def energy(z1, v1, z2, v2, has_damper, c):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def stuck_energy(z1, v1, c):
+    """Energy (J) of the stuck system: both masses moving as one at ``v1``, and the cables.
+
+    The spring's ``k_a (z1 - z2)^2 / 2`` is left out: it is constant while the damper is stuck.
+    """
+    return 0.5 * (c[M_E] + c[M_A]) * v1 * v1 + _potential(z1, c[K_C], c[T_W], c[L_O], c[F_PT])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def lock_friction_bound(z1, v1, z2, c):
+    """Upper bound (N) of the friction a stuck damper needs, over all it can reach while stuck.
+
+    While stuck, ``stuck_energy`` ``E_s`` never increases, so ``|z1| <= Z`` (``V(Z) = E_s``) and
+    ``|v1| <= sqrt(2 E_s / (m_e + m_a))``; the acceleration is at most the cable force (spring,
+    cable and air damping) at both bounds over ``m_e + m_a``, and the friction needed,
+    ``m_a a - k_a (z1 - z2)`` with ``z1 - z2`` constant, at most ``m_a |a| + k_a |z1 - z2|``.
+    """
+    e = stuck_energy(z1, v1, c)
+    mass = c[M_E] + c[M_A]
+    reach = _amplitude(e, c[K_C], c[T_W], c[L_O], c[F_PT])
+    speed = np.sqrt(2.0 * e / mass)
+    return c[M_A] * _cable_force(reach, speed, c) / mass + c[K_A] * abs(z1 - z2)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def settling_proof(z1, v1, z2, v2, has_damper, exact, c, edge_energy):
+    """Whether ``|z1|`` can never again reach the band edge of cable energy ``edge_energy`` (J).
+
+    PROVEN_BY_ENERGY when the mechanical energy is below it; PROVEN_BY_LOCK when the damper, with
+    ``exact`` stick-slip friction, is stuck (``v1 == v2``), the friction it can ever need stays
+    below ``F`` by LOCK_SAFETY (so it never slips again), and ``stuck_energy`` is below it;
+    NOT_PROVEN otherwise.
+    """
+    if energy(z1, v1, z2, v2, has_damper, c) < edge_energy:
+        return PROVEN_BY_ENERGY
+    if (
+        has_damper
+        and exact
+        and v1 == v2
+        and lock_friction_bound(z1, v1, z2, c) * (1.0 + LOCK_SAFETY) < c[F_FRIC]
+        and stuck_energy(z1, v1, c) < edge_energy
+    ):
+        return PROVEN_BY_LOCK
+    return NOT_PROVEN
+
+
+@numba.njit(cache=True, error_model="numpy")
 def integrate(state0, mode0, c, dt, n_sub, stop_energy, out):
     """Integrate from ``state0`` and write ``out[:, k]`` = (z1, v1, z2, v2) at ``t = k dt``.
 
-    ``out`` has shape (4, n_samples). When ``stop_energy >= 0`` the run stops at a sample whose
-    mechanical energy is below it (checked every ENERGY_CHECK_INTERVAL samples).
-    Returns (samples written, switches, status).
+    ``out`` has shape (4, n_samples). When ``stop_energy >= 0`` (the cable energy at the band
+    edge) the run stops at a sample where ``settling_proof`` holds (checked every
+    ENERGY_CHECK_INTERVAL samples). Returns (samples written, switches, status).
     """
     z1, v1, z2, v2 = state0[0], state0[1], state0[2], state0[3]
     mode = mode0
     has_damper = mode0 != FREE
+    exact = mode0 not in (FREE, REGULARISED)
     n = out.shape[1]
     h = dt / n_sub
     switches = 0
     out[0, 0], out[1, 0], out[2, 0], out[3, 0] = z1, v1, z2, v2
-    if stop_energy >= 0.0 and energy(z1, v1, z2, v2, has_damper, c) < stop_energy:
+    if (stop_energy >= 0.0
+            and settling_proof(z1, v1, z2, v2, has_damper, exact, c, stop_energy) != NOT_PROVEN):
         return 1, switches, STOPPED_BY_ENERGY
     for k in range(1, n):
         for _ in range(n_sub):
@@ -215,7 +276,7 @@ def integrate(state0, mode0, c, dt, n_sub, stop_energy, out):
         if (
             stop_energy >= 0.0
             and k % ENERGY_CHECK_INTERVAL == 0
-            and energy(z1, v1, z2, v2, has_damper, c) < stop_energy
+            and settling_proof(z1, v1, z2, v2, has_damper, exact, c, stop_energy) != NOT_PROVEN
         ):
             return k + 1, switches, STOPPED_BY_ENERGY
     return n, switches, OK

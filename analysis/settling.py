@@ -26,6 +26,8 @@ class Settling:
     """Half-width of the band, ``band * reference``, in m."""
     z_eq_m: float
     settled: bool
+    note: str = ""
+    """For simulations, how settling was proved or why it could not be; empty for records."""
 
 
 def settling_time(

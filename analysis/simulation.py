@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
@@ -39,7 +40,8 @@ class SimulationStatus(enum.Enum):
     COMPLETED = "completed"
     """Ran for the whole duration."""
     SETTLED = "settled"
-    """Stopped early: the energy bound proves the end effector never leaves the band again."""
+    """Stopped early: a settling proof (the energy bound or the locked damper) shows that the end
+    effector never leaves the band again."""
 
 
 @dataclass(frozen=True)
@@ -83,13 +85,53 @@ class Trajectory:
     def settling(self, band: float = 0.05) -> Settling:
         """Settling of z1 about z_eq = 0 (see ``analysis.settling``).
 
-        A simulation counts as settled only when its energy at the last sample proves that z1
-        can never leave the band again (not merely because the last sample is inside it).
+        A simulation counts as settled only when its last sample proves that z1 can never leave
+        the band again (``integrator.settling_proof``: the energy bound, or the damper locked for
+        good), not merely because the last sample is inside it. ``note`` says which proof held,
+        or why none did.
         """
         result = settling_time(self.t, self.z1, band=band, z_eq=0.0)
-        if result.settled and self.energy()[-1] >= self._band_energy(band):
-            return Settling(math.nan, band, float(result.threshold_m), 0.0, False)
-        return result
+        if not result.settled:
+            note = f"outside the band at the end of the record (t = {self.duration:g} s)"
+            return dataclasses.replace(result, note=note)
+        proven, note = self._settling_proof(band, self.duration - result.time_s)
+        if not proven:
+            return Settling(math.nan, band, float(result.threshold_m), 0.0, False, note)
+        return dataclasses.replace(result, note=note)
+
+    def _settling_proof(self, band: float, inside_s: float) -> tuple[bool, str]:
+        """Whether the last sample proves the band is never left again, and a note saying so."""
+        p = self.parameters
+        c = coefficients(self.model, p, DEFAULT_FRICTION_VELOCITY)
+        edge = self._band_energy(band)
+        z1, v1 = float(self.z1[-1]), float(self.v1[-1])
+        z2 = float(self.z2[-1]) if self.z2 is not None else 0.0
+        v2 = float(self.v2[-1]) if self.v2 is not None else 0.0
+        exact = self.model.has_damper and self.friction is Friction.EXACT
+        proof = integrator.settling_proof(z1, v1, z2, v2, self.model.has_damper, exact, c, edge)
+        total = float(self.energy()[-1])
+        stuck = float(integrator.stuck_energy(z1, v1, c))
+        need = float(integrator.lock_friction_bound(z1, v1, z2, c))
+        limit = p.friction_force
+        at = f"at t = {self.duration:g} s"
+        if proof == integrator.PROVEN_BY_ENERGY:
+            return True, (f"proved {at}: energy {total:.6g} J < cable energy at the band edge "
+                          f"{edge:.6g} J")
+        if proof == integrator.PROVEN_BY_LOCK:
+            return True, (f"proved {at}: the damper is locked for good (friction needed at most "
+                          f"{need:.4g} N < mu m_a g = {limit:.4g} N) and its energy when stuck "
+                          f"{stuck:.6g} J < cable energy at the band edge {edge:.6g} J")
+        note = (f"inside the band for the last {inside_s:.4g} s, but energy {total:.4g} J could "
+                f"still carry z1 to the band edge ({edge:.4g} J)")
+        if exact and v1 != v2:
+            note += "; the damper is slipping"
+        elif exact and need * (1.0 + integrator.LOCK_SAFETY) >= limit:
+            note += (f"; the damper is stuck, but friction up to {need:.4g} N may be needed to "
+                     f"hold it, and mu m_a g = {limit:.4g} N")
+        elif exact:
+            note += (f"; the damper is locked for good, but its energy when stuck, "
+                     f"{stuck:.4g} J, could too")
+        return False, note
 
     def _band_energy(self, band: float) -> float:
         p = self.parameters
@@ -189,9 +231,10 @@ def simulate(
     friction, friction_velocity:
         Dry-friction treatment; ``friction_velocity`` (m/s) is the tanh scale of REGULARISED.
     stop_band:
-        If given, stop as soon as the mechanical energy falls below the cable energy at
-        ``stop_band * |z1_0|``: from then on ``|z1|`` can never leave that band again, so the
-        settling time for that band is already known (status SETTLED).
+        If given, stop as soon as ``|z1|`` provably can never leave the band ``stop_band * |z1_0|``
+        again (``integrator.settling_proof``: the mechanical energy is below the cable energy at
+        the band edge, or the damper is locked for good and the stuck system's energy is): the
+        settling time for that band is then already known (status SETTLED).
     max_step:
         Largest integration sub-step (s); by default from the system's fastest rate.
     """
@@ -275,9 +318,10 @@ def simulated_settling_time(
     rate: float = DEFAULT_RATE_HZ,
     friction: Friction = Friction.EXACT,
 ) -> Settling:
-    """Settling time of a simulated release, stopping as soon as the energy bound allows.
+    """Settling time of a simulated release, stopping as soon as settling is proved.
 
-    Not settled (time NaN) when the energy bound was not reached within ``duration``.
+    Not settled (time NaN) when no proof (``Trajectory.settling``) held within ``duration``;
+    ``note`` of the result says which proof held, or why none did.
     """
     if z1_0 == 0.0:
         raise SimulationError("z1_0 = 0: a release from rest at equilibrium never settles")

@@ -56,7 +56,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--friction-velocity", type=float, default=DEFAULT_FRICTION_VELOCITY,
                    metavar="M_S", help="velocity scale of the regularised law, m/s")
     p.add_argument("--stop-when-settled", action="store_true",
-                   help="stop as soon as the energy bound proves the band is never left again")
+                   help="stop as soon as a proof (energy bound, locked damper) shows the band is "
+                   "never left again")
     p.add_argument("--plot", type=Path, metavar="FILE.png",
                    help="draw z1 (and z2) against time with the band")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
@@ -93,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
         "model": model.value,
         "settling_time_s": settling.time_s if settling.settled else None,
         "settled": settling.settled,
+        "settling_note": settling.note,
         "band": args.band,
         "band_m": settling.threshold_m,
         "duration_s": trajectory.duration,
@@ -117,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
               f"({trajectory.status.value})")
         band = f"band ±{args.band:.0%} = {settling.threshold_m * 1e3:.3f} mm"
         print(f"settling time  {when} ({band})")
+        print(f"verdict        {settling.note}")
         if args.plot is not None:
             print(f"plot           {args.plot}")
     return EXIT_OK

@@ -86,3 +86,44 @@ def reference_run(model: Model, p: Parameters, *, z1_0=0.03, z2_0=None, v1_0=0.0
         switches += 1
     tt, index = np.unique(np.concatenate(times), return_index=True)
     return tt, np.hstack(states)[:, index], switches
+
+
+def reference_settling_time(model: Model, p: Parameters, *, z1_0=0.03, z2_0=None, band=0.05,
+                            switching_s=10.0, duration=1200.0, rate=500.0):
+    """Settling time (s) of the whole reference record, for a damper that locks for good.
+
+    ``reference_run`` for the first ``switching_s`` seconds, which must end stuck; then the stuck
+    system (one mass ``m_e + m_a``, DOP853 without a step limit) to ``duration``, checked to need
+    less friction than ``mu m_a g`` at every sample. The settling time is the last crossing of the
+    band edge in that record (linear interpolation), found here independently of the program.
+    """
+    t1, y1, _ = reference_run(model, p, z1_0=z1_0, z2_0=z2_0, duration=switching_s, rate=rate)
+    z1, v1, z2, v2 = y1[:, -1]
+    if v1 != v2:
+        raise AssertionError(f"the reference still slips at {switching_s} s")
+    gap, total = z1 - z2, p.m_e + p.m_a
+    pre = 8 * p.f_pt + 4 * p.T_w
+
+    def accel(z, v):  # scalars or arrays
+        length = np.sqrt(p.l_o**2 + z * z)
+        force = z * (pre + 8 * p.k_c * (length - p.l_o)) / length
+        return -(force + (8 * p.b_c * z * z / length**2 + p.b_f) * v) / total
+
+    def rhs(_t, u):
+        return [u[1], accel(u[0], u[1])]
+
+    t2 = np.arange(round(switching_s * rate), round(duration * rate) + 1) / rate
+    sol = solve_ivp(rhs, (t2[0], t2[-1]), [z1, v1], method="DOP853", t_eval=t2, rtol=1e-11,
+                    atol=1e-13, dense_output=False)
+    need = np.abs(p.m_a * accel(sol.y[0], sol.y[1]) - p.k_a * gap)
+    if np.max(need) >= p.mu * p.m_a * p.g:
+        raise AssertionError("the reference damper would slip again after the switching phase")
+    t = np.concatenate([t1[:-1], sol.t])
+    z = np.concatenate([y1[0, :-1], sol.y[0]])
+    edge = band * abs(z1_0)
+    outside = np.flatnonzero(np.abs(z) > edge)
+    k = outside[-1]
+    if k == z.size - 1:
+        raise AssertionError("the reference record ends outside the band")
+    a, b = abs(z[k]) - edge, abs(z[k + 1]) - edge
+    return float(t[k] + a / (a - b) * (t[k + 1] - t[k]))

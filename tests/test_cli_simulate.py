@@ -28,6 +28,17 @@ def test_json_has_the_documented_fields(capsys):
     assert data["settling_time_s"] == pytest.approx(expected.time_s, abs=1e-9)
 
 
+def test_locked_damper_is_settled_and_every_verdict_says_why(capsys):
+    """The issue's example: the damper locks with its spring loaded; about 121 s (reference)."""
+    _, out, _ = run_cli(capsys, "simulate", "tmd", "--set", "m_a=0.1", "--set", "k_a=14",
+                        "--stop-when-settled", "--json")
+    data = json.loads(out)
+    assert data["settled"] and data["settling_time_s"] == pytest.approx(121.086, abs=1e-3)
+    assert data["status"] == "settled" and "locked for good" in data["settling_note"]
+    _, out, _ = run_cli(capsys, "simulate", "tmd", "--duration", "349.5")
+    assert "not settled" in out and "inside the band for the last" in out
+
+
 def test_z0_sets_both_unless_z2_given(capsys):
     _, out, _ = run_cli(capsys, "simulate", "etmd", "--z0", "0.02", "--duration", "5", "--json")
     assert json.loads(out)["z2_0_m"] == 0.02
