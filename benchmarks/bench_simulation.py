@@ -3,7 +3,9 @@
 Baseline: ``solve_ivp(method="DOP853", rtol=1e-9, atol=1e-12)`` with a plain-Python right-hand side
 of the free model (smooth, so both methods are comparable), evaluated at 500 Hz for 1200 s.
 Targets (issue 2): >= 50x faster at equal settling time (within 0.01 s); the Table 1 TMD settling
-time with the energy early stop >= 3x faster again than the full TMD run.
+time with the early stop >= 3x faster again than the full TMD run. Also (issue 13) the early stop
+of a damper that locks with its spring loaded (m_a = 0.1 kg, k_a = 14 N/m), which only the
+locked-damper proof settles: before issue 13 it ran the whole 1200 s and was "not settled".
 
 Run: ``make bench`` or ``.venv/bin/python benchmarks/bench_simulation.py``.
 """
@@ -58,6 +60,10 @@ def main() -> None:
     t_ours, ts_ours = timed(lambda: simulate(Model.FREE, duration=DURATION).settling().time_s, 5)
     t_tmd, ts_tmd = timed(lambda: simulate(Model.TMD, duration=DURATION).settling().time_s, 5)
     t_early, ts_early = timed(lambda: simulated_settling_time(Model.TMD).time_s, 5)
+    locked = P.replace(m_a=0.1, k_a=14.0)
+    t_lfull, ts_lfull = timed(
+        lambda: simulate(Model.TMD, locked, duration=DURATION).settling().time_s, 5)
+    t_lock, ts_lock = timed(lambda: simulated_settling_time(Model.TMD, locked).time_s, 5)
 
     print(f"first call (numba compile or cache load): {compile_s:.2f} s")
     print("free model, 1200 s at 500 Hz:")
@@ -67,9 +73,13 @@ def main() -> None:
           f"settling difference {abs(ts_base - ts_ours):.2e} s (target <= 0.01 s)")
     print("TMD, Table 1, 1200 s at 500 Hz:")
     print(f"  full run                   : {t_tmd:8.3f} s   settling {ts_tmd:.4f} s")
-    print(f"  energy early stop          : {t_early:8.3f} s   settling {ts_early:.4f} s")
+    print(f"  early stop                 : {t_early:8.3f} s   settling {ts_early:.4f} s")
     print(f"  speed-up {t_tmd / t_early:.1f}x over the full run (target >= 3x), "
           f"{t_base / t_early:.0f}x over the baseline")
+    print("TMD, damper locked with its spring loaded (m_a = 0.1 kg, k_a = 14 N/m):")
+    print(f"  full run                   : {t_lfull:8.3f} s   settling {ts_lfull:.4f} s")
+    print(f"  early stop (locked damper) : {t_lock:8.3f} s   settling {ts_lock:.4f} s")
+    print(f"  speed-up {t_lfull / t_lock:.1f}x over the full run")
 
 
 if __name__ == "__main__":
