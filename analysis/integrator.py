@@ -37,7 +37,7 @@ N_COEFFS = 12
 
 # Statuses returned by ``integrate``.
 OK = 0
-STOPPED_BY_ENERGY = 1
+STOPPED_SETTLED = 1
 """Stopped by a settling proof (``settling_proof``): the energy bound or the locked damper."""
 TOO_MANY_SWITCHES = 2
 
@@ -52,7 +52,7 @@ PROVEN_BY_LOCK = 2
 LOCK_SAFETY = 1e-9
 
 MAX_SWITCHES_PER_STEP = 64
-ENERGY_CHECK_INTERVAL = 16
+PROOF_CHECK_INTERVAL = 16
 """The settling proof is checked every this many samples: any later stop gives the same answer."""
 ROOT_ITERATIONS = 80
 # Rounding-level tolerance of a switch margin (m/s in slip, N in stick): a step that ends within
@@ -253,7 +253,7 @@ def integrate(state0, mode0, c, dt, n_sub, stop_energy, out):
 
     ``out`` has shape (4, n_samples). When ``stop_energy >= 0`` (the cable energy at the band
     edge) the run stops at a sample where ``settling_proof`` holds (checked every
-    ENERGY_CHECK_INTERVAL samples). Returns (samples written, switches, status).
+    PROOF_CHECK_INTERVAL samples). Returns (samples written, switches, status).
     """
     z1, v1, z2, v2 = state0[0], state0[1], state0[2], state0[3]
     mode = mode0
@@ -265,7 +265,7 @@ def integrate(state0, mode0, c, dt, n_sub, stop_energy, out):
     out[0, 0], out[1, 0], out[2, 0], out[3, 0] = z1, v1, z2, v2
     if (stop_energy >= 0.0
             and settling_proof(z1, v1, z2, v2, has_damper, exact, c, stop_energy) != NOT_PROVEN):
-        return 1, switches, STOPPED_BY_ENERGY
+        return 1, switches, STOPPED_SETTLED
     for k in range(1, n):
         for _ in range(n_sub):
             z1, v1, z2, v2, mode, s = _advance(mode, z1, v1, z2, v2, h, c)
@@ -275,8 +275,8 @@ def integrate(state0, mode0, c, dt, n_sub, stop_energy, out):
         out[0, k], out[1, k], out[2, k], out[3, k] = z1, v1, z2, v2
         if (
             stop_energy >= 0.0
-            and k % ENERGY_CHECK_INTERVAL == 0
+            and k % PROOF_CHECK_INTERVAL == 0
             and settling_proof(z1, v1, z2, v2, has_damper, exact, c, stop_energy) != NOT_PROVEN
         ):
-            return k + 1, switches, STOPPED_BY_ENERGY
+            return k + 1, switches, STOPPED_SETTLED
     return n, switches, OK

@@ -107,9 +107,10 @@ class Trajectory:
         z1, v1 = float(self.z1[-1]), float(self.v1[-1])
         z2 = float(self.z2[-1]) if self.z2 is not None else 0.0
         v2 = float(self.v2[-1]) if self.v2 is not None else 0.0
-        exact = self.model.has_damper and self.friction is Friction.EXACT
-        proof = integrator.settling_proof(z1, v1, z2, v2, self.model.has_damper, exact, c, edge)
-        total = float(self.energy()[-1])
+        damper = self.model.has_damper
+        exact = damper and self.friction is Friction.EXACT
+        proof = integrator.settling_proof(z1, v1, z2, v2, damper, exact, c, edge)
+        total = float(integrator.energy(z1, v1, z2, v2, damper, c))
         stuck = float(integrator.stuck_energy(z1, v1, c))
         need = float(integrator.lock_friction_bound(z1, v1, z2, c))
         limit = p.friction_force
@@ -289,7 +290,7 @@ def simulate(
         )
     out = out[:, :written]
     status = (
-        SimulationStatus.SETTLED if code == integrator.STOPPED_BY_ENERGY
+        SimulationStatus.SETTLED if code == integrator.STOPPED_SETTLED
         else SimulationStatus.COMPLETED
     )
     return Trajectory(
