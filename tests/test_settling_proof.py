@@ -13,7 +13,6 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from analysis import (
-    Friction,
     Model,
     Parameters,
     SimulationStatus,
@@ -174,11 +173,35 @@ def test_unproved_verdicts_say_why():
     assert not slipping.settled and "the damper is slipping" in slipping.note
 
 
-def test_regularised_friction_is_never_proved_by_a_lock():
-    """tanh friction holds nothing at zero relative velocity: only the energy bound may prove."""
-    run = simulate(Model.TMD, P.replace(m_a=0.1, k_a=14.0), friction=Friction.REGULARISED,
-                   friction_velocity=1e-2, stop_band=0.05)
-    s = run.settling()
-    edge = cables.potential_energy(0.0015, P.k_c, P.T_w, P.l_o, P.f_pt)
-    assert s.settled == (run.energy()[-1] < edge)
-    assert "locked" not in s.note
+def test_a_stuck_damper_that_will_slip_is_not_called_locked():
+    """Released stuck with the spring pulling k_a d = 0.06 N against mu m_a g = 0.0657 N: at the
+    far turning point the pair needs m_a F(2 mm) / (m_e + m_a) = 0.020 N more, so the damper must
+    slip; while it is still stuck (and inside a 90 % band) nothing may be proved."""
+    release = {"z1_0": 0.002, "z2_0": 0.007}
+    cut = simulate(Model.TMD, duration=0.1, **release)
+    assert cut.v1[-1] == cut.v2[-1] and abs(cut.z1[-1]) < 0.9 * 0.002
+    s = cut.settling(0.9)
+    assert not s.settled and "the damper is stuck, but friction up to" in s.note
+    need = float(s.note.split("friction up to ")[1].split(" N")[0])
+    hand = P.m_a * paper_spring_force(0.002) / (P.m_e + P.m_a) + P.k_a * 0.005
+    assert need == pytest.approx(hand, rel=2e-3)  # the cut state has lost a little energy
+    assert simulate(Model.TMD, duration=1.0, **release).switches > 0  # it does slip
+
+
+@pytest.mark.parametrize(
+    ("d", "v2_offset", "exact", "expected"),
+    [(4.5e-3, 0.0, True, integrator.PROVEN_BY_LOCK),
+     (4.5e-3, 0.0, False, integrator.NOT_PROVEN),  # regularised friction holds nothing
+     (4.5e-3, 1e-9, True, integrator.NOT_PROVEN),  # slipping
+     (5.4e-3, 0.0, True, integrator.NOT_PROVEN),  # could need more than mu m_a g
+     (1e-3, 1e-9, True, integrator.PROVEN_BY_ENERGY)],
+)
+def test_settling_proof_on_hand_built_states(d, v2_offset, exact, expected):
+    """z1 = 0.1 mm at rest, band edge 1.5 mm (V = 9.945e-5 J), mu m_a g = 0.06573 N: the spring
+    holds k_a d^2 / 2 = 1.2e-4 J at d = 4.5 mm (more than V, so the energy bound fails) and needs
+    k_a d = 0.054 N, plus at most m_a K0 0.1 mm / (m_e + m_a) = 0.001 N; at 5.4 mm 0.0648 + 0.001 N
+    is more than mu m_a g; at 1 mm the whole energy is below V."""
+    c = coefficients(Model.TMD, P, DEFAULT_FRICTION_VELOCITY)
+    edge = cables.potential_energy(1.5e-3, P.k_c, P.T_w, P.l_o, P.f_pt)
+    z1 = 1e-4
+    assert integrator.settling_proof(z1, 0.0, z1 - d, v2_offset, True, exact, c, edge) == expected
