@@ -3,10 +3,16 @@
 The real bench's map is ``daq/bench.toml`` (validated on load). Channel names are fixed by the
 program: ``z1`` and ``z2`` (laser displacement sensors, m) and ``tension_1`` .. ``tension_4``
 (corner load cells, N; 1 and 2 upper corners, 3 and 4 lower).
+
+The same file ends with a ``[calibration]`` section written by ``cdpr-bench calibrate`` (see
+``daq/calibration.py``): each channel's current zero or scale with its date, and the history of
+every calibration done. A channel's calibration there replaces the nominal values above it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import datetime as dt
 import enum
 from dataclasses import dataclass
 from importlib import resources
@@ -25,9 +31,16 @@ class ChannelKind(enum.Enum):
     LOAD_CELL = "load_cell"
 
 
+DEFAULT_SHUNT_OHM = 100e3
+"""The PXIe-4330's internal shunt calibration resistor (switch A)."""
+DEFAULT_MAX_CALIBRATION_AGE_DAYS = 365.0
+
+
 @dataclass(frozen=True)
 class LinearScale:
-    """Volts to SI: ``value = slope * volts + offset`` (laser calibration)."""
+    """Volts to SI: ``value = slope * volts + offset`` (laser calibration).
+
+    A negative slope is an inverted mounting (the sensor looks at the target from above)."""
 
     slope: float
     offset: float
@@ -35,12 +48,40 @@ class LinearScale:
 
 @dataclass(frozen=True)
 class BridgeCalibration:
-    """Two-point linear calibration of a full-bridge load cell: rated output at rated force."""
+    """Two-point linear calibration of a full-bridge load cell: ``zero_mv_per_v`` at 0 N (the
+    cell's zero balance, from the tare), ``zero + rated_output`` at the rated force."""
 
     rated_output_mv_per_v: float
     rated_force_n: float
     excitation_v: float
     nominal_resistance_ohm: float
+    zero_mv_per_v: float = 0.0
+    remote_sense: bool = False
+    """Excitation sensed at the bridge (six-wire cable) rather than at the module."""
+    shunt_resistance_ohm: float = DEFAULT_SHUNT_OHM
+
+    def newtons(self, mv_per_v: float) -> float:
+        """The force (N) this calibration gives for a bridge reading (mV/V)."""
+        return (mv_per_v - self.zero_mv_per_v) * self.rated_force_n / self.rated_output_mv_per_v
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """A load cell's calibration certificate (the rated output is ``BridgeCalibration``'s)."""
+
+    serial: str
+    date: str
+    """Date of the certificate's calibration, ISO 8601."""
+
+
+@dataclass(frozen=True)
+class ChannelCalibration:
+    """The calibration in effect for a channel: when and how it was done (``calibrate``)."""
+
+    date: str
+    """ISO 8601 UTC time of the calibration ('' when the channel was never calibrated here)."""
+    method: str
+    """``tare``, ``laser two-point``, or ``nominal`` (values of the channel table)."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +100,8 @@ class ChannelSpec:
     description: str = ""
     scale: LinearScale | None = None
     bridge: BridgeCalibration | None = None
+    certificate: Certificate | None = None
+    calibration: ChannelCalibration = ChannelCalibration("", "nominal")
 
     @property
     def device(self) -> str:
@@ -74,6 +117,8 @@ class ChannelMap:
     rate_hz: float
     name: str = "bench"
     source: str = ""
+    max_calibration_age_days: float = DEFAULT_MAX_CALIBRATION_AGE_DAYS
+    """A run with an older calibration (or none) warns."""
 
     def __post_init__(self) -> None:
         names = [c.name for c in self.channels]
@@ -100,7 +145,7 @@ class ChannelMap:
     def without(self, *names: str) -> ChannelMap:
         """The same map without some channels (e.g. z2 when no damper is mounted)."""
         kept = tuple(c for c in self.channels if c.name not in names)
-        return ChannelMap(kept, self.rate_hz, self.name, self.source)
+        return dataclasses.replace(self, channels=kept)
 
 
 def _channel(table: Table) -> ChannelSpec:
@@ -117,13 +162,16 @@ def _channel(table: Table) -> ChannelSpec:
     physical = table.string("physical_channel")
     if "/" not in physical:
         table.fail(f"{table.where}: physical_channel {physical!r} is not like 'PXI1Slot2/ai0'")
-    scale = bridge = None
+    scale = bridge = certificate = None
     if kind is ChannelKind.LASER:
         scale_table = table.table("scale")
         scale = LinearScale(
-            slope=scale_table.number("slope_m_per_v", exclusive_minimum=0.0),
+            slope=scale_table.number("slope_m_per_v"),
             offset=scale_table.number("offset_m", 0.0),
         )
+        if scale.slope == 0.0:
+            scale_table.fail(f"{scale_table.where}: slope_m_per_v must not be 0 (negative: an "
+                             "inverted mounting)")
         scale_table.finish()
     else:
         bridge_table = table.table("bridge")
@@ -133,8 +181,15 @@ def _channel(table: Table) -> ChannelSpec:
             excitation_v=bridge_table.number("excitation_v", exclusive_minimum=0.0, maximum=10.0),
             nominal_resistance_ohm=bridge_table.number("nominal_resistance_ohm",
                                                        exclusive_minimum=0.0),
+            remote_sense=bridge_table.boolean("remote_sense", False),
+            shunt_resistance_ohm=bridge_table.number("shunt_resistance_ohm", DEFAULT_SHUNT_OHM,
+                                                     exclusive_minimum=0.0),
         )
         bridge_table.finish()
+        cert = table.table("certificate", None)
+        if cert is not None:
+            certificate = Certificate(cert.string("serial"), _date(cert, "date"))
+            cert.finish()
     spec = ChannelSpec(
         name=name,
         kind=kind,
@@ -147,7 +202,49 @@ def _channel(table: Table) -> ChannelSpec:
         description=table.string("description", ""),
         scale=scale,
         bridge=bridge,
+        certificate=certificate,
     )
+    table.finish()
+    return spec
+
+
+def _date(table: Table, key: str, default: object = ...) -> str:
+    """An ISO 8601 date or date-time (a TOML date or a string), as a string."""
+    value = table.raw(key, default, expected="a date such as 2026-01-31")
+    if value is default and default is not ...:
+        return str(value)
+    text = value.isoformat() if isinstance(value, dt.date | dt.datetime) else value
+    if not isinstance(text, str):
+        table.fail(f"key {table.where}.{key}: expected a date such as 2026-01-31")
+    try:
+        parse_date(text)
+    except ValueError:
+        table.fail(f"key {table.where}.{key}: {text!r} is not an ISO 8601 date")
+    return text
+
+
+def parse_date(text: str) -> dt.datetime:
+    """An ISO 8601 date or date-time as an aware UTC datetime (a plain date: its midnight UTC)."""
+    when = dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
+    return when if when.tzinfo is not None else when.replace(tzinfo=dt.UTC)
+
+
+def _apply_calibration(spec: ChannelSpec, table: Table) -> ChannelSpec:
+    """The channel with its current calibration from ``[calibration.<name>]``."""
+    done = ChannelCalibration(_date(table, "date"), table.string("method"))
+    if spec.kind is ChannelKind.LASER:
+        slope = table.number("slope_m_per_v")
+        if slope == 0.0:
+            table.fail(f"{table.where}: slope_m_per_v must not be 0")
+        scale = LinearScale(slope, table.number("offset_m"))
+        spec = dataclasses.replace(spec, scale=scale, calibration=done)
+    else:
+        assert spec.bridge is not None
+        bridge = dataclasses.replace(spec.bridge, zero_mv_per_v=table.number("zero_mv_per_v"))
+        spec = dataclasses.replace(spec, bridge=bridge, calibration=done)
+    for key in table.data:  # the last shunt check and other records: kept, not used here
+        if key.startswith("shunt_"):
+            table.raw(key)
     table.finish()
     return spec
 
@@ -162,9 +259,24 @@ def load_channel_map(path: Path | None = None) -> ChannelMap:
         bench = root.table("bench")
         name = bench.string("name")
         rate = bench.number("rate_hz", exclusive_minimum=0.0)
+        max_age = bench.number("max_calibration_age_days", DEFAULT_MAX_CALIBRATION_AGE_DAYS,
+                               exclusive_minimum=0.0)
         bench.finish()
         channels = tuple(_channel(t) for t in root.tables("channels"))
+        calibration = root.table("calibration", None)
+        if calibration is not None:
+            known = {c.name for c in channels}
+            calibration.raw("history", [])  # read by daq.calibration; kept as it is
+            for key in list(calibration.data):
+                if key == "history":
+                    continue
+                if key not in known:
+                    calibration.fail(f"[calibration.{key}]: no channel {key!r} in this file")
+                done = calibration.table(key)
+                channels = tuple(_apply_calibration(c, done) if c.name == key else c
+                                 for c in channels)
+            calibration.finish()
         root.finish()
-        return ChannelMap(channels, rate, name, str(path))
+        return ChannelMap(channels, rate, name, str(path), max_age)
     except ConfigFileError as err:
         raise ConfigurationError(str(err)) from None

@@ -1,0 +1,487 @@
+"""Calibration of the bench's sensors: load-cell tare, laser two-point scale, shunt check.
+
+The API, for the CLI (``cdpr-bench calibrate``) and the GUI's calibration panel alike; nothing
+here prints, prompts or parses arguments. Measuring functions take an open ``RawSource`` (the NI
+backend: ``NiBackend.measure_raw``) and the channel map; results are frozen dataclasses; ``save``
+writes them into the bench configuration.
+
+    measure(source, channels, names, seconds=1.0) -> dict[str, Reading]
+        Mean and spread of raw readings: bridges in mV/V, lasers in V.
+    tare(source, channels, seconds=2.0, *, now=None) -> TareResult
+        Cables slack: each load cell's mV/V becomes its new zero.
+    laser_point(source, channels, name, position_m, seconds=1.0) -> LaserPoint
+        One point of the two-point laser calibration: the target at a known position (m).
+    laser_two_point(channels, name, first, second, *, now=None) -> LaserCalibration
+        Slope and offset through two LaserPoints (pure).
+    expected_shunt_mv_per_v(nominal_resistance_ohm, shunt_resistance_ohm) -> float
+        Output of a full bridge with one arm shunted (pure; magnitude, mV/V).
+    shunt_check(source, channels, seconds=1.0, *, tolerance=0.02, now=None) -> ShuntResult
+        Each bridge with the module's internal shunt on against the expected output.
+    save(bench_path, result, *, now=None) -> SavedCalibration
+        Write a Tare/Laser/Shunt result into the bench file's [calibration] section: the current
+        values replaced, the act appended to its history, the previous file kept as a backup.
+    history(bench_path) -> tuple[HistoryEntry, ...]
+        Every calibration recorded in a bench file, oldest first.
+    calibration_status(channels, now=None) -> CalibrationStatus
+        Each channel's calibration age and the ones older than the configured limit.
+
+The ``[calibration]`` section of the bench file is the part after the ``MARKER`` line, written
+only by ``save`` (atomically, the old file kept as ``<file>.<UTC time>.bak``); everything above
+the marker is the operator's and is kept byte for byte.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+import os
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from daq.channels import (
+    ChannelKind,
+    ChannelMap,
+    LinearScale,
+    load_channel_map,
+    parse_date,
+)
+from daq.errors import ConfigurationError
+
+MARKER = ("# ==== calibration: written by `cdpr-bench calibrate` (daq/calibration.py); "
+          "edit above this line ====")
+MAX_MEASURE_S = 60.0
+"""Longest averaging time of one calibration measurement."""
+MIN_LASER_SEPARATION_M = 0.005
+"""The two laser calibration positions must be at least this far apart."""
+DEFAULT_SHUNT_TOLERANCE = 0.02
+"""A shunt check passes when measured and expected differ by at most this fraction."""
+
+
+@runtime_checkable
+class RawSource(Protocol):
+    """Raw, unscaled readings (implemented by ``daq.ni.NiBackend``)."""
+
+    def measure_raw(self, channels: ChannelMap, names: Sequence[str], seconds: float, *,
+                    shunt: bool = False) -> dict[str, np.ndarray]:
+        """``seconds`` of samples per channel: load cells in mV/V, lasers in V; with ``shunt``
+        the load cells' internal shunt resistors are switched in."""
+        ...
+
+
+@dataclass(frozen=True)
+class Reading:
+    """The mean of a raw measurement and its spread."""
+
+    channel: str
+    mean: float
+    std: float
+    samples: int
+    units: str
+    """``mV/V`` (load cell) or ``V`` (laser)."""
+
+
+@dataclass(frozen=True)
+class ZeroChange:
+    channel: str
+    zero_mv_per_v: float
+    previous_mv_per_v: float
+    reading: Reading
+
+    @property
+    def shift_n(self) -> float:
+        """Change of the force reading (N) this new zero makes (set by ``tare``)."""
+        return self.shift_per_mv_per_v * (self.zero_mv_per_v - self.previous_mv_per_v)
+
+    shift_per_mv_per_v: float = 0.0
+    """Newtons per mV/V of this cell (rated force / rated output)."""
+
+
+@dataclass(frozen=True)
+class TareResult:
+    """New zeros of the load cells, measured with the cables slack."""
+
+    date: str
+    zeros: tuple[ZeroChange, ...]
+
+
+@dataclass(frozen=True)
+class LaserPoint:
+    """The laser's output with its target at a known position."""
+
+    channel: str
+    position_m: float
+    reading: Reading
+
+
+@dataclass(frozen=True)
+class LaserCalibration:
+    """A laser's new scale through two known positions."""
+
+    date: str
+    channel: str
+    points: tuple[LaserPoint, LaserPoint]
+    scale: LinearScale
+    previous: LinearScale
+
+
+@dataclass(frozen=True)
+class ShuntCheck:
+    """One bridge with its shunt resistor switched in, against the expected output."""
+
+    channel: str
+    expected_mv_per_v: float
+    measured_mv_per_v: float
+    """Change of the reading when the shunt is switched in (mV/V)."""
+    tolerance: float
+    off: Reading
+    on: Reading
+
+    @property
+    def error(self) -> float:
+        """Relative deviation of the measured magnitude from the expected one."""
+        return abs(self.measured_mv_per_v) / self.expected_mv_per_v - 1.0
+
+    @property
+    def passed(self) -> bool:
+        return abs(self.error) <= self.tolerance
+
+
+@dataclass(frozen=True)
+class ShuntResult:
+    date: str
+    checks: tuple[ShuntCheck, ...]
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+    def failures(self) -> tuple[ShuntCheck, ...]:
+        return tuple(c for c in self.checks if not c.passed)
+
+
+CalibrationResult = TareResult | LaserCalibration | ShuntResult
+
+
+@dataclass(frozen=True)
+class HistoryEntry:
+    """One calibration act as the bench file records it."""
+
+    channel: str
+    method: str
+    date: str
+    values: dict[str, object] = field(default_factory=dict)
+    previous: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SavedCalibration:
+    path: Path
+    backup: Path | None
+    """The file as it was before (None when it did not exist)."""
+    entries: tuple[HistoryEntry, ...]
+
+
+@dataclass(frozen=True)
+class ChannelAge:
+    channel: str
+    method: str
+    date: str
+    age_days: float | None
+    """None: never calibrated (nominal values)."""
+
+
+@dataclass(frozen=True)
+class CalibrationStatus:
+    max_age_days: float
+    channels: tuple[ChannelAge, ...]
+
+    @property
+    def stale(self) -> tuple[ChannelAge, ...]:
+        """Channels never calibrated or calibrated longer ago than the limit."""
+        return tuple(c for c in self.channels
+                     if c.age_days is None or c.age_days > self.max_age_days)
+
+    def warning(self) -> str:
+        """One line naming the stale channels ('' when none)."""
+        parts = [f"{c.channel} never calibrated" if c.age_days is None
+                 else f"{c.channel} {c.age_days:.0f} days old" for c in self.stale]
+        if not parts:
+            return ""
+        return (f"calibration older than {self.max_age_days:g} days: {', '.join(parts)} "
+                "(cdpr-bench calibrate)")
+
+
+# -- measuring ---------------------------------------------------------------------------------
+
+
+def _utc(now: dt.datetime | None) -> str:
+    when = now if now is not None else dt.datetime.now(dt.UTC)
+    return when.astimezone(dt.UTC).isoformat(timespec="seconds").replace("+00:00", "Z")
+
+
+def _check_seconds(seconds: float) -> None:
+    if not (math.isfinite(seconds) and 0 < seconds <= MAX_MEASURE_S):
+        raise ValueError(f"seconds = {seconds!r}: must be in (0, {MAX_MEASURE_S:g}]")
+
+
+def _names_of(channels: ChannelMap, kind: ChannelKind) -> list[str]:
+    return [c.name for c in channels.channels if c.kind is kind]
+
+
+def measure(source: RawSource, channels: ChannelMap, names: Sequence[str],
+            seconds: float = 1.0, *, shunt: bool = False) -> dict[str, Reading]:
+    """Mean and standard deviation of ``seconds`` of raw samples per channel."""
+    _check_seconds(seconds)
+    unknown = [n for n in names if n not in channels]
+    if unknown:
+        raise ValueError(f"channel {unknown[0]!r} is not in the channel map "
+                         f"(channels: {', '.join(channels.names)})")
+    raw = source.measure_raw(channels, list(names), seconds, shunt=shunt)
+    readings = {}
+    for name in names:
+        data = np.asarray(raw[name], dtype=float)
+        if data.size == 0 or not np.all(np.isfinite(data)):
+            raise ConfigurationError(f"{name}: no finite samples to calibrate with")
+        units = "V" if channels[name].kind is ChannelKind.LASER else "mV/V"
+        readings[name] = Reading(name, float(data.mean()), float(data.std()), int(data.size),
+                                 units)
+    return readings
+
+
+def tare(source: RawSource, channels: ChannelMap, seconds: float = 2.0, *,
+         now: dt.datetime | None = None) -> TareResult:
+    """New zeros: each load cell's mean mV/V over ``seconds`` (the cables must be slack)."""
+    names = _names_of(channels, ChannelKind.LOAD_CELL)
+    if not names:
+        raise ValueError("the channel map has no load cells to tare")
+    readings = measure(source, channels, names, seconds)
+    zeros = []
+    for name in names:
+        bridge = channels[name].bridge
+        assert bridge is not None
+        zeros.append(ZeroChange(name, readings[name].mean, bridge.zero_mv_per_v, readings[name],
+                                bridge.rated_force_n / bridge.rated_output_mv_per_v))
+    return TareResult(_utc(now), tuple(zeros))
+
+
+def laser_point(source: RawSource, channels: ChannelMap, name: str, position_m: float,
+                seconds: float = 1.0) -> LaserPoint:
+    """The laser ``name``'s mean output (V) with its target held at ``position_m``."""
+    if name not in channels or channels[name].kind is not ChannelKind.LASER:
+        lasers = ", ".join(_names_of(channels, ChannelKind.LASER))
+        raise ValueError(f"{name!r} is not a laser channel of the map (lasers: {lasers})")
+    if not math.isfinite(position_m):
+        raise ValueError(f"position_m = {position_m!r}: must be finite")
+    return LaserPoint(name, position_m, measure(source, channels, [name], seconds)[name])
+
+
+def laser_two_point(channels: ChannelMap, name: str, first: LaserPoint, second: LaserPoint,
+                    *, now: dt.datetime | None = None) -> LaserCalibration:
+    """The linear scale ``m = slope * V + offset`` through two points (slope < 0: inverted)."""
+    if first.channel != name or second.channel != name:
+        raise ValueError(f"both points must be of {name!r}")
+    dz = second.position_m - first.position_m
+    dv = second.reading.mean - first.reading.mean
+    if abs(dz) < MIN_LASER_SEPARATION_M:
+        raise ValueError(f"the two positions are {abs(dz) * 1e3:.1f} mm apart: at least "
+                         f"{MIN_LASER_SEPARATION_M * 1e3:g} mm needed")
+    noise = 4.0 * max(first.reading.std, second.reading.std)
+    if abs(dv) <= noise or dv == 0.0:
+        raise ValueError(f"{name}: the output changed by {dv:.6g} V between the positions, "
+                         "not more than its noise: is the target in the laser's range?")
+    slope = dz / dv
+    scale = LinearScale(slope, first.position_m - slope * first.reading.mean)
+    previous = channels[name].scale
+    assert previous is not None
+    return LaserCalibration(_utc(now), name, (first, second), scale, previous)
+
+
+def expected_shunt_mv_per_v(nominal_resistance_ohm: float, shunt_resistance_ohm: float) -> float:
+    """Output (mV/V, magnitude) of a balanced full bridge of arms R with one arm shunted by R_s:
+    ``R / (2 R + 4 R_s)``."""
+    r, rs = nominal_resistance_ohm, shunt_resistance_ohm
+    if not (r > 0 and rs > 0):
+        raise ValueError("resistances must be > 0")
+    return 1e3 * r / (2.0 * r + 4.0 * rs)
+
+
+def shunt_check(source: RawSource, channels: ChannelMap, seconds: float = 1.0, *,
+                tolerance: float = DEFAULT_SHUNT_TOLERANCE,
+                now: dt.datetime | None = None) -> ShuntResult:
+    """Each load cell's reading with and without its internal shunt, against the expected."""
+    if not 0 < tolerance < 1:
+        raise ValueError(f"tolerance = {tolerance!r}: must be in (0, 1)")
+    names = _names_of(channels, ChannelKind.LOAD_CELL)
+    if not names:
+        raise ValueError("the channel map has no load cells to check")
+    off = measure(source, channels, names, seconds)
+    on = measure(source, channels, names, seconds, shunt=True)
+    checks = []
+    for name in names:
+        bridge = channels[name].bridge
+        assert bridge is not None
+        expected = expected_shunt_mv_per_v(bridge.nominal_resistance_ohm,
+                                           bridge.shunt_resistance_ohm)
+        checks.append(ShuntCheck(name, expected, on[name].mean - off[name].mean, tolerance,
+                                 off[name], on[name]))
+    return ShuntResult(_utc(now), tuple(checks))
+
+
+# -- status ------------------------------------------------------------------------------------
+
+
+def calibration_status(channels: ChannelMap, now: dt.datetime | None = None) -> CalibrationStatus:
+    """Each channel's calibration age at ``now`` (default: the current time)."""
+    when = now if now is not None else dt.datetime.now(dt.UTC)
+    ages = []
+    for spec in channels.channels:
+        cal = spec.calibration
+        age = None
+        if cal.date:
+            age = (when - parse_date(cal.date)).total_seconds() / 86400.0
+        ages.append(ChannelAge(spec.name, cal.method, cal.date, age))
+    return CalibrationStatus(channels.max_calibration_age_days, tuple(ages))
+
+
+# -- the bench file's calibration section ------------------------------------------------------
+
+
+def _entries(result: CalibrationResult) -> list[HistoryEntry]:
+    if isinstance(result, TareResult):
+        return [HistoryEntry(z.channel, "tare", result.date,
+                             {"zero_mv_per_v": z.zero_mv_per_v,
+                              "std_mv_per_v": z.reading.std, "samples": z.reading.samples},
+                             {"zero_mv_per_v": z.previous_mv_per_v})
+                for z in result.zeros]
+    if isinstance(result, LaserCalibration):
+        (a, b) = result.points
+        return [HistoryEntry(result.channel, "laser two-point", result.date,
+                             {"slope_m_per_v": result.scale.slope,
+                              "offset_m": result.scale.offset,
+                              "position_1_m": a.position_m, "volts_1": a.reading.mean,
+                              "position_2_m": b.position_m, "volts_2": b.reading.mean},
+                             {"slope_m_per_v": result.previous.slope,
+                              "offset_m": result.previous.offset})]
+    if isinstance(result, ShuntResult):
+        return [HistoryEntry(c.channel, "shunt check", result.date,
+                             {"expected_mv_per_v": c.expected_mv_per_v,
+                              "measured_mv_per_v": c.measured_mv_per_v,
+                              "error": c.error, "tolerance": c.tolerance, "passed": c.passed})
+                for c in result.checks]
+    raise TypeError(f"not a calibration result: {type(result).__name__}")
+
+
+_CURRENT_KEYS = {"tare": ("zero_mv_per_v",), "laser two-point": ("slope_m_per_v", "offset_m")}
+
+
+def _split(text: str, path: Path) -> tuple[str, dict[str, object]]:
+    """The operator's part of a bench file and its parsed calibration section."""
+    head, sep, _ = text.partition(MARKER)
+    try:
+        parsed = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigurationError(f"{path}: TOML syntax error: {err}") from None
+    calibration = parsed.get("calibration", {})
+    if not sep and calibration:
+        raise ConfigurationError(f"{path}: a [calibration] table without the line {MARKER!r}: "
+                                 "move it below that line so that calibrate can update it")
+    if sep:
+        try:
+            above = tomllib.loads(head)
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigurationError(f"{path}: above the calibration line: {err}") from None
+        if "calibration" in above:
+            raise ConfigurationError(f"{path}: [calibration] must be below the line {MARKER!r}")
+    if not isinstance(calibration, dict):
+        raise ConfigurationError(f"{path}: calibration must be a table")
+    return head.rstrip("\n") + "\n", calibration
+
+
+def history(bench_path: Path) -> tuple[HistoryEntry, ...]:
+    """Every calibration recorded in ``bench_path``, oldest first."""
+    path = Path(bench_path)
+    _, calibration = _split(path.read_text(encoding="utf-8"), path)
+    found = []
+    for row in calibration.get("history", []):
+        values = {k: v for k, v in row.items()
+                  if k not in ("channel", "method", "date", "previous")}
+        found.append(HistoryEntry(str(row.get("channel", "")), str(row.get("method", "")),
+                                  str(row.get("date", "")), values, dict(row.get("previous", {}))))
+    return tuple(found)
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"cannot store the non-finite value {value!r}")
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, dt.date | dt.datetime):
+        return json.dumps(value.isoformat())
+    if isinstance(value, Mapping):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"cannot store {type(value).__name__} in the bench file")
+
+
+def _section(current: Mapping[str, Mapping[str, object]],
+             rows: Sequence[Mapping[str, object]]) -> str:
+    lines = [MARKER, ""]
+    for channel, values in current.items():
+        lines.append(f"[calibration.{channel}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
+        lines.append("")
+    for row in rows:
+        lines.append("[[calibration.history]]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in row.items()]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def save(bench_path: Path, result: CalibrationResult, *,
+         now: dt.datetime | None = None) -> SavedCalibration:
+    """Write ``result`` into the bench file (see the module docstring); returns what was done.
+
+    The new file is checked by loading it as a channel map before it replaces the old one."""
+    path = Path(bench_path)
+    text = path.read_text(encoding="utf-8")
+    head, calibration = _split(text, path)
+    current = {k: dict(v) for k, v in calibration.items() if k != "history"}
+    rows = [dict(r) for r in calibration.get("history", [])]
+    entries = _entries(result)
+    for entry in entries:
+        keys = _CURRENT_KEYS.get(entry.method)
+        if keys is not None:
+            current[entry.channel] = {"method": entry.method, "date": entry.date,
+                                      **{k: entry.values[k] for k in keys}}
+        rows.append({"channel": entry.channel, "method": entry.method, "date": entry.date,
+                     **entry.values, "previous": entry.previous})
+    new_text = head + "\n" + _section(current, rows)
+    stamp = _utc(now).replace(":", "").replace("-", "")
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.new")
+    backup = path.with_name(f"{path.name}.{stamp}.bak")
+    with temporary.open("x", encoding="utf-8") as handle:
+        handle.write(new_text)
+        handle.flush()
+        os.fsync(handle.fileno())
+    try:
+        load_channel_map(temporary)
+        try:
+            with backup.open("x", encoding="utf-8") as handle:
+                handle.write(text)
+        except FileExistsError:
+            raise ConfigurationError(f"{backup} exists: two calibrations in one second") from None
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+    return SavedCalibration(path, backup, tuple(entries))
