@@ -40,6 +40,10 @@ class DeviceInfo:
     synchronisation: str = ""
     """How the modules share one timebase, in words."""
     details: dict[str, str] = field(default_factory=dict)
+    sample_rate_hz: float | None = None
+    """The sample rate the hardware reports (read back); None: the channel map's."""
+    hardware: dict[str, dict[str, object]] = field(default_factory=dict)
+    """Device name -> what it reports about itself (serial number, chassis, slot, ...)."""
 
 
 @runtime_checkable

@@ -31,6 +31,20 @@ class ChannelKind(enum.Enum):
     LOAD_CELL = "load_cell"
 
 
+EXPECTED_PRODUCTS = {ChannelKind.LOAD_CELL: "PXIe-4330", ChannelKind.LASER: "PXIe-6363"}
+"""The module each kind of channel is wired to."""
+
+
+@dataclass(frozen=True)
+class DeviceExpectation:
+    """What the bench file says about a device (``[devices.PXI1Slot2]``); 0 / '': unchecked."""
+
+    chassis: int = 0
+    slot: int = 0
+    serial: str = ""
+    """Hexadecimal serial number as NI MAX shows it (``0x1F0A2B3``)."""
+
+
 DEFAULT_SHUNT_OHM = 100e3
 """The PXIe-4330's internal shunt calibration resistor (switch A)."""
 DEFAULT_MAX_CALIBRATION_AGE_DAYS = 365.0
@@ -119,6 +133,7 @@ class ChannelMap:
     source: str = ""
     max_calibration_age_days: float = DEFAULT_MAX_CALIBRATION_AGE_DAYS
     """A run with an older calibration (or none) warns."""
+    devices: dict[str, DeviceExpectation] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         names = [c.name for c in self.channels]
@@ -208,6 +223,27 @@ def _channel(table: Table) -> ChannelSpec:
     return spec
 
 
+def _devices(table: Table | None, used: set[str]) -> dict[str, DeviceExpectation]:
+    if table is None:
+        return {}
+    found = {}
+    for name in list(table.data):
+        if name not in used:
+            table.fail(f"[devices.{name}]: no channel of this file is on {name!r}")
+        device = table.table(name)
+        serial = device.string("serial", "")
+        if serial:
+            try:
+                int(serial, 16)
+            except ValueError:
+                device.fail(f"key devices.{name}.serial: {serial!r} is not hexadecimal")
+        found[name] = DeviceExpectation(device.integer("chassis", 0, minimum=1),
+                                        device.integer("slot", 0, minimum=1), serial)
+        device.finish()
+    table.finish()
+    return found
+
+
 def _date(table: Table, key: str, default: object = ...) -> str:
     """An ISO 8601 date or date-time (a TOML date or a string), as a string."""
     value = table.raw(key, default, expected="a date such as 2026-01-31")
@@ -263,6 +299,7 @@ def load_channel_map(path: Path | None = None) -> ChannelMap:
                                exclusive_minimum=0.0)
         bench.finish()
         channels = tuple(_channel(t) for t in root.tables("channels"))
+        devices = _devices(root.table("devices", None), {c.device for c in channels})
         calibration = root.table("calibration", None)
         if calibration is not None:
             known = {c.name for c in channels}
@@ -277,6 +314,6 @@ def load_channel_map(path: Path | None = None) -> ChannelMap:
                                  for c in channels)
             calibration.finish()
         root.finish()
-        return ChannelMap(channels, rate, name, str(path), max_age)
+        return ChannelMap(channels, rate, name, str(path), max_age, devices)
     except ConfigFileError as err:
         raise ConfigurationError(str(err)) from None

@@ -3,22 +3,32 @@
 Two tasks, because a delta-sigma module (4330) and a SAR module (6363) cannot share one task:
 
 * the bridge task (load cells, force-bridge channels in newtons from each cell's two-point
-  calibration, full bridge, internal excitation) is the clock master;
+  calibration from its zero to zero + rated output, full bridge, internal excitation, remote
+  sense where the bench file says so) is the clock master;
 * the laser task (differential voltage channels through a linear custom scale to metres) takes
   the 4330's sample clock (``SyncMode.SAMPLE_CLOCK``, NI's recommendation) or its start trigger
-  (``SyncMode.START_TRIGGER``) and is started first.
+  (``SyncMode.START_TRIGGER``, both tasks then locked to the chassis' 100 MHz reference clock
+  ``PXIe_Clk100``) and is started first.
 
-Reads go into preallocated arrays, the same number of samples from each task in turn; every read
-checks each task's acquired-sample counter against the samples read (lost samples). DAQmx errors
-become the typed errors of ``daq.errors`` with the DAQmx code kept. With ``grpc_address`` the same
-code drives a remote NI gRPC Device Server (or the simulated one in ``daq.ni_sim_server``).
+Before configuring, ``open`` checks the hardware (product type, PXI chassis and slot, serial
+number, NI MAX simulation; optionally the self-test) against the bench file; after configuring
+it reads each task's sample rate back and refuses one the driver coerced. The overwrite mode is
+"do not overwrite unread samples", read back after setting it, so that a reader that falls
+behind gets DAQmx error -200222 instead of losing samples silently. DAQmx errors become the
+typed errors of ``daq.errors`` with the DAQmx code kept. With ``grpc_address`` the same code
+drives a remote NI gRPC Device Server (or the simulated one in ``daq.ni_sim_server``); tasks a
+client that died left on that server (same names) are cleared first.
 """
 
 from __future__ import annotations
 
 import contextlib
 import enum
-from dataclasses import dataclass
+import logging
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -35,7 +45,7 @@ except ImportError:  # pragma: no cover - exercised only where the extra is miss
     nidaqmx = None
 
 from daq.backend import Block, DeviceInfo
-from daq.channels import ChannelKind, ChannelMap, ChannelSpec
+from daq.channels import EXPECTED_PRODUCTS, ChannelKind, ChannelMap, ChannelSpec
 from daq.errors import (
     BufferOverflowError,
     ConfigurationError,
@@ -50,9 +60,19 @@ DRIVER_MISSING = (
 )
 
 OVERFLOW_CODES = {-200279, -200222, -200010, -200361, -200019}
-TIMEOUT_CODES = {-200284}
-DEVICE_LOST_CODES = {-201003, -88705, -88709, -50405, -200170, -201401}
-CONFIGURATION_CODES = {-200331, -200077, -200220, -201237}
+TIMEOUT_CODES = {-200284, -200474}
+DEVICE_LOST_CODES = {-201003, -88705, -88709, -50405, -201401}
+CONFIGURATION_CODES = {-200331, -200077, -200220, -201237, -200170, -200489, -200089}
+REFERENCE_CLOCK = "PXIe_Clk100"
+REFERENCE_CLOCK_HZ = 100e6
+RATE_TOLERANCE = 1e-6
+"""Largest relative difference between the read-back and the channel map's rate."""
+BRIDGE_TASK, LASER_TASK = "cdpr-bench-bridge", "cdpr-bench-laser"
+CALIBRATION_TASKS = ("cdpr-bench-calibration-bridge", "cdpr-bench-calibration-laser")
+TASK_NAMES = (BRIDGE_TASK, LASER_TASK, *CALIBRATION_TASKS)
+"""The fixed names of this program's tasks (a stale one is recognised by its name)."""
+_PXI_NAME = re.compile(r"PXI(\d+)Slot(\d+)$", re.IGNORECASE)
+log = logging.getLogger(__name__)
 
 
 class SyncMode(enum.Enum):
@@ -79,6 +99,26 @@ def map_daqmx_error(err: Exception, *, sample_index: int | None = None) -> DaqEr
 
 
 @dataclass(frozen=True)
+class DeviceReport:
+    """What a device says about itself, and how it compares with the bench file."""
+
+    name: str
+    product: str
+    serial: str
+    """Hexadecimal, as NI MAX shows it."""
+    chassis: int
+    slot: int
+    simulated: bool
+    self_test: str
+    """``passed``, ``failed: ...`` or ``not run``."""
+    expected_product: str = ""
+    problems: tuple[str, ...] = ()
+
+    def as_dict(self) -> dict[str, object]:
+        return {**asdict(self), "problems": list(self.problems)}
+
+
+@dataclass(frozen=True)
 class _TaskPlan:
     name: str
     channels: tuple[ChannelSpec, ...]
@@ -97,12 +137,16 @@ class NiBackend:
         read_interval_s: float = 0.1,
         buffer_s: float = 10.0,
         null_bridge_offsets: bool = False,
+        allow_simulated_devices: bool = False,
+        self_test: bool = False,
     ):
         self.grpc_address = grpc_address
         self.sync = sync
         self.read_interval_s = read_interval_s
         self.buffer_s = buffer_s
         self.null_bridge_offsets = null_bridge_offsets
+        self.allow_simulated_devices = allow_simulated_devices
+        self.self_test = self_test
         self._tasks: list[Any] = []
         self._plans: list[_TaskPlan] = []
         self._readers: list[Any] = []
@@ -113,12 +157,43 @@ class NiBackend:
 
     # -- the nidaqmx session ------------------------------------------------------------------
 
-    def _grpc_options(self, session: str) -> Any:
+    def _grpc_options(self, session: str, *, attach: bool = False) -> Any:
         if self.grpc_address is None:
             return None
         if self._channel is None:
             self._channel = grpc.insecure_channel(self.grpc_address)
-        return nidaqmx.GrpcSessionOptions(self._channel, session)
+        if attach:
+            behaviour = nidaqmx.grpc_session_options.SessionInitializationBehavior
+            return nidaqmx.GrpcSessionOptions(
+                self._channel, session,
+                initialization_behavior=behaviour.ATTACH_TO_SERVER_SESSION)
+        # a new session, never one a dead client left (that one is cleared first)
+        return nidaqmx.GrpcSessionOptions(
+            self._channel, session, initialization_behavior=(
+                nidaqmx.grpc_session_options.SessionInitializationBehavior
+                .INITIALIZE_SERVER_SESSION))
+
+    def clear_stale_tasks(self) -> list[str]:
+        """Clear this program's tasks that a client that died left on the gRPC server.
+
+        Returns their names. A local driver ends a process' tasks with it: nothing to do. Do
+        not run two acquisitions against one server: the second clears the first's tasks."""
+        if self.grpc_address is None or nidaqmx is None:
+            return []
+        cleared = []
+        for name in TASK_NAMES:
+            try:
+                task = nidaqmx.Task(name, grpc_options=self._grpc_options(name, attach=True))
+            except ni_errors.DaqError:
+                continue  # no such task: nothing to clear
+            except ni_errors.RpcError:
+                break  # the server does not answer: open() will say so
+            with contextlib.suppress(ni_errors.DaqError, ni_errors.RpcError):
+                task.close()
+            cleared.append(name)
+            log.warning("cleared the task %s that a client that died left on %s", name,
+                        self.grpc_address)
+        return cleared
 
     def _call(self, action, *, configuring: bool = False):
         """Run an nidaqmx call and translate its errors."""
@@ -148,10 +223,66 @@ class NiBackend:
         """Device name -> product type of every device the driver knows."""
 
         def query():
-            system = nidaqmx.system.System(grpc_options=self._grpc_options("cdpr-bench-system"))
+            system = nidaqmx.system.System(grpc_options=self._grpc_options(""))
             return {d.name: d.product_type for d in system.devices}
 
         return self._call(query, configuring=True)
+
+    def device_reports(self, channels: ChannelMap, *, self_test: bool = False
+                       ) -> dict[str, DeviceReport]:
+        """Each device the channel map needs, as it reports itself, with its problems.
+
+        A problem: missing, another product type, another chassis or slot than its
+        ``PXI<c>Slot<s>`` name or the bench file's ``[devices]`` says, another serial number
+        than the bench file's, simulated in NI MAX (unless ``allow_simulated_devices``), a
+        failed self-test."""
+        present = self.device_products()
+        reports = {}
+        for name in sorted({c.device for c in channels.channels}):
+            kinds = {c.kind for c in channels.channels if c.device == name}
+            expected = " or ".join(sorted(EXPECTED_PRODUCTS[k] for k in kinds))
+            if name not in present:
+                reports[name] = DeviceReport(name, "", "", 0, 0, False, "not run", expected,
+                                             ("not present",))
+                continue
+            reports[name] = self._device_report(name, present[name], expected, channels,
+                                                self_test)
+        return reports
+
+    def _device_report(self, name: str, product: str, expected: str, channels: ChannelMap,
+                       self_test: bool) -> DeviceReport:
+        device = nidaqmx.system.Device(name, grpc_options=self._grpc_options(""))
+        serial = self._call(lambda: device.serial_num, configuring=True)
+        chassis = self._call(lambda: device.pxi_chassis_num, configuring=True)
+        slot = self._call(lambda: device.pxi_slot_num, configuring=True)
+        simulated = self._call(lambda: device.is_simulated, configuring=True)
+        test = "not run"
+        if self_test:
+            try:
+                self._call(device.self_test_device, configuring=True)
+                test = "passed"
+            except DaqError as err:
+                test = f"failed: {err}"
+        problems = []
+        if not any(product.startswith(p) for p in expected.split(" or ")):
+            problems.append(f"is a {product}, expected {expected}")
+        wanted = channels.devices.get(name)
+        named = _PXI_NAME.match(name)
+        where = (wanted.chassis, wanted.slot) if wanted is not None and wanted.slot else (
+            (int(named[1]), int(named[2])) if named else None)
+        if where is not None and where != (chassis, slot):
+            problems.append(f"sits in chassis {chassis} slot {slot}, expected chassis "
+                            f"{where[0]} slot {where[1]}")
+        serial_text = f"0x{serial:X}"
+        if wanted is not None and wanted.serial and int(wanted.serial, 16) != serial:
+            problems.append(f"has serial number {serial_text}, the bench file says "
+                            f"{wanted.serial} (another module: check its calibration)")
+        if simulated and not self.allow_simulated_devices:
+            problems.append("is simulated in NI MAX (use --allow-simulated-devices to accept)")
+        if test.startswith("failed"):
+            problems.append(f"self-test {test}")
+        return DeviceReport(name, product, serial_text, chassis, slot, simulated, test,
+                            expected, tuple(problems))
 
     # -- Backend interface --------------------------------------------------------------------
 
@@ -160,14 +291,18 @@ class NiBackend:
         bridge = [(i, c) for i, c in enumerate(channels.channels)
                   if c.kind is ChannelKind.LOAD_CELL]
         lasers = [(i, c) for i, c in enumerate(channels.channels) if c.kind is ChannelKind.LASER]
-        products = self.device_products()
-        needed = {c.device for c in channels.channels}
-        missing = sorted(needed - set(products))
-        if missing:
-            raise ConfigurationError(
-                f"device {missing[0]} of the channel map is not present "
-                f"(present: {', '.join(sorted(products)) or 'none'})"
-            )
+        self._call(self.clear_stale_tasks, configuring=True)
+        reports = self.device_reports(channels, self_test=self.self_test)
+        for report in reports.values():
+            if report.problems == ("not present",):
+                present = self.device_products()
+                raise ConfigurationError(
+                    f"device {report.name} of the channel map is not present "
+                    f"(present: {', '.join(sorted(present)) or 'none'})")
+            if report.problems:
+                raise ConfigurationError(f"device {report.name} {'; '.join(report.problems)}")
+        needed = set(reports)
+        products = {name: r.product for name, r in reports.items()}
         rate = channels.rate_hz
         per_read = max(1, round(self.read_interval_s * rate))
         buffer = max(per_read * 4, round(self.buffer_s * rate))
@@ -175,13 +310,15 @@ class NiBackend:
         details: dict[str, str] = {}
         try:
             if bridge:
-                task = self._new_task("cdpr-bench-bridge", [i for i, _ in bridge],
+                task = self._new_task(BRIDGE_TASK, [i for i, _ in bridge],
                                       [c for _, c in bridge])
                 for _, spec in bridge:
                     self._add_bridge_channel(task, spec)
                 self._call(lambda t=task: t.timing.cfg_samp_clk_timing(
                     rate, sample_mode=_const().AcquisitionType.CONTINUOUS,
                     samps_per_chan=buffer), configuring=True)
+                if lasers and self.sync is SyncMode.START_TRIGGER:
+                    self._lock_to_reference_clock(task)
                 self._configure_stream(task)
                 if self.null_bridge_offsets:
                     self._call(lambda t=task: t.perform_bridge_offset_nulling_cal(),
@@ -191,12 +328,13 @@ class NiBackend:
                 details["bridge_filter_delay_s"] = f"{delay:g}"
                 details["bridge_offset_nulling"] = str(self.null_bridge_offsets).lower()
             if lasers:
-                task = self._new_task("cdpr-bench-laser", [i for i, _ in lasers],
+                task = self._new_task(LASER_TASK, [i for i, _ in lasers],
                                       [c for _, c in lasers])
                 for _, spec in lasers:
                     self._add_laser_channel(task, spec)
                 self._configure_laser_timing(task, rate, buffer, master)
                 self._configure_stream(task)
+            rates = self._read_back_rates(rate)
         except DaqError:
             self.close()
             raise
@@ -208,14 +346,40 @@ class NiBackend:
             "started first" if self.sync is SyncMode.SAMPLE_CLOCK else
             f"6363 started by /{master}/ai/StartTrigger, both modules at {rate:g} Hz"
         )
+        if lasers and self.sync is SyncMode.START_TRIGGER and master is not None:
+            sync += (f", both locked to the {REFERENCE_CLOCK} reference clock "
+                     f"({REFERENCE_CLOCK_HZ:g} Hz)")
         details["sync_mode"] = self.sync.value
         details["grpc"] = self.grpc_address or "local driver"
+        for name, value in rates.items():
+            details[f"{name}_sample_rate_hz"] = repr(value)
         return DeviceInfo(
             backend="ni",
             devices={d: products[d] for d in sorted(needed)},
             synchronisation=sync,
             details=details,
+            sample_rate_hz=next(iter(rates.values())) if rates else None,
+            hardware={name: r.as_dict() for name, r in reports.items()},
         )
+
+    def _read_back_rates(self, requested: float) -> dict[str, float]:
+        """Each task's sample rate as the driver set it; a coerced rate is refused."""
+        rates = {}
+        for task, plan in zip(self._tasks, self._plans, strict=True):
+            actual = float(self._call(lambda t=task: t.timing.samp_clk_rate, configuring=True))
+            if not math.isclose(actual, requested, rel_tol=RATE_TOLERANCE):
+                raise ConfigurationError(
+                    f"task {plan.name}: the driver set the sample rate to {actual!r} S/s, not "
+                    f"the channel map's {requested:g} S/s: choose a rate the module supports")
+            rates[plan.name] = actual
+        return rates
+
+    def _lock_to_reference_clock(self, task: Any) -> None:
+        def lock():
+            task.timing.ref_clk_src = REFERENCE_CLOCK
+            task.timing.ref_clk_rate = REFERENCE_CLOCK_HZ
+
+        self._call(lock, configuring=True)
 
     def start(self) -> None:
         self._next = 0
@@ -225,8 +389,7 @@ class NiBackend:
 
     def read(self, timeout: float) -> Block:
         block = np.empty((self._n, self._per_read))
-        for task, reader, plan, buf in zip(self._tasks, self._readers, self._plans,
-                                           self._buffers, strict=True):
+        for reader, plan, buf in zip(self._readers, self._plans, self._buffers, strict=True):
             got = self._call(lambda r=reader, b=buf: r.read_many_sample(
                 b, number_of_samples_per_channel=self._per_read, timeout=timeout))
             if got != self._per_read:
@@ -235,13 +398,6 @@ class NiBackend:
                     sample_index=self._next,
                 )
             block[list(plan.rows)] = buf
-            acquired = self._call(lambda t=task: t.in_stream.total_samp_per_chan_acquired)
-            if acquired < self._next + self._per_read:
-                raise BufferOverflowError(
-                    f"task {plan.name}: the driver counts {acquired} samples acquired but "
-                    f"{self._next + self._per_read} were read: samples are missing",
-                    sample_index=self._next,
-                )
         first = self._next
         self._next += self._per_read
         return Block(first, block)
@@ -273,18 +429,28 @@ class NiBackend:
         c = _const()
         cal = spec.bridge
         assert cal is not None
-        self._call(lambda: task.ai_channels.add_ai_force_bridge_two_point_lin_chan(
+        channel = self._call(lambda: task.ai_channels.add_ai_force_bridge_two_point_lin_chan(
             spec.physical_channel, name_to_assign_to_channel=spec.name,
             min_val=spec.minimum, max_val=spec.maximum, units=c.ForceUnits.NEWTONS,
             bridge_config=c.BridgeConfiguration.FULL_BRIDGE,
             voltage_excit_source=c.ExcitationSource.INTERNAL,
             voltage_excit_val=cal.excitation_v,
             nominal_bridge_resistance=cal.nominal_resistance_ohm,
-            first_electrical_val=0.0, second_electrical_val=cal.rated_output_mv_per_v,
+            first_electrical_val=cal.zero_mv_per_v,
+            second_electrical_val=cal.zero_mv_per_v + cal.rated_output_mv_per_v,
             electrical_units=c.BridgeElectricalUnits.MILLIVOLTS_PER_VOLT,
             first_physical_val=0.0, second_physical_val=cal.rated_force_n,
             physical_units=c.BridgePhysicalUnits.NEWTONS,
         ), configuring=True)
+        self._set_sense(channel, spec)
+
+    def _set_sense(self, channel: Any, spec: ChannelSpec) -> None:
+        assert spec.bridge is not None
+        if spec.bridge.remote_sense:
+            def remote():
+                channel.ai_excit_sense = _const().Sense.REMOTE
+
+            self._call(remote, configuring=True)
 
     def _add_laser_channel(self, task: Any, spec: ChannelSpec) -> None:
         c = _const()
@@ -320,12 +486,95 @@ class NiBackend:
                 f"/{master}/ai/StartTrigger"), configuring=True)
 
     def _configure_stream(self, task: Any) -> None:
-        c = _const()
+        keep = _const().OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES
 
         def keep_unread():
-            task.in_stream.overwrite = c.OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES
+            task.in_stream.overwrite = keep
+            return task.in_stream.overwrite
 
-        self._call(keep_unread, configuring=True)
+        mode = self._call(keep_unread, configuring=True)
+        if mode != keep:
+            raise ConfigurationError(
+                f"task {task.name}: the driver kept the overwrite mode {mode}: a reader that "
+                "falls behind would lose samples silently")
+
+    # -- raw readings for calibration (daq.calibration.RawSource) -----------------------------
+
+    def measure_raw(self, channels: ChannelMap, names: Sequence[str], seconds: float, *,
+                    shunt: bool = False) -> dict[str, np.ndarray]:
+        """``seconds`` of raw samples per channel: load cells in mV/V, lasers in V; ``shunt``
+        switches in each load cell's internal shunt resistor (switch A, built in). Used
+        between runs, never during one."""
+        if self._tasks:
+            raise ConfigurationError("measure_raw: the backend is acquiring; close it first")
+        specs = [channels[n] for n in names]
+        groups = [[s for s in specs if s.kind is ChannelKind.LOAD_CELL],
+                  [s for s in specs if s.kind is ChannelKind.LASER]]
+        n = max(1, round(seconds * channels.rate_hz))
+        out: dict[str, np.ndarray] = {}
+        self._call(self.clear_stale_tasks, configuring=True)
+        try:
+            for name, group in zip(CALIBRATION_TASKS, groups, strict=True):
+                if not group:
+                    continue
+                task = self._new_task(name, list(range(len(group))), group)
+                for spec in group:
+                    if spec.kind is ChannelKind.LOAD_CELL:
+                        self._add_raw_bridge_channel(task, spec, shunt)
+                    else:
+                        self._add_raw_laser_channel(task, spec)
+                self._call(lambda t=task: t.timing.cfg_samp_clk_timing(
+                    channels.rate_hz, sample_mode=_const().AcquisitionType.CONTINUOUS,
+                    samps_per_chan=max(n, round(self.buffer_s * channels.rate_hz))),
+                    configuring=True)
+                self._call(task.start)
+                data = np.empty((len(group), n))
+                reader = AnalogMultiChannelReader(task.in_stream)
+                self._call(lambda r=reader, d=data: r.read_many_sample(
+                    d, number_of_samples_per_channel=n, timeout=seconds + 10.0))
+                out.update({spec.name: row for spec, row in zip(group, data, strict=True)})
+                self._call(task.stop)
+        finally:
+            self.close()
+        return out
+
+    def _add_raw_bridge_channel(self, task: Any, spec: ChannelSpec, shunt: bool) -> None:
+        c = _const()
+        cal = spec.bridge
+        assert cal is not None
+        per_newton = cal.rated_output_mv_per_v / cal.rated_force_n
+        low = cal.zero_mv_per_v + spec.minimum * per_newton
+        high = cal.zero_mv_per_v + spec.maximum * per_newton
+        channel = self._call(lambda: task.ai_channels.add_ai_bridge_chan(
+            spec.physical_channel, name_to_assign_to_channel=spec.name,
+            min_val=min(low, high), max_val=max(low, high),
+            units=c.BridgeUnits.MILLIVOLTS_PER_VOLT,
+            bridge_config=c.BridgeConfiguration.FULL_BRIDGE,
+            voltage_excit_source=c.ExcitationSource.INTERNAL,
+            voltage_excit_val=cal.excitation_v,
+            nominal_bridge_resistance=cal.nominal_resistance_ohm,
+        ), configuring=True)
+        self._set_sense(channel, spec)
+        if shunt:
+            def switch_in():
+                channel.ai_bridge_shunt_cal_select = c.ShuntCalSelect.A
+                channel.ai_bridge_shunt_cal_shunt_cal_a_src = c.BridgeShuntCalSource.BUILT_IN
+                channel.ai_bridge_shunt_cal_shunt_cal_a_resistance = cal.shunt_resistance_ohm
+                channel.ai_bridge_shunt_cal_enable = True
+
+            self._call(switch_in, configuring=True)
+
+    def _add_raw_laser_channel(self, task: Any, spec: ChannelSpec) -> None:
+        c = _const()
+        scale = spec.scale
+        assert scale is not None
+        volts = sorted(((spec.minimum - scale.offset) / scale.slope,
+                        (spec.maximum - scale.offset) / scale.slope))
+        self._call(lambda: task.ai_channels.add_ai_voltage_chan(
+            spec.physical_channel, name_to_assign_to_channel=spec.name,
+            terminal_config=c.TerminalConfiguration.DIFF, min_val=volts[0], max_val=volts[1],
+            units=c.VoltageUnits.VOLTS,
+        ), configuring=True)
 
 
 def _first_line(text: str) -> str:

@@ -23,6 +23,21 @@ What is simulated, in DAQmx terms:
 * The configuration acts on the data: the bench's values are SI for the channel map's sensor
   calibration; a channel configured with other units (pounds: the nidaqmx defaults), another
   two-point calibration or another custom scale reads what the real hardware would then read.
+  Each simulated load cell has a true zero balance (``bridge_zero_mv_per_v``, default 0): a
+  two-point scale that starts from another zero reads the difference, as a real cell does.
+  Raw bridge channels (``CreateAIBridgeChan``, mV/V or V/V) read the bridge itself; with
+  ``slack_cables`` the cells carry no load; the internal shunt (switch A, built in) adds
+  ``R / (2 R + 4 R_s)`` times the cell's ``shunt_gain`` (default 1) while it is enabled.
+* The bridge setup is checked against the channel map (the simulated chassis knows its
+  wiring): a full bridge, internal excitation of the map's voltage and the map's nominal
+  resistance; anything else is refused with -200077 and a message naming the expected value.
+  The setup of every bridge channel, its range, remote sense and shunt settings included, is
+  kept in ``bridge_setups``.
+* Devices answer product type, serial number, PXI chassis and slot (from the ``PXI<c>Slot<s>``
+  name), whether they are simulated in NI MAX (``simulated_devices``) and the self-test
+  (``self_test_failures`` fail it with -200020). ``rate_coercion(device, rate)`` gives the rate
+  a task reads back (``samp_clk_rate``; default: the requested one); the reference clock
+  (``ref_clk_src``, ``ref_clk_rate``) is recorded per task.
 * Errors: a ``DaqError`` of the bench (device lost -201003, overflow -200279, ...) and the
   injected ``read_error`` fail the ``ReadAnalogF64`` of every task whose read reaches their sample,
   with the DAQmx code in the trailing metadata ``ni-error`` and ``ni-samps-per-chan-read`` 0, so
@@ -46,11 +61,12 @@ from __future__ import annotations
 import argparse
 import functools
 import math
+import re
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from concurrent import futures
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,11 +78,17 @@ from nidaqmx._stubs import nidaqmx_pb2 as pb
 from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 from nidaqmx.constants import (
     AcquisitionType,
+    BridgeConfiguration,
     BridgeElectricalUnits,
     BridgePhysicalUnits,
+    BridgeShuntCalSource,
+    BridgeUnits,
+    ExcitationSource,
     FillMode,
     ForceUnits,
     OverwriteMode,
+    Sense,
+    ShuntCalSelect,
     UnitsPreScaled,
     VoltageUnits,
 )
@@ -76,26 +98,43 @@ from session_pb2 import Session, SessionInitializationBehavior
 
 from analysis import Model
 from daq.backend import Backend
-from daq.channels import ChannelKind, ChannelMap, ChannelSpec, load_channel_map
+from daq.channels import (
+    EXPECTED_PRODUCTS,
+    ChannelKind,
+    ChannelMap,
+    ChannelSpec,
+    load_channel_map,
+)
 from daq.errors import DaqError, DaqTimeoutError
 from daq.simulated import Fault, SimulatedBench, parse_speed
 
-PRODUCTS = {ChannelKind.LOAD_CELL: "PXIe-4330", ChannelKind.LASER: "PXIe-6363"}
+PRODUCTS = EXPECTED_PRODUCTS
 DRIVER_VERSION = (25, 5, 0)
 """What the server reports as the NI-DAQmx version (major, minor, update)."""
 
 IMPLEMENTED_RPCS = (
     "GetSystemInfoAttributeUInt32", "GetSystemInfoAttributeString", "GetDeviceAttributeString",
+    "GetDeviceAttributeUInt32", "GetDeviceAttributeBool", "SelfTestDevice",
     "CreateLinScale", "CreateTask", "ClearTask", "StartTask", "StopTask",
-    "GetTaskAttributeString", "CreateAIForceBridgeTwoPointLinChan", "CreateAIVoltageChan",
-    "GetChanAttributeInt32", "GetChanAttributeDouble", "CfgSampClkTiming", "CfgDigEdgeStartTrig",
+    "GetTaskAttributeString", "CreateAIForceBridgeTwoPointLinChan", "CreateAIBridgeChan",
+    "CreateAIVoltageChan", "GetChanAttributeInt32", "GetChanAttributeDouble",
+    "SetChanAttributeInt32", "SetChanAttributeDouble", "SetChanAttributeBool",
+    "CfgSampClkTiming", "CfgDigEdgeStartTrig", "GetTimingAttributeDouble",
+    "SetTimingAttributeDouble", "SetTimingAttributeString",
     "GetReadAttributeInt32", "SetReadAttributeInt32", "GetReadAttributeUInt32",
     "GetReadAttributeUInt64", "PerformBridgeOffsetNullingCalEx", "ReadAnalogF64",
 )
 
 # DAQmx attribute IDs the server answers (all others: -200452).
 _SYS_MAJOR, _SYS_MINOR, _SYS_UPDATE, _SYS_DEV_NAMES = 0x1272, 0x1923, 0x2F22, 0x193B
-_DEV_PRODUCT_TYPE = 0x631
+_DEV_PRODUCT_TYPE, _DEV_SERIAL, _DEV_CHASSIS, _DEV_SLOT, _DEV_SIMULATED = (
+    0x631, 0x632, 0x2329, 0x232A, 0x22CA)
+_CHAN_EXCIT_SENSE, _CHAN_SHUNT_SELECT, _CHAN_SHUNT_SOURCE = 0x30FD, 0x21D5, 0x30CA
+_CHAN_SHUNT_A_OHM, _CHAN_SHUNT_ENABLE = 0x2F78, 0x94
+_TIMING_RATE, _TIMING_REF_RATE, _TIMING_REF_SRC = 0x1344, 0x1315, 0x1316
+_SERIAL_BASE = 0x01F0_0000
+"""Simulated serial numbers: this plus 16 * chassis + slot."""
+_PXI_NAME = re.compile(r"PXI(\d+)Slot(\d+)$", re.IGNORECASE)
 _TASK_NAME, _TASK_CHANNELS = 0x1276, 0x1273
 _CHAN_TYPE, _CHAN_AI_FILTER_DELAY = 0x187F, 0x2FED
 _READ_OVERWRITE, _READ_NUM_CHANS, _READ_TOTAL_ACQUIRED = 0x1211, 0x217B, 0x192A
@@ -150,6 +189,11 @@ class _Chan:
     gain: float = 1.0
     """Served value = gain * bench value + offset (configuration versus the map's calibration)."""
     offset: float = 0.0
+    per_mv_per_v: float = 0.0
+    """Change of the served value per mV/V at the bridge (load cells; 0 for lasers)."""
+    setup: dict[str, object] = field(default_factory=dict)
+    """The bridge setup as the client configured it (load cells)."""
+    shunt: bool = False
 
 
 @dataclass
@@ -160,6 +204,10 @@ class _Task:
     """None until CfgSampClkTiming; '' for the onboard clock."""
     start_trigger: str | None = None
     buffer_size: int = 0
+    rate: float = 0.0
+    """The sample rate the task reads back (after the server's coercion)."""
+    ref_clk_src: str = ""
+    ref_clk_rate: float = 0.0
     overwrite: int = OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES.value
     running: bool = False
     first_index: int | None = None
@@ -205,15 +253,34 @@ class _Acquisition:
             self.error, self.error_index = fault, index
 
 
+def _requested_rate(device: str, rate: float) -> float:
+    return rate
+
+
+@dataclass
+class _Chassis:
+    """What the simulated hardware is beyond the channel map (see the module docstring)."""
+
+    bridge_zero_mv_per_v: Mapping[str, float] = field(default_factory=dict)
+    shunt_gain: Mapping[str, float] = field(default_factory=dict)
+    simulated_devices: bool = False
+    self_test_failures: Collection[str] = ()
+    serials: Mapping[str, int] = field(default_factory=dict)
+    rate_coercion: Callable[[str, float], float] = _requested_rate
+    slack_cables: bool = False
+
+
 class _Servicer(pb_grpc.NiDAQmxServicer):
     """The NiDAQmx service (see the module docstring); state guarded by one condition."""
 
     def __init__(self, bench_factory: Callable[[], Backend], channels: ChannelMap,
-                 read_error: tuple[int, int] | None, bridge_filter_delay_s: float):
+                 read_error: tuple[int, int] | None, bridge_filter_delay_s: float,
+                 chassis: _Chassis):
         self._factory = bench_factory
         self._map = channels
         self._read_error = read_error
         self._filter_delay = bridge_filter_delay_s
+        self.chassis = chassis
         self._specs = {c.physical_channel.casefold(): c for c in channels.channels}
         self.devices = {c.device: PRODUCTS[c.kind] for c in channels.channels}
         self._devices = {d.casefold(): d for d in self.devices}
@@ -292,15 +359,45 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
             raise self._unsupported_attribute(attribute, "system")
         return pb.GetSystemInfoAttributeStringResponse(value=", ".join(sorted(self.devices)))
 
-    def GetDeviceAttributeString(self, request, context):
-        attribute = _enum(request, "attribute")
-        device = self._devices.get(request.device_name.casefold())
+    def _device(self, name: str) -> str:
+        device = self._devices.get(name.casefold())
         if device is None:
             raise _Error(DAQmxErrors.INVALID_DEVICE_ID,
-                         f"Device identifier is invalid. Device Specified: {request.device_name}")
+                         f"Device identifier is invalid. Device Specified: {name}")
+        return device
+
+    def GetDeviceAttributeString(self, request, context):
+        attribute = _enum(request, "attribute")
+        device = self._device(request.device_name)
         if attribute != _DEV_PRODUCT_TYPE:
             raise self._unsupported_attribute(attribute, "device")
         return pb.GetDeviceAttributeStringResponse(value=self.devices[device])
+
+    def GetDeviceAttributeUInt32(self, request, context):
+        attribute = _enum(request, "attribute")
+        device = self._device(request.device_name)
+        found = _PXI_NAME.match(device)
+        chassis, slot = (int(found[1]), int(found[2])) if found else (0, 0)
+        values = {_DEV_SERIAL: self.chassis.serials.get(device, _SERIAL_BASE + 16 * chassis
+                                                        + slot),
+                  _DEV_CHASSIS: chassis, _DEV_SLOT: slot}
+        if attribute not in values:
+            raise self._unsupported_attribute(attribute, "device")
+        return pb.GetDeviceAttributeUInt32Response(value=values[attribute])
+
+    def GetDeviceAttributeBool(self, request, context):
+        attribute = _enum(request, "attribute")
+        self._device(request.device_name)
+        if attribute != _DEV_SIMULATED:
+            raise self._unsupported_attribute(attribute, "device")
+        return pb.GetDeviceAttributeBoolResponse(value=self.chassis.simulated_devices)
+
+    def SelfTestDevice(self, request, context):
+        device = self._device(request.device_name)
+        if device in self.chassis.self_test_failures:
+            raise _Error(DAQmxErrors.SELF_TEST_FAILED,
+                         f"Self-test of the device failed (simulated). Device: {device}")
+        return pb.SelfTestDeviceResponse()
 
     def CreateLinScale(self, request, context):
         if not request.name:
@@ -398,15 +495,80 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
             raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                          "the two electrical values of a two-point calibration are equal")
         ratio = _NEWTONS_PER_UNIT[physical] / _NEWTONS_PER_UNIT[units]
+        per_unit = _ELECTRICAL_PER_MV_PER_V[electrical]  # electrical units per mV/V
         for chan in chans:
             cal = chan.spec.bridge
             assert cal is not None
-            # the bench's force F (N) is F * rated_output / rated_force in mV/V at the bridge
-            per_newton = cal.rated_output_mv_per_v * _ELECTRICAL_PER_MV_PER_V[electrical]
-            chan.gain = ratio * ((per_newton * (p2 - p1)) / (cal.rated_force_n * (e2 - e1)))
-            chan.offset = ratio * (p1 - e1 * (p2 - p1) / (e2 - e1))
+            self._check_bridge(chan, request, units=units)
+            # a force F (N) gives zero + F * rated_output / rated_force mV/V at the bridge
+            per_mv_per_v = ratio * per_unit * (p2 - p1) / (e2 - e1)
+            chan.per_mv_per_v = per_mv_per_v
+            chan.gain = per_mv_per_v * cal.rated_output_mv_per_v / cal.rated_force_n
+            chan.offset = ratio * (p1 + (self._true_zero(chan) * per_unit - e1) * (p2 - p1)
+                                   / (e2 - e1))
+            chan.setup.update(first_electrical_val=e1, second_electrical_val=e2,
+                              first_physical_val=p1, second_physical_val=p2,
+                              electrical_units=electrical, physical_units=physical)
         task.channels += chans
         return pb.CreateAIForceBridgeTwoPointLinChanResponse()
+
+    def CreateAIBridgeChan(self, request, context):
+        task = self._task(request.task)
+        chans = self._new_channels(task, request, ChannelKind.LOAD_CELL)
+        units = _enum(request, "units")
+        per_unit = {BridgeUnits.MILLIVOLTS_PER_VOLT.value: 1.0,
+                    BridgeUnits.VOLTS_PER_VOLT.value: 1e-3}.get(units)
+        if per_unit is None:
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                         f"bridge units {units}: the simulated server supports mV/V and V/V")
+        for chan in chans:
+            cal = chan.spec.bridge
+            assert cal is not None
+            self._check_bridge(chan, request, units=units)
+            chan.per_mv_per_v = per_unit
+            chan.gain = per_unit * cal.rated_output_mv_per_v / cal.rated_force_n
+            chan.offset = per_unit * self._true_zero(chan)
+        task.channels += chans
+        return pb.CreateAIBridgeChanResponse()
+
+    def _true_zero(self, chan: _Chan) -> float:
+        return float(self.chassis.bridge_zero_mv_per_v.get(chan.spec.name, 0.0))
+
+    @staticmethod
+    def _check_bridge(chan: _Chan, request: Any, *, units: int) -> None:
+        """Refuse a bridge setup the chassis' wiring does not have; record the setup."""
+        cal = chan.spec.bridge
+        assert cal is not None
+        config = _enum(request, "bridge_config")
+        source = _enum(request, "voltage_excit_source")
+        where = f"{chan.spec.physical_channel} ({chan.spec.name})"
+        if config != BridgeConfiguration.FULL_BRIDGE.value:
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                         f"{where}: bridge configuration {config}; the load cell is a full "
+                         f"bridge ({BridgeConfiguration.FULL_BRIDGE.value})")
+        if source != ExcitationSource.INTERNAL.value:
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                         f"{where}: excitation source {source}; the simulated chassis wires "
+                         f"the module's internal excitation ({ExcitationSource.INTERNAL.value})")
+        if not math.isclose(request.voltage_excit_val, cal.excitation_v, rel_tol=1e-9):
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                         f"{where}: excitation {request.voltage_excit_val:g} V; the load cell "
+                         f"is calibrated at {cal.excitation_v:g} V (channel map)")
+        if not math.isclose(request.nominal_bridge_resistance, cal.nominal_resistance_ohm,
+                            rel_tol=1e-9):
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                         f"{where}: nominal bridge resistance {request.nominal_bridge_resistance:g}"
+                         f" ohm; the load cell is {cal.nominal_resistance_ohm:g} ohm "
+                         "(channel map)")
+        chan.setup = {
+            "bridge_config": config, "voltage_excit_source": source,
+            "voltage_excit_val": request.voltage_excit_val,
+            "nominal_bridge_resistance": request.nominal_bridge_resistance,
+            "units": units, "min_val": request.min_val, "max_val": request.max_val,
+            "excit_sense": Sense.LOCAL.value, "shunt_select": ShuntCalSelect.A.value,
+            "shunt_source": BridgeShuntCalSource.BUILT_IN.value,
+            "shunt_resistance_ohm": 100e3,
+        }
 
     def CreateAIVoltageChan(self, request, context):
         task = self._task(request.task)
@@ -466,6 +628,60 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
                   for c in chans]
         return pb.GetChanAttributeDoubleResponse(value=max(delays, default=0.0))
 
+    def _bridge_channels(self, request: Any) -> list[_Chan]:
+        task = self._task(request.task)
+        self._not_running(task)
+        chans = self._channels_of(task, request.channel)
+        attribute = _enum(request, "attribute")
+        if any(c.spec.kind is not ChannelKind.LOAD_CELL for c in chans):
+            raise self._unsupported_attribute(attribute, "voltage channel")
+        return chans
+
+    def SetChanAttributeInt32(self, request, context):
+        chans = self._bridge_channels(request)
+        attribute, value = _enum(request, "attribute"), _enum(request, "value")
+        keys = {_CHAN_EXCIT_SENSE: ("excit_sense", {s.value for s in Sense}),
+                _CHAN_SHUNT_SELECT: ("shunt_select", {s.value for s in ShuntCalSelect}),
+                _CHAN_SHUNT_SOURCE: ("shunt_source", {s.value for s in BridgeShuntCalSource})}
+        if attribute not in keys:
+            raise self._unsupported_attribute(attribute, "channel")
+        key, legal = keys[attribute]
+        if value not in legal:
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"{key} {value}")
+        for chan in chans:
+            chan.setup[key] = value
+        return pb.SetChanAttributeInt32Response()
+
+    def SetChanAttributeDouble(self, request, context):
+        chans = self._bridge_channels(request)
+        if _enum(request, "attribute") != _CHAN_SHUNT_A_OHM:
+            raise self._unsupported_attribute(_enum(request, "attribute"), "channel")
+        if not request.value > 0:
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                         f"shunt resistance {request.value:g} ohm")
+        for chan in chans:
+            chan.setup["shunt_resistance_ohm"] = request.value
+        return pb.SetChanAttributeDoubleResponse()
+
+    def SetChanAttributeBool(self, request, context):
+        chans = self._bridge_channels(request)
+        if _enum(request, "attribute") != _CHAN_SHUNT_ENABLE:
+            raise self._unsupported_attribute(_enum(request, "attribute"), "channel")
+        for chan in chans:
+            chan.shunt = bool(request.value)
+            chan.setup["shunt_enabled"] = chan.shunt
+        return pb.SetChanAttributeBoolResponse()
+
+    def _shunt_step(self, chan: _Chan) -> float:
+        """What the enabled shunt adds to the served value (the simulated module's switch A
+        shunts one arm of the bridge with its built-in resistor)."""
+        cal = chan.spec.bridge
+        assert cal is not None
+        r = cal.nominal_resistance_ohm
+        rs = float(chan.setup.get("shunt_resistance_ohm", 100e3))
+        gain = float(self.chassis.shunt_gain.get(chan.spec.name, 1.0))
+        return chan.per_mv_per_v * gain * 1e3 * r / (2.0 * r + 4.0 * rs)
+
     def PerformBridgeOffsetNullingCalEx(self, request, context):
         task = self._task(request.task)
         self._not_running(task)
@@ -492,7 +708,41 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
             self._terminal_device(request.source, "sample clock source")
         task.clock_source = request.source
         task.buffer_size = max(int(request.samps_per_chan), _default_buffer(request.rate))
+        devices = {c.spec.device for c in task.channels}
+        device = min(devices) if devices else ""
+        task.rate = float(self.chassis.rate_coercion(device, request.rate))
         return pb.CfgSampClkTimingResponse()
+
+    def GetTimingAttributeDouble(self, request, context):
+        task = self._task(request.task)
+        attribute = _enum(request, "attribute")
+        if attribute == _TIMING_RATE:
+            if task.clock_source is None:
+                raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                             f"task {task.name}: no sample clock configured")
+            return pb.GetTimingAttributeDoubleResponse(value=task.rate)
+        if attribute == _TIMING_REF_RATE:
+            return pb.GetTimingAttributeDoubleResponse(value=task.ref_clk_rate)
+        raise self._unsupported_attribute(attribute, "timing")
+
+    def SetTimingAttributeDouble(self, request, context):
+        task = self._task(request.task)
+        self._not_running(task)
+        if _enum(request, "attribute") != _TIMING_REF_RATE:
+            raise self._unsupported_attribute(_enum(request, "attribute"), "timing")
+        if not request.value > 0:
+            raise _Error(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                         f"reference clock rate {request.value:g} Hz")
+        task.ref_clk_rate = request.value
+        return pb.SetTimingAttributeDoubleResponse()
+
+    def SetTimingAttributeString(self, request, context):
+        task = self._task(request.task)
+        self._not_running(task)
+        if _enum(request, "attribute") != _TIMING_REF_SRC:
+            raise self._unsupported_attribute(_enum(request, "attribute"), "timing")
+        task.ref_clk_src = request.value
+        return pb.SetTimingAttributeStringResponse()
 
     def CfgDigEdgeStartTrig(self, request, context):
         task = self._task(request.task)
@@ -671,8 +921,10 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         rows = [acq.rows[c.spec.physical_channel.casefold()] for c in task.channels]
         start = task.position - acq.base
         out = acq.data[rows, start:start + n]
-        gain = np.array([c.gain for c in task.channels])
-        offset = np.array([c.offset for c in task.channels])
+        gain = np.array([0.0 if self.chassis.slack_cables and c.spec.kind is ChannelKind.LOAD_CELL
+                         else c.gain for c in task.channels])
+        offset = np.array([c.offset + (self._shunt_step(c) if c.shunt else 0.0)
+                           for c in task.channels])
         if np.any(gain != 1.0) or np.any(offset != 0.0):
             out = out * gain[:, None] + offset[:, None]
         task.position = end
@@ -718,6 +970,10 @@ class SimulatedDaqmxServer:
     master starts; ``channels`` is the chassis' channel map (``daq/bench.toml`` by default);
     ``read_error=(code, sample)`` makes every read that reaches ``sample`` fail with ``code``;
     ``bridge_filter_delay_s`` is what ``ai_filter_delay`` reports for load-cell channels.
+    The hardware beyond the map (load-cell zero balances and shunt gains by channel name,
+    whether the devices are NI MAX simulations, failing self-tests, serial numbers by device,
+    the rate coercion) is described in the module docstring; ``slack_cables`` can be changed
+    while serving.
 
     ``calls`` records every RPC received, ``(name, request)``, in order, unimplemented ones
     included; ``requests(name, task=...)`` filters it.
@@ -731,10 +987,19 @@ class SimulatedDaqmxServer:
         read_error: tuple[int, int] | None = None,
         bridge_filter_delay_s: float = 0.0,
         max_workers: int = 8,
+        bridge_zero_mv_per_v: Mapping[str, float] | None = None,
+        shunt_gain: Mapping[str, float] | None = None,
+        simulated_devices: bool = False,
+        self_test_failures: Collection[str] = (),
+        serials: Mapping[str, int] | None = None,
+        rate_coercion: Callable[[str, float], float] = _requested_rate,
     ):
         self.channels = channels if channels is not None else load_channel_map()
+        chassis = _Chassis(dict(bridge_zero_mv_per_v or {}), dict(shunt_gain or {}),
+                           simulated_devices, tuple(self_test_failures), dict(serials or {}),
+                           rate_coercion)
         self._servicer = _Servicer(bench_factory, self.channels, read_error,
-                                   bridge_filter_delay_s)
+                                   bridge_filter_delay_s, chassis)
         self._max_workers = max_workers
         self._server: grpc.Server | None = None
         self.port: int | None = None
@@ -742,6 +1007,35 @@ class SimulatedDaqmxServer:
     @property
     def calls(self) -> list[tuple[str, Any]]:
         return self._servicer.calls
+
+    @property
+    def slack_cables(self) -> bool:
+        """Whether the load cells carry no load (the operator slackened the cables)."""
+        return self._servicer.chassis.slack_cables
+
+    @slack_cables.setter
+    def slack_cables(self, value: bool) -> None:
+        with self._servicer._cond:
+            self._servicer.chassis.slack_cables = bool(value)
+
+    def bridge_setups(self, task: str) -> dict[str, dict[str, object]]:
+        """Channel name -> the bridge setup the client configured, of one task."""
+        with self._servicer._cond:
+            found = self._servicer._tasks.get(task)
+            chans = found.channels if found is not None else []
+            return {c.name: dict(c.setup) for c in chans if c.setup}
+
+    def timing(self, task: str) -> dict[str, object]:
+        """A task's sample clock source, read-back rate and reference clock."""
+        with self._servicer._cond:
+            t = self._servicer._tasks[task]
+            return {"source": t.clock_source, "rate": t.rate, "ref_clk_src": t.ref_clk_src,
+                    "ref_clk_rate": t.ref_clk_rate, "start_trigger": t.start_trigger}
+
+    def task_names(self) -> list[str]:
+        """Names of the tasks the server holds."""
+        with self._servicer._cond:
+            return sorted(self._servicer._tasks)
 
     @property
     def devices(self) -> dict[str, str]:
