@@ -185,8 +185,8 @@ def _channel(table: Table) -> ChannelSpec:
             offset=scale_table.number("offset_m", 0.0),
         )
         if scale.slope == 0.0:
-            scale_table.fail(f"{scale_table.where}: slope_m_per_v must not be 0 (negative: an "
-                             "inverted mounting)")
+            scale_table.fail(f"key '{scale_table.where}.slope_m_per_v': must not be 0 "
+                             "(negative: an inverted mounting)")
         scale_table.finish()
     else:
         bridge_table = table.table("bridge")
@@ -271,7 +271,7 @@ def _apply_calibration(spec: ChannelSpec, table: Table) -> ChannelSpec:
     if spec.kind is ChannelKind.LASER:
         slope = table.number("slope_m_per_v")
         if slope == 0.0:
-            table.fail(f"{table.where}: slope_m_per_v must not be 0")
+            table.fail(f"key '{table.where}.slope_m_per_v': must not be 0")
         scale = LinearScale(slope, table.number("offset_m"))
         spec = dataclasses.replace(spec, scale=scale, calibration=done)
     else:

@@ -3,8 +3,10 @@
 Layout and rules: ``docs/recording-format.md``. Everything static (channel map, parameters,
 protocol, software version) is written when the file is created; then the file switches to SWMR
 mode, after which only the data, the events and a few fixed-size fields (status, counters, zero
-offsets, release index, end time) change. A reader in another process sees the data grow, and a
-file whose writer died is readable up to the last flush with status ``running``.
+offsets, release index, start and end time) change. A reader in another process sees the data
+grow, and a file whose writer died is readable up to the last flush with status ``running``.
+Closing is two-phase: the samples and the stop event are flushed and fsynced, then the status
+is written and fsynced, so that a file whose status is final holds all its samples on the disk.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import numpy as np
 
 from analysis import Model, Parameters
 from daq.backend import Block, DeviceInfo
-from daq.channels import ChannelMap
+from daq.channels import ChannelMap, parse_date
 from daq.errors import RecordingError
 
 FORMAT_NAME = "cdpr-bench recording"
@@ -76,10 +78,18 @@ class RunMetadata:
     protocol_text: str = ""
     settings: dict[str, object] = field(default_factory=dict)
     imported_from: str = ""
+    run_id: str = ""
+    """The run's id, as in the run log (``daq.run_log``)."""
+    shunt_check: dict[str, object] | None = None
+    """The shunt check done before this run, if any (``daq.calibration.ShuntResult``)."""
 
 
 def _utc_now() -> str:
     return dt.datetime.now(dt.UTC).isoformat(timespec="milliseconds")
+
+
+def _utc(seconds: float) -> str:
+    return dt.datetime.fromtimestamp(seconds, dt.UTC).isoformat(timespec="milliseconds")
 
 
 def _fixed(text: str, dtype: str) -> np.bytes_:
@@ -106,6 +116,9 @@ class RecordingWriter:
         self._time = data["time"]
         self._signals = [data[name] for name in channels.names]
         acq = entry["acquisition"]
+        self._rate = float(acq["sample_rate"][()])
+        self._start_time = entry["start_time"]
+        self._start_uncertainty = acq["start_time_uncertainty_s"]
         self._samples_written = acq["samples_written"]
         self._release_index = acq["release_index"]
         self._zero_offset = acq["zero_offset"]
@@ -187,7 +200,7 @@ class RecordingWriter:
         """Append an event and flush at once (events are rare and matter after a crash)."""
         self.flush()  # the samples the event refers to go first
         row = np.array(
-            [(event.sample_index, event.sample_index / self.channels.rate_hz,
+            [(event.sample_index, event.sample_index / self._rate,
               _fixed(event.kind, "S32"), _fixed(event.message, "S256"))],
             dtype=EVENT_DTYPE,
         )
@@ -197,6 +210,14 @@ class RecordingWriter:
     def set_zero_offsets(self, offsets: dict[str, float]) -> None:
         values = np.array([offsets.get(name, 0.0) for name in self.channels.names])
         self._io(lambda: self._zero_offset.__setitem__(slice(None), values))
+
+    def set_start_time(self, before: float, after: float) -> None:
+        """Sample 0 was taken between ``before`` and ``after`` (POSIX seconds, UTC): the
+        backend's start call. Stored as their middle, with half their distance."""
+        self._guard()
+        middle, half = 0.5 * (before + after), 0.5 * max(0.0, after - before)
+        self._io(lambda: self._start_time.__setitem__((), _fixed(_utc(middle), TIME_DTYPE)))
+        self._io(lambda: self._start_uncertainty.__setitem__((), half))
 
     def set_release(self, sample_index: int) -> None:
         self.flush()
@@ -226,10 +247,12 @@ class RecordingWriter:
             return
         try:
             self.add_event(Event(self.samples_written, "stop", message or status.value))
+            self._fsync()  # the samples and events are on the disk before the status says so
             self._status[()] = _fixed(status.value, STATUS_DTYPE)
             self._message[()] = _fixed(message, MESSAGE_DTYPE)
             self._end_time[()] = _fixed(_utc_now(), TIME_DTYPE)
             self._file.flush()
+            self._fsync()
         except (OSError, RuntimeError, RecordingError) as err:
             raise RecordingError(f"cannot finish {self.path}: {err}") from err
         finally:
@@ -263,6 +286,10 @@ class RecordingWriter:
 
     # -- internals ----------------------------------------------------------------------------
 
+    def _fsync(self) -> None:
+        """Make what the file has flushed durable (power cut), not only visible."""
+        os.fsync(self._file.id.get_vfd_handle())
+
     def _guard(self) -> None:
         if self._closed:
             raise RecordingError(f"{self.path} is closed")
@@ -290,7 +317,7 @@ class RecordingWriter:
     def _write_samples(self, start: int, data: np.ndarray) -> None:
         end = start + data.shape[1]
         self._time.resize((end,))
-        self._time[start:end] = np.arange(start, end) / self.channels.rate_hz
+        self._time[start:end] = np.arange(start, end) / self._rate
         for dataset, row in zip(self._signals, data, strict=True):
             dataset.resize((end,))
             dataset[start:end] = row
@@ -317,8 +344,22 @@ def _link_without_overwriting(source: Path, target: Path) -> None:
         if target.exists():
             raise FileExistsError(target) from None
         os.replace(source, target)
+    else:
+        source.unlink()
+    _fsync_folder(target.parent)
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Make a new name in ``folder`` durable (where the system allows it)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
         return
-    source.unlink()
+    try:
+        with contextlib.suppress(OSError):
+            os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None:
@@ -333,7 +374,10 @@ def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None
     entry.attrs["NX_class"] = "NXentry"
     entry.attrs["default"] = "data"
     entry["title"] = meta.title
-    entry["start_time"] = _utc_now()
+    start = entry.create_dataset("start_time", data=_fixed(_utc_now(), TIME_DTYPE),
+                                 dtype=TIME_DTYPE)
+    start.attrs["description"] = ("UTC time of sample 0 (the middle of the backend's start "
+                                  "call); the file's creation time until the start")
     entry.create_dataset("end_time", data=_fixed("", TIME_DTYPE), dtype=TIME_DTYPE)
     entry.create_dataset("status", data=_fixed(RunStatus.RUNNING.value, STATUS_DTYPE),
                          dtype=STATUS_DTYPE)
@@ -364,8 +408,15 @@ def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None
 
     acq = entry.create_group("acquisition")
     acq.attrs["NX_class"] = "NXcollection"
-    rate = acq.create_dataset("sample_rate", data=channels.rate_hz)
+    measured = meta.device.sample_rate_hz
+    rate = acq.create_dataset("sample_rate", data=measured or channels.rate_hz)
     rate.attrs["units"] = "Hz"
+    rate.attrs["channel_map_rate_hz"] = channels.rate_hz
+    rate.attrs["source"] = "read back from the hardware" if measured else "channel map"
+    half = acq.create_dataset("start_time_uncertainty_s", data=np.nan)
+    half.attrs["units"] = "s"
+    if meta.run_id:
+        acq["run_id"] = meta.run_id
     acq.create_dataset("samples_written", data=np.int64(0))
     acq.create_dataset("release_index", data=np.int64(-1))
     zero = acq.create_dataset("zero_offset", data=np.full(len(channels.names), np.nan))
@@ -399,6 +450,9 @@ def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None
                 for key, value in dataclasses.asdict(part).items():
                     g.attrs[key] = value
 
+    _write_hardware(entry, meta.device)
+    _write_calibration(entry, channels, meta)
+
     sample = entry.create_group("sample")
     sample.attrs["NX_class"] = "NXsample"
     sample["model"] = meta.model.value if meta.model is not None else ""
@@ -414,3 +468,40 @@ def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None
         proto = entry.create_dataset("protocol", data=meta.protocol_text)
         proto.attrs["name"] = meta.protocol_name
         proto.attrs["sha256"] = hashlib.sha256(meta.protocol_text.encode()).hexdigest()
+
+
+def _write_hardware(entry: h5py.Group, device: DeviceInfo) -> None:
+    """What each device reported about itself (NI backend: serial, chassis, slot, ...)."""
+    if not device.hardware:
+        return
+    hardware = entry.create_group("hardware")
+    hardware.attrs["NX_class"] = "NXcollection"
+    for name, report in device.hardware.items():
+        g = hardware.create_group(name)
+        for key, value in report.items():
+            g.attrs[key] = json.dumps(value) if isinstance(value, list | dict) else value
+
+
+def _write_calibration(entry: h5py.Group, channels: ChannelMap, meta: RunMetadata) -> None:
+    """The calibration each channel was scaled with, its date and its age at creation."""
+    calibration = entry.create_group("calibration")
+    calibration.attrs["NX_class"] = "NXcollection"
+    calibration.attrs["max_age_days"] = channels.max_calibration_age_days
+    now = dt.datetime.now(dt.UTC)
+    for spec in channels.channels:
+        g = calibration.create_group(spec.name)
+        g.attrs["method"] = spec.calibration.method
+        g.attrs["date"] = spec.calibration.date
+        age = np.nan
+        if spec.calibration.date:
+            age = (now - parse_date(spec.calibration.date)).total_seconds() / 86400.0
+        g.attrs["age_days"] = age
+        for part in (spec.scale, spec.bridge):
+            if part is not None:
+                for key, value in dataclasses.asdict(part).items():
+                    g.attrs[key] = value
+        if spec.certificate is not None:
+            g.attrs["certificate_serial"] = spec.certificate.serial
+            g.attrs["certificate_date"] = spec.certificate.date
+    if meta.shunt_check is not None:
+        calibration["shunt_check"] = json.dumps(meta.shunt_check)
