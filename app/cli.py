@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from app import (
     __version__,
     analyze_command,
+    calibrate_command,
     devices_command,
     identify_command,
     import_command,
@@ -49,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     import_command.register(commands)
     identify_command.register(commands)
     devices_command.register(commands)
+    calibrate_command.register(commands)
     return parser
 
 

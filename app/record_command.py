@@ -10,16 +10,22 @@ from pathlib import Path
 
 from analysis import Model, ParameterError, Parameters
 from app import __version__
-from app.backend_options import add_backend_arguments
+from app.backend_options import (
+    ShuntCheckError,
+    add_backend_arguments,
+    before_ni_run,
+    ni_backend,
+)
 from app.decay import MIN_TAIL_S, measured_settling, recorded_decay
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.terminal import ProgressLine, run_with_signals
 from daq.acquisition import MAX_DURATION_S, Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError, DaqError
-from daq.ni import NiBackend, SyncMode
+from daq.ni import SyncMode
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
+from daq.run_log import RunLog
 from daq.simulated import Fault, FaultKind, Operator, SimulatedBench, parse_speed
 
 
@@ -115,11 +121,30 @@ def run(args: argparse.Namespace) -> int:
                          f"least {MIN_TAIL_S:g} s (what the analysis needs to call a run settled)")
     settings = _settings(args, faults)
 
+    run_log = RunLog(args.out.parent)
+    try:
+        run_log.open()
+    except OSError as err:
+        raise UsageError(f"cannot write the run log {run_log.path}: {err}") from err
+    try:
+        return _record(args, model, params, faults, speed, channels, settings, run_log)
+    finally:
+        run_log.close()
+
+
+def _record(args, model, params, faults, speed, channels, settings, run_log: RunLog) -> int:
+    shunt = None
     if args.backend == "ni":
         if faults:
             raise UsageError("--fault is for the simulated bench only")
-        backend = NiBackend(grpc_address=args.ni_grpc, sync=SyncMode(args.sync),
-                            null_bridge_offsets=args.null_bridges)
+        try:
+            shunt = before_ni_run(args, channels)
+        except ShuntCheckError as err:
+            print(f"cdpr-bench record: {err}; nothing recorded (log: {run_log.path})",
+                  file=sys.stderr)
+            return EXIT_FAILED
+        backend = ni_backend(args, sync=SyncMode(args.sync),
+                             null_bridge_offsets=args.null_bridges)
     else:
         backend = SimulatedBench(model, params, operator=Operator(hold_s=args.hold),
                                  faults=faults, speed=speed, seed=args.seed,
@@ -130,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
         meta = RunMetadata(
             software_version=__version__, device=device, model=model, parameters=params,
             title=f"{model.value} release test", settings=settings.as_dict(),
+            run_id=run_log.run_id, shunt_check=shunt,
         )
         return RecordingWriter.create(args.out, channels, meta)
 
@@ -142,7 +168,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from err
 
     if not result.path:  # the backend could not even be opened: no recording was made
-        print(f"cdpr-bench record: {result.error}; no recording was made", file=sys.stderr)
+        print(f"cdpr-bench record: {result.error}; no recording was made (log: "
+              f"{run_log.path})", file=sys.stderr)
         return EXIT_FAILED
     summary: dict[str, object] = {
         "path": str(args.out),
@@ -155,6 +182,8 @@ def run(args: argparse.Namespace) -> int:
         "settling_time_s": None,
         "band": args.band,
         "error": None,
+        "run_id": run_log.run_id,
+        "log": str(run_log.path),
     }
     if result.error is not None:
         e = result.error
@@ -183,5 +212,5 @@ def run(args: argparse.Namespace) -> int:
     err = result.error
     where = f" at sample {err.sample_index}" if err and err.sample_index is not None else ""
     print(f"cdpr-bench record: failed{where}: {err}; the samples before it are saved in "
-          f"{args.out}", file=sys.stderr)
+          f"{args.out} (log: {run_log.path})", file=sys.stderr)
     return EXIT_FAILED

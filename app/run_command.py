@@ -10,16 +10,21 @@ import math
 import sys
 from pathlib import Path
 
-from app.backend_options import add_backend_arguments
+from app.backend_options import (
+    ShuntCheckError,
+    add_backend_arguments,
+    before_ni_run,
+    ni_backend,
+)
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.protocol import Protocol, ProtocolError, load_protocol
 from app.report import summary_dict, write_report
-from app.runner import ProtocolRunner, RunnerProgress, RunnerStage
+from app.runner import ProtocolRunner, RunnerProgress, RunnerStage, Verdict
 from app.terminal import ProgressLine, run_with_signals
 from daq.backend import Backend
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError
-from daq.ni import NiBackend
+from daq.run_log import RunLog
 from daq.simulated import Operator, SimulatedBench, parse_speed
 
 
@@ -78,10 +83,24 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise UsageError(f"--out {out}: cannot create it: {err}") from err
+    with RunLog(out) as run_log:
+        return _run(args, protocols, speed, channels, out, run_log)
+
+
+def _run(args: argparse.Namespace, protocols: list[Protocol], speed: float, channels,
+         out: Path, run_log: RunLog) -> int:
+    shunt = None
+    if args.backend == "ni":
+        try:
+            shunt = before_ni_run(args, channels)
+        except ShuntCheckError as err:
+            print(f"cdpr-bench run: {err}; nothing recorded (log: {run_log.path})",
+                  file=sys.stderr)
+            return EXIT_FAILED
 
     def backend(protocol: Protocol, k: int) -> Backend:
         if args.backend == "ni":
-            return NiBackend(grpc_address=args.ni_grpc)
+            return ni_backend(args)
         operator = Operator(displacement_m=protocol.release.displacement_m,
                             hold_s=protocol.release.hold_s)
         return SimulatedBench(protocol.model, protocol.parameters, operator=operator,
@@ -108,7 +127,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"{p.protocol} {p.repetition}/{p.repetitions}: {r.verdict.value}, {when}{sim}"
                   f" -> {r.path}", flush=True)
 
-    runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show)
+    runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show,
+                            run_id=run_log.run_id, shunt_check=shunt)
     summary, signals = run_with_signals(runner.run, runner.request_stop)
     line.finish()
     report = write_report(summary, out)
@@ -118,6 +138,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"report: {report}")
     if summary.aborted:
         print(f"cdpr-bench run: stopped ({', '.join(signals) or 'stop requested'}); the current "
-              f"recording is saved as aborted, the report says so: {report}", file=sys.stderr)
+              f"recording is saved as aborted, the report says so: {report} (log: "
+              f"{run_log.path})", file=sys.stderr)
         return EXIT_ABORTED
+    if any(r.verdict is Verdict.ERROR for p in summary.protocols for r in p.repetitions):
+        print(f"cdpr-bench run: a recording failed, see {report} (log: {run_log.path})",
+              file=sys.stderr)
     return EXIT_OK if summary.all_passed else EXIT_FAILED

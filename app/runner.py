@@ -117,6 +117,8 @@ class ProtocolRunner:
         *,
         on_progress: Callable[[RunnerProgress], None] | None = None,
         progress_interval_s: float = 0.25,
+        run_id: str = "",
+        shunt_check: dict[str, object] | None = None,
     ):
         self.protocols = tuple(protocols)
         self.backend_factory = backend_factory
@@ -124,6 +126,10 @@ class ProtocolRunner:
         self.out_dir = Path(out_dir)
         self._on_progress = on_progress or (lambda _p: None)
         self._progress_interval = progress_interval_s
+        self.run_id = run_id
+        """Written into every recording (and the run log's lines)."""
+        self.shunt_check = shunt_check
+        """The shunt check made before the run, written into every recording."""
         self._stop = threading.Event()
         self._current: Acquisition | None = None
         self._lock = threading.Lock()
@@ -199,6 +205,7 @@ class ProtocolRunner:
                 parameters=protocol.parameters, title=f"{protocol.title}, repetition {k}/{n}",
                 protocol_name=name, protocol_text=protocol.text,
                 settings={**settings.as_dict(), "repetition": k, "repetitions": n},
+                run_id=self.run_id, shunt_check=self.shunt_check,
             )
             return RecordingWriter.create(path, channels, meta)
 

@@ -7,8 +7,11 @@ run's phases::
     zeroing -> waiting for displacement -> armed (held) -> released -> decay -> stopped
 
 A gap, an overflow, a device error or a sensor out of range becomes an event in the file, the
-status ``failed`` and an error for the caller; nothing is lost silently. ``request_stop`` (Ctrl-C,
-SIGTERM, the GUI's Stop) ends the run as ``aborted`` with everything so far saved.
+status ``failed`` and an error for the caller; nothing is lost silently: the events a block
+produced (a release) are written before its fault ends the run. ``request_stop`` (Ctrl-C,
+SIGTERM, the GUI's Stop) ends the run as ``aborted`` with everything so far saved. A progress
+callback that raises never stops a recording: its first error is logged with its traceback
+(``logging``, see ``daq.run_log``), the later ones are counted.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import enum
+import logging
 import math
 import threading
 import time
@@ -40,6 +44,7 @@ from daq.recording import Event, RecordingWriter, RunStatus
 HOLD_WINDOW_S = 0.1
 MAX_DURATION_S = 7200.0  # the bench records up to 20 minutes; two hours is the hard limit
 RELEASE_CONFIRM_S = 0.02
+log = logging.getLogger(__name__)
 
 
 class Phase(enum.Enum):
@@ -150,6 +155,8 @@ class Acquisition:
         self._thread: threading.Thread | None = None
         self._result: AcquisitionResult | None = None
         self._z1 = channels.index("z1")
+        self.callback_errors = 0
+        """Exceptions the progress callback raised (the first one is logged)."""
         self._ranges = np.array([[c.minimum, c.maximum] for c in channels.channels])
         self.phase = Phase.STARTING
 
@@ -183,7 +190,9 @@ class Acquisition:
         try:
             info = self.backend.open(self.channels)
             writer = self._writer_factory(info)
+            before = time.time()
             self.backend.start()
+            writer.set_start_time(before, time.time())
             last_progress = -math.inf
             while True:
                 if self._stop.is_set():
@@ -201,9 +210,6 @@ class Acquisition:
                     block = Block(block.first_index, block.data[:, :keep])
                 writer.append(block)
                 self.live.append(block.first_index, block.data)
-                if bad is not None and state.stop_reason is None:
-                    state.next_index = block.end_index
-                    raise bad
                 for event in events:
                     if event.kind == "release":
                         writer.set_release(event.sample_index)
@@ -211,6 +217,9 @@ class Acquisition:
                         if event.kind == "zeroed":
                             writer.set_zero_offsets(state.zero_offsets)
                         writer.add_event(event)
+                if bad is not None and state.stop_reason is None:
+                    state.next_index = block.end_index
+                    raise bad
                 self.phase = state.phase
                 if state.release_overdue():
                     raise DaqTimeoutError(
@@ -218,15 +227,16 @@ class Acquisition:
                         sample_index=state.next_index,
                     )
                 now = time.monotonic()
-                if self._on_progress is not None and now - last_progress >= self._progress_interval:
+                if now - last_progress >= self._progress_interval:
                     last_progress = now
-                    self._on_progress(state.progress())
+                    self._notify(state.progress())
                 if state.stop_reason is not None:
                     reason = state.stop_reason
                     break
         except DaqError as err:
             reason, error = StopReason.FAULT, err
-        except Exception as err:  # a bug or a callback's error must not leave the file open
+        except Exception as err:  # a bug must not leave the file open
+            log.exception("internal error at sample %d", state.next_index)
             reason = StopReason.FAULT
             error = DaqError(f"internal error: {type(err).__name__}: {err}",
                              sample_index=state.next_index)
@@ -246,10 +256,27 @@ class Acquisition:
             status, reason, state.next_index, state.release_index,
             str(writer.path) if writer is not None else "", error,
         )
-        if self._on_progress is not None:
-            with contextlib.suppress(Exception):  # the run is saved; a display error is not ours
-                self._on_progress(state.progress())
+        if error is not None:
+            log.error("run ended %s at sample %s: %s (%s)", status.value, error.sample_index,
+                      error, self._result.path or "no recording")
+        else:
+            log.info("run ended %s: %s, %d samples, %s", status.value, reason.value,
+                     state.next_index, self._result.path)
+        if self.callback_errors:
+            log.warning("the progress callback failed %d times", self.callback_errors)
+        self._notify(state.progress())
         return self._result
+
+    def _notify(self, progress: Progress) -> None:
+        """Call the progress callback; its errors never stop the recording."""
+        if self._on_progress is None:
+            return
+        try:
+            self._on_progress(progress)
+        except Exception:  # a closed pipe, a display error: the recording goes on
+            self.callback_errors += 1
+            if self.callback_errors == 1:
+                log.exception("the progress callback failed (later failures are only counted)")
 
     # -- internals ----------------------------------------------------------------------------
 

@@ -19,7 +19,9 @@ What is simulated, in DAQmx terms:
 * The bench's blocks are generated once and each task is served its own rows (in the order its
   channels were added), at its own read position; samples every running task has read are
   dropped. A task that lags more than its buffer (DAQmx rule: the larger of ``samps_per_chan``
-  and 10 kS at 101-10 000 S/s) gets -200279.
+  and 10 kS at 101-10 000 S/s) gets -200222 (acquisition stopped to prevent an overwrite) in
+  the "do not overwrite unread samples" mode, -200279 (samples no longer available) in the
+  overwrite mode.
 * The configuration acts on the data: the bench's values are SI for the channel map's sensor
   calibration; a channel configured with other units (pounds: the nidaqmx defaults), another
   two-point calibration or another custom scale reads what the real hardware would then read.
@@ -28,6 +30,9 @@ What is simulated, in DAQmx terms:
   Raw bridge channels (``CreateAIBridgeChan``, mV/V or V/V) read the bridge itself; with
   ``slack_cables`` the cells carry no load; the internal shunt (switch A, built in) adds
   ``R / (2 R + 4 R_s)`` times the cell's ``shunt_gain`` (default 1) while it is enabled.
+  Each laser outputs volts for its true scale (``laser_scale``, default the map's); a target
+  on the calibration jig (``laser_target_m[name]``, changeable while serving) replaces the
+  bench's position.
 * The bridge setup is checked against the channel map (the simulated chassis knows its
   wiring): a full bridge, internal excitation of the map's voltage and the map's nominal
   resistance; anything else is refused with -200077 and a message naming the expected value.
@@ -103,6 +108,7 @@ from daq.channels import (
     ChannelKind,
     ChannelMap,
     ChannelSpec,
+    LinearScale,
     load_channel_map,
 )
 from daq.errors import DaqError, DaqTimeoutError
@@ -235,7 +241,7 @@ class _Acquisition:
         self.speed = speed
         self.owner = ""
         """The clock master whose start started this acquisition."""
-        self.started_at = time.monotonic()
+        self.started_at = _clock()
 
     @property
     def end(self) -> int:
@@ -245,12 +251,17 @@ class _Acquisition:
         """Samples the hardware has acquired by now (generated ones at an unpaced bench)."""
         if not math.isfinite(self.speed):
             return self.end
-        elapsed = (time.monotonic() - self.started_at) * self.speed
+        elapsed = (_clock() - self.started_at) * self.speed
         return max(self.end, math.floor(elapsed * self.channels.rate_hz))
 
     def fail_at(self, index: int, fault: _Error) -> None:
         if self.error_index is None or index < self.error_index:
             self.error, self.error_index = fault, index
+
+
+def _clock() -> float:
+    """The simulated hardware's time (s; tests patch it to jump ahead)."""
+    return time.monotonic()
 
 
 def _requested_rate(device: str, rate: float) -> float:
@@ -267,7 +278,9 @@ class _Chassis:
     self_test_failures: Collection[str] = ()
     serials: Mapping[str, int] = field(default_factory=dict)
     rate_coercion: Callable[[str, float], float] = _requested_rate
+    laser_scale: Mapping[str, LinearScale] = field(default_factory=dict)
     slack_cables: bool = False
+    laser_target_m: dict[str, float] = field(default_factory=dict)
 
 
 class _Servicer(pb_grpc.NiDAQmxServicer):
@@ -591,9 +604,9 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
                          f"voltage units {units}: the simulated server supports volts and a "
                          "custom scale")
         for chan in chans:
-            cal = chan.spec.scale
+            cal = self.chassis.laser_scale.get(chan.spec.name, chan.spec.scale)
             assert cal is not None
-            # the sensor outputs (value - offset) / slope volts for the map's calibration
+            # the sensor outputs (value - offset) / slope volts for its true calibration
             chan.gain = slope / cal.slope
             chan.offset = intercept - chan.gain * cal.offset
         task.channels += chans
@@ -895,10 +908,18 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
                          f"for {n} samples of {len(task.channels)} channels", 0)
         lag = acq.hardware_index() - task.position
         if lag > task.buffer_size:
-            task.error = _Error(
-                DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE,
-                f"Attempted to read samples that are no longer available: task {task.name} is "
-                f"{lag} samples behind, more than its buffer of {task.buffer_size} (simulated)", 0)
+            if task.overwrite == OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES.value:
+                task.error = _Error(
+                    DAQmxErrors.ACQ_STOPPED_TO_PREVENT_INPUT_BUFFER_OVERWRITE,
+                    f"Acquisition has stopped to prevent an input buffer overwrite: task "
+                    f"{task.name} is {lag} samples behind, more than its buffer of "
+                    f"{task.buffer_size} (simulated)", 0)
+            else:
+                task.error = _Error(
+                    DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE,
+                    f"Attempted to read samples that are no longer available: task {task.name} "
+                    f"is {lag} samples behind, more than its buffer of {task.buffer_size} "
+                    "(simulated)", 0)
             raise task.error
         end = task.position + n
         while acq.end < end or (acq.error_index is not None and acq.error_index < end):
@@ -921,8 +942,8 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         rows = [acq.rows[c.spec.physical_channel.casefold()] for c in task.channels]
         start = task.position - acq.base
         out = acq.data[rows, start:start + n]
-        gain = np.array([0.0 if self.chassis.slack_cables and c.spec.kind is ChannelKind.LOAD_CELL
-                         else c.gain for c in task.channels])
+        out = self._jig(task, out)
+        gain = np.array([c.gain for c in task.channels])
         offset = np.array([c.offset + (self._shunt_step(c) if c.shunt else 0.0)
                            for c in task.channels])
         if np.any(gain != 1.0) or np.any(offset != 0.0):
@@ -932,6 +953,20 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         if _enum(request, "fill_mode") == FillMode.GROUP_BY_SCAN_NUMBER.value:
             out = out.T
         return pb.ReadAnalogF64Response(read_array=out.ravel().tolist(), samps_per_chan_read=n)
+
+    def _jig(self, task: _Task, values: np.ndarray) -> np.ndarray:
+        """The bench's values with the calibration set-up: slack cables read 0 N, a laser
+        target on the jig reads its position."""
+        targets = self.chassis.laser_target_m
+        changed = [i for i, c in enumerate(task.channels)
+                   if (c.spec.kind is ChannelKind.LOAD_CELL and self.chassis.slack_cables)
+                   or c.spec.name in targets]
+        if not changed:
+            return values
+        values = values.copy()
+        for i in changed:
+            values[i] = targets.get(task.channels[i].spec.name, 0.0)
+        return values
 
     def _discard(self, acq: _Acquisition) -> None:
         """Drop the samples every running task has read."""
@@ -993,11 +1028,12 @@ class SimulatedDaqmxServer:
         self_test_failures: Collection[str] = (),
         serials: Mapping[str, int] | None = None,
         rate_coercion: Callable[[str, float], float] = _requested_rate,
+        laser_scale: Mapping[str, LinearScale] | None = None,
     ):
         self.channels = channels if channels is not None else load_channel_map()
         chassis = _Chassis(dict(bridge_zero_mv_per_v or {}), dict(shunt_gain or {}),
                            simulated_devices, tuple(self_test_failures), dict(serials or {}),
-                           rate_coercion)
+                           rate_coercion, dict(laser_scale or {}))
         self._servicer = _Servicer(bench_factory, self.channels, read_error,
                                    bridge_filter_delay_s, chassis)
         self._max_workers = max_workers
@@ -1017,6 +1053,15 @@ class SimulatedDaqmxServer:
     def slack_cables(self, value: bool) -> None:
         with self._servicer._cond:
             self._servicer.chassis.slack_cables = bool(value)
+
+    def set_laser_target(self, name: str, position_m: float | None) -> None:
+        """Put laser ``name``'s target on the calibration jig at ``position_m`` (None: off)."""
+        with self._servicer._cond:
+            targets = self._servicer.chassis.laser_target_m
+            if position_m is None:
+                targets.pop(name, None)
+            else:
+                targets[name] = float(position_m)
 
     def bridge_setups(self, task: str) -> dict[str, dict[str, object]]:
         """Channel name -> the bridge setup the client configured, of one task."""

@@ -263,15 +263,20 @@ def test_a_lost_device_arrives_as_a_daq_read_error(serve, connect):
         assert "cannot be accessed" in str(caught.value)
 
 
-def test_a_task_left_behind_by_more_than_its_buffer_overflows(serve, connect):
+@pytest.mark.parametrize(("mode", "code"), [
+    (OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES, -200222),  # acquisition stopped
+    (OverwriteMode.OVERWRITE_UNREAD_SAMPLES, -200279),  # samples no longer available
+])
+def test_a_task_left_behind_by_more_than_its_buffer_overflows(serve, connect, mode, code):
     server = serve()
     client = connect(server.address)
+    client.laser.in_stream.overwrite = mode
     client.start()
     for _ in range(5):  # buffer: max(5000, 10 kS at 500 S/s) samples
         client.read(client.bridge, 2010)
     with pytest.raises(nidaqmx.errors.DaqReadError) as caught:
         client.read(client.laser)
-    assert caught.value.error_code == -200279
+    assert caught.value.error_code == code
 
 
 def test_a_follower_started_after_the_master_misses_samples(serve, connect):
