@@ -1,4 +1,4 @@
-"""``cdpr-bench devices``: which NI devices are there, and what the bench's channel map needs."""
+"""``cdpr-bench devices``: which NI devices are there, and are they what the bench file needs?"""
 
 from __future__ import annotations
 
@@ -7,11 +7,9 @@ import json
 from pathlib import Path
 
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
-from daq.channels import ChannelKind, load_channel_map
+from daq.channels import load_channel_map
 from daq.errors import ConfigurationError, DaqError
 from daq.ni import NiBackend
-
-EXPECTED_PRODUCT = {ChannelKind.LOAD_CELL: "PXIe-4330", ChannelKind.LASER: "PXIe-6363"}
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -20,14 +18,18 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="list NI devices and check them against the bench's channel map",
         description=(
             "List the NI-DAQmx devices with their product types, and for each device the "
-            "channel map needs, whether it is present and of the expected kind. Exit code 0 "
-            "when everything the map needs is there."
+            "channel map needs: product type, serial number, PXI chassis and slot, whether it "
+            "is simulated in NI MAX, optionally its self-test, and what does not match the "
+            "bench file. Exit code 0 when everything the map needs is there and matches."
         ),
     )
     p.add_argument("--ni-grpc", metavar="HOST:PORT", default=None,
                    help="ask an NI gRPC Device Server instead of the local driver")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
                    help="channel map (default: the repository's daq/bench.toml)")
+    p.add_argument("--self-test", action="store_true", help="self-test each needed device")
+    p.add_argument("--allow-simulated-devices", action="store_true",
+                   help="do not count a device simulated in NI MAX as a problem")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
 
@@ -37,37 +39,42 @@ def run(args: argparse.Namespace) -> int:
         channels = load_channel_map(args.bench)
     except ConfigurationError as err:
         raise UsageError(str(err)) from err
+    backend = NiBackend(grpc_address=args.ni_grpc,
+                        allow_simulated_devices=args.allow_simulated_devices)
     try:
-        present = NiBackend(grpc_address=args.ni_grpc).device_products()
+        present = backend.device_products()
+        reports = backend.device_reports(channels, self_test=args.self_test)
         problem = None
     except DaqError as err:
-        present, problem = {}, str(err)
-    needs: dict[str, dict[str, object]] = {}
+        present, reports, problem = {}, {}, str(err)
+    finally:
+        backend.close()
+    uses: dict[str, list[str]] = {}
     for spec in channels.channels:
-        need = needs.setdefault(spec.device, {"expected": EXPECTED_PRODUCT[spec.kind],
-                                              "channels": []})
-        need["channels"].append(f"{spec.name} {spec.physical_channel}")
-    ok = problem is None
-    for device, need in needs.items():
-        product = present.get(device)
-        need["present"] = product
-        need["ok"] = product is not None and str(product).startswith(str(need["expected"]))
-        ok &= bool(need["ok"])
+        uses.setdefault(spec.device, []).append(f"{spec.name} {spec.physical_channel}")
+    ok = problem is None and all(not r.problems for r in reports.values())
     if args.json:
-        print(json.dumps({"ok": ok, "error": problem, "devices": present, "needed": needs},
+        needed = {name: {**r.as_dict(), "ok": not r.problems, "channels": uses[name]}
+                  for name, r in reports.items()}
+        print(json.dumps({"ok": ok, "error": problem, "devices": present, "needed": needed},
                          indent=2))
         return EXIT_OK if ok else EXIT_FAILED
     if problem is not None:
         print(f"cdpr-bench devices: {problem}")
-    elif not present:
+        return EXIT_FAILED
+    if not present:
         print("no NI devices found")
     for name, product in sorted(present.items()):
         print(f"{name:12s} {product}")
-    if present or problem is None:
-        print(f"\nthe channel map {channels.source} needs:")
-        for device, need in sorted(needs.items()):
-            state = "ok" if need["ok"] else (
-                f"MISSING (expected {need['expected']})" if need["present"] is None
-                else f"WRONG PRODUCT {need['present']} (expected {need['expected']})")
-            print(f"  {device:12s} {need['expected']:10s} {state}: {', '.join(need['channels'])}")
+    print(f"\nthe channel map {channels.source} needs:")
+    for name, r in sorted(reports.items()):
+        state = "ok" if not r.problems else "PROBLEM: " + "; ".join(r.problems)
+        if r.product:
+            test = "FAILED" if r.self_test.startswith("failed") else r.self_test
+            print(f"  {name:12s} {r.product:10s} serial {r.serial}, chassis {r.chassis} slot "
+                  f"{r.slot}, {'simulated in NI MAX' if r.simulated else 'real'}, self-test "
+                  f"{test}: {state}")
+        else:
+            print(f"  {name:12s} {r.expected_product:10s} {state}")
+        print(f"  {'':12s} {', '.join(uses[name])}")
     return EXIT_OK if ok else EXIT_FAILED

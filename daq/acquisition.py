@@ -142,6 +142,7 @@ class Acquisition:
         on_progress: Callable[[Progress], None] | None = None,
         progress_interval_s: float = 0.25,
         live_seconds: float = 60.0,
+        wall_clock: Callable[[], float] = time.time,
     ):
         self.backend = backend
         self.channels = channels
@@ -149,6 +150,8 @@ class Acquisition:
         self._writer_factory = writer_factory
         self._on_progress = on_progress
         self._progress_interval = progress_interval_s
+        self._wall_clock = wall_clock
+        """POSIX seconds (UTC) for the start time of the recording."""
         self.live = LiveBuffer(channels.names, int(live_seconds * channels.rate_hz),
                                channels.rate_hz)
         self._stop = threading.Event()
@@ -190,9 +193,9 @@ class Acquisition:
         try:
             info = self.backend.open(self.channels)
             writer = self._writer_factory(info)
-            before = time.time()
+            before = self._wall_clock()
             self.backend.start()
-            writer.set_start_time(before, time.time())
+            writer.set_start_time(before, self._wall_clock())
             last_progress = -math.inf
             while True:
                 if self._stop.is_set():

@@ -280,7 +280,7 @@ class NiBackend:
         if simulated and not self.allow_simulated_devices:
             problems.append("is simulated in NI MAX (use --allow-simulated-devices to accept)")
         if test.startswith("failed"):
-            problems.append(f"self-test {test}")
+            problems.append(f"failed its self-test ({test.removeprefix('failed: ')})")
         return DeviceReport(name, product, serial_text, chassis, slot, simulated, test,
                             expected, tuple(problems))
 
