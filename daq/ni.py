@@ -482,6 +482,7 @@ class NiBackend:
             rate, sample_mode=c.AcquisitionType.CONTINUOUS, samps_per_chan=buffer),
             configuring=True)
         if master is not None:
+            self._lock_to_reference_clock(task)
             self._call(lambda: task.triggers.start_trigger.cfg_dig_edge_start_trig(
                 f"/{master}/ai/StartTrigger"), configuring=True)
 

@@ -3,6 +3,7 @@ durability at the close, the run log."""
 
 import datetime as dt
 import logging
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -158,7 +159,7 @@ def test_the_run_log_rotates(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("mounting", [1.0, -1.0])
 def test_an_inverted_laser_scale_is_accepted(tmp_path, mounting):
-    text = (CHANNELS.source and open(CHANNELS.source).read())
+    text = Path(CHANNELS.source).read_text()
     bench_file = tmp_path / "bench.toml"
     bench_file.write_text(text.replace("slope_m_per_v = 0.03, offset_m = 0.0 }",
                                        f"slope_m_per_v = {0.03 * mounting}, offset_m = 0.0 }}",
