@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from app.errors import EXIT_FAILED, EXIT_OK
-from daq.reader import validate_recording
+from daq.reader import RecordingFormatError, open_recording, validate_recording
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -26,10 +26,38 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     results = [validate_recording(path) for path in args.files]
+    ages = [calibration_line(r.path) if r.n_samples is not None else "" for r in results]
     if args.json:
         print(json.dumps([{"path": str(r.path), "ok": r.ok, "verdict": r.verdict,
-                           "samples": r.n_samples} for r in results], indent=2))
+                           "samples": r.n_samples, "calibration": age}
+                          for r, age in zip(results, ages, strict=True)], indent=2))
     else:
-        for r in results:
+        for r, age in zip(results, ages, strict=True):
             print(f"{r.path}: {'OK ' if r.ok else ''}{r.verdict}")
+            if age:
+                print(f"  calibration: {age}")
     return EXIT_OK if all(r.ok for r in results) else EXIT_FAILED
+
+
+def calibration_line(path: Path) -> str:
+    """The calibration a recording used and its age at the run, in one line ('' if none)."""
+    try:
+        with open_recording(path) as rec:
+            channels = rec.calibration
+    except (RecordingFormatError, OSError, KeyError, ValueError):
+        return ""
+    groups: dict[tuple[str, str], list[str]] = {}
+    ages: dict[tuple[str, str], float] = {}
+    for name, cal in channels.items():
+        key = (str(cal.get("method", "")), str(cal.get("date", ""))[:10])
+        groups.setdefault(key, []).append(name)
+        ages[key] = max(ages.get(key, 0.0), float(cal.get("age_days", float("nan"))))
+    parts = []
+    for (method, day), names in groups.items():
+        who = f"{names[0]}..{names[-1]}" if len(names) > 2 else ", ".join(names)
+        if not day:
+            parts.append(f"{who} never calibrated (nominal values)")
+        else:
+            parts.append(f"{who} {method} of {day} ({ages[(method, day)]:.0f} days old at the "
+                         "run)")
+    return "; ".join(parts)

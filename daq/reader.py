@@ -172,6 +172,17 @@ class Recording:
         return json.loads(_text(self._acq["settings"][()]))
 
     @property
+    def calibration(self) -> dict[str, dict[str, object]]:
+        """Channel -> the calibration it was scaled with (method, date, age_days at the run,
+        values); empty for files written before the calibration group existed."""
+        group = self._entry.get("calibration")
+        if group is None:
+            return {}
+        return {name: {k: (_text(v) if isinstance(v, bytes | np.bytes_ | str) else v)
+                       for k, v in group[name].attrs.items()}
+                for name in group if isinstance(group[name], h5py.Group)}
+
+    @property
     def protocol_text(self) -> str:
         return _text(self._entry["protocol"][()]) if "protocol" in self._entry else ""
 
@@ -302,6 +313,9 @@ def _complete_run_problems(rec: Recording) -> list[str]:
     for group in ("sample/parameters", "instrument"):
         if group not in rec._entry:
             problems.append(f"/entry/{group} is missing")
+    unknown = sorted(set(rec.calibration) - set(rec.channel_names))
+    if unknown:
+        problems.append(f"/entry/calibration names channels not recorded: {', '.join(unknown)}")
     if rec.format_version < 1:
         problems.append(f"format version {rec.format_version} is not valid")
     return problems
