@@ -245,14 +245,18 @@ def test_short_disturbances_during_the_hold_are_not_releases(writer_factory, dis
 
 def test_an_unexpected_error_still_closes_the_file_as_failed(writer_factory):
     factory = writer_factory("boom.h5", CHANNELS)
+    b = bench()
+    read = b.read
 
-    def broken_display(progress):
-        if progress.samples > 3000:
-            raise ZeroDivisionError("display bug")
+    def buggy_read(timeout):  # a bug in a backend (a display error no longer stops a run)
+        block = read(timeout)
+        if block.first_index > 3000:
+            raise ZeroDivisionError("backend bug")
+        return block
 
-    acquisition = Acquisition(bench(), CHANNELS, factory, AcquisitionSettings(),
-                              on_progress=broken_display, progress_interval_s=0.0)
+    b.read = buggy_read
+    acquisition = Acquisition(b, CHANNELS, factory, AcquisitionSettings())
     result = acquisition.run()
-    assert result.status is RunStatus.FAILED and "display bug" in str(result.error)
+    assert result.status is RunStatus.FAILED and "backend bug" in str(result.error)
     verdict = validate_recording(factory.path)
     assert verdict.verdict.startswith("failed at sample") and verdict.n_samples > 3000
