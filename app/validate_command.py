@@ -54,7 +54,7 @@ def calibration_line(path: Path) -> str:
         ages[key] = max(ages.get(key, 0.0), float(cal.get("age_days", float("nan"))))
     parts = []
     for (method, day), names in groups.items():
-        who = f"{names[0]}..{names[-1]}" if len(names) > 2 else ", ".join(names)
+        who = ", ".join(names)
         if not day:
             parts.append(f"{who} never calibrated (nominal values)")
         else:

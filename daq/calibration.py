@@ -464,8 +464,11 @@ def save(bench_path: Path, result: CalibrationResult, *,
         if keys is not None:
             current[entry.channel] = {"method": entry.method, "date": entry.date,
                                       **{k: entry.values[k] for k in keys}}
-        rows.append({"channel": entry.channel, "method": entry.method, "date": entry.date,
-                     **entry.values, "previous": entry.previous})
+        row = {"channel": entry.channel, "method": entry.method, "date": entry.date,
+               **entry.values}
+        if entry.previous:
+            row["previous"] = entry.previous
+        rows.append(row)
     new_text = head + "\n" + _section(current, rows)
     stamp = _utc(now).replace(":", "").replace("-", "")
     temporary = path.with_name(f".{path.name}.{os.getpid()}.new")

@@ -1166,6 +1166,17 @@ def _read_error(text: str) -> tuple[int, int]:
     return parsed
 
 
+def _assignment(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        number = math.nan
+    if not sep or not name or not math.isfinite(number):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=NUMBER, e.g. tension_1=0.05")
+    return name, number
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m daq.ni_sim_server``: serve the simulated chassis until Ctrl-C or SIGTERM."""
     parser = argparse.ArgumentParser(
@@ -1182,6 +1193,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--read-error", type=_read_error, default=None, metavar="CODE@SAMPLE",
                         help="fail every read reaching SAMPLE with DAQmx error CODE")
     parser.add_argument("--bench", type=Path, default=None, help="channel map (bench.toml)")
+    parser.add_argument("--bridge-zero", type=_assignment, action="append", default=[],
+                        metavar="CELL=MV_PER_V",
+                        help="a load cell's zero balance, e.g. tension_1=0.05 (repeatable)")
+    parser.add_argument("--slack-cables", action="store_true",
+                        help="the load cells carry no load (for calibrate tare)")
+    parser.add_argument("--simulated-devices", action="store_true",
+                        help="report the devices as simulated in NI MAX")
     args = parser.parse_args(argv)
 
     model = Model(args.model)
@@ -1191,7 +1209,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         channels = load_channel_map(args.bench)
-        server = SimulatedDaqmxServer(factory, channels, read_error=args.read_error)
+        server = SimulatedDaqmxServer(factory, channels, read_error=args.read_error,
+                                      bridge_zero_mv_per_v=dict(args.bridge_zero),
+                                      simulated_devices=args.simulated_devices)
+        server.slack_cables = args.slack_cables
         server.start(args.port)
     except (DaqError, OSError) as err:
         print(f"ni_sim_server: {err}", file=sys.stderr)

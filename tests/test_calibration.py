@@ -199,7 +199,8 @@ def test_the_recording_stores_its_calibration(server, bench_file, tmp_path):
     assert verdict.ok
     shown = subprocess.run([sys.executable, "-m", "app.cli", "validate", str(path)],
                            capture_output=True, text=True, check=False, cwd=ROOT)
-    assert "calibration: tension_1..tension_4 tare of 2026-12-01" in shown.stdout
+    assert ("calibration: tension_1, tension_2, tension_3, tension_4 tare of 2026-12-01"
+            in shown.stdout)
     assert "z1, z2 never calibrated" in shown.stdout
 
 
