@@ -64,6 +64,16 @@ def record(backend, factory, channels=CHANNELS, seconds=2.0):
                        AcquisitionSettings(max_duration_s=seconds)).run()
 
 
+def while_open(server, query, channels=CHANNELS, **options):
+    """The backend's DeviceInfo and ``query()`` of the server while the backend is open."""
+    backend = NiBackend(grpc_address=server.address, **options)
+    info = backend.open(channels)
+    try:
+        return info, query()
+    finally:
+        backend.close()
+
+
 def edited_bench(tmp_path, old, new, count=1):
     text = Path(CHANNELS.source).read_text()
     assert old in text
@@ -77,12 +87,7 @@ def edited_bench(tmp_path, old, new, count=1):
 
 def test_the_bridge_setup_reaches_the_server_as_the_map_says(serve, writer_factory):
     server = serve()
-    backend = NiBackend(grpc_address=server.address)
-    backend.open(CHANNELS)
-    try:
-        setups = server.bridge_setups(BRIDGE_TASK)
-    finally:
-        backend.close()
+    _, setups = while_open(server, lambda: server.bridge_setups(BRIDGE_TASK))
     assert list(setups) == [c.name for c in LOAD_CELLS]
     for spec in LOAD_CELLS:
         setup = setups[spec.name]
@@ -101,12 +106,7 @@ def test_remote_sense_is_configured_where_the_wiring_has_it(serve, tmp_path):
     path = edited_bench(tmp_path, "remote_sense = false", "remote_sense = true")
     channels = load_channel_map(path)
     server = serve(channels)
-    backend = NiBackend(grpc_address=server.address)
-    backend.open(channels)
-    try:
-        setups = server.bridge_setups(BRIDGE_TASK)
-    finally:
-        backend.close()
+    _, setups = while_open(server, lambda: server.bridge_setups(BRIDGE_TASK), channels)
     senses = [setups[c.name]["excit_sense"] for c in LOAD_CELLS]
     assert senses == [Sense.REMOTE.value] + [Sense.LOCAL.value] * 3
 
@@ -154,12 +154,9 @@ def test_nidaqmx_default_excitation_is_refused(serve):
 def test_start_trigger_mode_locks_both_tasks_to_the_chassis_reference_clock(serve,
                                                                            writer_factory):
     server = serve()
-    backend = NiBackend(grpc_address=server.address, sync=SyncMode.START_TRIGGER)
-    info = backend.open(CHANNELS)
-    try:
-        timings = {t: server.timing(t) for t in (BRIDGE_TASK, LASER_TASK)}
-    finally:
-        backend.close()
+    info, timings = while_open(
+        server, lambda: {t: server.timing(t) for t in (BRIDGE_TASK, LASER_TASK)},
+        sync=SyncMode.START_TRIGGER)
     for timing in timings.values():
         assert timing["ref_clk_src"] == "PXIe_Clk100" and timing["ref_clk_rate"] == 100e6
     assert timings[LASER_TASK]["start_trigger"] == "/PXI1Slot2/ai/StartTrigger"
@@ -168,12 +165,7 @@ def test_start_trigger_mode_locks_both_tasks_to_the_chassis_reference_clock(serv
 
 def test_sample_clock_mode_needs_no_reference_clock(serve):
     server = serve()
-    backend = NiBackend(grpc_address=server.address)
-    backend.open(CHANNELS)
-    try:
-        laser = server.timing(LASER_TASK)
-    finally:
-        backend.close()
+    _, laser = while_open(server, lambda: server.timing(LASER_TASK))
     assert laser["source"] == "/PXI1Slot2/ai/SampleClock" and laser["ref_clk_src"] == ""
 
 
