@@ -122,7 +122,7 @@ def run(args: argparse.Namespace, prompt: Callable[[str], str] | None = None) ->
     return EXIT_FAILED if failed else EXIT_OK
 
 
-def _backend(args: argparse.Namespace):
+def _backend(args: argparse.Namespace) -> NiBackend:
     return NiBackend(grpc_address=args.ni_grpc,
                      allow_simulated_devices=args.allow_simulated_devices)
 
@@ -132,7 +132,8 @@ def _wait(args: argparse.Namespace, prompt: Callable[[str], str], text: str) -> 
         prompt(f"{text} ")
 
 
-def _laser(args, channels: ChannelMap, backend, seconds: float, prompt):
+def _laser(args: argparse.Namespace, channels: ChannelMap, backend: NiBackend, seconds: float,
+           prompt: Callable[[str], str]) -> calibration.LaserCalibration:
     name = args.channel
     lasers = [c.name for c in channels.channels if c.kind is ChannelKind.LASER]
     if name not in lasers:
@@ -149,7 +150,8 @@ def _laser(args, channels: ChannelMap, backend, seconds: float, prompt):
     return calibration.laser_two_point(channels, name, points[0], points[1])
 
 
-def _print(args, result, saved) -> None:
+def _print(args: argparse.Namespace, result: calibration.CalibrationResult,
+           saved: calibration.SavedCalibration) -> None:
     entries = [{"channel": e.channel, "method": e.method, "date": e.date, **e.values,
                 "previous": e.previous} for e in saved.entries]
     if args.json:

@@ -5,7 +5,7 @@ here prints, prompts or parses arguments. Measuring functions take an open ``Raw
 backend: ``NiBackend.measure_raw``) and the channel map; results are frozen dataclasses; ``save``
 writes them into the bench configuration.
 
-    measure(source, channels, names, seconds=1.0) -> dict[str, Reading]
+    measure(source, channels, names, seconds=1.0, *, shunt=False) -> dict[str, Reading]
         Mean and spread of raw readings: bridges in mV/V, lasers in V.
     tare(source, channels, seconds=2.0, *, now=None) -> TareResult
         Cables slack: each load cell's mV/V becomes its new zero.
@@ -23,7 +23,14 @@ writes them into the bench configuration.
     history(bench_path) -> tuple[HistoryEntry, ...]
         Every calibration recorded in a bench file, oldest first.
     calibration_status(channels, now=None) -> CalibrationStatus
-        Each channel's calibration age and the ones older than the configured limit.
+        Each channel's calibration age and the ones older than the configured limit;
+        ``.warning()`` is one line ('' when every channel is recent).
+
+Results: ``TareResult(date, zeros: (ZeroChange(channel, zero_mv_per_v, previous_mv_per_v,
+reading, shift_per_mv_per_v; .shift_n),...))``, ``LaserCalibration(date, channel, points,
+scale, previous)``, ``ShuntResult(date, checks: (ShuntCheck(channel, expected_mv_per_v,
+measured_mv_per_v, tolerance, off, on; .error, .passed),...); .passed, .failures())``. Misuse
+(an unknown channel, points too close) raises ValueError; hardware errors are ``daq.errors``.
 
 The ``[calibration]`` section of the bench file is the part after the ``MARKER`` line, written
 only by ``save`` (atomically, the old file kept as ``<file>.<UTC time>.bak``); everything above
