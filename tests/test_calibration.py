@@ -5,6 +5,7 @@ import datetime as dt
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import h5py
@@ -13,6 +14,8 @@ import pytest
 
 from analysis import Model
 from app import cli
+from app.protocol import load_protocol
+from app.runner import ProtocolRunner
 from daq import calibration
 from daq.acquisition import Acquisition, AcquisitionSettings
 from daq.channels import ChannelKind, LinearScale, load_channel_map
@@ -307,3 +310,25 @@ def test_a_failed_shunt_check_records_nothing(bench_file, tmp_path):
     assert out.returncode == 1 and not (tmp_path / "f.h5").exists()
     assert "shunt check failed: tension_4 -50.00%" in out.stderr
     assert f"(log: {tmp_path / 'cdpr-bench.log'})" in out.stderr
+
+
+def test_the_runner_writes_the_run_id_and_the_shunt_check_into_each_recording(tmp_path):
+    tmd = load_protocol(ROOT / "protocols/tmd.toml")
+    short = replace(tmd, repetitions=1, release=replace(tmd.release, max_duration_s=5.0))
+    check = {"date": "2026-12-01T09:30:00Z", "passed": True, "checks": []}
+    summary = ProtocolRunner([short], lambda p, k: bench(), CHANNELS, tmp_path,
+                             run_id="run-7", shunt_check=check).run()
+    path = summary.protocols[0].repetitions[0].path
+    with h5py.File(path, "r") as f:
+        assert f["entry/acquisition/run_id"][()].decode() == "run-7"
+        assert json.loads(f["entry/calibration/shunt_check"][()]) == check
+
+
+def test_the_validator_refuses_a_calibration_of_a_channel_not_recorded(server, tmp_path):
+    path = tmp_path / "x.h5"
+    record(bench(), CHANNELS, path, seconds=1.0)
+    assert validate_recording(path).ok
+    with h5py.File(path, "r+") as f:
+        f["entry/calibration"].create_group("tension_9")
+    verdict = validate_recording(path)
+    assert not verdict.ok and "names channels not recorded: tension_9" in verdict.verdict
