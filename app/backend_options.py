@@ -12,3 +12,7 @@ def add_backend_arguments(p: argparse.ArgumentParser) -> None:
     hw.add_argument("--backend", choices=["simulated", "ni"], help="which backend to use")
     p.add_argument("--ni-grpc", metavar="HOST:PORT", default=None,
                    help="NI backend: talk to an NI gRPC Device Server instead of the local driver")
+    p.add_argument("--bench-variability", default=None, metavar="default|none|FILE.toml",
+                   help="simulated bench: scatter the operator's release and hold, mu, f_pt and "
+                        "the sensors' zero drifts per repetition (seeded, recorded in the file "
+                        "as bench_truth); default: the protocol's [variability] table, else none")

@@ -15,6 +15,7 @@ from app.decay import MIN_TAIL_S
 from daq.acquisition import MAX_DURATION_S
 from daq.channels import KNOWN_CHANNELS
 from daq.config_file import ConfigFileError, Table, load_toml
+from daq.variability import BenchVariability, VariabilityError
 
 
 class ProtocolError(ValueError):
@@ -75,6 +76,8 @@ class Protocol:
     acceptance: Acceptance
     required_sensors: tuple[str, ...]
     adjustable: tuple[Adjustable, ...] = ()
+    variability: BenchVariability | None = None
+    """How the simulated bench scatters between repetitions (``[variability]``); None: not."""
     description: str = ""
     path: str = ""
     text: str = field(default="", repr=False)
@@ -179,6 +182,15 @@ def load_protocol(path: Path | str) -> Protocol:
         )
         rel.finish()
 
+        variability = None
+        if root.has("variability"):
+            variability = BenchVariability.from_table(root.table("variability"),
+                                                      name=f"protocol {name}")
+            try:
+                variability.check_release(release.displacement_m)
+            except VariabilityError as err:
+                root.fail(f"[variability]: {err}")
+
         sensors = root.table("sensors")
         required = sensors.raw("required", expected="a list of channel names")
         if not isinstance(required, list) or not required or not all(
@@ -214,6 +226,7 @@ def load_protocol(path: Path | str) -> Protocol:
         raise ProtocolError(str(err)) from None
     return Protocol(
         parameters=parameters, release=release, acceptance=acceptance,
-        required_sensors=tuple(required), adjustable=tuple(adjustable), path=str(path),
+        required_sensors=tuple(required), adjustable=tuple(adjustable), variability=variability,
+        path=str(path),
         text=text, **protocol,
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import secrets
 import sys
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from daq.ni import NiBackend, SyncMode
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
 from daq.simulated import Fault, FaultKind, Operator, SimulatedBench, parse_speed
+from daq.variability import MAX_REPETITION, BenchTruth, parse_variability
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -65,7 +67,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
                    help="inject a fault on the simulated bench; repeatable")
     p.add_argument("--seed", type=non_negative_int, default=None,
-                   help="seed of the simulated noise (an integer >= 0)")
+                   help="seed of the simulated noise and of the bench variability (an integer "
+                        ">= 0; without it the variability's seed is drawn and recorded)")
+    p.add_argument("--repetition", type=int, default=1, metavar="K",
+                   help="with --bench-variability: which repetition of a series to draw "
+                        f"(1..{MAX_REPETITION}, default 1)")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
                    help="channel map (default: the repository's daq/bench.toml)")
     p.add_argument("--out", type=Path, required=True, metavar="FILE.h5",
@@ -91,6 +97,21 @@ def _settings(args: argparse.Namespace, faults: list[Fault]) -> AcquisitionSetti
         raise UsageError(str(err)) from err
 
 
+def _truth(args: argparse.Namespace, params: Parameters) -> BenchTruth | None:
+    """This run's draw of --bench-variability (None for none), seeded by --seed or a fresh,
+    recorded seed."""
+    if not 1 <= args.repetition <= MAX_REPETITION:
+        raise UsageError(f"--repetition {args.repetition}: must be in [1, {MAX_REPETITION}]")
+    if args.bench_variability is None:
+        return None
+    scatter = parse_variability(args.bench_variability)
+    if scatter.is_none:
+        return None
+    seed = args.seed if args.seed is not None else secrets.randbelow(2**31)
+    return scatter.draw(params, Operator().displacement_m, args.hold, seed=seed,
+                        repetition=args.repetition)
+
+
 def run(args: argparse.Namespace) -> int:
     model = Model(args.model)
     try:
@@ -114,15 +135,19 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--stop-when-settled {args.stop_when_settled:g}: the margin must be at "
                          f"least {MIN_TAIL_S:g} s (what the analysis needs to call a run settled)")
     settings = _settings(args, faults)
+    try:
+        truth = _truth(args, params)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
 
     if args.backend == "ni":
-        if faults:
-            raise UsageError("--fault is for the simulated bench only")
+        if faults or truth is not None:
+            raise UsageError("--fault and --bench-variability are for the simulated bench only")
         backend = NiBackend(grpc_address=args.ni_grpc, sync=SyncMode(args.sync),
                             null_bridge_offsets=args.null_bridges)
     else:
         backend = SimulatedBench(model, params, operator=Operator(hold_s=args.hold),
-                                 faults=faults, speed=speed, seed=args.seed,
+                                 faults=faults, speed=speed, seed=args.seed, truth=truth,
                                  block_size=1000 if math.isinf(speed) else 50,
                                  decay_s=args.duration + 60.0)
 
@@ -161,6 +186,8 @@ def run(args: argparse.Namespace) -> int:
         summary["error"] = {"kind": e.kind, "code": e.code, "message": e.message,
                             "sample_index": e.sample_index}
     with open_recording(result.path) as rec:
+        recorded_truth = rec.bench_truth
+        summary["bench_truth"] = recorded_truth.as_json() if recorded_truth else None
         decay = recorded_decay(rec)
         if decay is not None:
             settling = measured_settling(decay, args.band)

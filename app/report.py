@@ -6,9 +6,23 @@ import json
 from pathlib import Path
 
 from app.plots import RepetitionCurves, plot_repetitions, plot_settling_comparison
-from app.runner import RunSummary
+from app.runner import ProtocolResult, RunSummary, SettlingSpread
 
 MM = 1e3
+UM_PER_H = 1e6 * 3600.0
+
+
+def _spread_dict(spread: SettlingSpread | None) -> dict[str, float | int | None] | None:
+    if spread is None:
+        return None
+    std = None if spread.n < 2 else spread.std_s
+    return {"n": spread.n, "mean_s": spread.mean_s, "std_s": std, "min_s": spread.min_s,
+            "max_s": spread.max_s, "range_s": spread.range_s}
+
+
+def _variability_name(p: ProtocolResult) -> str:
+    names = {r.truth.variability.name for r in p.repetitions if r.truth is not None}
+    return ", ".join(sorted(names)) or "none"
 
 
 def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[str, object]:
@@ -30,6 +44,8 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
                 "acceptance": p.protocol.acceptance.describe(),
                 "simulated_settling_time_s": p.simulated_settling_time_s,
                 "verdict": p.verdict.value,
+                "settling_spread": _spread_dict(p.spread),
+                "bench_variability": _variability_name(p),
                 "repetitions": [
                     {
                         "index": r.index,
@@ -41,6 +57,7 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
                         "simulated_settling_time_s": r.simulated_settling_time_s,
                         "rms_residual_m": r.rms_residual_m,
                         "release_displacement_m": r.release_displacement_m,
+                        "bench_truth": r.truth.as_json() if r.truth is not None else None,
                     }
                     for r in p.repetitions
                 ],
@@ -52,6 +69,26 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
 
 def _cell(value: float | None) -> str:
     return "—" if value is None else f"{value:.2f}"
+
+
+def _truth_table(p: ProtocolResult) -> list[str]:
+    """What the simulated bench drew for each repetition, beside what was measured."""
+    reps = [r for r in p.repetitions if r.truth is not None]
+    if not reps:
+        return []
+    lines = ["", "What the simulated bench did (its drawn variability, from each file's "
+             "bench_truth; seed " + ", ".join(sorted({str(r.truth.seed) for r in reps})) + "):",
+             "", "| test | release aim (mm) | release true (mm) | release measured (mm) | hold (s) "
+             "| mu | f_pt (N) | laser drift z1 (µm/h) |", "|---|---|---|---|---|---|---|---|"]
+    for r in reps:
+        t = r.truth
+        measured = ("—" if r.release_displacement_m is None
+                    else f"{r.release_displacement_m * MM:.3f}")
+        lines.append(
+            f"| {r.index} | {t.release_displacement_m * MM:.3f} | {t.release_z1_m * MM:.3f} | "
+            f"{measured} | {t.hold_s:.2f} | {t.mu:.4f} | {t.f_pt:.3f} | "
+            f"{t.laser_drift_m_per_s[0] * UM_PER_H:+.1f} |")
+    return lines
 
 
 def write_report(summary: RunSummary, out_dir: Path) -> Path:
@@ -82,9 +119,17 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
             else:
                 cells.append(f"{rep.settling_time_s:.2f}")
         lines.append(f"| Test {k} | " + " | ".join(cells) + " |")
+    spreads = [p.spread for p in summary.protocols]
+    lines.append("| Tests: mean ± std | " + " | ".join(
+        "—" if s is None else f"{s.mean_s:.2f} ± {_cell(s.std_s if s.n > 1 else None)}"
+        for s in spreads) + " |")
+    lines.append("| Tests: min to max (range) | " + " | ".join(
+        "—" if s is None else f"{s.min_s:.2f} to {s.max_s:.2f} ({s.range_s:.2f})"
+        for s in spreads) + " |")
     lines += ["", "Settling: last time |z1 - z_eq| exceeds the band (a fraction of the release "
               "displacement), z_eq from the settled tail. Simulated: the protocol's parameters "
-              "from the nominal release.", ""]
+              "from the nominal release. Std: sample standard deviation of the tests that "
+              "settled.", ""]
     if summary.protocols:
         chart = plot_settling_comparison(
             out_dir / "settling_times.png", names,
@@ -98,6 +143,7 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
             f"## {proto.name}: {proto.title}", "",
             f"- protocol file `{proto.path}`, sha256 `{proto.sha256}`",
             f"- model `{proto.model.value}`; acceptance: {proto.acceptance.describe()}",
+            f"- simulated bench variability: {_variability_name(p)}",
             f"- verdict: **{p.verdict.value.upper()}**", "",
             "| test | recording | status | settling (s) | simulated (s) | RMS residual (mm) "
             "| verdict | why |",
@@ -117,6 +163,7 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
                     None if r.decay.z2 is None else r.decay.z2 - r.decay.z_eq, r.simulated_z1,
                     proto.release.band * (r.release_displacement_m or proto.release.displacement_m),
                 ))
+        lines += _truth_table(p)
         if rows:
             figure = plot_repetitions(out_dir / f"{proto.name}.png", proto.title, rows)
             lines += ["", f"![{proto.name}]({figure.name})"]

@@ -21,6 +21,7 @@ from daq.channels import load_channel_map
 from daq.errors import ConfigurationError
 from daq.ni import NiBackend
 from daq.simulated import Operator, SimulatedBench, parse_speed
+from daq.variability import BenchVariability, VariabilityError, parse_variability
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -43,7 +44,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", default="max", metavar="realtime|max|FACTOR",
                    help="pace of the simulated bench (default max)")
     p.add_argument("--seed", type=non_negative_int, default=1,
-                   help="seed of the simulated noise; repetition k uses seed + k (default 1)")
+                   help="seed of the simulated noise (repetition k uses seed + k) and of the "
+                        "bench variability's draws (default 1)")
     p.add_argument("--set", dest="assignments", action="append", default=[],
                    metavar="NAME=VALUE", help="change an adjustable parameter of the protocols")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
@@ -59,6 +61,30 @@ def _out_dir(args: argparse.Namespace) -> Path:
     return args.out
 
 
+def _variabilities(args: argparse.Namespace,
+                   protocols: list[Protocol]) -> dict[str, BenchVariability | None]:
+    """Each protocol's bench variability: --bench-variability, else its own table; None for
+    none. Checked against each protocol's release before anything runs."""
+    chosen = None if args.bench_variability is None else parse_variability(args.bench_variability)
+    if args.backend == "ni":
+        if chosen is not None and not chosen.is_none:
+            raise UsageError("--bench-variability is for the simulated bench only (the real "
+                             "bench scatters by itself)")
+        return {p.name: None for p in protocols}
+    out = {}
+    for protocol in protocols:
+        scatter = chosen if chosen is not None else protocol.variability
+        if scatter is not None and scatter.is_none:
+            scatter = None
+        if scatter is not None:
+            try:
+                scatter.check_release(protocol.release.displacement_m)
+            except VariabilityError as err:
+                raise UsageError(f"{protocol.path}: {err}") from err
+        out[protocol.name] = scatter
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         protocols: list[Protocol] = [
@@ -66,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
         ]
         speed = parse_speed(args.speed)
         channels = load_channel_map(args.bench)
+        variability = _variabilities(args, protocols)
     except (ProtocolError, ValueError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
     names = [p.name for p in protocols]
@@ -82,10 +109,14 @@ def run(args: argparse.Namespace) -> int:
     def backend(protocol: Protocol, k: int) -> Backend:
         if args.backend == "ni":
             return NiBackend(grpc_address=args.ni_grpc)
-        operator = Operator(displacement_m=protocol.release.displacement_m,
-                            hold_s=protocol.release.hold_s)
+        release = protocol.release
+        operator = Operator(displacement_m=release.displacement_m, hold_s=release.hold_s)
+        scatter = variability[protocol.name]
+        truth = None if scatter is None else scatter.draw(
+            protocol.parameters, release.displacement_m, release.hold_s, seed=args.seed,
+            repetition=k)
         return SimulatedBench(protocol.model, protocol.parameters, operator=operator,
-                              speed=speed, seed=args.seed + k,
+                              speed=speed, seed=args.seed + k, truth=truth,
                               block_size=1000 if math.isinf(speed) else 50,
                               decay_s=protocol.release.max_duration_s + 60.0)
 

@@ -27,6 +27,7 @@ from daq.backend import Backend
 from daq.channels import ChannelMap
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
+from daq.variability import BenchTruth
 
 BackendFactory = Callable[[Protocol, int], Backend]
 """(protocol, repetition number from 1) -> a fresh backend for that repetition."""
@@ -52,8 +53,36 @@ class RepetitionResult:
     simulated_settling_time_s: float | None = None
     rms_residual_m: float | None = None
     release_displacement_m: float | None = None
+    truth: BenchTruth | None = None
+    """What the simulated bench did (its drawn variability), when it recorded that."""
     decay: Decay | None = field(default=None, repr=False, compare=False)
     simulated_z1: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class SettlingSpread:
+    """How the repetitions' measured settling times scatter (s)."""
+
+    n: int
+    mean_s: float
+    std_s: float
+    """Sample standard deviation (n - 1 in the denominator); NaN for a single repetition."""
+    min_s: float
+    max_s: float
+
+    @property
+    def range_s(self) -> float:
+        return self.max_s - self.min_s
+
+    @classmethod
+    def of(cls, times: Sequence[float]) -> SettlingSpread | None:
+        """The spread of ``times``; None when there are none."""
+        values = np.asarray(times, dtype=float)
+        if not values.size:
+            return None
+        std = float(np.std(values, ddof=1)) if values.size > 1 else float("nan")
+        return cls(int(values.size), float(values.mean()), std, float(values.min()),
+                   float(values.max()))
 
 
 @dataclass(frozen=True)
@@ -62,6 +91,12 @@ class ProtocolResult:
     simulated_settling_time_s: float | None
     """The protocol's nominal release, simulated (the 'Simulated' row of Table 2)."""
     repetitions: tuple[RepetitionResult, ...]
+
+    @property
+    def spread(self) -> SettlingSpread | None:
+        """Of the repetitions that settled."""
+        return SettlingSpread.of([r.settling_time_s for r in self.repetitions
+                                  if r.settling_time_s is not None])
 
     @property
     def verdict(self) -> Verdict:
@@ -236,7 +271,8 @@ class ProtocolRunner:
                  error: str) -> RepetitionResult:
         with open_recording(path) as rec:
             decay = recorded_decay(rec)
-        base = dict(protocol=protocol.name, index=k, path=str(path), status=status)
+            truth = rec.bench_truth
+        base = dict(protocol=protocol.name, index=k, path=str(path), status=status, truth=truth)
         if status is RunStatus.ABORTED:
             return RepetitionResult(**base, verdict=Verdict.ABORTED, reasons=("aborted",),
                                     decay=decay)

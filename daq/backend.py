@@ -8,6 +8,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from daq.channels import ChannelMap
+from daq.variability import BenchTruth
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,8 @@ class DeviceInfo:
     synchronisation: str = ""
     """How the modules share one timebase, in words."""
     details: dict[str, str] = field(default_factory=dict)
+    truth: BenchTruth | None = None
+    """A simulated bench's drawn variability for this run (``daq.variability``), else None."""
 
 
 @runtime_checkable

@@ -15,6 +15,7 @@ import numpy as np
 
 from analysis import Model, Parameters
 from daq.recording import FORMAT_NAME, FORMAT_VERSION, Event, RunStatus
+from daq.variability import BOUNDS, BenchTruth, BenchVariability, VariabilityError
 
 
 class RecordingFormatError(ValueError):
@@ -176,6 +177,21 @@ class Recording:
         return _text(self._entry["protocol"][()]) if "protocol" in self._entry else ""
 
     @property
+    def bench_truth(self) -> BenchTruth | None:
+        """What the simulated bench did (``/entry/bench_truth``), None when the file has none;
+        RecordingFormatError when the block is damaged."""
+        if "bench_truth" not in self._entry:
+            return None
+        group = self._entry["bench_truth"]
+        try:
+            spec = json.loads(_text(group.attrs["variability"]))
+            variability = BenchVariability(**{k: float(spec[k]) for k in BOUNDS},
+                                           name=_text(group.attrs["variability_name"]))
+            return BenchTruth.from_values({k: group[k][()] for k in group}, variability)
+        except (KeyError, TypeError, ValueError, VariabilityError) as err:
+            raise RecordingFormatError(f"{self.path}: damaged bench_truth block: {err}") from err
+
+    @property
     def channel_attributes(self) -> dict[str, dict[str, object]]:
         group = self._entry["instrument"]
         return {n: {k: v for k, v in group[n].attrs.items()} for n in self.channel_names}
@@ -284,6 +300,25 @@ def _consistency_problems(rec: Recording) -> list[str]:
     return problems
 
 
+def _truth_problems(rec: Recording) -> list[str]:
+    """A simulated bench's truth block, when present, must be whole and plausible."""
+    try:
+        truth = rec.bench_truth
+    except RecordingFormatError as err:
+        return [str(err).removeprefix(f"{rec.path}: ")]
+    if truth is None:
+        return []
+    problems = []
+    if truth.repetition < 1 or not (truth.mu >= 0 and truth.f_pt > 0 and truth.hold_s >= 0):
+        problems.append("bench_truth: repetition, mu, f_pt or hold_s out of range")
+    if truth.release_index >= 0 and truth.release_index >= max(rec.n_samples, 1):
+        problems.append(f"bench_truth: release index {truth.release_index} outside the data")
+    drifts = (*truth.laser_drift_m_per_s, *truth.load_cell_drift_n_per_s)
+    if len(drifts) != 6 or not all(np.isfinite(drifts)):
+        problems.append("bench_truth: the drift rates are not 2 lasers and 4 load cells")
+    return problems
+
+
 def _complete_run_problems(rec: Recording) -> list[str]:
     """What a run that ended cleanly must also have."""
     problems = []
@@ -302,6 +337,7 @@ def _complete_run_problems(rec: Recording) -> list[str]:
     for group in ("sample/parameters", "instrument"):
         if group not in rec._entry:
             problems.append(f"/entry/{group} is missing")
+    problems += _truth_problems(rec)
     if rec.format_version < 1:
         problems.append(f"format version {rec.format_version} is not valid")
     return problems

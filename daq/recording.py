@@ -29,6 +29,7 @@ from analysis import Model, Parameters
 from daq.backend import Block, DeviceInfo
 from daq.channels import ChannelMap
 from daq.errors import RecordingError
+from daq.variability import TRUTH_UNITS, BenchTruth
 
 FORMAT_NAME = "cdpr-bench recording"
 FORMAT_VERSION = 1
@@ -410,7 +411,23 @@ def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None
             d.attrs["units"] = Parameters.unit(name)
             d.attrs["description"] = Parameters.description(name)
 
+    if meta.device.truth is not None:
+        _write_truth(entry, meta.device.truth)
+
     if meta.protocol_text:
         proto = entry.create_dataset("protocol", data=meta.protocol_text)
         proto.attrs["name"] = meta.protocol_name
         proto.attrs["sha256"] = hashlib.sha256(meta.protocol_text.encode()).hexdigest()
+
+
+def _write_truth(entry: h5py.Group, truth: BenchTruth) -> None:
+    """``/entry/bench_truth``: what the simulated bench did (docs/recording-format.md)."""
+    group = entry.create_group("bench_truth")
+    group.attrs["NX_class"] = "NXcollection"
+    group.attrs["description"] = ("what the simulated bench did in this repetition: drawn "
+                                  "operator, friction, pretension and sensor drifts (SI)")
+    group.attrs["variability_name"] = truth.variability.name
+    group.attrs["variability"] = json.dumps(truth.variability.as_dict())
+    for name, value in truth.values().items():
+        d = group.create_dataset(name, data=np.asarray(value))
+        d.attrs["units"] = TRUTH_UNITS[name]

@@ -4,11 +4,14 @@ It behaves like the real bench: an operator holds the end effector (and the damp
 release displacement with a little hand tremor and lets go; the decay after the release is the
 nonlinear model's; lasers add noise, a zero offset and 0.002 mm quantisation; load cells read the
 model's corner tensions plus noise. Blocks are paced in real time, at any speed factor, or as fast
-as possible; faults happen on request. Reproducible with a seed.
+as possible; faults happen on request. Reproducible with a seed. With a ``BenchTruth``
+(``daq.variability``) one repetition's operator, friction, pretension and sensor drifts differ
+from the nominal ones as drawn, and the device info carries that truth into the recording.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import threading
@@ -30,6 +33,7 @@ from daq.errors import (
     DaqTimeoutError,
     DeviceLostError,
 )
+from daq.variability import BenchTruth
 
 REALTIME = 1.0
 AS_FAST_AS_POSSIBLE = math.inf
@@ -127,6 +131,7 @@ class SimulatedBench:
         buffer_s: float = 10.0,
         decay_s: float = 1800.0,
         seed: int | None = None,
+        truth: BenchTruth | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ):
@@ -137,6 +142,11 @@ class SimulatedBench:
         self.model = model
         self.parameters = parameters if parameters is not None else Parameters()
         self.operator = operator if operator is not None else Operator()
+        if truth is not None:  # this repetition's operator, friction, pretension and drifts
+            self.parameters = truth.apply(self.parameters)
+            self.operator = dataclasses.replace(
+                self.operator, displacement_m=truth.release_displacement_m, hold_s=truth.hold_s)
+        self.truth = truth
         self.sensors = sensors if sensors is not None else Sensors()
         self.faults = tuple(faults)
         self.speed = speed
@@ -171,6 +181,10 @@ class SimulatedBench:
         pace = 1.0 if math.isinf(self.speed) else self.speed
         self._capacity = int(self.buffer_s * self.rate * pace)
         simulate(self.model, self.parameters, duration=0.01)  # compile / load the kernel now
+        if self.truth is not None and self.operator.release_after_hold:
+            r = self._scripted_release_index()
+            z = float(self._held_position(np.array([r / self.rate]))[0])
+            self.truth = self.truth.with_release(r, z, z if self.model.has_damper else math.nan)
         devices = {}
         for spec in channels.channels:
             product = "PXIe-6363" if spec.kind is ChannelKind.LASER else "PXIe-4330"
@@ -184,7 +198,9 @@ class SimulatedBench:
                 "seed": "none" if self.seed is None else str(self.seed),
                 "speed": "max" if math.isinf(self.speed) else f"{self.speed:g}",
                 "faults": ",".join(f"{f.kind.value}@{f.at_s:g}" for f in self.faults) or "none",
+                "variability": "none" if self.truth is None else self.truth.variability.name,
             },
+            truth=self.truth,
         )
 
     def start(self) -> None:
@@ -333,17 +349,21 @@ class SimulatedBench:
         out = np.empty((len(self._channels.channels), end - first))
         range_lost = self._fault_index(FaultKind.LASER_RANGE)
         s = self.sensors
+        t = np.arange(first, end) / self.rate
+        laser_drift = self.truth.laser_drift_m_per_s if self.truth else (0.0, 0.0)
+        cell_drift = self.truth.load_cell_drift_n_per_s if self.truth else (0.0,) * 4
         for row, spec in enumerate(self._channels.channels):
             if spec.kind is ChannelKind.LASER:
                 laser = 0 if spec.name == "z1" else 1
-                truth = z1 if laser == 0 else z2
-                value = truth + s.laser_zero_offsets_m[laser]
+                true_z = z1 if laser == 0 else z2
+                value = true_z + s.laser_zero_offsets_m[laser] + laser_drift[laser] * t
                 value = value + self._rng.normal(0.0, s.laser_noise_m, value.size)
                 if spec.name == "z1" and range_lost is not None:
                     value = np.where(np.arange(first, end) >= range_lost,
                                      spec.maximum + 0.01, value)
             else:
                 corner = int(spec.name.rsplit("_", 1)[1]) - 1
-                value = tensions[corner] + self._rng.normal(0.0, s.load_cell_noise_n, end - first)
+                value = (tensions[corner] + cell_drift[corner] * t
+                         + self._rng.normal(0.0, s.load_cell_noise_n, end - first))
             out[row] = np.round(value / spec.resolution) * spec.resolution
         return out
