@@ -39,17 +39,26 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help=f"comma-separated parameters to fit (default {','.join(FITTABLE)})")
     p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter for every run (SI) instead of its metadata value")
+    p.add_argument("--f-pt-from-load-cells", action="store_true",
+                   help="use each run's pretension as its lower load cells measured it (tension "
+                        "against elongation) instead of the metadata's f_pt: the pretension "
+                        "drifts between runs, and a wrong f_pt biases k_c")
+    p.add_argument("--per-run", action="store_true",
+                   help="also fit each run alone and report the parameters' scatter between "
+                        "runs (mean, SD, standard error of the mean)")
     p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
                    help="draw each run beside the fitted model")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
 
 
-def load_records(paths: list[Path], fit: tuple[str, ...], fixes: list[str]):
+def load_records(paths: list[Path], fit: tuple[str, ...], fixes: list[str],
+                 f_pt_from_load_cells: bool = False):
     """Decay records for identification: known settings from each file, fitted ones from
-    Table 1, ``--fix`` values for all."""
+    Table 1, ``--fix`` values for all; with ``f_pt_from_load_cells`` each run's f_pt from its
+    own tension check. Also the load-cell checks and any simulated bench's truth, by run."""
     table1 = Parameters()
-    records, checks = [], {}
+    records, checks, truths = [], {}, {}
     for path in collect(paths):
         verdict = validate_recording(path)
         if not verdict.ok:
@@ -63,16 +72,39 @@ def load_records(paths: list[Path], fit: tuple[str, ...], fixes: list[str]):
                     **{n: getattr(table1, n) for n in fit}).with_assignments(fixes)
             except ParameterError as err:
                 raise UsageError(str(err)) from err
-            records.append(DecayRecord(rec.model, settings, decay.t, decay.z1, decay.z2,
-                                       path.stem))
             lower = [n for n in ("tension_3", "tension_4") if n in rec.channel_names]
             if lower:
                 tension = np.mean([rec.signal(n)[rec.release_index:] for n in lower], axis=0)
                 checks[path.stem] = tension_check(decay.t, decay.z1 - decay.z_eq, tension,
                                                   settings.l_o)
+            if f_pt_from_load_cells:
+                if path.stem not in checks:
+                    raise UsageError(f"{path}: --f-pt-from-load-cells needs the lower load "
+                                     "cells (tension_3, tension_4), and this run has none")
+                try:
+                    settings = settings.replace(f_pt=checks[path.stem].f_pt)
+                except ParameterError as err:
+                    raise UsageError(f"{path}: the load cells' f_pt: {err}") from err
+            truth = rec.bench_truth
+            if truth is not None:
+                truths[path.stem] = truth
+            records.append(DecayRecord(rec.model, settings, decay.t, decay.z1, decay.z2,
+                                       path.stem))
     if not records:
         raise UsageError("no recordings found")
-    return records, checks
+    return records, checks, truths
+
+
+def between_runs(fits: list, fit: tuple[str, ...]) -> dict[str, dict[str, float]]:
+    """Each parameter's mean over separate fits of the runs, the sample SD between them and the
+    standard error of that mean (SD / sqrt(n)): the uncertainty that includes the parameters'
+    drift from run to run, which one joint fit cannot show."""
+    out = {}
+    for n in fit:
+        values = np.array([f.values[n] for f in fits])
+        sd = float(np.std(values, ddof=1))
+        out[n] = {"mean": float(values.mean()), "sd": sd, "sem": sd / np.sqrt(values.size)}
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,8 +115,10 @@ def run(args: argparse.Namespace) -> int:
     fixed = {text.partition("=")[0].strip() for text in args.fix}
     if fixed & set(fit):
         raise UsageError(f"{sorted(fixed & set(fit))[0]} is both fitted and fixed")
-    records, checks = load_records(args.paths, fit, args.fix)
+    records, checks, truths = load_records(args.paths, fit, args.fix,
+                                           args.f_pt_from_load_cells)
     result = identify(records, fit)
+    per_run = [identify([rec], fit) for rec in records] if args.per_run else []
     if args.plot is not None:
         rows = []
         for rec in records:
@@ -107,6 +141,14 @@ def run(args: argparse.Namespace) -> int:
         "load_cells": {name: {"k_c": c.k_c, "f_pt": c.f_pt, "rms_residual_n": c.rms_residual_n}
                        for name, c in checks.items()},
         "plot": str(args.plot) if args.plot else None,
+        "f_pt_by_run": {r.name: r.parameters.f_pt for r in records},
+        "per_run": [{"name": rec.name, "converged": one.success,
+                     "parameters": {n: {"value": one.values[n], "stderr": one.stderr[n]}
+                                    for n in fit},
+                     "rms_residual_m": one.rms_residual_m[rec.name]}
+                    for rec, one in zip(records, per_run, strict=True)],
+        "between_runs": between_runs(per_run, fit) if len(per_run) > 1 else None,
+        "bench_truth": {name: t.as_json() for name, t in truths.items()} or None,
     }
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -118,9 +160,18 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {n:5s} = {result.values[n]:.6g} ± {result.stderr[n]:.2g} {unit}")
         for name, rms in result.rms_residual_m.items():
             print(f"  RMS residual {name}: {rms * 1e3:.4f} mm")
+        for rec, one in zip(records, per_run, strict=True):
+            values = ", ".join(f"{n} = {one.values[n]:.6g} ± {one.stderr[n]:.2g}" for n in fit)
+            print(f"  alone, {rec.name}: {values}")
+        if len(per_run) > 1:
+            for n, s in between_runs(per_run, fit).items():
+                print(f"  between runs, {n}: mean {s['mean']:.6g}, SD {s['sd']:.2g}, standard "
+                      f"error of the mean {s['sem']:.2g} (n = {len(per_run)})")
+        for name, t in truths.items():
+            print(f"  simulated bench truth {name}: mu = {t.mu:.6g}, f_pt = {t.f_pt:.6g} N")
         for name, c in checks.items():
             print(f"  load cells {name}: k_c = {c.k_c:.6g} N/m, f_pt = {c.f_pt:.4g} N "
                   "(tension against elongation)")
         for warning in result.warnings:
             print(f"  warning: {warning}")
-    return EXIT_OK if result.success else EXIT_FAILED
+    return EXIT_OK if result.success and all(f.success for f in per_run) else EXIT_FAILED
