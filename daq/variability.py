@@ -213,13 +213,12 @@ class BenchTruth:
     @classmethod
     def from_values(cls, values: dict[str, object], variability: BenchVariability) -> BenchTruth:
         """The inverse of ``values`` (for the reader); KeyError or ValueError when damaged."""
-        kinds = {f.name: f.type for f in dataclasses.fields(cls)}
         out: dict[str, object] = {}
         for name in TRUTH_UNITS:
             value = np.asarray(values[name])
-            if "tuple" in str(kinds[name]):
+            if name in _VECTORS:
                 out[name] = tuple(float(v) for v in value.reshape(-1))
-            elif kinds[name] in ("int", int):
+            elif name in _INTEGERS:
                 out[name] = int(value)
             else:
                 out[name] = float(value)
@@ -232,3 +231,5 @@ TRUTH_UNITS = {
     "release_index": "sample", "release_z1_m": "m", "release_z2_m": "m",
 }
 """Every value of a BenchTruth in the file, with its unit."""
+_INTEGERS = ("seed", "repetition", "release_index")
+_VECTORS = ("laser_drift_m_per_s", "load_cell_drift_n_per_s")
