@@ -9,7 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from analysis import ParameterError, Parameters, simulate
-from analysis.identification import FITTABLE, DecayRecord, identify, tension_check
+from analysis.identification import (
+    FITTABLE,
+    DecayRecord,
+    Identification,
+    identify,
+    tension_check,
+)
 from app.analyze_command import collect
 from app.decay import recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
@@ -95,13 +101,14 @@ def load_records(paths: list[Path], fit: tuple[str, ...], fixes: list[str],
     return records, checks, truths
 
 
-def between_runs(fits: list, fit: tuple[str, ...]) -> dict[str, dict[str, float]]:
+def between_runs(fits: list[tuple[DecayRecord, Identification]],
+                 fit: tuple[str, ...]) -> dict[str, dict[str, float]]:
     """Each parameter's mean over separate fits of the runs, the sample SD between them and the
     standard error of that mean (SD / sqrt(n)): the uncertainty that includes the parameters'
     drift from run to run, which one joint fit cannot show."""
     out = {}
     for n in fit:
-        values = np.array([f.values[n] for f in fits])
+        values = np.array([one.values[n] for _, one in fits])
         sd = float(np.std(values, ddof=1))
         out[n] = {"mean": float(values.mean()), "sd": sd, "sem": sd / np.sqrt(values.size)}
     return out
@@ -118,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     records, checks, truths = load_records(args.paths, fit, args.fix,
                                            args.f_pt_from_load_cells)
     result = identify(records, fit)
-    per_run = [identify([rec], fit) for rec in records] if args.per_run else []
+    per_run = [(rec, identify([rec], fit)) for rec in records] if args.per_run else []
     if args.plot is not None:
         rows = []
         for rec in records:
@@ -146,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
                      "parameters": {n: {"value": one.values[n], "stderr": one.stderr[n]}
                                     for n in fit},
                      "rms_residual_m": one.rms_residual_m[rec.name]}
-                    for rec, one in zip(records, per_run, strict=True)],
+                    for rec, one in per_run],
         "between_runs": between_runs(per_run, fit) if len(per_run) > 1 else None,
         "bench_truth": {name: t.as_json() for name, t in truths.items()} or None,
     }
@@ -160,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {n:5s} = {result.values[n]:.6g} ± {result.stderr[n]:.2g} {unit}")
         for name, rms in result.rms_residual_m.items():
             print(f"  RMS residual {name}: {rms * 1e3:.4f} mm")
-        for rec, one in zip(records, per_run, strict=True):
+        for rec, one in per_run:
             values = ", ".join(f"{n} = {one.values[n]:.6g} ± {one.stderr[n]:.2g}" for n in fit)
             print(f"  alone, {rec.name}: {values}")
         if len(per_run) > 1:
@@ -174,4 +181,4 @@ def run(args: argparse.Namespace) -> int:
                   "(tension against elongation)")
         for warning in result.warnings:
             print(f"  warning: {warning}")
-    return EXIT_OK if result.success and all(f.success for f in per_run) else EXIT_FAILED
+    return EXIT_OK if result.success and all(one.success for _, one in per_run) else EXIT_FAILED
