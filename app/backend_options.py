@@ -34,6 +34,10 @@ def add_backend_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shunt-check", action="store_true",
                    help="NI backend: check each bridge with its internal shunt before the run; "
                         "a failed check records nothing")
+    p.add_argument("--bench-variability", default=None, metavar="default|none|FILE.toml",
+                   help="simulated bench: scatter the operator's release and hold, mu, f_pt and "
+                        "the sensors' zero drifts per repetition (seeded, recorded in the file "
+                        "as bench_truth); default: the protocol's [variability] table, else none")
 
 
 def ni_backend(args: argparse.Namespace, *, sync: SyncMode = SyncMode.SAMPLE_CLOCK,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import secrets
 import sys
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
 from daq.run_log import RunLog
 from daq.simulated import Fault, FaultKind, Operator, SimulatedBench, parse_speed
+from daq.variability import MAX_REPETITION, BenchTruth, parse_variability
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -71,7 +73,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
                    help="inject a fault on the simulated bench; repeatable")
     p.add_argument("--seed", type=non_negative_int, default=None,
-                   help="seed of the simulated noise (an integer >= 0)")
+                   help="seed of the simulated noise and of the bench variability (an integer "
+                        ">= 0; without it the variability's seed is drawn and recorded)")
+    p.add_argument("--repetition", type=int, default=1, metavar="K",
+                   help="with --bench-variability: which repetition of a series to draw "
+                        f"(1..{MAX_REPETITION}, default 1)")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
                    help="channel map (default: the repository's daq/bench.toml)")
     p.add_argument("--out", type=Path, required=True, metavar="FILE.h5",
@@ -97,6 +103,21 @@ def _settings(args: argparse.Namespace, faults: list[Fault]) -> AcquisitionSetti
         raise UsageError(str(err)) from err
 
 
+def _truth(args: argparse.Namespace, params: Parameters) -> BenchTruth | None:
+    """This run's draw of --bench-variability (None for none), seeded by --seed or a fresh,
+    recorded seed."""
+    if not 1 <= args.repetition <= MAX_REPETITION:
+        raise UsageError(f"--repetition {args.repetition}: must be in [1, {MAX_REPETITION}]")
+    if args.bench_variability is None:
+        return None
+    scatter = parse_variability(args.bench_variability)
+    if scatter.is_none:
+        return None
+    seed = args.seed if args.seed is not None else secrets.randbelow(2**31)
+    return scatter.draw(params, Operator().displacement_m, args.hold, seed=seed,
+                        repetition=args.repetition)
+
+
 def run(args: argparse.Namespace) -> int:
     model = Model(args.model)
     try:
@@ -120,6 +141,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--stop-when-settled {args.stop_when_settled:g}: the margin must be at "
                          f"least {MIN_TAIL_S:g} s (what the analysis needs to call a run settled)")
     settings = _settings(args, faults)
+    try:
+        truth = _truth(args, params)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    if args.backend == "ni" and (faults or truth is not None):
+        raise UsageError("--fault and --bench-variability are for the simulated bench only")
 
     run_log = RunLog(args.out.parent)
     try:
@@ -127,16 +154,15 @@ def run(args: argparse.Namespace) -> int:
     except OSError as err:
         raise UsageError(f"cannot write the run log {run_log.path}: {err}") from err
     try:
-        return _record(args, model, params, faults, speed, channels, settings, run_log)
+        return _record(args, model, params, faults, speed, channels, settings, truth, run_log)
     finally:
         run_log.close()
 
 
-def _record(args, model, params, faults, speed, channels, settings, run_log: RunLog) -> int:
+def _record(args, model, params, faults, speed, channels, settings, truth,
+            run_log: RunLog) -> int:
     shunt = None
     if args.backend == "ni":
-        if faults:
-            raise UsageError("--fault is for the simulated bench only")
         try:
             shunt = before_ni_run(args, channels)
         except ShuntCheckError as err:
@@ -147,7 +173,7 @@ def _record(args, model, params, faults, speed, channels, settings, run_log: Run
                              null_bridge_offsets=args.null_bridges)
     else:
         backend = SimulatedBench(model, params, operator=Operator(hold_s=args.hold),
-                                 faults=faults, speed=speed, seed=args.seed,
+                                 faults=faults, speed=speed, seed=args.seed, truth=truth,
                                  block_size=1000 if math.isinf(speed) else 50,
                                  decay_s=args.duration + 60.0)
 
@@ -190,6 +216,8 @@ def _record(args, model, params, faults, speed, channels, settings, run_log: Run
         summary["error"] = {"kind": e.kind, "code": e.code, "message": e.message,
                             "sample_index": e.sample_index}
     with open_recording(result.path) as rec:
+        recorded_truth = rec.bench_truth
+        summary["bench_truth"] = recorded_truth.as_json() if recorded_truth else None
         decay = recorded_decay(rec)
         if decay is not None:
             settling = measured_settling(decay, args.band)
