@@ -18,6 +18,8 @@ from app import (
     record_command,
     run_command,
     simulate_command,
+    sweep_command,
+    tune_command,
     validate_command,
 )
 from app.errors import EXIT_USAGE, UsageError
@@ -49,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     import_command.register(commands)
     identify_command.register(commands)
     devices_command.register(commands)
+    sweep_command.register(commands)
+    tune_command.register(commands)
     return parser
 
 

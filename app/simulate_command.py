@@ -17,9 +17,12 @@ from analysis import (
     simulate,
 )
 from analysis.simulation import DEFAULT_DURATION_S, DEFAULT_FRICTION_VELOCITY, DEFAULT_RATE_HZ
+from analysis.uncertainty import settling_uncertainty
 from app import __version__
 from app.errors import EXIT_OK, UsageError
+from app.parameters_file import add_parameters_options
 from app.plots import DecayCurve, plot_decay
+from app.study_options import base_parameters
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -41,6 +44,7 @@ def register(commands: argparse._SubParsersAction) -> None:
         "--set", dest="assignments", action="append", default=[], metavar="NAME=VALUE",
         help="change one parameter (SI units); repeatable",
     )
+    add_parameters_options(p)
     p.add_argument("--z0", type=float, default=0.03, metavar="M",
                    help="initial displacement of both degrees of freedom, m (default 0.03)")
     p.add_argument("--z2-0", type=float, default=None, metavar="M",
@@ -65,8 +69,8 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     model = Model(args.model)
+    params, identified = base_parameters(args, [])
     try:
-        params = Parameters().with_assignments(args.assignments)
         if not 0.0 < args.band < 1.0:
             raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
         if args.z0 == 0.0 or not math.isfinite(args.z0):
@@ -83,6 +87,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from err
 
     settling = trajectory.settling(args.band)
+    uncertainty = None
+    if identified is not None and identified.names and settling.settled:
+        uncertainty = settling_uncertainty(model, params, identified, samples=args.samples,
+                                           z1_0=args.z0, band=args.band, duration=args.duration,
+                                           rate=args.rate)
     if args.plot is not None:
         curves = [DecayCurve(trajectory.t, trajectory.z1, "z1 end effector")]
         if trajectory.z2 is not None:
@@ -105,6 +114,11 @@ def run(args: argparse.Namespace) -> int:
         "friction": trajectory.friction.value,
         "stick_slip_switches": trajectory.switches,
         "parameters": params.as_dict(),
+        "parameters_file": str(args.parameters) if args.parameters is not None else None,
+        "settling_time_95_s": (None if uncertainty is None
+                               else [uncertainty.low_s, uncertainty.high_s]),
+        "uncertainty_method": None if uncertainty is None else "sampling",
+        "uncertainty_samples": None if uncertainty is None else uncertainty.samples,
         "plot": str(args.plot) if args.plot is not None else None,
         "software_version": __version__,
     }
@@ -117,6 +131,9 @@ def run(args: argparse.Namespace) -> int:
               f"({trajectory.status.value})")
         band = f"band ±{args.band:.0%} = {settling.threshold_m * 1e3:.3f} mm"
         print(f"settling time  {when} ({band})")
+        if uncertainty is not None:
+            print(f"uncertainty    {uncertainty.describe()}, sampling the covariance of "
+                  f"{', '.join(identified.names)} from {args.parameters}")
         if args.plot is not None:
             print(f"plot           {args.plot}")
     return EXIT_OK

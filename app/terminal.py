@@ -42,6 +42,39 @@ class ProgressLine:
             self._width = 0
 
 
+class CountProgress:
+    """A progress bar of counted items with their rate and the time left, redrawn in place.
+
+    Shown on a terminal, or always when ``force``; silent otherwise.
+    """
+
+    def __init__(self, what: str, stream: TextIO | None = None, force: bool = False):
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = force or self.stream.isatty()
+        self.what = what
+        self._width = 0
+        self._first: tuple[int, float] | None = None
+
+    def __call__(self, done: int, total: int, elapsed_s: float) -> None:
+        if not self.enabled:
+            return
+        if self._first is None:
+            self._first = (done, elapsed_s)
+        new, seconds = done - self._first[0], elapsed_s - self._first[1]
+        rate = new / seconds if seconds > 0 and new > 0 else 0.0
+        left = f"{(total - done) / rate:6.0f} s left" if rate > 0 else "  ... s left"
+        bar = "#" * (30 * done // max(total, 1))
+        text = f"[{bar:<30}] {done}/{total} {self.what}  {rate:7.1f} {self.what}/s  {left}"
+        self.stream.write("\r" + text.ljust(self._width))
+        self.stream.flush()
+        self._width = len(text)
+
+    def finish(self) -> None:
+        if self.enabled and self._width:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._width = 0
+
 @contextmanager
 def stop_on_signals(stop: Callable[[], None]) -> Iterator[list[str]]:
     """While inside, SIGINT and SIGTERM call ``stop`` (a cooperative stop); yields the signals

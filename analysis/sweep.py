@@ -1,0 +1,277 @@
+"""Settling-time grids over model parameters, mapped over any ``concurrent.futures`` executor.
+
+One point is one simulated release (exact stick-slip, the energy early stop), its settling time,
+its stick/slip switch count and the share of the dissipated energy that the damper took.
+Points are evaluated in chunks (one task a chunk) so that a task is about a second of work.
+
+>>> spec = SweepSpec(Model.TMD, Parameters(), (GridAxis("k_a", 8.0, 16.0, 3),))
+>>> result = run_sweep(spec)
+>>> result.settling_time_s.shape
+(3,)
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from analysis.dissipation import dissipation
+from analysis.grid import MAX_AXES, MAX_GRID_POINTS, GridAxis, GridError
+from analysis.models import Model
+from analysis.parameters import Parameters
+from analysis.settling import DEFAULT_BAND
+from analysis.simulation import (
+    DEFAULT_DURATION_S,
+    DEFAULT_RATE_HZ,
+    SimulationError,
+    simulate,
+)
+
+TASK_SECONDS = 1.0
+"""Work aimed at per task (chunk of points)."""
+GRACE_SECONDS = 30.0
+"""How long an interrupted sweep waits for the chunks already running."""
+
+
+class PointStatus(enum.IntEnum):
+    """State of one grid point (stored as these integers)."""
+
+    PENDING = 0
+    SETTLED = 1
+    NOT_SETTLED = 2
+    """The energy bound did not prove settling within the duration."""
+    FAILED = 3
+    """The simulation refused the point (too stiff, chattering)."""
+
+
+@dataclass(frozen=True)
+class PointResult:
+    """Outcome of one grid point (flat index into the grid)."""
+
+    index: int
+    settling_time_s: float
+    status: PointStatus
+    switches: int
+    damper_share: float
+    """Fraction of the energy dissipated until the run stopped that the damper dissipated."""
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A grid study: ``model`` with ``base`` parameters, one or two axes, the release and band."""
+
+    model: Model
+    base: Parameters
+    axes: tuple[GridAxis, ...]
+    z1_0: float = 0.03
+    band: float = DEFAULT_BAND
+    duration: float = DEFAULT_DURATION_S
+    rate: float = DEFAULT_RATE_HZ
+
+    def __post_init__(self) -> None:
+        if not 1 <= len(self.axes) <= MAX_AXES:
+            raise GridError(f"a sweep has 1 to {MAX_AXES} grid axes, got {len(self.axes)}")
+        names = [a.name for a in self.axes]
+        if len(set(names)) != len(names):
+            raise GridError(f"grid axis {names[0]!r} given twice")
+        for axis in self.axes:
+            axis.check(self.model)
+        if self.size > MAX_GRID_POINTS:
+            raise GridError(f"{self.size} grid points: at most {MAX_GRID_POINTS}")
+        if not math.isfinite(self.z1_0) or self.z1_0 == 0.0:
+            raise GridError(f"z1_0 = {self.z1_0!r}: must be a non-zero displacement in m")
+        if not 0.0 < self.band < 1.0:
+            raise GridError(f"band = {self.band!r}: must be a fraction in (0, 1)")
+        for name in ("duration", "rate"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0.0:
+                raise GridError(f"{name} = {value!r}: must be finite and > 0")
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(a.n for a in self.axes)
+
+    @property
+    def size(self) -> int:
+        return math.prod(self.shape)
+
+    def parameters_at(self, index: int) -> Parameters:
+        """The parameters of grid point ``index`` (flat, C order)."""
+        position = np.unravel_index(index, self.shape)
+        return self.base.replace(**{
+            a.name: float(a.values[k]) for a, k in zip(self.axes, position, strict=True)
+        })
+
+    def as_dict(self) -> dict[str, object]:
+        return {"model": self.model.value, "parameters": self.base.as_dict(),
+                "axes": [a.as_dict() for a in self.axes], "z1_0": self.z1_0, "band": self.band,
+                "duration": self.duration, "rate": self.rate}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> SweepSpec:
+        return cls(Model(data["model"]), Parameters.from_mapping(data["parameters"]),
+                   tuple(GridAxis(**a) for a in data["axes"]), float(data["z1_0"]),
+                   float(data["band"]), float(data["duration"]), float(data["rate"]))
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """Per-point arrays of a sweep, shape ``spec.shape``; pending points are NaN / PENDING."""
+
+    spec: SweepSpec
+    settling_time_s: np.ndarray
+    status: np.ndarray
+    switches: np.ndarray
+    damper_share: np.ndarray
+    elapsed_s: float = field(default=0.0, compare=False)
+    """Wall time of the computation that produced the result (s)."""
+
+    @classmethod
+    def empty(cls, spec: SweepSpec) -> SweepResult:
+        return cls(spec, np.full(spec.shape, np.nan),
+                   np.full(spec.shape, PointStatus.PENDING, dtype=np.int8),
+                   np.full(spec.shape, -1, dtype=np.int64), np.full(spec.shape, np.nan))
+
+    @property
+    def pending(self) -> np.ndarray:
+        """Flat indices of the points not yet computed."""
+        return np.flatnonzero(self.status.ravel() == PointStatus.PENDING)
+
+    @property
+    def complete(self) -> bool:
+        return self.pending.size == 0
+
+    def store(self, point: PointResult) -> None:
+        position = np.unravel_index(point.index, self.spec.shape)
+        self.settling_time_s[position] = point.settling_time_s
+        self.status[position] = point.status
+        self.switches[position] = point.switches
+        self.damper_share[position] = point.damper_share
+
+    def with_elapsed(self, seconds: float) -> SweepResult:
+        return SweepResult(self.spec, self.settling_time_s, self.status, self.switches,
+                           self.damper_share, seconds)
+
+
+def evaluate_point(model: Model, parameters: Parameters, *, z1_0: float = 0.03,
+                   band: float = DEFAULT_BAND, duration: float = DEFAULT_DURATION_S,
+                   rate: float = DEFAULT_RATE_HZ, index: int = 0) -> PointResult:
+    """Settling time, switches and damper share of one release (the same simulation and verdict
+    as ``simulated_settling_time``)."""
+    try:
+        run = simulate(model, parameters, z1_0=z1_0, duration=duration, rate=rate,
+                       stop_band=band)
+    except SimulationError:
+        return PointResult(index, math.nan, PointStatus.FAILED, -1, math.nan)
+    settling = run.settling(band)
+    status = PointStatus.SETTLED if settling.settled else PointStatus.NOT_SETTLED
+    return PointResult(index, settling.time_s, status, run.switches,
+                       dissipation(run).damper_share)
+
+
+def evaluate_chunk(spec: SweepSpec, indices: Sequence[int]) -> list[PointResult]:
+    """Evaluate the grid points ``indices`` of ``spec`` (one executor task)."""
+    return [
+        evaluate_point(spec.model, spec.parameters_at(int(i)), z1_0=spec.z1_0, band=spec.band,
+                       duration=spec.duration, rate=spec.rate, index=int(i))
+        for i in indices
+    ]
+
+
+def chunk_size(n_points: int, workers: int, seconds_per_point: float) -> int:
+    """Points per task: about TASK_SECONDS of work, but at least eight tasks per worker."""
+    per_task = math.ceil(TASK_SECONDS / max(seconds_per_point, 1e-6))
+    return max(1, min(per_task, math.ceil(n_points / (8 * max(workers, 1)))))
+
+
+def _chunks(indices: np.ndarray, size: int) -> list[np.ndarray]:
+    """Strided chunks: neighbouring points (similar cost) go to different tasks."""
+    count = max(1, math.ceil(indices.size / size))
+    return [indices[k::count] for k in range(count)]
+
+
+Progress = Callable[[int, int, float], None]
+"""``progress(points done, points in the grid, seconds elapsed)``."""
+
+
+def run_sweep(
+    spec: SweepSpec,
+    executor: Executor | None = None,
+    *,
+    result: SweepResult | None = None,
+    workers: int = 1,
+    points_per_task: int | None = None,
+    progress: Progress | None = None,
+) -> SweepResult:
+    """Compute every pending point of ``result`` (a new one by default) and return it.
+
+    ``executor``: any ``concurrent.futures.Executor`` (a process pool, a Dask client's
+    executor, ...); None evaluates in this process. ``workers`` is only used to size chunks.
+    On KeyboardInterrupt the tasks not started are cancelled, those running are awaited (up to
+    GRACE_SECONDS) and stored, and the interrupt propagates: ``result`` keeps every point
+    computed.
+    """
+    result = SweepResult.empty(spec) if result is None else result
+    if result.spec != spec:
+        raise GridError("the partial result belongs to another sweep")
+    start = time.perf_counter()
+    pending = result.pending
+    done = spec.size - pending.size
+
+    def report() -> None:
+        if progress is not None:
+            progress(done, spec.size, time.perf_counter() - start)
+
+    report()
+    if pending.size == 0:
+        return result.with_elapsed(0.0)
+    if points_per_task is None:  # size the chunks by the cost of the first point, computed here
+        simulate(spec.model, spec.base, z1_0=spec.z1_0, duration=1.0 / spec.rate)  # compile
+        first = time.perf_counter()
+        point = evaluate_chunk(spec, pending[:1])[0]
+        result.store(point)
+        done += 1
+        report()
+        pending = pending[1:]
+        seconds = time.perf_counter() - first
+        points_per_task = chunk_size(pending.size, workers, seconds)
+    chunks = _chunks(pending, points_per_task)
+    if executor is None:
+        for chunk in chunks:
+            for point in evaluate_chunk(spec, chunk):
+                result.store(point)
+            done += chunk.size
+            report()
+        return result.with_elapsed(time.perf_counter() - start)
+
+    futures: set[Future] = {executor.submit(evaluate_chunk, spec, chunk) for chunk in chunks}
+
+    def collect(finished: set[Future]) -> None:
+        nonlocal done
+        for future in finished:
+            points = future.result()
+            for point in points:
+                result.store(point)
+            done += len(points)
+        report()
+
+    try:
+        while futures:
+            finished, futures = wait(futures, return_when=FIRST_COMPLETED)
+            collect(finished)
+    except KeyboardInterrupt:
+        running = {f for f in futures if not f.cancel()}
+        try:
+            finished, _ = wait(running, timeout=GRACE_SECONDS)
+            collect({f for f in finished if not f.cancelled() and f.exception() is None})
+        except KeyboardInterrupt:
+            pass
+        raise
+    return result.with_elapsed(time.perf_counter() - start)
+

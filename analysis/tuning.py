@@ -1,0 +1,260 @@
+"""Damper tuning: the classical linear tunings and a global minimisation of the settling time.
+
+Linearised primary system (docs/design.md): near z1 = 0 the eight cables act on the end
+effector as a spring of stiffness ``K0 = dF/dz(0) = (8 f_pt + 4 T_w) / l_o`` (the cubic term of
+the expansion vanishes at equilibrium) and their viscous force vanishes like ``z1^2``; with the
+air friction neglected the primary is an undamped oscillator of mass ``m_e``, frequency
+``w1 = sqrt(K0 / m_e)``. With the mass ratio ``m = m_a / m_e`` a damper of frequency ratio
+``f = w_a / w1`` and damping ratio ``zeta`` has ``k_a = m_a (f w1)^2`` and viscous coefficient
+``c = 2 zeta m_a f w1``.
+
+* Den Hartog (H-infinity of the forced response): ``f = 1/(1+m)``, ``zeta = sqrt(3m/(8(1+m)^3))``.
+* Free-decay optimum (largest slowest modal decay rate, the two modes coalescing):
+  ``f = 1/(1+m)``, ``zeta = sqrt(m/(1+m))``.
+* ETMD: the load resistance that gives ``c``: ``R_l = C_em^2 / (c - b_a) - R_e`` where feasible.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass
+
+import numpy as np
+
+from analysis.grid import GridAxis, GridError, check_adjustable, check_in_domain
+from analysis.models import Model
+from analysis.parameters import Parameters
+from analysis.sweep import (
+    PointStatus,
+    SweepResult,
+    SweepSpec,
+    chunk_size,
+    evaluate_point,
+    run_sweep,
+)
+
+DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
+    "m_a": (0.01, 0.2), "k_a": (2.0, 40.0), "b_a": (0.0, 1.0), "mu": (0.0, 0.2),
+    "C_em": (0.0, 10.0), "R_l": (0.0, 200.0),
+}
+"""Search ranges (SI) of the damper's parameters when no bounds are given."""
+MAX_EVALUATIONS = 20_000
+OPEN_CIRCUIT_OHM = 1e6
+"""Load resistance standing for an open coil circuit (a nearest feasible R_l)."""
+
+
+@dataclass(frozen=True)
+class LinearPrimary:
+    """The end effector linearised about equilibrium: mass (kg), stiffness (N/m), w1 (rad/s)."""
+
+    mass_kg: float
+    stiffness_n_per_m: float
+
+    @property
+    def frequency_rad_s(self) -> float:
+        return math.sqrt(self.stiffness_n_per_m / self.mass_kg)
+
+
+def linear_primary(p: Parameters) -> LinearPrimary:
+    return LinearPrimary(p.m_e, p.linear_stiffness)
+
+
+def den_hartog(mass_ratio: float) -> tuple[float, float]:
+    """(frequency ratio, damping ratio) of Den Hartog's tuning for mass ratio ``m``."""
+    m = mass_ratio
+    return 1.0 / (1.0 + m), math.sqrt(3.0 * m / (8.0 * (1.0 + m) ** 3))
+
+
+def free_decay_optimum(mass_ratio: float) -> tuple[float, float]:
+    """(frequency ratio, damping ratio) maximising the slowest modal decay rate."""
+    m = mass_ratio
+    return 1.0 / (1.0 + m), math.sqrt(m / (1.0 + m))
+
+
+@dataclass(frozen=True)
+class ClassicalTuning:
+    """A linear tuning as parameter changes; ``feasible`` False when the ETMD's coil cannot give
+    the viscous coefficient (then ``changes`` holds the nearest feasible R_l, ``note`` says)."""
+
+    name: str
+    frequency_ratio: float
+    damping_ratio: float
+    viscous_n_s_per_m: float
+    changes: dict[str, float]
+    feasible: bool
+    note: str
+
+
+def classical_tunings(model: Model, p: Parameters) -> list[ClassicalTuning]:
+    """Den Hartog's and the free-decay tuning of ``k_a`` and ``b_a`` (TMD) or ``R_l`` (ETMD)."""
+    if not model.has_damper:
+        raise GridError("the classical tunings need a damper (tmd or etmd)")
+    primary = linear_primary(p)
+    w1 = primary.frequency_rad_s
+    m = p.m_a / p.m_e
+    tunings = []
+    for name, rule in (("den_hartog", den_hartog), ("free_decay", free_decay_optimum)):
+        f, zeta = rule(m)
+        k_a = p.m_a * (f * w1) ** 2
+        c = 2.0 * zeta * p.m_a * f * w1
+        feasible, note = True, ""
+        if model is Model.TMD:
+            changes = {"k_a": k_a, "b_a": c}
+        else:
+            electrical = c - p.b_a
+            r_l = p.C_em**2 / electrical - p.R_e if electrical > 0.0 else -1.0
+            if electrical <= 0.0:
+                feasible, r_l = False, OPEN_CIRCUIT_OHM
+                note = (f"needs c = {c:.4g} N s/m, below b_a = {p.b_a:.4g}: infeasible, "
+                        f"nearest is the open circuit (R_l = {OPEN_CIRCUIT_OHM:g} ohm)")
+            elif r_l < 0.0:
+                feasible, r_l = False, 0.0
+                note = (f"needs c = {c:.4g} N s/m, above b_a + C_em^2/R_e = "
+                        f"{p.b_a + p.C_em**2 / p.R_e:.4g}: infeasible, nearest is R_l = 0")
+            changes = {"k_a": k_a, "R_l": r_l}
+        tunings.append(ClassicalTuning(name, f, zeta, c, changes, feasible, note))
+    return tunings
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One evaluated design: the varied parameters (SI) and its settling time (s, NaN if never
+    settled)."""
+
+    parameters: dict[str, float]
+    settling_time_s: float
+    status: PointStatus
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """Result of ``tune``: the best design found, the coarse grid's best, every evaluation."""
+
+    best: Evaluation
+    grid_best: Evaluation
+    evaluations: list[Evaluation]
+    message: str
+
+
+def _penalised(time_s: float, status: PointStatus, duration: float) -> float:
+    """Objective: the settling time, or twice the duration for a point that never settled."""
+    return time_s if status is PointStatus.SETTLED else 2.0 * duration
+
+
+def _evaluate_vectors(model: Model, base: Parameters, names: tuple[str, ...],
+                      xs: Sequence[Sequence[float]], options: Mapping[str, float]
+                      ) -> list[tuple[float, int]]:
+    """Settling time and status of each design vector (one executor task)."""
+    out = []
+    for x in xs:
+        point = evaluate_point(model, base.replace(**dict(zip(names, map(float, x), strict=True))),
+                               **options)
+        out.append((point.settling_time_s, int(point.status)))
+    return out
+
+
+def check_bounds(model: Model, bounds: Mapping[str, tuple[float, float]]) -> None:
+    """Raise GridError for a parameter a tuning cannot vary or a range it cannot search."""
+    if not bounds:
+        raise GridError("nothing to vary")
+    for name, (low, high) in bounds.items():
+        check_adjustable(model, name)
+        if not (math.isfinite(low) and math.isfinite(high)) or not low < high:
+            raise GridError(f"bounds {name}={low:g}:{high:g}: need finite LO < HI")
+        check_in_domain(name, low, high, f"bounds {name}={low:g}:{high:g}")
+
+
+def tune(
+    model: Model,
+    base: Parameters,
+    bounds: Mapping[str, tuple[float, float]],
+    *,
+    executor: Executor | None = None,
+    workers: int = 1,
+    grid_points: int | None = None,
+    max_evaluations: int = 400,
+    seed: int = 1,
+    progress: Callable[[int, int, float], None] | None = None,
+    **options: float,
+) -> Tuning:
+    """Minimise the settling time over ``bounds`` (name -> (low, high), SI).
+
+    A coarse grid (``grid_points`` per axis, about 50 points in all by default) is evaluated
+    first; its best points seed scipy's differential evolution (no gradient polish: the
+    settling time is not smooth), which runs until ``max_evaluations`` designs in all.
+    ``options``: z1_0, band, duration, rate of the simulations.
+    """
+    from scipy.optimize import differential_evolution
+
+    check_bounds(model, bounds)
+    if not 1 <= max_evaluations <= MAX_EVALUATIONS:
+        raise GridError(f"max_evaluations = {max_evaluations}: must be from 1 to "
+                        f"{MAX_EVALUATIONS}")
+    names = tuple(bounds)
+    d = len(names)
+    n_axis = grid_points or max(3, round(50 ** (1.0 / d)))
+    duration = float(options.get("duration", 1200.0))
+    spec = SweepSpec(model, base, tuple(GridAxis(n, lo, hi, n_axis) for n, (lo, hi)
+                                        in bounds.items()), **options)
+    if spec.size > max_evaluations:
+        raise GridError(f"the coarse grid ({spec.size} points) exceeds max_evaluations "
+                        f"({max_evaluations})")
+    evaluations: list[Evaluation] = []
+    start_total = max_evaluations
+
+    def grid_progress(done: int, _total: int, elapsed: float) -> None:
+        if progress is not None:
+            progress(done, start_total, elapsed)
+
+    grid: SweepResult = run_sweep(spec, executor, workers=workers, progress=grid_progress)
+    for index in range(spec.size):
+        p = spec.parameters_at(index)
+        position = np.unravel_index(index, spec.shape)
+        evaluations.append(Evaluation({n: getattr(p, n) for n in names},
+                                      float(grid.settling_time_s[position]),
+                                      PointStatus(int(grid.status[position]))))
+    elapsed0 = grid.elapsed_s
+    known = {tuple(e.parameters[n] for n in names): e for e in evaluations}
+    low, high = [bounds[n][0] for n in names], [bounds[n][1] for n in names]
+
+    def objective_values(xs: list[np.ndarray]) -> list[float]:
+        keys = [tuple(np.clip(x, low, high).tolist()) for x in xs]
+        new = list(dict.fromkeys(k for k in keys if k not in known))
+        if executor is None:
+            pairs = _evaluate_vectors(model, base, names, new, options)
+        else:
+            size = chunk_size(len(new), workers, 0.05)
+            futures = [executor.submit(_evaluate_vectors, model, base, names,
+                                       new[k:k + size], options)
+                       for k in range(0, len(new), size)]
+            pairs = [pair for f in futures for pair in f.result()]
+        for key, (time_s, status) in zip(new, pairs, strict=True):
+            known[key] = Evaluation(dict(zip(names, key, strict=True)), time_s,
+                                    PointStatus(status))
+            evaluations.append(known[key])
+        if progress is not None:
+            progress(min(len(evaluations), max_evaluations), max_evaluations, elapsed0)
+        return [_penalised(known[k].settling_time_s, known[k].status, duration) for k in keys]
+
+    def mapper(_func, iterable):  # scipy's ``workers``: evaluate a generation at once
+        return objective_values(list(iterable))
+
+    scores = np.array([_penalised(e.settling_time_s, e.status, duration) for e in evaluations])
+    population = max(5, min(15 * d, len(evaluations)))
+    remaining = max_evaluations - len(evaluations)
+    message = "coarse grid only (no evaluations left for the optimiser)"
+    if remaining >= population:
+        order = np.argsort(scores, kind="stable")[:population]
+        init = np.array([[evaluations[k].parameters[n] for n in names] for k in order])
+        outcome = differential_evolution(
+            lambda x: math.nan, [bounds[n] for n in names], init=init,
+            maxiter=remaining // population, polish=False, updating="deferred",
+            workers=mapper, seed=seed, tol=1e-6,
+        )
+        message = f"differential evolution: {outcome.message}"
+    best = min(evaluations, key=lambda e: (_penalised(e.settling_time_s, e.status, duration)))
+    grid_best = min(evaluations[:spec.size],
+                    key=lambda e: (_penalised(e.settling_time_s, e.status, duration)))
+    return Tuning(best, grid_best, evaluations, message)

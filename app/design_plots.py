@@ -1,0 +1,79 @@
+"""Figures of design studies (PNG): settling-time heat maps and lines with the Table 1 point."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from analysis import Parameters
+from analysis.sweep import PointStatus, SweepResult
+
+
+def _label(name: str) -> str:
+    unit = Parameters.unit(name)
+    return f"{name} ({unit})" if unit != "1" else name
+
+
+def _edges(values: np.ndarray, log: bool) -> np.ndarray:
+    """Cell edges around grid values (geometric midpoints on a log axis)."""
+    if values.size == 1:
+        return np.array([values[0] * 0.9, values[0] * 1.1]) if values[0] else np.array([-1, 1.0])
+    v = np.log(values) if log else values
+    mid = 0.5 * (v[1:] + v[:-1])
+    edges = np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
+    return np.exp(edges) if log else edges
+
+
+def plot_sweep(path: Path, result: SweepResult, title: str) -> Path:
+    """Heat map (two axes) or line (one axis) of the settling time; Table 1's point marked,
+    points that never settled hatched (2-D) or crossed (1-D). Returns ``path``."""
+    spec = result.spec
+    table1 = Parameters()
+    fig, ax = plt.subplots(figsize=(6.4, 4.8), constrained_layout=True)
+    never = result.status == PointStatus.NOT_SETTLED
+    if len(spec.axes) == 2:
+        xa, ya = spec.axes
+        x, y = _edges(xa.values, xa.log), _edges(ya.values, ya.log)
+        mesh = ax.pcolormesh(x, y, result.settling_time_s.T, cmap="viridis", shading="flat")
+        fig.colorbar(mesh, ax=ax, label="settling time (s)")
+        if never.any():
+            ax.pcolor(x, y, np.ma.masked_where(~never.T, never.T.astype(float)), hatch="xx",
+                      alpha=0.0, shading="flat")
+            ax.plot([], [], "s", mfc="none", mec="k", label="never settled (hatched)")
+        ref = (getattr(table1, xa.name), getattr(table1, ya.name))
+        inside = x[0] <= ref[0] <= x[-1] and y[0] <= ref[1] <= y[-1]
+        if inside:
+            ax.plot(*ref, marker="*", ms=14, mfc="w", mec="k", ls="none", label="Table 1")
+        ax.set_xlabel(_label(xa.name))
+        ax.set_ylabel(_label(ya.name))
+        if xa.log:
+            ax.set_xscale("log")
+        if ya.log:
+            ax.set_yscale("log")
+    else:
+        xa = spec.axes[0]
+        v = xa.values
+        ax.plot(v, result.settling_time_s, "-o", ms=3, lw=1.0, label="settling time")
+        if never.any():
+            top = np.nanmax(result.settling_time_s) if np.isfinite(result.settling_time_s).any() \
+                else spec.duration
+            ax.plot(v[never], np.full(never.sum(), top), "x", color="C3", label="never settled")
+        ref = getattr(table1, xa.name)
+        if v[0] <= ref <= v[-1]:
+            ax.axvline(ref, color="k", ls="--", lw=0.8, label="Table 1")
+        ax.set_xlabel(_label(xa.name))
+        ax.set_ylabel("settling time (s)")
+        ax.grid(alpha=0.3)
+        if xa.log:
+            ax.set_xscale("log")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path

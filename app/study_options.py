@@ -1,0 +1,70 @@
+"""Options shared by the design-study commands (sweep, tune): base parameters, release, band."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from app.errors import UsageError
+from app.parameters_file import add_parameters_options, assigned_names, load_identified
+
+DEFAULT_DURATION_S = 1200.0
+MAX_DURATION_S = 7200.0
+
+
+def add_study_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--set", dest="assignments", action="append", default=[],
+                        metavar="NAME=VALUE", help="fix one parameter (SI units); repeatable")
+    add_parameters_options(parser)
+    parser.add_argument("--z0", type=float, default=0.03, metavar="M",
+                        help="release displacement of both degrees of freedom, m (default 0.03)")
+    parser.add_argument("--band", type=float, default=0.05, metavar="FRAC",
+                        help="settling band, fraction of |z1(0)| (default 0.05)")
+    parser.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
+                        help=f"longest simulated time per point, s (default "
+                             f"{DEFAULT_DURATION_S:g}, at most {MAX_DURATION_S:g})")
+    parser.add_argument("--progress", action="store_true",
+                        help="show the progress bar on stderr even when it is not a terminal")
+
+
+def check_study_options(args: argparse.Namespace) -> None:
+    if not math.isfinite(args.z0) or args.z0 == 0.0 or abs(args.z0) > 0.3:
+        raise UsageError(f"--z0 {args.z0}: must be a non-zero displacement in m, |z0| <= 0.3")
+    if not 0.0 < args.band < 1.0:
+        raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
+    if not 0.0 < args.duration <= MAX_DURATION_S:
+        raise UsageError(f"--duration {args.duration}: must be in (0, {MAX_DURATION_S:g}] s")
+
+
+def base_parameters(args: argparse.Namespace, varied: list[str]):
+    """Table 1, then ``--parameters``, then ``--set``; and the identified values still uncertain
+    (those neither set nor ``varied``), or None."""
+    from analysis import ParameterError, Parameters
+
+    fixed = assigned_names(args.assignments)
+    clash = sorted(set(fixed) & set(varied))
+    if clash:
+        raise UsageError(f"{clash[0]} is both fixed (--set) and varied")
+    identified = load_identified(args)
+    try:
+        base = Parameters()
+        if identified is not None:
+            base = base.replace(**identified.as_dict())
+            identified = identified.without(fixed + varied)
+        base = base.with_assignments(args.assignments)
+    except ParameterError as err:
+        raise UsageError(str(err)) from err
+    return base, identified
+
+
+def check_new_output(path: Path | None, option: str, suffixes: tuple[str, ...]) -> None:
+    """Refuse an existing file, a missing folder or a wrong suffix (before any computing)."""
+    if path is None:
+        return
+    if path.suffix.lower() not in suffixes:
+        raise UsageError(f"{option} {path}: the name must end in {' or '.join(suffixes)}")
+    if path.exists():
+        raise UsageError(f"{option} {path}: already exists (never overwritten)")
+    if not path.parent.is_dir():
+        raise UsageError(f"{option} {path}: folder {path.parent} does not exist")

@@ -1,0 +1,224 @@
+"""``cdpr-bench sweep``: settling-time grids over one or two parameters (the paper's Figures 8,
+10, 11 and 13), on local processes or a Dask cluster; interruptible and resumable."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+from pathlib import Path
+
+from app.errors import EXIT_ABORTED, EXIT_OK, UsageError
+from app.executors import add_executor_options, check_executor_options, open_executor
+from app.study_options import (
+    add_study_options,
+    base_parameters,
+    check_new_output,
+    check_study_options,
+)
+
+RESULT_SUFFIXES = (".h5", ".hdf5", ".nxs", ".csv")
+MAX_POINTS_PER_TASK = 10_000
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "sweep",
+        help="settling time over a 1-D or 2-D grid of parameters (heat map, HDF5/CSV)",
+        description=(
+            "Simulate a release at every point of a grid of one or two parameters (exact "
+            "stick-slip, energy early stop) and record per point the settling time, whether it "
+            "settled within --duration, the stick/slip switches and the share of the dissipated "
+            "energy the damper took. Other parameters: Table 1, --parameters, --set. Ctrl-C "
+            "writes what was computed to --out; --resume FILE completes it."
+        ),
+        epilog=("example: cdpr-bench sweep tmd --grid m_a=0.01:0.2:41 --grid k_a=2:40:41 "
+                "--out fig11.h5 --plot fig11.png"),
+    )
+    p.add_argument("model", nargs="?", choices=["free", "tmd", "etmd"],
+                   help="no damper, TMD or ETMD (not with --resume)")
+    p.add_argument("--grid", action="append", default=[], metavar="NAME=START:STOP:N",
+                   help="one grid axis (SI); once or twice")
+    p.add_argument("--log", action="append", default=[], metavar="NAME",
+                   help="space the axis NAME geometrically")
+    add_study_options(p)
+    p.add_argument("--out", type=Path, default=None, metavar="FILE.h5|FILE.csv",
+                   help="write the results (HDF5 NeXus, or CSV); never overwritten")
+    p.add_argument("--resume", type=Path, default=None, metavar="FILE",
+                   help="complete the interrupted sweep in FILE (written back to FILE)")
+    p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
+                   help="heat map (2-D) or line (1-D) with the Table 1 point marked")
+    p.add_argument("--points-per-task", type=int, default=None, metavar="N",
+                   help="grid points per task (default: about one second of work)")
+    add_executor_options(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=run)
+
+
+def _spec_from_args(args: argparse.Namespace):
+    from analysis import Model
+    from analysis.grid import GridAxis, GridError
+    from analysis.sweep import SweepSpec
+
+    if args.model is None:
+        raise UsageError("give a model (free, tmd, etmd) or --resume FILE")
+    if not args.grid:
+        raise UsageError("give at least one --grid NAME=START:STOP:N")
+    try:
+        axes = [GridAxis.parse(text) for text in args.grid]
+        names = [a.name for a in axes]
+        unknown_log = sorted(set(args.log) - set(names))
+        if unknown_log:
+            raise UsageError(f"--log {unknown_log[0]}: not a grid axis ({', '.join(names)})")
+        axes = [GridAxis(a.name, a.start, a.stop, a.n, a.name in args.log) for a in axes]
+        base, identified = base_parameters(args, names)
+        spec = SweepSpec(Model(args.model), base, tuple(axes), z1_0=args.z0, band=args.band,
+                         duration=args.duration)
+    except GridError as err:
+        raise UsageError(str(err)) from err
+    return spec, identified
+
+
+def _resume(args: argparse.Namespace):
+    from app.sweep_file import format_of, read_sweep
+
+    path: Path = args.resume
+    if args.model is not None or args.grid or args.assignments or args.parameters:
+        raise UsageError("--resume takes the model, grid and parameters from its file: "
+                         "give none of them")
+    if args.out is not None:
+        raise UsageError("--resume writes back to its own file: no --out")
+    if not path.is_file() or format_of(path) is None:
+        raise UsageError(f"--resume {path}: no such sweep file (.h5, .hdf5, .nxs, .csv)")
+    try:
+        result, source = read_sweep(path)
+    except (OSError, KeyError, ValueError) as err:
+        raise UsageError(f"--resume {path}: not a readable sweep file ({err})") from err
+    return result, source
+
+
+def _point_label(spec, index: int) -> str:
+    p = spec.parameters_at(index)
+    from analysis import Parameters
+
+    return ", ".join(f"{a.name} = {getattr(p, a.name):.4g} {Parameters.unit(a.name)}"
+                     for a in spec.axes)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from analysis.sweep import PointStatus, SweepResult, run_sweep
+    from app.sweep_file import STATUS_TEXT, write_sweep
+
+    check_executor_options(args)
+    if args.points_per_task is not None and not 1 <= args.points_per_task <= MAX_POINTS_PER_TASK:
+        raise UsageError(f"--points-per-task {args.points_per_task}: must be from 1 to "
+                         f"{MAX_POINTS_PER_TASK}")
+    check_new_output(args.plot, "--plot", (".png",))
+    identified = None
+    if args.resume is not None:
+        partial, source = _resume(args)
+        spec, out = partial.spec, args.resume
+    else:
+        check_study_options(args)
+        check_new_output(args.out, "--out", RESULT_SUFFIXES)
+        spec, identified = _spec_from_args(args)
+        partial = SweepResult.empty(spec)
+        out = args.out
+        source = str(args.parameters) if args.parameters is not None else None
+
+    from app.terminal import CountProgress
+
+    bar = CountProgress("points", force=args.progress)
+    to_compute = partial.pending.size
+    interrupted = False
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        if args.workers == 1 and args.scheduler is None and not args.dask:
+            result = run_sweep(spec, None, result=partial, progress=bar,
+                               points_per_task=args.points_per_task)
+        else:
+            with open_executor(args) as workers:
+                result = run_sweep(spec, workers.executor, result=partial, workers=workers.count,
+                                   points_per_task=args.points_per_task, progress=bar)
+    except KeyboardInterrupt:
+        interrupted, result = True, partial
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        bar.finish()
+    if out is not None:
+        write_sweep(out, result, source)
+    if interrupted:
+        done = spec.size - result.pending.size
+        where = (f"written to {out}; complete it with: cdpr-bench sweep --resume {out}"
+                 if out is not None else "not written (no --out)")
+        print(f"cdpr-bench sweep: interrupted after {done} of {spec.size} points, {where}",
+              file=sys.stderr)
+        return EXIT_ABORTED
+    if args.plot is not None:
+        from app.design_plots import plot_sweep
+
+        names = " x ".join(a.name for a in spec.axes)
+        plot_sweep(args.plot, result, f"{spec.model.value.upper()}: settling time over {names}"
+                   f" (band {spec.band:.0%}, z1(0) = {spec.z1_0 * 1e3:g} mm)")
+
+    times = result.settling_time_s
+    settled = result.status == PointStatus.SETTLED
+    best = int(np.nanargmin(np.where(settled, times, np.nan))) if settled.any() else None
+    uncertainty = None
+    if identified is not None and best is not None and identified.names:
+        from analysis.uncertainty import settling_uncertainty
+
+        uncertainty = settling_uncertainty(
+            spec.model, spec.parameters_at(best), identified, samples=args.samples,
+            z1_0=spec.z1_0, band=spec.band, duration=spec.duration)
+    rate = to_compute / result.elapsed_s if result.elapsed_s > 0 else math.inf
+    counts = {STATUS_TEXT[s]: int((result.status == s).sum()) for s in PointStatus}
+    if args.json:
+        def plain(a):
+            return np.where(np.isfinite(a), a, None).tolist() if a.dtype.kind == "f" else a.tolist()
+
+        summary = {
+            "model": spec.model.value,
+            "axes": [{"name": a.name, "unit": spec.base.unit(a.name), "log": a.log,
+                      "values": a.values.tolist()} for a in spec.axes],
+            "shape": list(spec.shape),
+            "settling_time_s": plain(times),
+            "status": np.vectorize(lambda s: STATUS_TEXT[PointStatus(s)])(result.status).tolist(),
+            "stick_slip_switches": result.switches.tolist(),
+            "damper_dissipation_share": plain(result.damper_share),
+            "counts": counts,
+            "best": None if best is None else {
+                "parameters": {a.name: getattr(spec.parameters_at(best), a.name)
+                               for a in spec.axes},
+                "settling_time_s": float(times.ravel()[best]),
+            },
+            "uncertainty": None if uncertainty is None else {
+                "method": "sampling", "samples": uncertainty.samples,
+                "low_s": uncertainty.low_s, "high_s": uncertainty.high_s,
+                "settled_fraction": uncertainty.settled_fraction},
+            "band": spec.band, "z1_0_m": spec.z1_0, "duration_s": spec.duration,
+            "parameters": spec.base.as_dict(), "parameters_file": source,
+            "elapsed_s": result.elapsed_s, "points_per_second": rate,
+            "out": None if out is None else str(out),
+            "plot": None if args.plot is None else str(args.plot),
+        }
+        print(json.dumps(summary, indent=2))
+        return EXIT_OK
+    shape = " x ".join(str(n) for n in spec.shape)
+    print(f"{spec.model.value} sweep over {' x '.join(a.name for a in spec.axes)} "
+          f"({shape} = {spec.size} points), band {spec.band:.0%}, z1(0) = {spec.z1_0 * 1e3:g} mm")
+    print("  " + ", ".join(f"{k} {v}" for k, v in counts.items() if v or k == "settled"))
+    if best is not None:
+        print(f"  shortest settling time {times.ravel()[best]:.2f} s at {_point_label(spec, best)}")
+    if uncertainty is not None:
+        print(f"  with the identification's uncertainty (sampling): {uncertainty.describe()}")
+    print(f"  computed in {result.elapsed_s:.1f} s ({rate:.1f} points/s)")
+    if out is not None:
+        print(f"  results  {out}")
+    if args.plot is not None:
+        print(f"  plot     {args.plot}")
+    return EXIT_OK

@@ -1,0 +1,168 @@
+"""Sweep results on disk: HDF5 (NeXus NXdata, every fixed parameter) or CSV, both resumable.
+
+HDF5 layout::
+
+    /entry                      NXentry, default = settling
+      settling/                 NXdata: signal settling_time_s, axes = the grid parameters
+        settling_time_s         (n1[, n2]) s, NaN where not settled or not computed
+        status                  int8: 0 pending, 1 settled, 2 not settled, 3 failed
+        stick_slip_switches     int64 (-1 where not computed)
+        damper_dissipation_share  fraction of the dissipated energy the damper took
+        <axis name>             (n) SI, with units
+      parameters/               NXparameters: every parameter (the axes' at their base value)
+      sweep/                    NXcollection: spec (JSON), model, release, band, duration, ...
+
+CSV: a first line ``# cdpr-bench sweep {spec JSON}``, then one row per point.
+Files are written under a temporary name and renamed, so a file is always whole.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from analysis import Parameters
+from analysis.sweep import PointStatus, SweepResult, SweepSpec
+from app import __version__
+
+CSV_MARK = "# cdpr-bench sweep "
+SUFFIXES = {".h5": "hdf5", ".hdf5": "hdf5", ".nxs": "hdf5", ".csv": "csv"}
+STATUS_TEXT = {s: s.name.lower().replace("_", " ") for s in PointStatus}
+
+
+def format_of(path: Path) -> str | None:
+    return SUFFIXES.get(path.suffix.lower())
+
+
+def _atomic(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_sweep(path: Path, result: SweepResult, source: str | None = None) -> Path:
+    """Write ``result`` to ``path`` (format by suffix); ``source`` names a parameters file."""
+    if format_of(path) == "csv":
+        _atomic(path, lambda tmp: _write_csv(tmp, result, source))
+    else:
+        _atomic(path, lambda tmp: _write_hdf5(tmp, result, source))
+    return path
+
+
+def read_sweep(path: Path) -> tuple[SweepResult, str | None]:
+    """A sweep file's result (pending points PENDING) and its parameters source."""
+    if format_of(path) == "csv":
+        return _read_csv(path)
+    return _read_hdf5(path)
+
+
+def _meta(result: SweepResult, source: str | None) -> dict[str, object]:
+    return {"spec": result.spec.as_dict(), "software_version": __version__,
+            "parameters_file": source, "complete": result.complete,
+            "elapsed_s": result.elapsed_s}
+
+
+def _write_hdf5(path: Path, result: SweepResult, source: str | None) -> None:
+    spec = result.spec
+    with h5py.File(path, "w") as f:
+        f.attrs.update(default="entry", creator=f"cdpr-bench {__version__}")
+        entry = f.create_group("entry")
+        entry.attrs.update(NX_class="NXentry", default="settling")
+        entry["title"] = (f"{spec.model.value} settling time over "
+                          + " x ".join(a.name for a in spec.axes))
+        data = entry.create_group("settling")
+        names = [a.name for a in spec.axes]
+        data.attrs.update(NX_class="NXdata", signal="settling_time_s", axes=names,
+                          auxiliary_signals=["damper_dissipation_share"])
+        for k, axis in enumerate(spec.axes):
+            data.attrs[f"{axis.name}_indices"] = k
+            d = data.create_dataset(axis.name, data=axis.values)
+            d.attrs.update(units=Parameters.unit(axis.name),
+                           long_name=f"{axis.name} ({Parameters.description(axis.name)})",
+                           spacing="logarithmic" if axis.log else "linear")
+        d = data.create_dataset("settling_time_s", data=result.settling_time_s)
+        d.attrs.update(units="s", long_name=f"settling time, band {spec.band:g} of |z1(0)|")
+        d = data.create_dataset("status", data=result.status)
+        d.attrs["codes"] = json.dumps({int(s): t for s, t in STATUS_TEXT.items()})
+        data.create_dataset("stick_slip_switches", data=result.switches)
+        d = data.create_dataset("damper_dissipation_share", data=result.damper_share)
+        d.attrs.update(units="1", long_name="share of the dissipated energy taken by the damper")
+        params = entry.create_group("parameters")
+        params.attrs["NX_class"] = "NXparameters"
+        for name, value in spec.base.as_dict().items():
+            d = params.create_dataset(name, data=value)
+            d.attrs.update(units=Parameters.unit(name), description=Parameters.description(name),
+                           varied=name in names)
+        sweep = entry.create_group("sweep")
+        sweep.attrs["NX_class"] = "NXcollection"
+        for key, value in _meta(result, source).items():
+            sweep.attrs[key] = json.dumps(value) if key == "spec" else (
+                "" if value is None else value)
+        sweep["model"] = spec.model.value
+        sweep["z1_0"] = spec.z1_0
+        sweep["z1_0"].attrs["units"] = "m"
+        sweep["band"] = spec.band
+        sweep["duration"] = spec.duration
+        sweep["duration"].attrs["units"] = "s"
+        sweep["rate"] = spec.rate
+        sweep["rate"].attrs["units"] = "Hz"
+
+
+def _read_hdf5(path: Path) -> tuple[SweepResult, str | None]:
+    with h5py.File(path, "r") as f:
+        sweep = f["entry/sweep"]
+        spec = SweepSpec.from_dict(json.loads(sweep.attrs["spec"]))
+        data = f["entry/settling"]
+        result = SweepResult(spec, data["settling_time_s"][()], data["status"][()],
+                             data["stick_slip_switches"][()], data["damper_dissipation_share"][()])
+        source = sweep.attrs.get("parameters_file") or None
+    return result, source
+
+
+def _write_csv(path: Path, result: SweepResult, source: str | None) -> None:
+    import pandas as pd
+
+    spec = result.spec
+    grids = np.meshgrid(*[a.values for a in spec.axes], indexing="ij")
+    columns = {a.name: g.ravel() for a, g in zip(spec.axes, grids, strict=True)}
+    columns.update(
+        settling_time_s=result.settling_time_s.ravel(),
+        status=[STATUS_TEXT[PointStatus(s)] for s in result.status.ravel()],
+        stick_slip_switches=result.switches.ravel(),
+        damper_dissipation_share=result.damper_share.ravel(),
+    )
+    with path.open("w", encoding="utf-8", newline="") as out:
+        out.write(CSV_MARK + json.dumps(_meta(result, source)) + "\n")
+        pd.DataFrame(columns).to_csv(out, index=False, float_format="%.17g")
+
+
+def _read_csv(path: Path) -> tuple[SweepResult, str | None]:
+    import pandas as pd
+
+    with path.open(encoding="utf-8") as f:
+        first = f.readline()
+        if not first.startswith(CSV_MARK):
+            raise ValueError("not a cdpr-bench sweep CSV (no header line)")
+        meta = json.loads(first[len(CSV_MARK):])
+        table = pd.read_csv(f)
+    spec = SweepSpec.from_dict(meta["spec"])
+    codes = {t: int(s) for s, t in STATUS_TEXT.items()}
+    if len(table) != spec.size:
+        raise ValueError(f"{len(table)} rows for a grid of {spec.size} points")
+    result = SweepResult(
+        spec, table["settling_time_s"].to_numpy(float).reshape(spec.shape),
+        table["status"].map(codes).to_numpy(np.int8).reshape(spec.shape),
+        table["stick_slip_switches"].to_numpy(np.int64).reshape(spec.shape),
+        table["damper_dissipation_share"].to_numpy(float).reshape(spec.shape),
+    )
+    return result, meta.get("parameters_file")
