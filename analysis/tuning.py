@@ -5,12 +5,12 @@ effector as a spring of stiffness ``K0 = dF/dz(0) = (8 f_pt + 4 T_w) / l_o`` (th
 the expansion vanishes at equilibrium) and their viscous force vanishes like ``z1^2``; with the
 air friction neglected the primary is an undamped oscillator of mass ``m_e``, frequency
 ``w1 = sqrt(K0 / m_e)``. With the mass ratio ``m = m_a / m_e`` a damper of frequency ratio
-``f = w_a / w1`` and damping ratio ``zeta`` has ``k_a = m_a (f w1)^2`` and viscous coefficient
-``c = 2 zeta m_a f w1``.
+``f = w_a / w1`` has ``k_a = m_a (f w1)^2``.
 
-* Den Hartog (H-infinity of the forced response): ``f = 1/(1+m)``, ``zeta = sqrt(3m/(8(1+m)^3))``.
+* Den Hartog (H-infinity of the forced response): ``f = 1/(1+m)``, ``zeta = sqrt(3m/(8(1+m)^3))``
+  with Den Hartog's reference ``c = 2 zeta m_a w1`` (the primary's frequency).
 * Free-decay optimum (largest slowest modal decay rate, the two modes coalescing):
-  ``f = 1/(1+m)``, ``zeta = sqrt(m/(1+m))``.
+  ``f = 1/(1+m)``, ``zeta = sqrt(m/(1+m))`` with ``c = 2 zeta m_a w_a`` (the damper's frequency).
 * ETMD: the load resistance that gives ``c``: ``R_l = C_em^2 / (c - b_a) - R_e`` where feasible.
 """
 
@@ -62,13 +62,14 @@ def linear_primary(p: Parameters) -> LinearPrimary:
 
 
 def den_hartog(mass_ratio: float) -> tuple[float, float]:
-    """(frequency ratio, damping ratio) of Den Hartog's tuning for mass ratio ``m``."""
+    """(frequency ratio, damping ratio ``c / (2 m_a w1)``) of Den Hartog's tuning."""
     m = mass_ratio
     return 1.0 / (1.0 + m), math.sqrt(3.0 * m / (8.0 * (1.0 + m) ** 3))
 
 
 def free_decay_optimum(mass_ratio: float) -> tuple[float, float]:
-    """(frequency ratio, damping ratio) maximising the slowest modal decay rate."""
+    """(frequency ratio, damping ratio ``c / (2 m_a w_a)``) maximising the slowest modal decay
+    rate."""
     m = mass_ratio
     return 1.0 / (1.0 + m), math.sqrt(m / (1.0 + m))
 
@@ -95,10 +96,12 @@ def classical_tunings(model: Model, p: Parameters) -> list[ClassicalTuning]:
     w1 = primary.frequency_rad_s
     m = p.m_a / p.m_e
     tunings = []
-    for name, rule in (("den_hartog", den_hartog), ("free_decay", free_decay_optimum)):
+    rules = (("den_hartog", den_hartog, 1.0), ("free_decay", free_decay_optimum, None))
+    for name, rule, reference in rules:
         f, zeta = rule(m)
         k_a = p.m_a * (f * w1) ** 2
-        c = 2.0 * zeta * p.m_a * f * w1
+        # damping ratio relative to the primary's frequency (Den Hartog) or the damper's
+        c = 2.0 * zeta * p.m_a * w1 * (reference if reference is not None else f)
         feasible, note = True, ""
         if model is Model.TMD:
             changes = {"k_a": k_a, "b_a": c}

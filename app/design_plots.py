@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.colors import ListedColormap
 
 from analysis import Parameters
 from analysis.sweep import PointStatus, SweepResult
@@ -31,7 +32,7 @@ def _edges(values: np.ndarray, log: bool) -> np.ndarray:
 
 def plot_sweep(path: Path, result: SweepResult, title: str) -> Path:
     """Heat map (two axes) or line (one axis) of the settling time; Table 1's point marked,
-    points that never settled hatched (2-D) or crossed (1-D). Returns ``path``."""
+    points that never settled grey (2-D) or crossed (1-D), pending ones blank."""
     spec = result.spec
     table1 = Parameters()
     fig, ax = plt.subplots(figsize=(6.4, 4.8), constrained_layout=True)
@@ -42,9 +43,9 @@ def plot_sweep(path: Path, result: SweepResult, title: str) -> Path:
         mesh = ax.pcolormesh(x, y, result.settling_time_s.T, cmap="viridis", shading="flat")
         fig.colorbar(mesh, ax=ax, label="settling time (s)")
         if never.any():
-            ax.pcolor(x, y, np.ma.masked_where(~never.T, never.T.astype(float)), hatch="xx",
-                      alpha=0.0, shading="flat")
-            ax.plot([], [], "s", mfc="none", mec="k", label="never settled (hatched)")
+            ax.pcolormesh(x, y, np.ma.masked_where(~never.T, never.T.astype(float)),
+                          cmap=ListedColormap(["0.75"]), shading="flat")
+            ax.plot([], [], "s", color="0.75", label="never settled")
         ref = (getattr(table1, xa.name), getattr(table1, ya.name))
         inside = x[0] <= ref[0] <= x[-1] and y[0] <= ref[1] <= y[-1]
         if inside:
