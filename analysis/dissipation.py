@@ -14,8 +14,10 @@ Both are integrated over the trajectory's samples (trapezoidal rule). The energy
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from analysis.models import Friction
@@ -43,8 +45,26 @@ class Dissipation:
         return abs(self.damper_j + self.structure_j - self.lost_j) / self.lost_j
 
 
-def _trapezoid(t: np.ndarray, power: np.ndarray) -> float:
-    return float(np.trapezoid(power, t)) if t.size > 1 else 0.0
+@numba.njit(cache=True, error_model="numpy")
+def _integrals(t, z1, v1, z2, v2, b_c, b_f, l_o, c, force, v_eps, regularised):
+    """Trapezoidal integrals (J) of the structure's and the damper's dissipated powers."""
+    structure = 0.0
+    damper = 0.0
+    previous_s = previous_d = 0.0
+    for k in range(t.size):
+        z, v = z1[k], v1[k]
+        p_s = (8.0 * b_c * z * z / (l_o * l_o + z * z) + b_f) * v * v
+        p_d = 0.0
+        if z2.size:
+            w = v - v2[k]
+            dry = force * np.tanh(w / v_eps) * w if regularised else force * abs(w)
+            p_d = c * w * w + dry
+        if k:
+            h = 0.5 * (t[k] - t[k - 1])
+            structure += h * (p_s + previous_s)
+            damper += h * (p_d + previous_d)
+        previous_s, previous_d = p_s, p_d
+    return structure, damper
 
 
 def dissipation(run: Trajectory, friction_velocity: float = DEFAULT_FRICTION_VELOCITY
@@ -55,16 +75,15 @@ def dissipation(run: Trajectory, friction_velocity: float = DEFAULT_FRICTION_VEL
     REGULARISED.
     """
     p = run.parameters
-    z1, v1 = run.z1, run.v1
-    cable = 8.0 * p.b_c * z1 * z1 / (p.l_o**2 + z1 * z1) + p.b_f
-    structure = _trapezoid(run.t, cable * v1 * v1)
-    damper = 0.0
-    if run.z2 is not None and run.v2 is not None:
-        w = v1 - run.v2
-        if run.friction is Friction.REGULARISED:
-            dry = p.friction_force * np.tanh(w / friction_velocity) * w
-        else:
-            dry = p.friction_force * np.abs(w)
-        damper = _trapezoid(run.t, run.model.relative_damping(p) * w * w + dry)
-    energy = run.energy()
-    return Dissipation(damper, structure, float(energy[0] - energy[-1]))
+    empty = np.empty(0)
+    z2 = run.z2 if run.z2 is not None else empty
+    v2 = run.v2 if run.v2 is not None else empty
+    structure, damper = _integrals(
+        run.t, run.z1, run.v1, z2, v2, p.b_c, p.b_f, p.l_o, run.model.relative_damping(p),
+        p.friction_force, friction_velocity, run.friction is Friction.REGULARISED)
+    ends = [0, run.t.size - 1]  # the energy of the first and the last sample only
+    first_last = dataclasses.replace(
+        run, t=run.t[ends], z1=run.z1[ends], v1=run.v1[ends],
+        z2=None if run.z2 is None else run.z2[ends], v2=None if run.v2 is None else run.v2[ends])
+    energy = first_last.energy()
+    return Dissipation(damper, structure, float(energy[0] - energy[1]))

@@ -13,7 +13,7 @@ from analysis import Model, Parameters
 
 
 def reference_run(model: Model, p: Parameters, *, z1_0=0.03, z2_0=None, v1_0=0.0, v2_0=0.0,
-                  duration=5.0, rate=500.0, rtol=1e-11, atol=1e-13):
+                  duration=5.0, rate=500.0, rtol=1e-11, atol=1e-13, max_step=2e-4):
     """(t, state (4, n), switches) at ``rate``, switching exactly between stick and slip."""
     z2_0 = z1_0 if z2_0 is None else z2_0
     pre = 8 * p.f_pt + 4 * p.T_w
@@ -54,7 +54,7 @@ def reference_run(model: Model, p: Parameters, *, z1_0=0.03, z2_0=None, v1_0=0.0
             high.terminal, high.direction = True, 1
             low.terminal, low.direction = True, -1
             sol = solve_ivp(rhs, (t, duration), y[:2], method="DOP853", t_eval=te,
-                            events=[high, low], rtol=rtol, atol=atol, max_step=2e-4)
+                            events=[high, low], rtol=rtol, atol=atol, max_step=max_step)
             times.append(sol.t)
             states.append(np.vstack([sol.y[0], sol.y[1], sol.y[0] - gap, sol.y[1]]))
             if sol.status != 1:
@@ -75,7 +75,7 @@ def reference_run(model: Model, p: Parameters, *, z1_0=0.03, z2_0=None, v1_0=0.0
 
             reversal.terminal, reversal.direction = True, -s
             sol = solve_ivp(rhs, (t, duration), y, method="DOP853", t_eval=te,
-                            events=[reversal], rtol=rtol, atol=atol, max_step=2e-4)
+                            events=[reversal], rtol=rtol, atol=atol, max_step=max_step)
             times.append(sol.t)
             states.append(sol.y)
             if sol.status != 1:
