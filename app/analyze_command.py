@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +14,7 @@ import pandas as pd
 from analysis import backbone, envelope
 from app.decay import compare_with_model, measured_settling, recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.executors import add_executor_options, check_executor_options, open_executor
 from app.plots import plot_decay_character
 from daq.reader import open_recording, validate_recording
 
@@ -43,8 +42,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--csv", type=Path, default=None, metavar="FILE", help="write the table as CSV")
     p.add_argument("--plots", type=Path, default=None, metavar="DIR",
                    help="write one envelope/backbone figure per run into DIR")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, metavar="N",
-                   help="files analysed in parallel (default: one per core)")
+    add_executor_options(p, "--jobs")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     p.set_defaults(run=run)
 
@@ -140,8 +138,7 @@ def settling_table(df: pd.DataFrame) -> pd.DataFrame | None:
 def run(args: argparse.Namespace) -> int:
     if not 0.0 < args.band < 1.0:
         raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
-    if args.jobs < 1:
-        raise UsageError("--jobs must be >= 1")
+    check_executor_options(args)
     files = collect(args.paths)
     if not files:
         raise UsageError("no recordings (.h5, .hdf5, .nxs) found in the paths given")
@@ -149,8 +146,10 @@ def run(args: argparse.Namespace) -> int:
         args.plots.mkdir(parents=True, exist_ok=True)
     show = sys.stderr.isatty()
     rows = []
-    with ProcessPoolExecutor(max_workers=min(args.jobs, len(files))) as pool:
-        futures = [pool.submit(analyse_file, f, args.band, args.plots) for f in files]
+    args.workers = min(args.workers, len(files))
+    with open_executor(args) as workers:
+        futures = [workers.executor.submit(analyse_file, f, args.band, args.plots)
+                   for f in files]
         for done, future in enumerate(futures, start=1):
             rows.append(future.result())
             if show:

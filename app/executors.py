@@ -32,7 +32,9 @@ def add_executor_options(parser: argparse.ArgumentParser, workers_flag: str = "-
                        help="run on the Dask cluster whose scheduler is at ADDRESS "
                             "(e.g. tcp://10.0.0.5:8786; needs the 'dask' extra)")
     where.add_argument("--dask", action="store_true",
-                       help="start a local Dask cluster of --workers processes for this command")
+                       help=f"start a local Dask cluster of {workers_flag} processes for this "
+                            "command")
+    parser.set_defaults(workers_flag=workers_flag)
 
 
 @dataclass(frozen=True)
@@ -51,7 +53,7 @@ def _ignore_interrupts() -> None:
 def check_executor_options(args: argparse.Namespace) -> None:
     """Raise UsageError for a bad worker count (before any computing)."""
     if not 1 <= args.workers <= MAX_WORKERS:
-        raise UsageError(f"--workers {args.workers}: must be from 1 to {MAX_WORKERS}")
+        raise UsageError(f"{args.workers_flag} {args.workers}: must be from 1 to {MAX_WORKERS}")
 
 
 @contextmanager
