@@ -101,10 +101,8 @@ def _resume(args: argparse.Namespace):
 
 def _point_label(spec, index: int) -> str:
     p = spec.parameters_at(index)
-    from analysis import Parameters
-
-    return ", ".join(f"{a.name} = {getattr(p, a.name):.4g} {Parameters.unit(a.name)}"
-                     for a in spec.axes)
+    units = {a.name: "" if p.unit(a.name) == "1" else " " + p.unit(a.name) for a in spec.axes}
+    return ", ".join(f"{a.name} = {getattr(p, a.name):.4g}{units[a.name]}" for a in spec.axes)
 
 
 def run(args: argparse.Namespace) -> int:
