@@ -128,10 +128,12 @@ def run(args: argparse.Namespace) -> int:
         with_friction = evaluate_point(model, p, **options)
         without = evaluate_point(model, p.replace(mu=0.0), **options)
         uncertainty = None
-        if identified is not None and identified.names:
+        # the design's own settings are not uncertain
+        uncertain = identified.without(list(changes)) if identified is not None else None
+        if uncertain is not None and uncertain.names:
             from analysis.uncertainty import settling_uncertainty
 
-            uncertainty = settling_uncertainty(model, p, identified, samples=args.samples,
+            uncertainty = settling_uncertainty(model, p, uncertain, samples=args.samples,
                                                **options)
         rows.append((label, changes, with_friction, without, uncertainty))
 

@@ -79,3 +79,26 @@ def test_bad_parameters_file(tmp_path, capsys, content):
     path.write_text(content)
     assert main(["simulate", "tmd", "--parameters", str(path)]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_sweep_and_tune_start_from_the_identified_bench(tmp_path, capsys):
+    path = tmp_path / "ident.json"
+    path.write_text(json.dumps(summary(b_c=(80.0, 0.8), mu=(0.09, 0.001))))
+    out = tmp_path / "s.csv"
+    quick = ["--band", "0.3", "--samples", "10", "--workers", "1", "--json"]  # short runs
+    code = main(["sweep", "tmd", "--grid", "k_a=8:12:2", "--parameters", str(path),
+                 "--out", str(out), *quick])
+    data = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert data["parameters"]["b_c"] == 80.0 and data["parameters_file"] == str(path)
+    best = data["best"]["settling_time_s"]
+    assert data["uncertainty"]["low_s"] <= best <= data["uncertainty"]["high_s"]
+    expected = simulated_settling_time(Model.TMD, Parameters(b_c=80.0, mu=0.09, k_a=8.0),
+                                       band=0.3)
+    assert data["settling_time_s"][0] == pytest.approx(expected.time_s, abs=1e-9)
+    code = main(["tune", "tmd", "--vary", "k_a", "--grid-points", "3", "--max-evaluations", "3",
+                 "--parameters", str(path), *quick])
+    data = json.loads(capsys.readouterr().out)
+    assert code == 0 and data["uncertainty_method"] == "sampling"
+    low, high = data["best"]["uncertainty_95_s"]
+    assert low <= data["best"]["settling_time_s"] <= high
