@@ -49,6 +49,7 @@ def main() -> None:
     args = parser.parse_args()
 
     simulate(Model.TMD, duration=1.0)  # compile or load the cache in this process
+    load = os.getloadavg()[0]
     start = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         result = run_sweep(SPEC, pool, workers=args.workers)
@@ -66,7 +67,8 @@ def main() -> None:
                    if np.isfinite(b[1]) and np.isfinite(o.settling_time_s)]
 
     print(f"41 x 41 TMD surface (m_a 0.01-0.2 kg x k_a 2-40 N/m), up to {SPEC.duration:g} s "
-          f"per point, {args.workers} workers:")
+          f"per point, {args.workers} workers, load average {load:.1f} on {os.cpu_count()} "
+          "cores at the start:")
     print(f"  wall time {wall:.2f} s, {SPEC.size / wall:.1f} points/s (target < 20 s); {counts}")
     print(f"  in one process: {ours_per_point * 1e3:.1f} ms per point (sample of {sample.size})")
     print(f"baseline: plain loop of solve_ivp DOP853 rtol 1e-9, event-driven stick-slip, "
