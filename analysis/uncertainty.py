@@ -73,8 +73,8 @@ class UncertainSettling:
     def describe(self) -> str:
         if not math.isfinite(self.nominal_s):
             return "not settled"
-        text = (f"{self.nominal_s:.1f} ± {self.half_width_s:.1f} s (95 %: {self.low_s:.1f} to "
-                f"{self.high_s:.1f} s, {self.samples} draws)")
+        text = (f"{self.nominal_s:.2f} ± {self.half_width_s:.2g} s (95 %: {self.low_s:.2f} to "
+                f"{self.high_s:.2f} s, {self.samples} draws)")
         if self.settled_fraction < 1.0:
             text += f", {1 - self.settled_fraction:.0%} of the draws never settled"
         return text

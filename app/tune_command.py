@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     reference = "Table 1" if args.parameters is None else "identified bench"
     designs = [(reference, {}), ("optimum", result.best.parameters),
                ("coarse-grid best", result.grid_best.parameters)]
-    designs += [(t.name, t.changes) for t in baselines]
+    designs += [(t.name if t.feasible else f"{t.name} *", t.changes) for t in baselines]
     rows = []
     for label, changes in designs:
         p = base.replace(**changes)
@@ -204,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
         print(line)
     for t in baselines:
         if t.note:
-            print(f"  {t.name}: {t.note}")
+            print(f"  * {t.name}: {t.note}")
     print(f"units: {', '.join(f'{c} {base.unit(c)}' for c in columns)}; "
           "'mu = 0': the same design without dry friction")
     print(note)
