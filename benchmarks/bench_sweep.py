@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -42,6 +43,13 @@ def baseline_point(p: Parameters) -> tuple[float, float]:
     return seconds, s.time_s if s.settled else float("nan")
 
 
+def _cpu_seconds() -> float:
+    """CPU time (s) of this process and of its waited-for children (the pool's workers)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sample", type=int, default=5, help="baseline points (default 5)")
@@ -50,27 +58,32 @@ def main() -> None:
 
     simulate(Model.TMD, duration=1.0)  # compile or load the cache in this process
     load = os.getloadavg()[0]
+    cpu0 = _cpu_seconds()
     start = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         result = run_sweep(SPEC, pool, workers=args.workers)
     wall = time.perf_counter() - start
+    cpu = _cpu_seconds() - cpu0
     counts = {s.name.lower(): int((result.status == s).sum()) for s in PointStatus}
+
+    print(f"41 x 41 TMD surface (m_a 0.01-0.2 kg x k_a 2-40 N/m), up to {SPEC.duration:g} s "
+          f"per point, {args.workers} workers, load average {load:.1f} on {os.cpu_count()} "
+          "cores at the start:")
+    print(f"  wall time {wall:.2f} s, {SPEC.size / wall:.1f} points/s (target < 20 s); {counts}")
+    print(f"  CPU time of this process and its workers {cpu:.1f} s: {cpu / args.workers:.1f} s "
+          f"of wall time on {args.workers} otherwise idle cores", flush=True)
 
     rng = np.random.default_rng(12)
     sample = rng.choice(SPEC.size, size=args.sample, replace=False)
     start = time.perf_counter()
     ours = evaluate_chunk(SPEC, sample)
     ours_per_point = (time.perf_counter() - start) / sample.size
+    print(f"  in one process: {ours_per_point * 1e3:.1f} ms per point (sample of {sample.size})",
+          flush=True)
     base = [baseline_point(SPEC.parameters_at(int(i))) for i in sample]
     base_per_point = float(np.mean([b[0] for b in base]))
     differences = [abs(b[1] - o.settling_time_s) for b, o in zip(base, ours, strict=True)
                    if np.isfinite(b[1]) and np.isfinite(o.settling_time_s)]
-
-    print(f"41 x 41 TMD surface (m_a 0.01-0.2 kg x k_a 2-40 N/m), up to {SPEC.duration:g} s "
-          f"per point, {args.workers} workers, load average {load:.1f} on {os.cpu_count()} "
-          "cores at the start:")
-    print(f"  wall time {wall:.2f} s, {SPEC.size / wall:.1f} points/s (target < 20 s); {counts}")
-    print(f"  in one process: {ours_per_point * 1e3:.1f} ms per point (sample of {sample.size})")
     print(f"baseline: plain loop of solve_ivp DOP853 rtol 1e-9, event-driven stick-slip, "
           f"1200 s per point, sample of {sample.size} points:")
     print(f"  {base_per_point:.2f} s per point -> {base_per_point * SPEC.size:.0f} s for the "
@@ -78,7 +91,8 @@ def main() -> None:
     print(f"  ratio: surface {base_per_point * SPEC.size / wall:.0f}x faster; per point in one "
           f"process {base_per_point / ours_per_point:.0f}x")
     if differences:
-        print(f"  settling times of the sample agree within {max(differences):.2e} s")
+        print(f"  settling times of the sample agree within {max(differences):.2e} s "
+              f"({len(differences)} of {sample.size} settled in both)")
 
 
 if __name__ == "__main__":

@@ -56,7 +56,8 @@ def reference_run(model: Model, p: Parameters, *, z1_0=0.03, z2_0=None, v1_0=0.0
             sol = solve_ivp(rhs, (t, duration), y[:2], method="DOP853", t_eval=te,
                             events=[high, low], rtol=rtol, atol=atol, max_step=max_step)
             times.append(sol.t)
-            states.append(np.vstack([sol.y[0], sol.y[1], sol.y[0] - gap, sol.y[1]]))
+            u = np.reshape(sol.y, (2, -1))  # no output sample in a short phase: (2, 0)
+            states.append(np.vstack([u[0], u[1], u[0] - gap, u[1]]))
             if sol.status != 1:
                 break
             k = 0 if sol.t_events[0].size else 1
@@ -77,7 +78,7 @@ def reference_run(model: Model, p: Parameters, *, z1_0=0.03, z2_0=None, v1_0=0.0
             sol = solve_ivp(rhs, (t, duration), y, method="DOP853", t_eval=te,
                             events=[reversal], rtol=rtol, atol=atol, max_step=max_step)
             times.append(sol.t)
-            states.append(sol.y)
+            states.append(np.reshape(sol.y, (4, -1)))
             if sol.status != 1:
                 break
             t, y = sol.t_events[0][0], sol.y_events[0][0].copy()
