@@ -29,8 +29,10 @@ class ProgressLine:
         since = f"{p.since_release_s:7.1f} s after release" if p.since_release_s is not None else (
             f"{p.elapsed_s:7.1f} s"
         )
-        text = (f"{self.prefix}{p.phase.value:<24} {since}  {p.samples:>8} samples  "
-                f"amplitude {p.amplitude_m * 1e3:7.3f} mm")
+        self._show(f"{self.prefix}{p.phase.value:<24} {since}  {p.samples:>8} samples  "
+                   f"amplitude {p.amplitude_m * 1e3:7.3f} mm")
+
+    def _show(self, text: str) -> None:
         self.stream.write("\r" + text.ljust(self._width))
         self.stream.flush()
         self._width = len(text)
@@ -42,20 +44,19 @@ class ProgressLine:
             self._width = 0
 
 
-class CountProgress:
+class CountProgress(ProgressLine):
     """A progress bar of counted items with their rate and the time left, redrawn in place.
 
     Shown on a terminal, or always when ``force``; silent otherwise.
     """
 
     def __init__(self, what: str, stream: TextIO | None = None, force: bool = False):
-        self.stream = stream if stream is not None else sys.stderr
-        self.enabled = force or self.stream.isatty()
+        super().__init__(stream)
+        self.enabled = force or self.enabled
         self.what = what
-        self._width = 0
         self._first: tuple[int, float] | None = None
 
-    def __call__(self, done: int, total: int, elapsed_s: float) -> None:
+    def __call__(self, done: int, total: int, elapsed_s: float) -> None:  # type: ignore[override]
         if not self.enabled:
             return
         if self._first is None:
@@ -64,16 +65,8 @@ class CountProgress:
         rate = new / seconds if seconds > 0 and new > 0 else 0.0
         left = f"{(total - done) / rate:6.0f} s left" if rate > 0 else "  ... s left"
         bar = "#" * (30 * done // max(total, 1))
-        text = f"[{bar:<30}] {done}/{total} {self.what}  {rate:7.1f} {self.what}/s  {left}"
-        self.stream.write("\r" + text.ljust(self._width))
-        self.stream.flush()
-        self._width = len(text)
+        self._show(f"[{bar:<30}] {done}/{total} {self.what}  {rate:7.1f} {self.what}/s  {left}")
 
-    def finish(self) -> None:
-        if self.enabled and self._width:
-            self.stream.write("\n")
-            self.stream.flush()
-            self._width = 0
 
 @contextmanager
 def stop_on_signals(stop: Callable[[], None]) -> Iterator[list[str]]:
