@@ -13,6 +13,7 @@ from pathlib import Path
 from app.errors import EXIT_ABORTED, EXIT_OK, UsageError
 from app.executors import add_executor_options, check_executor_options, open_executor
 from app.study_options import (
+    DEFAULT_DURATION_S,
     add_study_options,
     base_parameters,
     check_new_output,
@@ -90,6 +91,12 @@ def _resume(args: argparse.Namespace):
                          "give none of them")
     if args.out is not None:
         raise UsageError("--resume writes back to its own file: no --out")
+    defaults = (("--z0", args.z0, 0.03), ("--band", args.band, 0.05),
+                ("--duration", args.duration, DEFAULT_DURATION_S))
+    changed = [flag for flag, value, default in defaults if value != default]
+    if changed:
+        raise UsageError(f"--resume takes the release, band and duration from its file: no "
+                         f"{changed[0]}")
     if not path.is_file() or format_of(path) is None:
         raise UsageError(f"--resume {path}: no such sweep file (.h5, .hdf5, .nxs, .csv)")
     try:

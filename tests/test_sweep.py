@@ -138,6 +138,7 @@ def _point(result, k):
     ["--resume", "missing.h5"],
     ["--resume", "OLD.h5"],                              # not a sweep file
     ["tmd", "--resume", "OLD.h5"],
+    ["--resume", "OLD.h5", "--band", "0.02"],
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, tmp_path, capsys):
     for name in ("OLD.h5", "OLD.png"):
