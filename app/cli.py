@@ -19,6 +19,8 @@ from app import (
     record_command,
     run_command,
     simulate_command,
+    sweep_command,
+    tune_command,
     validate_command,
 )
 from app.errors import EXIT_USAGE, UsageError
@@ -51,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     identify_command.register(commands)
     devices_command.register(commands)
     calibrate_command.register(commands)
+    sweep_command.register(commands)
+    tune_command.register(commands)
     return parser
 
 
