@@ -20,10 +20,39 @@ accurate as the integrator. Use through :func:`analysis.simulation.simulate`.
 
 from __future__ import annotations
 
+import os
+import tempfile
+from pathlib import Path
+
 import numba
 import numpy as np
+from numba.misc.appdirs import user_cache_dir
 
 from analysis import cables
+
+
+def _writable(folder: Path) -> bool:
+    """True when ``folder`` (or, if it does not exist yet, its nearest existing parent) is
+    writable by this process."""
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return os.access(folder, os.W_OK | os.X_OK)
+
+
+def _ensure_cache_dir() -> None:
+    """numba caches compiled kernels beside this file or in the user's cache folder; where
+    neither is writable (a read-only install and a HOME without write access) it refuses to
+    compile, so use a per-user folder in the temporary directory instead."""
+    if numba.config.CACHE_DIR:
+        return
+    if _writable(Path(__file__).parent / "__pycache__") or _writable(
+            Path(user_cache_dir(appname="numba", appauthor=False))):
+        return
+    user = getattr(os, "getuid", lambda: "user")()  # no getuid on Windows
+    numba.config.CACHE_DIR = os.path.join(tempfile.gettempdir(), f"cdpr-bench-numba-{user}")
+
+
+_ensure_cache_dir()
 
 FREE = 0
 SLIP_POS = 1

@@ -18,6 +18,16 @@ class Model(enum.Enum):
     def has_damper(self) -> bool:
         return self is not Model.FREE
 
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """The parameters this model's equations use (the others have no effect)."""
+        names = ["m_e", "b_f", "k_c", "b_c", "T_w", "l_o", "f_pt", "g"]
+        if self.has_damper:
+            names += ["m_a", "k_a", "b_a", "mu"]
+        if self is Model.ETMD:
+            names += ["C_em", "R_e", "R_l"]
+        return tuple(names)
+
     def relative_damping(self, p: Parameters) -> float:
         """Viscous coefficient between end effector and damper mass, in N s/m.
 

@@ -114,23 +114,50 @@ def coefficients(model: Model, p: Parameters, friction_velocity: float) -> np.nd
     return c
 
 
-def fastest_rate(model: Model, p: Parameters, amplitude: float, friction: Friction,
-                 friction_velocity: float) -> float:
-    """Upper estimate of the system's fastest rate (1/s) for displacements up to ``amplitude``."""
+def _cable_stiffness(p: Parameters, amplitude: float) -> float:
+    """Largest slope of the cables' force (N/m) for displacements up to ``amplitude``."""
     z = abs(amplitude)
     dz = max(1e-6, 1e-6 * z)
-    k_cable = (
+    return (
         cables.spring_force(z + dz, p.k_c, p.T_w, p.l_o, p.f_pt)
         - cables.spring_force(z - dz, p.k_c, p.T_w, p.l_o, p.f_pt)
     ) / (2 * dz)
+
+
+def _rates(model: Model, p: Parameters, amplitude: float, friction: Friction,
+           friction_velocity: float) -> dict[str, float]:
+    """The system's rates (1/s) by what sets them, for displacements up to ``amplitude``."""
+    z = abs(amplitude)
+    k_cable = max(_cable_stiffness(p, z), 0.0)
     c_cable = 8.0 * p.b_c * z * z / (p.l_o**2 + z * z) + p.b_f
-    rates = [math.sqrt(max(k_cable, 0.0) / p.m_e), c_cable / p.m_e]
+    rates = {"cable stiffness (k_c, f_pt, T_w over m_e)": math.sqrt(k_cable / p.m_e),
+             "cable damping (b_c, b_f over m_e)": c_cable / p.m_e}
     if model.has_damper:
         reduced = 1.0 / p.m_a + 1.0 / p.m_e
-        rates += [math.sqrt(p.k_a * reduced + k_cable / p.m_e), model.relative_damping(p) * reduced]
+        rates["damper spring (k_a over m_a, m_e)"] = math.sqrt(p.k_a * reduced + k_cable / p.m_e)
+        rates["damper damping (b_a, C_em, R_e, R_l over m_a, m_e)"] = (
+            model.relative_damping(p) * reduced)
         if friction is Friction.REGULARISED:
-            rates.append(p.friction_force / friction_velocity * reduced)
-    return max(rates)
+            rates["regularised friction (mu m_a g / friction_velocity)"] = (
+                p.friction_force / friction_velocity * reduced)
+    return rates
+
+
+def fastest_rate(model: Model, p: Parameters, amplitude: float, friction: Friction,
+                 friction_velocity: float) -> float:
+    """Upper estimate of the system's fastest rate (1/s) for displacements up to ``amplitude``."""
+    return max(_rates(model, p, amplitude, friction, friction_velocity).values())
+
+
+def highest_frequency(model: Model, p: Parameters, amplitude: float) -> float:
+    """Upper bound (Hz) of the natural frequencies for displacements up to ``amplitude``.
+
+    The stiffest cable slope over the range, and for a damper the larger eigenvalue of the
+    two-mass system bounded by ``k_a (1/m_a + 1/m_e) + k_cable/m_e`` (a Gershgorin bound).
+    """
+    rates = _rates(model, p, amplitude, Friction.EXACT, DEFAULT_FRICTION_VELOCITY)
+    keys = [k for k in rates if "stiffness" in k or "spring" in k]
+    return max(rates[k] for k in keys) / (2 * math.pi)
 
 
 def sub_steps(model: Model, p: Parameters, amplitude: float, friction: Friction,
@@ -217,11 +244,21 @@ def simulate(
     if max_step is not None:
         max_step = _check("max_step", max_step, positive=True)
     n_sub = sub_steps(model, p, amplitude, friction, friction_velocity, dt, max_step)
+    if n_samples < 2:
+        raise SimulationError(f"duration {duration:g} s x rate {rate:g} Hz gives {n_samples} "
+                              "sample; a record needs at least 2")
     if n_sub * n_samples > MAX_STEPS:
+        if n_sub == 1:
+            cause = "too many samples: shorten the duration or lower the rate"
+        else:
+            rates = _rates(model, p, amplitude, friction, friction_velocity)
+            fastest = max(rates, key=rates.__getitem__)
+            cause = (f"{n_sub} sub-steps per sample, set by the {fastest}: "
+                     f"{rates[fastest]:.3g} 1/s")
         raise SimulationError(
-            f"the system is too stiff for this run: {n_sub} sub-steps per sample (from the "
-            f"damper or cable parameters), {n_sub * n_samples:.3g} integration steps "
-            f"(limit {MAX_STEPS:.0e}); check m_a, k_a, b_a, C_em and R_l"
+            f"this run needs {n_samples:.3g} samples (duration {duration:g} s x rate "
+            f"{rate:g} Hz) x {n_sub} sub-steps = {n_sub * n_samples:.3g} integration steps "
+            f"(limit {MAX_STEPS:.0e}); {cause}"
         )
 
     stop_energy = -1.0

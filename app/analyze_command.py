@@ -16,10 +16,11 @@ import pandas as pd
 from analysis import backbone, envelope
 from app.decay import compare_with_model, measured_settling, recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.outputs import RECORDING_FORMATS
 from app.plots import plot_decay_character
 from daq.reader import open_recording, validate_recording
 
-SUFFIXES = {".h5", ".hdf5", ".nxs", ".nx5"}
+SUFFIXES = {"." + f for f in RECORDING_FORMATS}
 COLUMNS = ["file", "ok", "model", "release_mm", "settling_time_s", "simulated_settling_time_s",
            "difference_s", "rms_residual_mm", "f_start_hz", "f_end_hz", "samples", "reason"]
 

@@ -1,4 +1,11 @@
-"""The ``cdpr-bench`` command: one parser, one subcommand module per job.
+"""The ``cdpr-bench`` command: one parser, one subcommand module per job, imported lazily.
+
+``COMMANDS`` below is the whole list: the top-level ``--help`` is built from it without importing
+any command module, and only the chosen subcommand's module is imported (so ``cdpr-bench --help``
+and ``--version`` start in a fraction of a second). To add a command, add one line
+``"name": ("app.name_command", "one-line help"),`` and give the module a ``register(commands)``
+that adds the subparser and ``set_defaults(run=...)``; heavy imports (pandas, matplotlib, scipy,
+numba, nidaqmx, Qt, dask) go inside its run function.
 
 A user mistake ends with one line on stderr and exit code 2, never a traceback.
 """
@@ -6,21 +13,27 @@ A user mistake ends with one line on stderr and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
-from app import (
-    __version__,
-    analyze_command,
-    devices_command,
-    identify_command,
-    import_command,
-    record_command,
-    run_command,
-    simulate_command,
-    validate_command,
-)
-from app.errors import EXIT_USAGE, UsageError
+from app import __version__
+from app.errors import EXIT_ABORTED, EXIT_USAGE, UsageError
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("app.simulate_command",
+                 "simulate one release of a model and report its settling time"),
+    "record": ("app.record_command", "record one release test into an HDF5 file"),
+    "run": ("app.run_command", "run release tests per protocol and write a report"),
+    "validate": ("app.validate_command",
+                 "check recordings: complete, interrupted, aborted, failed or not a recording"),
+    "analyze": ("app.analyze_command",
+                "re-analyse recordings: settling, envelope, backbone, comparison with the model"),
+    "import": ("app.import_command", "turn a CSV or TDMS decay record into a cdpr-bench recording"),
+    "identify": ("app.identify_command", "fit k_c, b_c, mu, b_a, C_em jointly to recorded decays"),
+    "devices": ("app.devices_command",
+                "list NI devices and check them against the bench's channel map"),
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -30,42 +43,51 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _chosen(argv: Sequence[str]) -> str | None:
+    """The subcommand named in ``argv`` (the first word that is not an option), if any."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in COMMANDS else None
+    return None
+
+
+def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The parser, with the full subparser of the command named in ``argv`` only."""
     parser = _Parser(
         prog="cdpr-bench",
         description=(
             "Vibration test bench for planar cable-driven parallel robots with a tuned mass "
             "damper (TMD) or an electromagnetic TMD (ETMD)."
         ),
+        epilog="cdpr-bench COMMAND --help describes each command.",
     )
     parser.add_argument("--version", action="version", version=f"cdpr-bench {__version__}")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     commands.required = True
-    simulate_command.register(commands)
-    record_command.register(commands)
-    run_command.register(commands)
-    validate_command.register(commands)
-    analyze_command.register(commands)
-    import_command.register(commands)
-    identify_command.register(commands)
-    devices_command.register(commands)
+    chosen = _chosen(argv)
+    for name, (module, summary) in COMMANDS.items():
+        if name == chosen:
+            importlib.import_module(module).register(commands)
+        else:
+            commands.add_parser(name, help=summary, add_help=False)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = _chosen(argv) or "cdpr-bench"
     try:
+        args = build_parser(argv).parse_args(argv)
         return int(args.run(args))
     except UsageError as err:
-        print(f"cdpr-bench {args.command}: error: {err}", file=sys.stderr)
+        print(f"cdpr-bench {command}: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except BrokenPipeError:  # output piped into a program that stopped reading (| head)
         sys.stderr.close()
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"cdpr-bench {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt:  # also while a command's modules are still being imported
+        print(f"cdpr-bench {command}: interrupted", file=sys.stderr)
+        return EXIT_ABORTED
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from analysis import Settling
+from app.outputs import create
 
 DETAIL_SECONDS = 3.5
 MM = 1e3
@@ -64,9 +65,17 @@ def plot_decay(
     full.set_title(f"{title}: band ±{settling.band:.0%} ({settling.threshold_m * MM:.2f} mm)")
     detail.set_title(f"first {DETAIL_SECONDS} s")
     full.legend(loc="upper right")
+    return _save(fig, path, dpi=110)
+
+
+def _save(fig, path: Path, dpi: int) -> Path:
+    """Write ``fig`` to a new file (format from the extension, never overwriting) and close it."""
     path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        with create(path) as f:
+            fig.savefig(f, format=path.suffix.lstrip(".").lower(), dpi=dpi)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -135,9 +144,7 @@ def plot_repetitions(path: Path, title: str, rows: list[RepetitionCurves]) -> Pa
     axes[0][0].legend(loc="upper right", fontsize=8)
     axes[0][1].set_title(f"first {DETAIL_SECONDS} s", fontsize=10)
     fig.suptitle(title)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, dpi=100)
 
 
 def plot_settling_comparison(path: Path, names: list[str], simulated: list[float | None],
@@ -159,9 +166,7 @@ def plot_settling_comparison(path: Path, names: list[str], simulated: list[float
     if axis.get_legend_handles_labels()[0]:  # nothing settled: nothing to label
         axis.legend(fontsize=8)
     axis.set_title("settling times")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, dpi=100)
 
 
 def plot_decay_character(path: Path, title: str, measured_envelope, simulated_envelope,
@@ -187,6 +192,4 @@ def plot_decay_character(path: Path, title: str, measured_envelope, simulated_en
         if axis.get_legend_handles_labels()[0]:
             axis.legend(fontsize=8)
     fig.suptitle(title)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, dpi=100)

@@ -13,6 +13,8 @@ from app import __version__
 from app.backend_options import add_backend_arguments
 from app.decay import MIN_TAIL_S, measured_settling, recorded_decay
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.limits import MAX_RELEASE_TIMEOUT_S
+from app.outputs import RECORDING_FORMATS, check_new_file, output_path
 from app.terminal import ProgressLine, run_with_signals
 from daq.acquisition import MAX_DURATION_S, Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
@@ -51,7 +53,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--set", dest="assignments", action="append", default=[],
                    metavar="NAME=VALUE", help="change one model parameter (SI); repeatable")
     p.add_argument("--duration", type=float, default=1200.0, metavar="S",
-                   help="decay recorded after the release, s (default 1200)")
+                   help=f"decay recorded after the release, s, at most {MAX_DURATION_S:g} "
+                        "(default 1200)")
     p.add_argument("--stop-when-settled", type=float, default=None, metavar="MARGIN_S",
                    help="stop once z1 has stayed in the band for MARGIN_S seconds")
     p.add_argument("--band", type=float, default=0.05, metavar="FRAC",
@@ -61,34 +64,61 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--hold", type=float, default=2.0, metavar="S",
                    help="how long the simulated operator holds before releasing (default 2)")
     p.add_argument("--release-timeout", type=float, default=120.0, metavar="S",
-                   help="fail when no release happened this long after the start (default 120)")
+                   help="fail when no release happened this long after the start, s, at most "
+                        f"{MAX_RELEASE_TIMEOUT_S:g} (default 120)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
                    help="inject a fault on the simulated bench; repeatable")
     p.add_argument("--seed", type=non_negative_int, default=None,
                    help="seed of the simulated noise (an integer >= 0)")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
                    help="channel map (default: the repository's daq/bench.toml)")
-    p.add_argument("--out", type=Path, required=True, metavar="FILE.h5",
-                   help="recording to create (an existing file is never overwritten)")
+    p.add_argument("--out", type=output_path, required=True, metavar="FILE.h5",
+                   help="recording to create, .h5 (an existing file is never overwritten)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
     p.set_defaults(run=run)
 
 
-def _settings(args: argparse.Namespace, faults: list[Fault]) -> AcquisitionSettings:
+def _check_times(args: argparse.Namespace, faults: list[Fault]) -> float:
+    """Every duration flag checked and named; returns the release timeout (s)."""
     timeout = args.release_timeout
+    if not (math.isfinite(timeout) and 0 < timeout <= MAX_RELEASE_TIMEOUT_S):
+        raise UsageError(f"--release-timeout {timeout:g}: must be in (0, "
+                         f"{MAX_RELEASE_TIMEOUT_S:g}] s")
     for fault in faults:
         if fault.kind is FaultKind.NO_RELEASE:
+            if not 0 < fault.at_s <= MAX_RELEASE_TIMEOUT_S:
+                raise UsageError(f"--fault no_release@{fault.at_s:g}: the time is the release "
+                                 f"timeout, must be in (0, {MAX_RELEASE_TIMEOUT_S:g}] s")
             timeout = fault.at_s
-    try:
-        return AcquisitionSettings(
-            max_duration_s=args.duration,
-            release_timeout_s=timeout,
-            stop_when_settled=args.stop_when_settled is not None,
-            settle_margin_s=30.0 if args.stop_when_settled is None else args.stop_when_settled,
-            settle_band=args.band,
-        )
-    except ValueError as err:
-        raise UsageError(str(err)) from err
+    if not 0.0 < args.band < 1.0:
+        raise UsageError(f"--band {args.band:g}: must be a fraction in (0, 1)")
+    if not (math.isfinite(args.hold) and args.hold >= 0):
+        raise UsageError(f"--hold {args.hold:g}: must be >= 0 s")
+    operator = Operator(hold_s=args.hold)
+    lets_go = operator.rest_s + operator.ramp_s + operator.hold_s
+    if args.backend != "ni" and timeout == args.release_timeout and lets_go >= timeout:
+        raise UsageError(f"--hold {args.hold:g}: the simulated operator lets go {lets_go:g} s "
+                         f"after the start, not before --release-timeout {timeout:g} s: the run "
+                         "could never pass")
+    if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_DURATION_S):
+        raise UsageError(f"--duration {args.duration:g}: must be in (0, {MAX_DURATION_S:g}] s")
+    margin = args.stop_when_settled
+    if margin is not None and not (math.isfinite(margin) and MIN_TAIL_S <= margin
+                                   < args.duration):
+        raise UsageError(f"--stop-when-settled {margin:g}: the margin must be at least "
+                         f"{MIN_TAIL_S:g} s (what the analysis needs to call a run settled) and "
+                         f"shorter than --duration {args.duration:g}")
+    return timeout
+
+
+def _settings(args: argparse.Namespace, timeout: float) -> AcquisitionSettings:
+    return AcquisitionSettings(
+        max_duration_s=args.duration,
+        release_timeout_s=timeout,
+        stop_when_settled=args.stop_when_settled is not None,
+        settle_margin_s=30.0 if args.stop_when_settled is None else args.stop_when_settled,
+        settle_band=args.band,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -102,18 +132,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from err
     if not model.has_damper:
         channels = channels.without("z2")
-    if args.out.exists():
-        raise UsageError(f"{args.out} already exists: choose another --out (nothing overwritten)")
-    if not args.out.parent.is_dir():
-        raise UsageError(f"--out {args.out}: folder {args.out.parent} does not exist")
-    if not (math.isfinite(args.hold) and args.hold >= 0):
-        raise UsageError(f"--hold {args.hold}: must be >= 0 s")
-    if not 0 < args.duration <= MAX_DURATION_S:
-        raise UsageError(f"--duration {args.duration:g}: must be in (0, {MAX_DURATION_S:g}] s")
-    if args.stop_when_settled is not None and args.stop_when_settled < MIN_TAIL_S:
-        raise UsageError(f"--stop-when-settled {args.stop_when_settled:g}: the margin must be at "
-                         f"least {MIN_TAIL_S:g} s (what the analysis needs to call a run settled)")
-    settings = _settings(args, faults)
+    check_new_file(args.out, "--out", RECORDING_FORMATS)
+    settings = _settings(args, _check_times(args, faults))
 
     if args.backend == "ni":
         if faults:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from pathlib import Path
 
 from analysis import (
     DEFAULT_BAND,
@@ -16,10 +15,16 @@ from analysis import (
     SimulationError,
     simulate,
 )
-from analysis.simulation import DEFAULT_DURATION_S, DEFAULT_FRICTION_VELOCITY, DEFAULT_RATE_HZ
+from analysis.simulation import (
+    DEFAULT_DURATION_S,
+    DEFAULT_FRICTION_VELOCITY,
+    DEFAULT_RATE_HZ,
+    highest_frequency,
+)
 from app import __version__
 from app.errors import EXIT_OK, UsageError
-from app.plots import DecayCurve, plot_decay
+from app.limits import MAX_RELEASE_M, MAX_SAMPLES, MAX_SIMULATED_S, NYQUIST_FACTOR
+from app.outputs import PLOT_FORMATS, check_new_file, output_path
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -42,48 +47,98 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="change one parameter (SI units); repeatable",
     )
     p.add_argument("--z0", type=float, default=0.03, metavar="M",
-                   help="initial displacement of both degrees of freedom, m (default 0.03)")
+                   help="initial displacement of both degrees of freedom, m, non-zero, "
+                        f"|z0| <= {MAX_RELEASE_M:g} (default 0.03)")
     p.add_argument("--z2-0", type=float, default=None, metavar="M",
-                   help="initial displacement of the damper mass, m (default: --z0)")
+                   help="initial displacement of the damper mass, m (default: --z0; "
+                        "tmd and etmd only)")
     p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
-                   help=f"simulated time, s (default {DEFAULT_DURATION_S:g})")
+                   help=f"simulated time, s, at most {MAX_SIMULATED_S:g} "
+                        f"(default {DEFAULT_DURATION_S:g})")
     p.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
-                   help=f"output sample rate, Hz (default {DEFAULT_RATE_HZ:g})")
+                   help=f"output sample rate, Hz: above {NYQUIST_FACTOR:g} x the system's "
+                        f"highest natural frequency, duration x rate <= {MAX_SAMPLES:.0e} "
+                        f"samples (default {DEFAULT_RATE_HZ:g})")
     p.add_argument("--band", type=float, default=DEFAULT_BAND, metavar="FRAC",
                    help=f"settling band as a fraction of |z1(0)| (default {DEFAULT_BAND:g})")
     p.add_argument("--friction", choices=[f.value for f in Friction], default="exact",
                    help="dry friction: exact stick-slip (default) or the regularised tanh law")
-    p.add_argument("--friction-velocity", type=float, default=DEFAULT_FRICTION_VELOCITY,
-                   metavar="M_S", help="velocity scale of the regularised law, m/s")
+    p.add_argument("--friction-velocity", type=float, default=None, metavar="M_S",
+                   help="velocity scale of the regularised law, m/s (--friction regularised "
+                        f"only; default {DEFAULT_FRICTION_VELOCITY:g})")
     p.add_argument("--stop-when-settled", action="store_true",
                    help="stop as soon as the energy bound proves the band is never left again")
-    p.add_argument("--plot", type=Path, metavar="FILE.png",
-                   help="draw z1 (and z2) against time with the band")
+    p.add_argument("--plot", type=output_path, metavar="FILE.png",
+                   help="draw z1 (and z2) against time with the band into a new file (.png, "
+                        ".pdf, .svg, ...; never overwritten)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(run=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    model = Model(args.model)
+def check_arguments(args: argparse.Namespace, model: Model) -> Parameters:
+    """Every argument checked before any computing; returns the parameters."""
     try:
         params = Parameters().with_assignments(args.assignments)
-        if not 0.0 < args.band < 1.0:
-            raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
-        if args.z0 == 0.0 or not math.isfinite(args.z0):
-            raise UsageError(f"--z0 {args.z0}: must be a non-zero displacement in m")
-        if args.plot is not None and not args.plot.parent.is_dir():
-            raise UsageError(f"--plot {args.plot}: folder {args.plot.parent} does not exist")
+    except ParameterError as err:
+        raise UsageError(str(err)) from err
+    unused = [text for text in args.assignments
+              if text.partition("=")[0].strip() not in model.parameter_names]
+    if unused:
+        raise UsageError(f"--set {unused[0]}: the {model.value} model does not use it (it uses "
+                         f"{', '.join(model.parameter_names)})")
+    if not 0.0 < args.band < 1.0:
+        raise UsageError(f"--band {args.band:g}: must be a fraction in (0, 1)")
+    if not math.isfinite(args.z0) or args.z0 == 0.0:
+        raise UsageError(f"--z0 {args.z0:g}: must be a non-zero displacement in m")
+    for flag, value in (("--z0", args.z0), ("--z2-0", args.z2_0)):
+        if value is not None and not (math.isfinite(value) and abs(value) <= MAX_RELEASE_M):
+            raise UsageError(f"{flag} {value:g}: displacements are in metres, at most "
+                             f"{MAX_RELEASE_M:g} m (did you mean {flag} {value / 1e3:g}, i.e. "
+                             f"{value:g} mm?)")
+    if args.z2_0 is not None and not model.has_damper:
+        raise UsageError("--z2-0: the free model has no damper mass")
+    if args.friction_velocity is not None:
+        if Friction(args.friction) is not Friction.REGULARISED:
+            raise UsageError("--friction-velocity: only the regularised law has a velocity "
+                             "scale (add --friction regularised)")
+        if not (math.isfinite(args.friction_velocity) and args.friction_velocity > 0):
+            raise UsageError(f"--friction-velocity {args.friction_velocity:g}: must be > 0 m/s")
+    if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_SIMULATED_S):
+        raise UsageError(f"--duration {args.duration:g}: must be in (0, {MAX_SIMULATED_S:g}] s")
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        raise UsageError(f"--rate {args.rate:g}: must be > 0 Hz")
+    amplitude = max(abs(args.z0), abs(args.z2_0 or 0.0))
+    nyquist = NYQUIST_FACTOR * highest_frequency(model, params, amplitude)
+    if args.rate <= nyquist:
+        raise UsageError(f"--rate {args.rate:g}: below the Nyquist rate {nyquist:.3g} Hz of "
+                         f"this system (highest natural frequency {nyquist / NYQUIST_FACTOR:.3g}"
+                         " Hz, set by the masses and stiffnesses); the samples would alias the "
+                         "oscillation")
+    if args.duration * args.rate > MAX_SAMPLES:
+        raise UsageError(f"--duration {args.duration:g} x --rate {args.rate:g}: "
+                         f"{args.duration * args.rate:.3g} samples, at most {MAX_SAMPLES:.0e}")
+    if args.plot is not None:
+        check_new_file(args.plot, "--plot", PLOT_FORMATS)
+    return params
+
+
+def run(args: argparse.Namespace) -> int:
+    model = Model(args.model)
+    params = check_arguments(args, model)
+    try:
         trajectory = simulate(
             model, params, z1_0=args.z0, z2_0=args.z2_0, duration=args.duration,
             rate=args.rate, friction=Friction(args.friction),
-            friction_velocity=args.friction_velocity,
+            friction_velocity=args.friction_velocity or DEFAULT_FRICTION_VELOCITY,
             stop_band=args.band if args.stop_when_settled else None,
         )
-    except (ParameterError, SimulationError) as err:
+    except SimulationError as err:
         raise UsageError(str(err)) from err
 
     settling = trajectory.settling(args.band)
     if args.plot is not None:
+        from app.plots import DecayCurve, plot_decay  # noqa: PLC0415 - matplotlib when drawing
+
         curves = [DecayCurve(trajectory.t, trajectory.z1, "z1 end effector")]
         if trajectory.z2 is not None:
             curves.append(DecayCurve(trajectory.t, trajectory.z2, "z2 damper mass"))

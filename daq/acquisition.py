@@ -213,8 +213,10 @@ class Acquisition:
                         writer.add_event(event)
                 self.phase = state.phase
                 if state.release_overdue():
-                    raise DaqTimeoutError(
-                        f"no release within {s.release_timeout_s:g} s of the start",
+                    raise DaqTimeoutError(  # checked once per block: say when it was seen
+                        f"no release within {s.release_timeout_s:g} s of the start (checked at "
+                        f"the end of each block of samples: seen at "
+                        f"{state.next_index / state.rate:g} s)",
                         sample_index=state.next_index,
                     )
                 now = time.monotonic()

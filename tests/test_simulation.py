@@ -289,7 +289,13 @@ def test_settled_only_when_the_energy_proves_it():
 def test_bad_stop_band_and_stiff_systems_are_refused():
     with pytest.raises(SimulationError, match="stop_band"):
         simulate(Model.TMD, stop_band=1.5)
-    with pytest.raises(SimulationError, match="too stiff"):
+    with pytest.raises(SimulationError, match=r"set by the damper damping \(b_a"):
         simulate(Model.TMD, P.replace(m_a=1e-9), duration=5.0)
+    with pytest.raises(SimulationError, match=r"set by the cable stiffness \(k_c"):
+        simulate(Model.FREE, P.replace(m_e=1e-9), duration=5.0)
+    with pytest.raises(SimulationError, match="shorten the duration or lower the rate"):
+        simulate(Model.FREE, duration=1e9, rate=500.0)
+    with pytest.raises(SimulationError, match="gives 1 sample"):
+        simulate(Model.TMD, duration=5.0, rate=0.1)
     with pytest.raises(SimulationError, match="z1_0 = 0"):
         simulated_settling_time(Model.FREE, z1_0=0.0)

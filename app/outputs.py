@@ -1,0 +1,164 @@
+"""Output paths of every command: checked before any computing, never overwritten.
+
+One rule everywhere: a file a command writes (recording, plot, CSV, report) must not exist, must
+have a name and a known format, and its folder must exist and be writable; a folder a command
+fills (``run --out``, ``analyze --plots``) is claimed atomically, so that two processes never write
+into the same one. A path that breaks the rule is a ``UsageError`` naming the flag. Files are then
+created with ``open(..., "x")`` (:func:`create`), which fails rather than replace a file that
+appeared in the meantime.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from app.errors import UsageError
+
+PLOT_FORMATS = ("png", "pdf", "svg", "svgz", "eps", "ps", "jpg", "jpeg", "tif", "tiff", "webp")
+"""File extensions matplotlib's Agg back end writes (checked without importing matplotlib)."""
+
+RECORDING_FORMATS = ("h5", "hdf5", "nxs", "nx5")
+"""Extensions of recordings (what ``analyze`` and ``identify`` look for in folders)."""
+
+CLAIM_MARKER = ".cdpr-bench-claim"
+"""Created exclusively in a claimed folder (holds the owner's process id); removed on release."""
+
+MAX_DEFAULT_ATTEMPTS = 1000
+
+
+def output_path(text: str) -> Path:
+    """argparse type of an output flag: a path with a name (``''`` is refused, not '.')."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("needs a name, got ''")
+    return Path(text)
+
+
+def check_new_file(path: Path, flag: str, formats: tuple[str, ...]) -> Path:
+    """``path`` if a new file of one of ``formats`` (extensions without the dot) can be written
+    there; otherwise a UsageError naming ``flag``."""
+    shown = f"{flag} {str(path)!r}"
+    if not path.name or path.name in (".", ".."):
+        raise UsageError(f"{shown}: needs a file name (such as result.{formats[0]})")
+    if path.is_dir():
+        raise UsageError(f"{shown}: is a folder; give a file name such as "
+                         f"{path / ('result.' + formats[0])}")
+    if path.exists() or path.is_symlink():
+        raise UsageError(f"{shown}: already exists (nothing is overwritten; choose another name)")
+    suffix = path.suffix.lower().lstrip(".")
+    if suffix not in formats:
+        what = f"unknown format '.{suffix}'" if suffix else "no extension"
+        raise UsageError(f"{shown}: {what}; use one of " + ", ".join("." + f for f in formats))
+    _check_folder_writable(path.parent, shown)
+    return path
+
+
+def check_new_folder(path: Path, flag: str) -> Path:
+    """``path`` if it is a folder that can be created, or an existing empty writable one."""
+    shown = f"{flag} {str(path)!r}"
+    if not str(path).strip():
+        raise UsageError(f"{shown}: needs a folder name")
+    if path.exists():
+        if not path.is_dir():
+            raise UsageError(f"{shown}: exists and is not a folder (nothing is overwritten)")
+        if any(path.iterdir()):
+            raise UsageError(f"{shown}: exists and is not empty (nothing is overwritten; "
+                             "choose a new folder)")
+        _check_folder_writable(path, shown)
+    else:
+        parent = _existing_ancestor(path)
+        if not parent.is_dir():
+            raise UsageError(f"{shown}: {parent} is not a folder")
+        _check_folder_writable(parent, shown)
+    return path
+
+
+@dataclass(frozen=True)
+class ClaimedFolder:
+    """A folder this process owns until :meth:`release`."""
+
+    path: Path
+    created: bool
+    """True when the claim created the folder (release then removes it if left empty)."""
+
+    def release(self) -> None:
+        """Drop the claim marker; remove the folder if this claim created it and it is empty."""
+        (self.path / CLAIM_MARKER).unlink(missing_ok=True)
+        if self.created and not any(self.path.iterdir()):
+            self.path.rmdir()
+
+
+def claim_folder(path: Path, flag: str) -> ClaimedFolder:
+    """Create ``path`` (or take an existing empty one) for this process alone.
+
+    The claim is the exclusive creation of :data:`CLAIM_MARKER` inside: of two processes
+    claiming the same folder, exactly one succeeds, the other gets a UsageError.
+    """
+    check_new_folder(path, flag)
+    shown = f"{flag} {str(path)!r}"
+    created = not path.exists()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path / CLAIM_MARKER, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        raise UsageError(f"{shown}: another run is writing into it (nothing is overwritten)"
+                         ) from None
+    except OSError as err:
+        raise UsageError(f"{shown}: cannot be created: {err.strerror or err}") from None
+    with os.fdopen(fd, "w") as marker:
+        marker.write(f"{os.getpid()}\n")
+    if sorted(p.name for p in path.iterdir()) != [CLAIM_MARKER]:
+        (path / CLAIM_MARKER).unlink()
+        raise UsageError(f"{shown}: is being filled by another process (nothing is overwritten)")
+    return ClaimedFolder(path, created)
+
+
+def claim_default_folder(parent: Path, prefix: str) -> ClaimedFolder:
+    """A new folder ``parent/PREFIX-YYYYmmdd-HHMMSS`` (``-2``, ``-3``... when taken), created
+    atomically, so that runs started in the same second get different folders."""
+    parent.mkdir(parents=True, exist_ok=True)
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    for attempt in range(1, MAX_DEFAULT_ATTEMPTS + 1):
+        path = parent / (f"{prefix}-{stamp}" + ("" if attempt == 1 else f"-{attempt}"))
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        except OSError as err:
+            raise UsageError(f"cannot create {path}: {err.strerror or err}") from None
+        return ClaimedFolder(claim_folder(path, "--out").path, created=True)
+    raise UsageError(f"{parent}: {MAX_DEFAULT_ATTEMPTS} folders {prefix}-{stamp}* exist already")
+
+
+@contextmanager
+def create(path: Path, text: bool = False) -> Iterator[IO]:
+    """A new file open for writing; fails (FileExistsError) rather than replace one, and
+    removes what it wrote when the block raises."""
+    with open(path, "x" if text else "xb", **({"encoding": "utf-8"} if text else {})) as f:
+        try:
+            yield f
+        except BaseException:
+            f.close()
+            Path(path).unlink(missing_ok=True)
+            raise
+
+
+def _existing_ancestor(path: Path) -> Path:
+    parent = path.absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    return parent
+
+
+def _check_folder_writable(folder: Path, shown: str) -> None:
+    folder = folder if str(folder) else Path(".")
+    if not folder.is_dir():
+        raise UsageError(f"{shown}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UsageError(f"{shown}: folder {folder} is not writable")
