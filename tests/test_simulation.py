@@ -291,7 +291,7 @@ def test_bad_stop_band_and_stiff_systems_are_refused():
         simulate(Model.TMD, stop_band=1.5)
     with pytest.raises(SimulationError, match=r"set by the damper damping \(b_a"):
         simulate(Model.TMD, P.replace(m_a=1e-9), duration=5.0)
-    with pytest.raises(SimulationError, match=r"set by the cable stiffness \(k_c"):
+    with pytest.raises(SimulationError, match=r"set by the cable damping \(b_c, b_f over m_e\)"):
         simulate(Model.FREE, P.replace(m_e=1e-9), duration=5.0)
     with pytest.raises(SimulationError, match="shorten the duration or lower the rate"):
         simulate(Model.FREE, duration=1e9, rate=500.0)
