@@ -169,6 +169,33 @@ def sub_steps(model: Model, p: Parameters, amplitude: float, friction: Friction,
     return max(1, math.ceil(dt / step))
 
 
+def check_steps(model: Model, p: Parameters, amplitude: float, duration: float, rate: float,
+                friction: Friction = Friction.EXACT,
+                friction_velocity: float = DEFAULT_FRICTION_VELOCITY,
+                max_step: float | None = None) -> None:
+    """Raise SimulationError, naming the cause, when a simulation of ``duration`` s at ``rate``
+    Hz from displacements up to ``amplitude`` m would have fewer than 2 samples or take more
+    than MAX_STEPS integration steps; costs nothing."""
+    n_samples = math.floor(duration * rate + 1e-9) + 1
+    if n_samples < 2:
+        raise SimulationError(f"duration {duration:g} s x rate {rate:g} Hz gives {n_samples} "
+                              "sample; a record needs at least 2")
+    n_sub = sub_steps(model, p, amplitude, friction, friction_velocity, 1.0 / rate, max_step)
+    if n_sub * n_samples <= MAX_STEPS:
+        return
+    if n_sub == 1:
+        cause = "too many samples: shorten the duration or lower the rate"
+    else:
+        rates = _rates(model, p, amplitude, friction, friction_velocity)
+        fastest = max(rates, key=rates.__getitem__)
+        cause = f"{n_sub:.3g} sub-steps per sample, set by the {fastest}: {rates[fastest]:.3g} 1/s"
+    raise SimulationError(
+        f"this run needs {n_samples:.3g} samples (duration {duration:g} s x rate {rate:g} Hz) "
+        f"x {n_sub:.3g} sub-steps = {n_sub * n_samples:.3g} integration steps "
+        f"(limit {MAX_STEPS:.0e}); {cause}"
+    )
+
+
 def initial_mode(model: Model, friction: Friction, z1: float, v1: float, z2: float, v2: float,
                  c: np.ndarray) -> int:
     """Integrator mode of a starting state: stuck or slipping by the relative velocity."""
@@ -244,22 +271,7 @@ def simulate(
     if max_step is not None:
         max_step = _check("max_step", max_step, positive=True)
     n_sub = sub_steps(model, p, amplitude, friction, friction_velocity, dt, max_step)
-    if n_samples < 2:
-        raise SimulationError(f"duration {duration:g} s x rate {rate:g} Hz gives {n_samples} "
-                              "sample; a record needs at least 2")
-    if n_sub * n_samples > MAX_STEPS:
-        if n_sub == 1:
-            cause = "too many samples: shorten the duration or lower the rate"
-        else:
-            rates = _rates(model, p, amplitude, friction, friction_velocity)
-            fastest = max(rates, key=rates.__getitem__)
-            cause = (f"{n_sub} sub-steps per sample, set by the {fastest}: "
-                     f"{rates[fastest]:.3g} 1/s")
-        raise SimulationError(
-            f"this run needs {n_samples:.3g} samples (duration {duration:g} s x rate "
-            f"{rate:g} Hz) x {n_sub} sub-steps = {n_sub * n_samples:.3g} integration steps "
-            f"(limit {MAX_STEPS:.0e}); {cause}"
-        )
+    check_steps(model, p, amplitude, duration, rate, friction, friction_velocity, max_step)
 
     stop_energy = -1.0
     if stop_band is not None:

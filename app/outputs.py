@@ -122,7 +122,10 @@ def claim_folder(path: Path, flag: str) -> ClaimedFolder:
 def claim_default_folder(parent: Path, prefix: str) -> ClaimedFolder:
     """A new folder ``parent/PREFIX-YYYYmmdd-HHMMSS`` (``-2``, ``-3``... when taken), created
     atomically, so that runs started in the same second get different folders."""
-    parent.mkdir(parents=True, exist_ok=True)
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"cannot create {parent}: {err.strerror or err}") from None
     stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     for attempt in range(1, MAX_DEFAULT_ATTEMPTS + 1):
         path = parent / (f"{prefix}-{stamp}" + ("" if attempt == 1 else f"-{attempt}"))

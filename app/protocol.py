@@ -10,11 +10,22 @@ import hashlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from analysis import Model, ParameterError, Parameters
+from analysis import Model, ParameterError, Parameters, SimulationError
+from analysis.simulation import DEFAULT_RATE_HZ, check_steps
 from app.decay import MIN_TAIL_S
+from app.limits import (
+    MAX_DESCRIPTION_CHARS,
+    MAX_NAME_CHARS,
+    MAX_RELEASE_M,
+    MAX_RELEASE_TIMEOUT_S,
+    MAX_REPETITIONS,
+    MAX_TITLE_CHARS,
+    MIN_RELEASE_M,
+)
 from daq.acquisition import MAX_DURATION_S
 from daq.channels import KNOWN_CHANNELS
 from daq.config_file import ConfigFileError, Table, load_toml
+from daq.simulated import Operator
 
 
 class ProtocolError(ValueError):
@@ -109,31 +120,62 @@ class Protocol:
                     f"[{limit.minimum:g}, {limit.maximum:g}]"
                 )
             values[name] = value
-        return replace(self, parameters=self.parameters.replace(**values))
+        parameters = self.parameters.replace(**values)
+        try:
+            _check_simulable(self.path, self.model, parameters, self.release,
+                             "--set " + " ".join(assignments))
+        except ConfigFileError as err:
+            raise ProtocolError(str(err)) from None
+        return replace(self, parameters=parameters)
 
 
-def _positive(table: Table, key: str, default: float) -> float:
-    return table.number(key, default, exclusive_minimum=0.0)
+def _line(table: Table, key: str, text: str, limit: int) -> str:
+    """``text`` if it is one line of at most ``limit`` printable characters."""
+    if len(text) > limit:
+        table.fail(f"key 'protocol.{key}': {len(text)} characters, at most {limit}")
+    if not text.isprintable():
+        table.fail(f"key 'protocol.{key}': must be one line without control characters "
+                   "(it becomes a heading of the report)")
+    return text
+
+
+def _check_simulable(path: Path | str, model: Model, parameters: Parameters, release: Release,
+                     where: str) -> None:
+    """Refuse parameters whose simulation (every repetition is compared with one) would be too
+    stiff to compute; ``where`` says which values they are."""
+    try:
+        check_steps(model, parameters, release.displacement_m, 2 * release.max_duration_s,
+                    DEFAULT_RATE_HZ)
+    except SimulationError as err:
+        raise ConfigFileError(f"{path}: {where}: cannot be simulated: {err}") from None
 
 
 def load_protocol(path: Path | str) -> Protocol:
-    """Read and validate one protocol file."""
+    """Read and validate one protocol file, refusing one that could never pass."""
     path = Path(path)
     try:
         data = load_toml(path)
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")
         root = Table(path, "", data)
         head = root.table("protocol")
         name = head.string("name")
-        if not name.replace("_", "").replace("-", "").isalnum():
+        if len(name) > MAX_NAME_CHARS:
+            head.fail(f"key 'protocol.name': {len(name)} characters, at most {MAX_NAME_CHARS} "
+                      "(it becomes part of the recordings' file names)")
+        if not name.isascii() or not name.replace("_", "").replace("-", "").isalnum():
             head.fail(f"key 'protocol.name': {name!r} must be letters, digits, - and _ only")
+        description = head.string("description", "")
+        if len(description) > MAX_DESCRIPTION_CHARS:
+            head.fail(f"key 'protocol.description': {len(description)} characters, at most "
+                      f"{MAX_DESCRIPTION_CHARS}")
         protocol = dict(
             name=name,
-            title=head.string("title", name),
-            description=head.string("description", ""),
+            title=_line(head, "title", head.string("title", name), MAX_TITLE_CHARS),
+            description=description,
             model=Model(head.string("model", choices=[m.value for m in Model])),
-            repetitions=head.integer("repetitions", 3, minimum=1),
+            repetitions=head.integer("repetitions", 3, minimum=1, maximum=MAX_REPETITIONS),
         )
+        model: Model = protocol["model"]
         head.finish()
 
         values: dict[str, float] = {}
@@ -145,6 +187,9 @@ def load_protocol(path: Path | str) -> Protocol:
                         f"unknown parameter 'parameters.{key}' (known: "
                         f"{', '.join(Parameters.names())})"
                     )
+                if key not in model.parameter_names:
+                    params_table.fail(f"'parameters.{key}': the {model.value} model does not "
+                                      f"use it (it uses {', '.join(model.parameter_names)})")
                 values[key] = params_table.number(key)
             params_table.finish()
         try:
@@ -156,11 +201,15 @@ def load_protocol(path: Path | str) -> Protocol:
         if root.has("adjustable"):
             adj = root.table("adjustable")
             for key in list(adj.data):
-                if key not in Parameters.names():
-                    adj.fail(f"unknown parameter 'adjustable.{key}'")
+                if key not in model.parameter_names:
+                    adj.fail(f"'adjustable.{key}': not a parameter of the {model.value} model "
+                             f"(it uses {', '.join(model.parameter_names)})")
                 limits = adj.table(key)
                 low, high = limits.number("min"), limits.number("max")
                 limits.finish()
+                if low > high:
+                    adj.fail(f"'adjustable.{key}': min {low:g} is greater than max {high:g} "
+                             "(swap them)")
                 if not low <= getattr(parameters, key) <= high:
                     adj.fail(f"'adjustable.{key}': the protocol's value "
                              f"{getattr(parameters, key):g} is outside [{low:g}, {high:g}]")
@@ -169,15 +218,34 @@ def load_protocol(path: Path | str) -> Protocol:
 
         rel = root.table("release")
         release = Release(
-            displacement_m=rel.number("displacement_m", minimum=0.005, maximum=0.15),
+            displacement_m=rel.number("displacement_m", minimum=MIN_RELEASE_M,
+                                      maximum=MAX_RELEASE_M),
             max_duration_s=rel.number("max_duration_s", 1200.0, exclusive_minimum=0.0,
                                       maximum=MAX_DURATION_S),
             band=rel.number("band", 0.05, exclusive_minimum=0.0, maximum=0.5),
             settle_margin_s=rel.number("settle_margin_s", 30.0, minimum=MIN_TAIL_S),
-            release_timeout_s=_positive(rel, "release_timeout_s", 120.0),
+            release_timeout_s=rel.number("release_timeout_s", 120.0, exclusive_minimum=0.0,
+                                         maximum=MAX_RELEASE_TIMEOUT_S),
             hold_s=rel.number("hold_s", 2.0, minimum=0.0),
         )
+        if release.settle_margin_s >= release.max_duration_s:
+            rel.fail(f"[release]: settle_margin_s = {release.settle_margin_s:g} is not shorter "
+                     f"than max_duration_s = {release.max_duration_s:g}: no run could be "
+                     "called settled")
+        lets_go = Operator().rest_s + Operator().ramp_s + release.hold_s
+        if lets_go >= release.release_timeout_s:
+            rel.fail(f"[release]: hold_s = {release.hold_s:g} lets the operator go {lets_go:g} s "
+                     f"after the start, not before release_timeout_s = "
+                     f"{release.release_timeout_s:g}: every run would time out")
         rel.finish()
+        _check_simulable(path, model, parameters, release, "[parameters]")
+        for a in adjustable:
+            for end in (a.minimum, a.maximum):
+                try:
+                    corner = parameters.replace(**{a.name: end})
+                except ParameterError as err:
+                    raise ConfigFileError(f"{path}: 'adjustable.{a.name}': {err}") from None
+                _check_simulable(path, model, corner, release, f"'adjustable.{a.name}' = {end:g}")
 
         sensors = root.table("sensors")
         required = sensors.raw("required", expected="a list of channel names")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from app.outputs import create
 from app.plots import RepetitionCurves, plot_repetitions, plot_settling_comparison
 from app.runner import RunSummary
 
@@ -30,6 +31,7 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
                 "acceptance": p.protocol.acceptance.describe(),
                 "simulated_settling_time_s": p.simulated_settling_time_s,
                 "verdict": p.verdict.value,
+                "repetitions_not_run": p.protocol.repetitions - len(p.repetitions),
                 "repetitions": [
                     {
                         "index": r.index,
@@ -54,12 +56,21 @@ def _cell(value: float | None) -> str:
     return "—" if value is None else f"{value:.2f}"
 
 
+def _inline(text: str) -> str:
+    """``text`` as one line of Markdown that cannot end a table cell or start a heading."""
+    return " ".join(text.split()).replace("|", "\\|")
+
+
+def _skipped(summary: RunSummary) -> int:
+    return sum(p.protocol.repetitions - len(p.repetitions) for p in summary.protocols)
+
+
 def write_report(summary: RunSummary, out_dir: Path) -> Path:
     """Write summary.json, report.md and its PNGs into ``out_dir``; returns the report's path."""
     out_dir = Path(out_dir)
     report = out_dir / "report.md"
     names = [p.protocol.name for p in summary.protocols]
-    most = max((p.protocol.repetitions for p in summary.protocols), default=0)
+    most = max((len(p.repetitions) for p in summary.protocols), default=0)
     lines = [
         "# Release tests", "",
         f"cdpr-bench {summary.software_version}; started {summary.started}, finished "
@@ -82,6 +93,8 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
             else:
                 cells.append(f"{rep.settling_time_s:.2f}")
         lines.append(f"| Test {k} | " + " | ".join(cells) + " |")
+    if _skipped(summary):
+        lines += ["", f"{_skipped(summary)} repetitions not run (the run was stopped)."]
     lines += ["", "Settling: last time |z1 - z_eq| exceeds the band (a fraction of the release "
               "displacement), z_eq from the settled tail. Simulated: the protocol's parameters "
               "from the nominal release.", ""]
@@ -95,7 +108,7 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
     for p in summary.protocols:
         proto = p.protocol
         lines += [
-            f"## {proto.name}: {proto.title}", "",
+            f"## {proto.name}: {_inline(proto.title)}", "",
             f"- protocol file `{proto.path}`, sha256 `{proto.sha256}`",
             f"- model `{proto.model.value}`; acceptance: {proto.acceptance.describe()}",
             f"- verdict: **{p.verdict.value.upper()}**", "",
@@ -106,10 +119,11 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
         rows = []
         for r in p.repetitions:
             rms = "—" if r.rms_residual_m is None else f"{r.rms_residual_m * MM:.3f}"
+            recording = f"`{Path(r.path).name}`" if r.path else "none"
             lines.append(
-                f"| {r.index} | `{Path(r.path).name}` | {r.status.value} | "
+                f"| {r.index} | {recording} | {r.status.value} | "
                 f"{_cell(r.settling_time_s)} | {_cell(r.simulated_settling_time_s)} | {rms} | "
-                f"{r.verdict.value} | {'; '.join(r.reasons)} |"
+                f"{r.verdict.value} | {_inline('; '.join(r.reasons))} |"
             )
             if r.decay is not None:
                 rows.append(RepetitionCurves(
@@ -117,12 +131,15 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
                     None if r.decay.z2 is None else r.decay.z2 - r.decay.z_eq, r.simulated_z1,
                     proto.release.band * (r.release_displacement_m or proto.release.displacement_m),
                 ))
+        if len(p.repetitions) < proto.repetitions:
+            lines += ["", f"{proto.repetitions - len(p.repetitions)} of {proto.repetitions} "
+                      "repetitions not run."]
         if rows:
             figure = plot_repetitions(out_dir / f"{proto.name}.png", proto.title, rows)
             lines += ["", f"![{proto.name}]({figure.name})"]
         lines.append("")
-    report.write_text("\n".join(lines), encoding="utf-8")
-    (out_dir / "summary.json").write_text(
-        json.dumps(summary_dict(summary, report), indent=2), encoding="utf-8"
-    )
+    with create(report, text=True) as f:
+        f.write("\n".join(lines))
+    with create(out_dir / "summary.json", text=True) as f:
+        f.write(json.dumps(summary_dict(summary, report), indent=2))
     return report

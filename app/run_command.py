@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import datetime as dt
 import json
 import math
 import sys
@@ -12,13 +11,21 @@ from pathlib import Path
 
 from app.backend_options import add_backend_arguments
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.limits import MAX_PROTOCOLS
+from app.outputs import (
+    ClaimedFolder,
+    check_new_folder,
+    claim_default_folder,
+    claim_folder,
+    output_path,
+)
 from app.protocol import Protocol, ProtocolError, load_protocol
 from app.report import summary_dict, write_report
-from app.runner import ProtocolRunner, RunnerProgress, RunnerStage
+from app.runner import ProtocolRunner, RunnerProgress, RunnerStage, Verdict
 from app.terminal import ProgressLine, run_with_signals
 from daq.backend import Backend
-from daq.channels import load_channel_map
-from daq.errors import ConfigurationError
+from daq.channels import ChannelMap, load_channel_map
+from daq.errors import ConfigurationError, DaqError
 from daq.ni import NiBackend
 from daq.simulated import Operator, SimulatedBench, parse_speed
 
@@ -38,8 +45,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     p.add_argument("protocols", nargs="+", type=Path, metavar="PROTOCOL.toml")
     add_backend_arguments(p)
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="folder for recordings and report (new or empty; default out/run-TIME)")
+    p.add_argument("--out", type=output_path, default=None, metavar="DIR",
+                   help="folder for recordings and report: new or empty, claimed by this run "
+                        "alone (default: a new out/run-TIME)")
     p.add_argument("--speed", default="max", metavar="realtime|max|FACTOR",
                    help="pace of the simulated bench (default max)")
     p.add_argument("--seed", type=non_negative_int, default=1,
@@ -52,14 +60,31 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def _out_dir(args: argparse.Namespace) -> Path:
+def _claim_out(args: argparse.Namespace) -> ClaimedFolder:
     if args.out is None:
-        stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-        return Path("out") / f"run-{stamp}"
-    return args.out
+        return claim_default_folder(Path("out"), "run")
+    return claim_folder(args.out, "--out")
+
+
+def _backend_problem(args: argparse.Namespace, channels: ChannelMap) -> str | None:
+    """Why the chosen hardware cannot be opened (None when it can): the NI backend is opened
+    and closed once, so that a missing driver or device is said once, before any folder or
+    recording exists."""
+    if args.backend != "ni":
+        return None
+    probe = NiBackend(grpc_address=args.ni_grpc)
+    try:
+        probe.open(channels)
+    except DaqError as err:
+        return str(err)
+    finally:
+        probe.close()
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
+    if len(args.protocols) > MAX_PROTOCOLS:
+        raise UsageError(f"{len(args.protocols)} protocols: at most {MAX_PROTOCOLS} per run")
     try:
         protocols: list[Protocol] = [
             load_protocol(path).with_adjustments(args.assignments) for path in args.protocols
@@ -71,14 +96,22 @@ def run(args: argparse.Namespace) -> int:
     names = [p.name for p in protocols]
     if len(set(names)) != len(names):
         raise UsageError("the same protocol name appears twice; its recordings would collide")
-    out = _out_dir(args)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"--out {out}: exists and is not an empty folder (nothing overwritten)")
+    if args.out is not None:
+        check_new_folder(args.out, "--out")
+    problem = _backend_problem(args, channels)
+    if problem is not None:
+        print(f"cdpr-bench run: the {args.backend} backend cannot be opened: {problem}; nothing "
+              "was run", file=sys.stderr)
+        return EXIT_FAILED
+    claim = _claim_out(args)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UsageError(f"--out {out}: cannot create it: {err}") from err
+        return _run_claimed(args, protocols, speed, channels, claim.path)
+    finally:
+        claim.release()
 
+
+def _run_claimed(args: argparse.Namespace, protocols: list[Protocol], speed: float,
+                 channels: ChannelMap, out: Path) -> int:
     def backend(protocol: Protocol, k: int) -> Backend:
         if args.backend == "ni":
             return NiBackend(grpc_address=args.ni_grpc)
@@ -102,11 +135,16 @@ def run(args: argparse.Namespace) -> int:
         elif p.stage is RunnerStage.REPETITION_DONE and p.result is not None and not args.json:
             line.finish()
             r = p.result
-            when = f"settling {r.settling_time_s:.2f} s" if r.settling_time_s else "no settling"
-            sim = (f" (simulated {r.simulated_settling_time_s:.2f} s)"
-                   if r.simulated_settling_time_s else "")
-            print(f"{p.protocol} {p.repetition}/{p.repetitions}: {r.verdict.value}, {when}{sim}"
-                  f" -> {r.path}", flush=True)
+            where = f" -> {r.path}" if r.path else " (no recording)"
+            if r.verdict is Verdict.ERROR or r.verdict is Verdict.ABORTED:
+                what = f"{r.verdict.value}: {'; '.join(r.reasons)}"
+            else:
+                when = (f"settling {r.settling_time_s:.2f} s" if r.settling_time_s
+                        else "no settling")
+                sim = (f" (simulated {r.simulated_settling_time_s:.2f} s)"
+                       if r.simulated_settling_time_s else "")
+                what = f"{r.verdict.value}, {when}{sim}"
+            print(f"{p.protocol} {p.repetition}/{p.repetitions}: {what}{where}", flush=True)
 
     runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show)
     summary, signals = run_with_signals(runner.run, runner.request_stop)

@@ -45,6 +45,7 @@ class RepetitionResult:
     protocol: str
     index: int
     path: str
+    """The recording; "" when none was made (the backend did not open)."""
     status: RunStatus
     verdict: Verdict
     reasons: tuple[str, ...]
@@ -183,7 +184,7 @@ class ProtocolRunner:
         missing = [s for s in protocol.required_sensors if s not in channels]
         path = self.recording_path(protocol, k)
         if missing:
-            return self._error(protocol, k, path, f"bench has no channel {', '.join(missing)}")
+            return self._error(protocol, k, f"bench has no channel {', '.join(missing)}")
         settings = AcquisitionSettings(
             max_duration_s=protocol.release.max_duration_s,
             release_displacement_m=protocol.release.displacement_m,
@@ -215,17 +216,17 @@ class ProtocolRunner:
         result = acquisition.run()
         with self._lock:
             self._current = None
-        if not result.path:
-            return self._error(protocol, k, path, str(result.error))
+        if not result.path:  # the backend did not open: no recording was made
+            return self._error(protocol, k, str(result.error))
         self._on_progress(RunnerProgress(RunnerStage.ANALYSING, name, k, n))
         rep = self._analyse(protocol, k, Path(result.path), result.status,
                             str(result.error) if result.error else "")
         self._on_progress(RunnerProgress(RunnerStage.REPETITION_DONE, name, k, n, result=rep))
         return rep
 
-    def _error(self, protocol: Protocol, k: int, path: Path, why: str) -> RepetitionResult:
-        rep = RepetitionResult(protocol.name, k, str(path), RunStatus.FAILED, Verdict.ERROR,
-                               (why,))
+    def _error(self, protocol: Protocol, k: int, why: str) -> RepetitionResult:
+        """A repetition that made no recording (its path is empty)."""
+        rep = RepetitionResult(protocol.name, k, "", RunStatus.FAILED, Verdict.ERROR, (why,))
         self._on_progress(RunnerProgress(RunnerStage.REPETITION_DONE, protocol.name, k,
                                          protocol.repetitions, result=rep))
         return rep

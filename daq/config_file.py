@@ -18,11 +18,11 @@ class ConfigFileError(ValueError):
 
 
 def load_toml(path: Path) -> dict[str, Any]:
-    """Parse ``path``; syntax errors and unreadable files become ConfigFileError."""
+    """Parse ``path`` (UTF-8, with or without the byte-order mark Windows editors write);
+    syntax errors and unreadable files become ConfigFileError."""
     path = Path(path)
     try:
-        with path.open("rb") as handle:
-            return tomllib.load(handle)
+        return tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except FileNotFoundError:
         raise ConfigFileError(f"{path}: no such file") from None
     except IsADirectoryError:
@@ -94,14 +94,17 @@ class Table:
             self.fail(f"key {name}: {value:g} is above the maximum {maximum:g}")
         return value
 
-    def integer(self, key: str, default: Any = ..., *, minimum: int | None = None) -> Any:
+    def integer(self, key: str, default: Any = ..., *, minimum: int | None = None,
+                maximum: int | None = None) -> Any:
         value = self.raw(key, default, expected="an integer")
         if value is default and default is not ...:
             return value
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(f"key {self._key(key)!r}: expected an integer, got {_kind(value)}")
         if minimum is not None and value < minimum:
-            self.fail(f"key {self._key(key)!r}: {value} is below the minimum {minimum}")
+            self.fail(f"key {self._key(key)!r}: {value:.6g} is below the minimum {minimum}")
+        if maximum is not None and value > maximum:
+            self.fail(f"key {self._key(key)!r}: {value:.6g} is above the maximum {maximum}")
         return value
 
     def boolean(self, key: str, default: Any = ...) -> Any:
@@ -137,7 +140,7 @@ def _kind(value: Any) -> str:
     if isinstance(value, bool):
         return "a boolean"
     if isinstance(value, int | float):
-        return f"the number {value!r}"
+        return f"the number {value:.6g}"
     if isinstance(value, str):
         return f"the string {value!r}"
     if isinstance(value, list):

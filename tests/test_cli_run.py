@@ -57,7 +57,7 @@ def test_refusals(tmp_path):
     busy.mkdir()
     (busy / "old.h5").write_bytes(b"x")
     done = run("protocols/tmd.toml", "--simulated-hardware", "--out", str(busy))
-    assert done.returncode == 2 and "not an empty folder" in done.stderr
+    assert done.returncode == 2 and "exists and is not empty" in done.stderr
     done = run("protocols/tmd.toml", "--simulated-hardware", "--set", "mu=0.3",
                "--out", str(tmp_path / "o"))
     assert done.returncode == 2 and "'mu' is not adjustable" in done.stderr
@@ -83,5 +83,9 @@ def test_sigterm_during_the_second_repetition(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "aborted"
     assert [r["status"] for r in summary["protocols"][0]["repetitions"]] == ["complete", "aborted"]
-    assert "ABORTED" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "ABORTED" in report
+    assert "| Test 2 |" in report and "Test 3" not in report  # only repetitions that ran
+    assert "1 of 3 repetitions not run" in report
+    assert summary["protocols"][0]["repetitions_not_run"] == 1
     assert "stopped (SIGTERM)" in stderr

@@ -89,7 +89,8 @@ def test_bad_protocols(tmp_path, old, new, message):
 
 
 def test_free_model_cannot_require_the_damper_laser(tmp_path):
-    path = write(tmp_path, BASE.replace('model = "tmd"', 'model = "free"'))
+    free = BASE.replace('model = "tmd"', 'model = "free"').replace("k_a = 10.0", "")
+    path = write(tmp_path, free.replace("k_a = { min = 5.0, max = 20.0 }", ""))
     with pytest.raises(ProtocolError, match="z2 needs a damper"):
         load_protocol(path)
 
