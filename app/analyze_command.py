@@ -16,7 +16,8 @@ import pandas as pd
 from analysis import backbone, envelope
 from app.decay import compare_with_model, measured_settling, recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
-from app.outputs import RECORDING_FORMATS
+from app.limits import MAX_JOBS
+from app.outputs import RECORDING_FORMATS, check_new_file, claim_folder, create, output_path
 from app.plots import plot_decay_character
 from daq.reader import open_recording, validate_recording
 
@@ -41,11 +42,12 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("paths", nargs="+", type=Path, metavar="PATH")
     p.add_argument("--band", type=float, default=0.05, metavar="FRAC",
                    help="settling band, fraction of the release displacement (default 0.05)")
-    p.add_argument("--csv", type=Path, default=None, metavar="FILE", help="write the table as CSV")
-    p.add_argument("--plots", type=Path, default=None, metavar="DIR",
-                   help="write one envelope/backbone figure per run into DIR")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, metavar="N",
-                   help="files analysed in parallel (default: one per core)")
+    p.add_argument("--csv", type=output_path, default=None, metavar="FILE.csv",
+                   help="write the table into a new CSV file (never overwritten)")
+    p.add_argument("--plots", type=output_path, default=None, metavar="DIR",
+                   help="write one envelope/backbone figure per run into DIR (new or empty)")
+    p.add_argument("--jobs", type=int, default=min(os.cpu_count() or 1, MAX_JOBS), metavar="N",
+                   help=f"files analysed in parallel, 1 to {MAX_JOBS} (default: one per core)")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     p.set_defaults(run=run)
 
@@ -141,13 +143,23 @@ def settling_table(df: pd.DataFrame) -> pd.DataFrame | None:
 def run(args: argparse.Namespace) -> int:
     if not 0.0 < args.band < 1.0:
         raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
-    if args.jobs < 1:
-        raise UsageError("--jobs must be >= 1")
+    if not 1 <= args.jobs <= MAX_JOBS:
+        raise UsageError(f"--jobs {args.jobs}: must be in [1, {MAX_JOBS}]")
+    if args.csv is not None:
+        check_new_file(args.csv, "--csv", ("csv",))
     files = collect(args.paths)
     if not files:
         raise UsageError("no recordings (.h5, .hdf5, .nxs) found in the paths given")
-    if args.plots is not None:
-        args.plots.mkdir(parents=True, exist_ok=True)
+    if args.plots is None:
+        return _analyse(args, files)
+    plots = claim_folder(args.plots, "--plots")
+    try:
+        return _analyse(args, files)
+    finally:
+        plots.release()
+
+
+def _analyse(args: argparse.Namespace, files: list[Path]) -> int:
     show = sys.stderr.isatty()
     rows = []
     with ProcessPoolExecutor(max_workers=min(args.jobs, len(files))) as pool:
@@ -163,7 +175,8 @@ def run(args: argparse.Namespace) -> int:
     df = pd.DataFrame(rows, columns=COLUMNS)
     df["samples"] = df["samples"].astype("Int64")
     if args.csv is not None:
-        df.to_csv(args.csv, index=False)
+        with create(args.csv, text=True) as f:
+            df.to_csv(f, index=False)
     if args.json:
         clean = df.astype(object).where(df.notna(), None)
         print(json.dumps(clean.to_dict(orient="records"), indent=2, default=_plain))

@@ -13,6 +13,7 @@ from analysis.identification import FITTABLE, DecayRecord, identify, tension_che
 from app.analyze_command import collect
 from app.decay import recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.outputs import PLOT_FORMATS, check_new_file, output_path
 from app.plots import RepetitionCurves, plot_repetitions
 from daq.reader import open_recording, validate_recording
 
@@ -39,8 +40,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help=f"comma-separated parameters to fit (default {','.join(FITTABLE)})")
     p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter for every run (SI) instead of its metadata value")
-    p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
-                   help="draw each run beside the fitted model")
+    p.add_argument("--plot", type=output_path, default=None, metavar="FILE.png",
+                   help="draw each run beside the fitted model into a new file (.png, .pdf, "
+                        ".svg, ...; never overwritten)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
 
@@ -83,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     fixed = {text.partition("=")[0].strip() for text in args.fix}
     if fixed & set(fit):
         raise UsageError(f"{sorted(fixed & set(fit))[0]} is both fitted and fixed")
+    if args.plot is not None:
+        check_new_file(args.plot, "--plot", PLOT_FORMATS)
     records, checks = load_records(args.paths, fit, args.fix)
     result = identify(records, fit)
     if args.plot is not None:

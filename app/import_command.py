@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -17,14 +18,19 @@ except ImportError:  # pragma: no cover
 from analysis import Model, ParameterError, Parameters
 from app import __version__
 from app.errors import EXIT_OK, UsageError
+from app.outputs import RECORDING_FORMATS, check_new_file, output_path
+from app.plausibility import check_record
 from daq.backend import Block, DeviceInfo
-from daq.channels import ChannelKind, ChannelMap, ChannelSpec
-from daq.errors import RecordingError
+from daq.channels import ChannelKind, ChannelMap, ChannelSpec, load_channel_map
+from daq.errors import ConfigurationError, RecordingError
 from daq.recording import Event, RecordingWriter, RunMetadata, RunStatus
 
 CSV_COLUMNS = {"z1_m": "z1", "z2_m": "z2",
                **{f"tension_{i}_N": f"tension_{i}" for i in range(1, 5)}}
 UNIFORM_TOLERANCE = 1e-6  # relative spread of the sample interval accepted as uniform
+MIN_SAMPLES = 10
+UNITS = {"m": 1.0, "mm": 1e-3}
+TIME_UNITS = {"s": 1.0, "ms": 1e-3}
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -35,8 +41,12 @@ def register(commands: argparse._SubParsersAction) -> None:
             "Convert a free-decay record made by other software into a recording that "
             "validate, analyze and identify accept, marked as imported. CSV: a header row with "
             "time_s and z1_m, optionally z2_m and tension_1_N..tension_4_N, uniformly sampled, "
-            "SI units, z already about the rest position. TDMS: name the channels with --map. "
-            "The release is the first sample of the largest |z1| unless --release-time is given."
+            "SI units (or --units mm, --time-units ms), z already about the rest position. TDMS: "
+            "name the channels with --map. The release is the first sample of the largest |z1| "
+            "unless --release-time is given. A record the bench cannot have produced (beyond a "
+            "channel's range in the channel map, a release beyond 0.15 m, a rest position "
+            "farther from 0 than the release, a constant channel, a rate below the model's "
+            "Nyquist rate) is refused with the likely cause."
         ),
         epilog="example: cdpr-bench import bench.csv --model tmd --set k_a=10 --out bench.h5",
     )
@@ -48,9 +58,15 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--map", dest="mapping", action="append", default=[],
                    metavar="CHANNEL=GROUP/NAME",
                    help="TDMS: which TDMS channel is z1, z2, tension_1..4 (values in m and N)")
+    p.add_argument("--units", choices=list(UNITS), default="m",
+                   help="unit of z1 and z2 in the source (default m)")
+    p.add_argument("--time-units", choices=list(TIME_UNITS), default="s",
+                   help="unit of the source's time column (default s)")
     p.add_argument("--release-time", type=float, default=None, metavar="S",
                    help="time of the release in the source's time base")
-    p.add_argument("--out", type=Path, required=True, metavar="FILE.h5",
+    p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
+                   help="channel map whose ranges the record must fit (default daq/bench.toml)")
+    p.add_argument("--out", type=output_path, required=True, metavar="FILE.h5",
                    help="recording to create (an existing file is never overwritten)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
@@ -74,8 +90,10 @@ def read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         numbers = pd.to_numeric(table[column], errors="coerce").to_numpy(dtype=float)
         bad = np.flatnonzero(~np.isfinite(numbers))
         if bad.size:
-            raise UsageError(f"{path}: column {column!r} row {bad[0] + 2}: "
-                             f"{table[column].iloc[bad[0]]!r} is not a finite number")
+            cell = table[column].iloc[bad[0]]
+            what = "an empty cell" if pd.isna(cell) else repr(str(cell))
+            raise UsageError(f"{path}: column {column!r} row {bad[0] + 2}: {what} is not a "
+                             "finite number")
         values[column] = numbers
     time = values.pop("time_s")
     return time, {CSV_COLUMNS[c]: v for c, v in values.items()}
@@ -102,33 +120,46 @@ def read_tdms(path: Path, mapping: list[str]) -> tuple[np.ndarray, dict[str, np.
             tdms_channel = tdms[group][channel]
         except KeyError:
             raise UsageError(f"{path}: no TDMS channel {source!r}") from None
-        channels[name] = np.asarray(tdms_channel[:], dtype=float)
+        try:
+            channels[name] = np.asarray(tdms_channel[:], dtype=float)
+        except (TypeError, ValueError):
+            raise UsageError(f"{path}: TDMS channel {source!r} does not hold numbers") from None
         increment = tdms_channel.properties.get("wf_increment")
         if increment is None:
             raise UsageError(f"{path}: channel {source!r} has no wf_increment (sample interval)")
         interval = float(increment)
     if "z1" not in channels:
         raise UsageError("--map must name z1")
-    n = min(v.size for v in channels.values())
-    return np.arange(n) * interval, {k: v[:n] for k, v in channels.items()}
+    sizes = {name: v.size for name, v in channels.items()}
+    if len(set(sizes.values())) > 1:
+        raise UsageError(f"{path}: the mapped TDMS channels differ in length: "
+                         + ", ".join(f"{name} has {n} samples" for name, n in sizes.items()))
+    n = channels["z1"].size
+    return np.arange(n) * interval, channels
 
 
 def run(args: argparse.Namespace) -> int:
     model = Model(args.model)
     try:
         params = Parameters().with_assignments(args.assignments)
-    except ParameterError as err:
+        bench = load_channel_map(args.bench)
+    except (ParameterError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
-    if args.out.exists():
-        raise UsageError(f"{args.out} already exists: choose another --out (nothing overwritten)")
+    check_new_file(args.out, "--out", RECORDING_FORMATS)
+    if args.release_time is not None and not math.isfinite(args.release_time):
+        raise UsageError(f"--release-time {args.release_time}: must be a finite time")
     if not args.source.is_file():
         raise UsageError(f"{args.source}: no such file")
     if args.source.suffix.lower() == ".tdms":
         time, channels = read_tdms(args.source, args.mapping)
     else:
         time, channels = read_csv(args.source)
-    if time.size < 10:
-        raise UsageError(f"{args.source}: only {time.size} samples")
+    if time.size < MIN_SAMPLES:
+        raise UsageError(f"{args.source}: {time.size} sample{'' if time.size == 1 else 's'}, "
+                         f"at least {MIN_SAMPLES} needed")
+    time = time * TIME_UNITS[args.time_units]
+    channels = {name: v * (UNITS[args.units] if name.startswith("z") else 1.0)
+                for name, v in channels.items()}
     steps = np.diff(time)
     dt = float(np.mean(steps))
     if dt <= 0 or np.max(np.abs(steps - dt)) > UNIFORM_TOLERANCE * dt + 1e-12:
@@ -140,9 +171,11 @@ def run(args: argparse.Namespace) -> int:
     if args.release_time is None:
         release = int(np.argmax(np.abs(z1)))  # first sample of the largest |z1|
     else:
-        release = round((args.release_time - time[0]) / dt)
+        release = round((args.release_time * TIME_UNITS[args.time_units] - time[0]) / dt)
         if not 0 <= release < time.size - 1:
-            raise UsageError(f"--release-time {args.release_time}: outside the record")
+            raise UsageError(f"--release-time {args.release_time:g}: outside the record "
+                             f"({time[0]:g} to {time[-1]:g} s)")
+    check_record(str(args.source), time, channels, release, model, params, bench)
     names = [n for n in ("z1", "z2", "tension_1", "tension_2", "tension_3", "tension_4")
              if n in channels]
     specs = []
