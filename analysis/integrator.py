@@ -21,6 +21,7 @@ accurate as the integrator. Use through :func:`analysis.simulation.simulate`.
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 from pathlib import Path
 
@@ -48,8 +49,23 @@ def _ensure_cache_dir() -> None:
     if _writable(Path(__file__).parent / "__pycache__") or _writable(
             Path(user_cache_dir(appname="numba", appauthor=False))):
         return
-    user = getattr(os, "getuid", lambda: "user")()  # no getuid on Windows
-    numba.config.CACHE_DIR = os.path.join(tempfile.gettempdir(), f"cdpr-bench-numba-{user}")
+    numba.config.CACHE_DIR = _private_temporary_folder()
+
+
+def _private_temporary_folder() -> str:
+    """``TMP/cdpr-bench-numba-UID``, reused across runs only while it is a folder of this user
+    that nobody else can write (the cache holds code); otherwise a fresh one."""
+    if not hasattr(os, "getuid"):  # Windows: the temporary folder is the user's own
+        return os.path.join(tempfile.gettempdir(), "cdpr-bench-numba")
+    path = os.path.join(tempfile.gettempdir(), f"cdpr-bench-numba-{os.getuid()}")
+    try:
+        os.makedirs(path, mode=0o700, exist_ok=True)
+        info = os.lstat(path)
+    except OSError:
+        return tempfile.mkdtemp(prefix="cdpr-bench-numba-")
+    private = stat.S_ISDIR(info.st_mode) and info.st_uid == os.getuid() and not (
+        info.st_mode & (stat.S_IWGRP | stat.S_IWOTH))
+    return path if private else tempfile.mkdtemp(prefix="cdpr-bench-numba-")
 
 
 _ensure_cache_dir()

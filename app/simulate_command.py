@@ -92,9 +92,10 @@ def check_arguments(args: argparse.Namespace, model: Model) -> Parameters:
         raise UsageError(f"--z0 {args.z0:g}: must be a non-zero displacement in m")
     for flag, value in (("--z0", args.z0), ("--z2-0", args.z2_0)):
         if value is not None and not (math.isfinite(value) and abs(value) <= MAX_RELEASE_M):
+            hint = (f" (did you mean {flag} {value / 1e3:g}, i.e. {value:g} mm?)"
+                    if abs(value) / 1e3 <= MAX_RELEASE_M else "")
             raise UsageError(f"{flag} {value:g}: displacements are in metres, at most "
-                             f"{MAX_RELEASE_M:g} m (did you mean {flag} {value / 1e3:g}, i.e. "
-                             f"{value:g} mm?)")
+                             f"{MAX_RELEASE_M:g} m{hint}")
     if args.z2_0 is not None and not model.has_damper:
         raise UsageError("--z2-0: the free model has no damper mass")
     if args.friction_velocity is not None:
