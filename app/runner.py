@@ -22,7 +22,7 @@ from analysis import Settling, simulated_settling_time
 from app import __version__
 from app.decay import Decay, compare_with_model, measured_settling, recorded_decay
 from app.protocol import Protocol
-from daq.acquisition import Acquisition, AcquisitionSettings, Progress
+from daq.acquisition import Acquisition, AcquisitionSettings, Progress, StopReason
 from daq.backend import Backend
 from daq.channels import ChannelMap
 from daq.reader import open_recording
@@ -239,7 +239,8 @@ class ProtocolRunner:
             decay = recorded_decay(rec)
         base = dict(protocol=protocol.name, index=k, path=str(path), status=status)
         if status is RunStatus.ABORTED:
-            return RepetitionResult(**base, verdict=Verdict.ABORTED, reasons=("aborted",),
+            return RepetitionResult(**base, verdict=Verdict.ABORTED,
+                                    reasons=(error or StopReason.ABORTED.value,),
                                     decay=decay)
         if status is RunStatus.FAILED or decay is None:
             return RepetitionResult(**base, verdict=Verdict.ERROR,

@@ -54,7 +54,8 @@ class Phase(enum.Enum):
 class StopReason(enum.Enum):
     DURATION = "maximum duration reached"
     SETTLED = "settled"
-    ABORTED = "aborted"
+    ABORTED = "stopped on request"
+    """Ctrl-C, SIGTERM or a stop button: the run's status is then ``aborted``."""
     FAULT = "fault"
 
 

@@ -313,3 +313,16 @@ def test_tdms_channels_of_unequal_length_are_refused(capsys, tmp_path, decay):
             f"z1 has {decay.z1.size} samples", "z2 has 100 samples")
     refused(capsys, ["import", str(path), "--model", "tmd", "--map", "z1=l/text",
                      "--out", str(tmp_path / "o.h5")], "l/text", "does not hold numbers")
+
+
+def test_a_release_timeout_says_when_it_was_seen(capsys, tmp_path):
+    """The timeout is checked per block of samples: the message says both times, and the
+    time it was seen is the last sample saved."""
+    out = tmp_path / "nr.h5"
+    assert main(["record", "--simulated-hardware", "--speed", "max", "--fault", "no_release@3",
+                 "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    seen = float(re.search(r"seen at ([0-9.]+) s", err).group(1))
+    assert "no release within 3 s of the start" in err and seen >= 3.0
+    with open_recording(out) as rec:
+        assert rec.n_samples / rec.rate_hz == pytest.approx(seen)

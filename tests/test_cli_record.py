@@ -83,11 +83,13 @@ def test_signal_saves_the_run_as_aborted(tmp_path, signum):
         time.sleep(0.05)
     time.sleep(1.0)
     proc.send_signal(signum)
-    _, err = proc.communicate(timeout=20)
+    stdout, err = proc.communicate(timeout=20)
     assert proc.returncode == 130
     assert "aborted" in err and "Traceback" not in err
+    assert "(aborted: stopped on request)" in stdout  # not "aborted (aborted: aborted)"
     verdict = validate_recording(out)
     assert verdict.verdict.startswith("aborted at sample") and verdict.n_samples > 250
+    assert verdict.verdict.endswith(": stopped on request")
 
 
 def test_negative_seed_and_huge_duration_are_bad_input(tmp_path):
