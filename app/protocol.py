@@ -27,6 +27,10 @@ from daq.channels import KNOWN_CHANNELS
 from daq.config_file import ConfigFileError, Table, load_toml
 from daq.simulated import Operator
 
+SETTLING_CHART = "settling_times"
+"""The report's figure of every protocol (``settling_times.png``): no protocol is named so,
+since each protocol's own figure is ``NAME.png``."""
+
 
 class ProtocolError(ValueError):
     """A protocol file that cannot be used; the message names file and key."""
@@ -164,6 +168,9 @@ def load_protocol(path: Path | str) -> Protocol:
                       "(it becomes part of the recordings' file names)")
         if not name.isascii() or not name.replace("_", "").replace("-", "").isalnum():
             head.fail(f"key 'protocol.name': {name!r} must be letters, digits, - and _ only")
+        if name == SETTLING_CHART:
+            head.fail(f"key 'protocol.name': {name!r} is the name of a file of every report "
+                      "(choose another)")
         description = head.string("description", "")
         if len(description) > MAX_DESCRIPTION_CHARS:
             head.fail(f"key 'protocol.description': {len(description)} characters, at most "

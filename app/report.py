@@ -7,6 +7,7 @@ from pathlib import Path
 
 from app.outputs import create
 from app.plots import RepetitionCurves, plot_repetitions, plot_settling_comparison
+from app.protocol import SETTLING_CHART
 from app.runner import RunSummary
 
 MM = 1e3
@@ -100,7 +101,7 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
               "from the nominal release.", ""]
     if summary.protocols:
         chart = plot_settling_comparison(
-            out_dir / "settling_times.png", names,
+            out_dir / f"{SETTLING_CHART}.png", names,
             [p.simulated_settling_time_s for p in summary.protocols],
             [[r.settling_time_s for r in p.repetitions] for p in summary.protocols],
         )

@@ -154,6 +154,7 @@ def protocol_file(tmp_path, text, encoding="utf-8"):
     ("{ min = 5.0, max = 20.0 }", "{ min = 40.0, max = 4.0 }", ["min 40 is greater than max 4"]),
     ("repetitions = 2", "repetitions = 1000000000", ["repetitions", "maximum 100"]),
     ('name = "t"', f'name = "{"n" * 5000}"', ["5000 characters"]),
+    ('name = "t"', 'name = "settling_times"', ["a file of every report"]),
     ('title = "TMD test"', 'title = "x\\n# injected\\n| a | b |"', ["title", "one line"]),
     ("k_a = 10.0\n\n[adjustable]\nk_a = { min = 5.0, max = 20.0 }",
      "k_a = 1e300\n\n[adjustable]\nk_a = { min = 5.0, max = 1e301 }",
