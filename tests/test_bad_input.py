@@ -16,9 +16,6 @@ from nptdms import ChannelObject, TdmsWriter
 from analysis import Model, Parameters, simulate
 from analysis.simulation import highest_frequency
 from app.cli import main
-from app.protocol import ProtocolError, load_protocol
-from app.report import write_report
-from app.runner import ProtocolResult, RunSummary
 from daq.reader import open_recording
 
 ROOT = Path(__file__).parent.parent
@@ -110,110 +107,6 @@ def test_record_names_the_flag_not_the_setting(capsys, tmp_path, flags, words):
                            *flags], *words)
     assert "_s " not in err and "settle_band" not in err  # no internal names
     assert not (tmp_path / "r.h5").exists()
-
-
-# -- protocols --------------------------------------------------------------------------------
-
-BASE = """\
-[protocol]
-name = "t"
-title = "TMD test"
-model = "tmd"
-repetitions = 2
-
-[parameters]
-k_a = 10.0
-
-[adjustable]
-k_a = { min = 5.0, max = 20.0 }
-
-[release]
-displacement_m = 0.03
-max_duration_s = 600
-settle_margin_s = 30
-
-[sensors]
-required = ["z1"]
-
-[acceptance]
-simulated_tolerance = 0.1
-"""
-
-
-def protocol_file(tmp_path, text, encoding="utf-8"):
-    path = tmp_path / "p.toml"
-    path.write_text(text, encoding=encoding)
-    return path
-
-
-@pytest.mark.parametrize(("old", "new", "words"), [
-    ("max_duration_s = 600", "max_duration_s = 20", ["settle_margin_s = 30", "max_duration_s"]),
-    ("settle_margin_s = 30", "settle_margin_s = 30\nhold_s = 200", ["hold_s", "release_timeout"]),
-    ("settle_margin_s = 30", "settle_margin_s = 30\nrelease_timeout_s = 1e6",
-     ["release_timeout_s"]),
-    ("{ min = 5.0, max = 20.0 }", "{ min = 40.0, max = 4.0 }", ["min 40 is greater than max 4"]),
-    ("repetitions = 2", "repetitions = 1000000000", ["repetitions", "maximum 100"]),
-    ('name = "t"', f'name = "{"n" * 5000}"', ["5000 characters"]),
-    ('name = "t"', 'name = "settling_times"', ["a file of every report"]),
-    ('title = "TMD test"', 'title = "x\\n# injected\\n| a | b |"', ["title", "one line"]),
-    ("k_a = 10.0\n\n[adjustable]\nk_a = { min = 5.0, max = 20.0 }",
-     "k_a = 1e300\n\n[adjustable]\nk_a = { min = 5.0, max = 1e301 }",
-     ["[parameters]", "cannot be simulated", "e+"]),
-    ("max = 20.0", "max = 1e300", ["'adjustable.k_a' = 1e+300", "cannot be simulated"]),
-])
-def test_protocols_that_can_never_pass_are_refused(tmp_path, old, new, words):
-    assert old in BASE
-    path = protocol_file(tmp_path, BASE.replace(old, new, 1))
-    with pytest.raises(ProtocolError) as err:
-        load_protocol(path)
-    message = str(err.value)
-    assert str(path) in message and "\n" not in message
-    for word in words:
-        assert word in message, message
-    assert not re.search(r"\d{20}", message)  # numbers as %g, never 150 digits
-
-
-@pytest.mark.parametrize("name", DAMPER_PARAMETERS)
-def test_a_free_protocol_refuses_damper_parameters(tmp_path, name):
-    text = BASE.replace('model = "tmd"', 'model = "free"').replace("k_a = 10.0", f"{name} = 1")
-    path = protocol_file(tmp_path, text.replace("k_a = { min = 5.0, max = 20.0 }", ""))
-    with pytest.raises(ProtocolError, match=f"'parameters.{name}': the free model does not"):
-        load_protocol(path)
-
-
-def test_a_byte_order_mark_is_accepted(tmp_path):
-    path = protocol_file(tmp_path, BASE, encoding="utf-8-sig")
-    assert path.read_bytes()[:3] == b"\xef\xbb\xbf"
-    assert load_protocol(path).title == "TMD test"
-
-
-def test_an_adjustment_that_cannot_be_simulated(tmp_path):
-    wide = BASE.replace("max = 20.0", "max = 1e300")
-    with pytest.raises(ProtocolError):  # refused at load already; a narrower check below
-        load_protocol(protocol_file(tmp_path, wide))
-    p = load_protocol(protocol_file(tmp_path, BASE))
-    with pytest.raises(ProtocolError, match="outside the protocol's limits"):
-        p.with_adjustments(["k_a=1e300"])
-
-
-def test_run_of_an_unsimulable_protocol_leaves_no_folder(capsys, tmp_path):
-    path = protocol_file(tmp_path, BASE.replace("k_a = 10.0", "k_a = 1e300")
-                         .replace("max = 20.0", "max = 1e301"))
-    refused(capsys, ["run", str(path), "--simulated-hardware", "--out", str(tmp_path / "o")],
-            "cannot be simulated")
-    assert not (tmp_path / "o").exists()
-
-
-def test_a_title_cannot_inject_markdown_into_the_report(tmp_path):
-    title = "a | b ## c"
-    p = load_protocol(protocol_file(tmp_path, BASE.replace("TMD test", title)))
-    out = tmp_path / "out"
-    out.mkdir()
-    summary = RunSummary((ProtocolResult(p, None, ()),), "s", "f", aborted=True)
-    text = write_report(summary, out).read_text()
-    headings = [line for line in text.splitlines() if line.startswith("#")]
-    assert headings == ["# Release tests", "## Settling times (s)", "## t: a \\| b ## c"]
-    assert "| Test 1 |" not in text and "2 repetitions not run" in text
 
 
 # -- import -----------------------------------------------------------------------------------

@@ -1,12 +1,17 @@
 """Protocol files: the shipped ones load, and every kind of mistake is one clear message."""
 
+import re
 from pathlib import Path
 
 import pytest
 
 from analysis import Model
+from app.cli import main
 from app.protocol import ProtocolError, load_protocol
+from app.report import write_report
+from app.runner import ProtocolResult, RunSummary
 
+DAMPER_PARAMETERS = ("m_a", "k_a", "b_a", "mu", "C_em", "R_e", "R_l")
 PROTOCOLS = sorted((Path(__file__).parent.parent / "protocols").glob("*.toml"))
 BASE = """\
 [protocol]
@@ -108,3 +113,80 @@ def test_protocols_are_data(tmp_path):
     """Nothing in a protocol is executed: a string that looks like code stays a string."""
     path = write(tmp_path, BASE.replace('name = "t"', 'name = "t"\ntitle = "__import__(\'os\')"'))
     assert load_protocol(path).title == "__import__('os')"
+
+
+# -- protocols that could never pass or never finish --------------------------------------
+
+@pytest.mark.parametrize(("old", "new", "words"), [
+    ("displacement_m = 0.03", "displacement_m = 0.03\nmax_duration_s = 20",
+     ["settle_margin_s = 30", "max_duration_s = 20"]),
+    ("displacement_m = 0.03", "displacement_m = 0.03\nhold_s = 200",
+     ["hold_s", "release_timeout"]),
+    ("displacement_m = 0.03", "displacement_m = 0.03\nrelease_timeout_s = 1e6",
+     ["release_timeout_s"]),
+    ("{ min = 5.0, max = 20.0 }", "{ min = 40.0, max = 4.0 }", ["min 40 is greater than max 4"]),
+    ("repetitions = 2", "repetitions = 1000000000", ["repetitions", "maximum 100"]),
+    ('name = "t"', f'name = "{"n" * 5000}"', ["5000 characters"]),
+    ('name = "t"', 'name = "settling_times"', ["a file of every report"]),
+    ('name = "t"', 'name = "t"\ntitle = "x\\n# injected\\n| a | b |"', ["title", "one line"]),
+    ("k_a = 10.0\n\n[adjustable]\nk_a = { min = 5.0, max = 20.0 }",
+     "k_a = 1e300\n\n[adjustable]\nk_a = { min = 5.0, max = 1e301 }",
+     ["[parameters]", "cannot be simulated", "e+"]),
+    ("max = 20.0", "max = 1e300", ["'adjustable.k_a' = 1e+300", "cannot be simulated"]),
+])
+def test_protocols_that_can_never_pass_are_refused(tmp_path, old, new, words):
+    assert old in BASE
+    path = write(tmp_path, BASE.replace(old, new, 1))
+    with pytest.raises(ProtocolError) as err:
+        load_protocol(path)
+    message = str(err.value)
+    assert str(path) in message and "\n" not in message
+    for word in words:
+        assert word in message, message
+    assert not re.search(r"\d{20}", message)  # numbers as %g, never 150 digits
+
+
+@pytest.mark.parametrize("name", DAMPER_PARAMETERS)
+def test_a_free_protocol_refuses_damper_parameters(tmp_path, name):
+    text = BASE.replace('model = "tmd"', 'model = "free"').replace("k_a = 10.0", f"{name} = 1")
+    text = text.replace('required = ["z1", "z2"]', 'required = ["z1"]')
+    path = write(tmp_path, text.replace("k_a = { min = 5.0, max = 20.0 }", ""))
+    with pytest.raises(ProtocolError, match=f"'parameters.{name}': the free model does not"):
+        load_protocol(path)
+
+
+def test_a_byte_order_mark_is_accepted(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_text(BASE, encoding="utf-8-sig")
+    assert path.read_bytes()[:3] == b"\xef\xbb\xbf"
+    assert load_protocol(path).name == "t"
+
+
+def test_an_adjustment_that_cannot_be_simulated(tmp_path):
+    wide = BASE.replace("max = 20.0", "max = 1e300")
+    with pytest.raises(ProtocolError):  # refused at load already; a narrower check below
+        load_protocol(write(tmp_path, wide))
+    p = load_protocol(write(tmp_path, BASE))
+    with pytest.raises(ProtocolError, match="outside the protocol's limits"):
+        p.with_adjustments(["k_a=1e300"])
+
+
+def test_run_of_an_unsimulable_protocol_leaves_no_folder(capsys, tmp_path):
+    path = write(tmp_path, BASE.replace("k_a = 10.0", "k_a = 1e300")
+                 .replace("max = 20.0", "max = 1e301"))
+    assert main(["run", str(path), "--simulated-hardware", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot be simulated" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_title_cannot_inject_markdown_into_the_report(tmp_path):
+    title = "a | b ## c"
+    p = load_protocol(write(tmp_path, BASE.replace('name = "t"', f'name = "t"\ntitle = "{title}"')))
+    out = tmp_path / "out"
+    out.mkdir()
+    summary = RunSummary((ProtocolResult(p, None, ()),), "s", "f", aborted=True)
+    text = write_report(summary, out).read_text()
+    headings = [line for line in text.splitlines() if line.startswith("#")]
+    assert headings == ["# Release tests", "## Settling times (s)", "## t: a \\| b ## c"]
+    assert "| Test 1 |" not in text and "2 repetitions not run" in text
