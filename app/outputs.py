@@ -90,7 +90,7 @@ class ClaimedFolder:
     def release(self) -> None:
         """Drop the claim marker; remove the folder if this claim created it and it is empty."""
         (self.path / CLAIM_MARKER).unlink(missing_ok=True)
-        if self.created and not any(self.path.iterdir()):
+        if self.created and self.path.is_dir() and not any(self.path.iterdir()):
             self.path.rmdir()
 
 
