@@ -27,5 +27,7 @@ MAX_SAMPLES = 20_000_000
 """Samples of one simulated record (duration x rate): 160 MB per channel."""
 NYQUIST_FACTOR = 2.0
 """A sample rate must exceed this many times the system's highest natural frequency."""
+MIN_SPEED_FACTOR = 0.01
+"""Slowest pace of the simulated bench, as a factor of real time."""
 MAX_JOBS = 256
 """Parallel workers of ``analyze``."""

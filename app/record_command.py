@@ -10,7 +10,7 @@ from pathlib import Path
 
 from analysis import Model, ParameterError, Parameters
 from app import __version__
-from app.backend_options import add_backend_arguments
+from app.backend_options import add_backend_arguments, speed_flag
 from app.decay import MIN_TAIL_S, measured_settling, recorded_decay
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.limits import MAX_RELEASE_TIMEOUT_S
@@ -22,7 +22,7 @@ from daq.errors import ConfigurationError, DaqError
 from daq.ni import NiBackend, SyncMode
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
-from daq.simulated import Fault, FaultKind, Operator, SimulatedBench, parse_speed
+from daq.simulated import Fault, FaultKind, Operator, SimulatedBench
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -60,7 +60,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--band", type=float, default=0.05, metavar="FRAC",
                    help="settling band as a fraction of the release displacement (default 0.05)")
     p.add_argument("--speed", default="realtime", metavar="realtime|max|FACTOR",
-                   help="pace of the simulated bench (default realtime)")
+                   help="pace of the simulated bench, FACTOR >= 0.01 (default realtime)")
     p.add_argument("--hold", type=float, default=2.0, metavar="S",
                    help="how long the simulated operator holds before releasing (default 2)")
     p.add_argument("--release-timeout", type=float, default=120.0, metavar="S",
@@ -126,7 +126,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         params = Parameters().with_assignments(args.assignments)
         faults = [Fault.parse(text) for text in args.fault]
-        speed = parse_speed(args.speed)
         channels = load_channel_map(args.bench)
     except (ParameterError, ValueError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
@@ -134,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
         channels = channels.without("z2")
     check_new_file(args.out, "--out", RECORDING_FORMATS)
     settings = _settings(args, _check_times(args, faults))
+    speed = speed_flag(args.speed)
 
     if args.backend == "ni":
         if faults:

@@ -9,7 +9,7 @@ import math
 import sys
 from pathlib import Path
 
-from app.backend_options import add_backend_arguments
+from app.backend_options import add_backend_arguments, speed_flag
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.limits import MAX_PROTOCOLS
 from app.outputs import (
@@ -27,7 +27,7 @@ from daq.backend import Backend
 from daq.channels import ChannelMap, load_channel_map
 from daq.errors import ConfigurationError, DaqError
 from daq.ni import NiBackend
-from daq.simulated import Operator, SimulatedBench, parse_speed
+from daq.simulated import Operator, SimulatedBench
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -39,7 +39,9 @@ def register(commands: argparse._SubParsersAction) -> None:
             "plus a margin (or the maximum duration), analyse against the simulation of the "
             "protocol's parameters, judge by its acceptance criterion. One HDF5 recording per "
             "repetition, summary.json and report.md (with plots) in --out. Exit code 0 when "
-            "every repetition passes, 1 when one does not, 2 for bad input, 130 when stopped."
+            "every repetition passes, 1 when one does not (or the hardware cannot be opened), 2 "
+            "for bad input, 130 when stopped. At most 100 protocols per run and 100 "
+            "repetitions per protocol; docs/protocols.md lists every bound."
         ),
         epilog="example: cdpr-bench run protocols/tmd.toml --simulated-hardware --speed max",
     )
@@ -49,7 +51,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="folder for recordings and report: new or empty, claimed by this run "
                         "alone (default: a new out/run-TIME)")
     p.add_argument("--speed", default="max", metavar="realtime|max|FACTOR",
-                   help="pace of the simulated bench (default max)")
+                   help="pace of the simulated bench, FACTOR >= 0.01 (default max)")
     p.add_argument("--seed", type=non_negative_int, default=1,
                    help="seed of the simulated noise; repetition k uses seed + k (default 1)")
     p.add_argument("--set", dest="assignments", action="append", default=[],
@@ -89,10 +91,10 @@ def run(args: argparse.Namespace) -> int:
         protocols: list[Protocol] = [
             load_protocol(path).with_adjustments(args.assignments) for path in args.protocols
         ]
-        speed = parse_speed(args.speed)
         channels = load_channel_map(args.bench)
     except (ProtocolError, ValueError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
+    speed = speed_flag(args.speed)
     names = [p.name for p in protocols]
     if len(set(names)) != len(names):
         raise UsageError("the same protocol name appears twice; its recordings would collide")

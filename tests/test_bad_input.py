@@ -101,6 +101,8 @@ def test_the_step_limit_blames_the_duration_not_the_damper(capsys):
     (["--hold", "200"], ["--hold 200", "--release-timeout"]),
     (["--stop-when-settled", "5"], ["--stop-when-settled 5"]),
     (["--duration", "1e9"], ["--duration 1e+09"]),
+    (["--speed", "1e-9"], ["--speed 1e-9", "at least 0.01"]),
+    (["--speed", "0"], ["--speed '0'"]),
 ])
 def test_record_names_the_flag_not_the_setting(capsys, tmp_path, flags, words):
     err = refused(capsys, ["record", "--simulated-hardware", "--out", str(tmp_path / "r.h5"),
