@@ -239,7 +239,7 @@ def load_protocol(path: Path | str) -> Protocol:
             rel.fail(f"[release]: settle_margin_s = {release.settle_margin_s:g} is not shorter "
                      f"than max_duration_s = {release.max_duration_s:g}: no run could be "
                      "called settled")
-        lets_go = Operator().rest_s + Operator().ramp_s + release.hold_s
+        lets_go = Operator(hold_s=release.hold_s).release_s
         if lets_go >= release.release_timeout_s:
             rel.fail(f"[release]: hold_s = {release.hold_s:g} lets the operator go {lets_go:g} s "
                      f"after the start, not before release_timeout_s = "

@@ -94,8 +94,7 @@ def _check_times(args: argparse.Namespace, faults: list[Fault]) -> float:
         raise UsageError(f"--band {args.band:g}: must be a fraction in (0, 1)")
     if not (math.isfinite(args.hold) and args.hold >= 0):
         raise UsageError(f"--hold {args.hold:g}: must be >= 0 s")
-    operator = Operator(hold_s=args.hold)
-    lets_go = operator.rest_s + operator.ramp_s + operator.hold_s
+    lets_go = Operator(hold_s=args.hold).release_s
     if args.backend != "ni" and timeout == args.release_timeout and lets_go >= timeout:
         raise UsageError(f"--hold {args.hold:g}: the simulated operator lets go {lets_go:g} s "
                          f"after the start, not before --release-timeout {timeout:g} s: the run "

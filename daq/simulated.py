@@ -98,6 +98,11 @@ class Operator:
     tremor_m: float = 2e-5
     release_after_hold: bool = True
 
+    @property
+    def release_s(self) -> float:
+        """When the operator lets go, s from the start (rest, ramp, hold)."""
+        return self.rest_s + self.ramp_s + self.hold_s
+
 
 @dataclass(frozen=True)
 class Sensors:
@@ -261,7 +266,7 @@ class SimulatedBench:
 
     def _scripted_release_index(self) -> int:
         o = self.operator
-        return math.ceil((o.rest_s + o.ramp_s + o.hold_s) * self.rate)
+        return math.ceil(o.release_s * self.rate)
 
     def _acquired(self) -> int:
         """Samples the (simulated) hardware has acquired by now."""
