@@ -1,6 +1,7 @@
 """Start-up: only the chosen command's modules are imported; interruptions and odd homes are
 one line. (Timings are in benchmarks/bench_startup.py, not here.)"""
 
+import importlib
 import json
 import os
 import shutil
@@ -39,7 +40,7 @@ def test_simulate_imports_only_what_it_needs():
 
 def test_every_command_is_in_the_table_and_has_its_help(capsys):
     for name, (module, summary) in cli.COMMANDS.items():
-        assert module == f"app.{name}_command" and summary
+        assert callable(importlib.import_module(module).register) and summary
         with pytest.raises(SystemExit) as exc:
             cli.main([name, "--help"])
         assert exc.value.code == 0
