@@ -8,6 +8,7 @@ from app.protocol import Acceptance, load_protocol
 from app.report import write_report
 from app.runner import ProtocolRunner, RunnerStage, Verdict
 from daq.channels import load_channel_map
+from daq.errors import ConfigurationError
 from daq.reader import validate_recording
 from daq.recording import RunStatus
 from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, FaultKind, Operator, SimulatedBench
@@ -89,3 +90,22 @@ def test_a_fault_gives_an_error_verdict_not_a_physics_one(tmp_path):
     verdicts = [r.verdict for r in summary.protocols[0].repetitions]
     assert verdicts == [Verdict.PASS, Verdict.ERROR, Verdict.PASS]
     assert "cannot be accessed" in summary.protocols[0].repetitions[1].reasons[0]
+
+
+class Unplugged(SimulatedBench):
+    """A backend that cannot be opened (a missing driver, a device not there)."""
+
+    def open(self, channels):
+        raise ConfigurationError("NI-DAQmx is not installed on this computer")
+
+
+def test_a_backend_that_cannot_open_lists_no_recording(tmp_path):
+    free = replace(load_protocol(ROOT / "protocols/free.toml"), repetitions=2)
+    summary = ProtocolRunner([free], lambda p, k: Unplugged(p.model, p.parameters), CHANNELS,
+                             tmp_path).run()
+    reps = summary.protocols[0].repetitions
+    assert [r.verdict for r in reps] == [Verdict.ERROR] * 2
+    assert all(r.path == "" and "not installed" in r.reasons[0] for r in reps)
+    text = write_report(summary, tmp_path).read_text()
+    assert ".h5" not in text and text.count("| none |") == 2
+    assert not list(tmp_path.glob("*.h5"))
