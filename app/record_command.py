@@ -90,6 +90,11 @@ def _check_times(args: argparse.Namespace, faults: list[Fault]) -> float:
                 raise UsageError(f"--fault no_release@{fault.at_s:g}: the time is the release "
                                  f"timeout, must be in (0, {MAX_RELEASE_TIMEOUT_S:g}] s")
             timeout = fault.at_s
+    end = timeout + args.duration if math.isfinite(args.duration) else math.inf
+    for fault in faults:
+        if fault.kind is not FaultKind.NO_RELEASE and fault.at_s > end:
+            raise UsageError(f"--fault {fault.kind.value}@{fault.at_s:g}: after the end of the "
+                             f"run ({end:g} s at most: release timeout + --duration)")
     if not 0.0 < args.band < 1.0:
         raise UsageError(f"--band {args.band:g}: must be a fraction in (0, 1)")
     if not (math.isfinite(args.hold) and args.hold >= 0):
@@ -124,10 +129,13 @@ def run(args: argparse.Namespace) -> int:
     model = Model(args.model)
     try:
         params = Parameters().with_assignments(args.assignments)
-        faults = [Fault.parse(text) for text in args.fault]
         channels = load_channel_map(args.bench)
-    except (ParameterError, ValueError, ConfigurationError) as err:
+    except (ParameterError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
+    try:
+        faults = [Fault.parse(text) for text in args.fault]
+    except ValueError as err:
+        raise UsageError(f"--{err}") from None
     if not model.has_damper:
         channels = channels.without("z2")
     check_new_file(args.out, "--out", RECORDING_FORMATS)

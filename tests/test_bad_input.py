@@ -103,6 +103,8 @@ def test_the_step_limit_blames_the_duration_not_the_damper(capsys):
     (["--duration", "1e9"], ["--duration 1e+09"]),
     (["--speed", "1e-9"], ["--speed 1e-9", "at least 0.01"]),
     (["--speed", "0"], ["--speed '0'"]),
+    (["--fault", "stall@-1"], ["--fault 'stall@-1'"]),
+    (["--fault", "device_lost@1e9"], ["--fault device_lost@1e+09", "after the end"]),
 ])
 def test_record_names_the_flag_not_the_setting(capsys, tmp_path, flags, words):
     err = refused(capsys, ["record", "--simulated-hardware", "--out", str(tmp_path / "r.h5"),
