@@ -20,10 +20,55 @@ accurate as the integrator. Use through :func:`analysis.simulation.simulate`.
 
 from __future__ import annotations
 
+import os
+import stat
+import tempfile
+from pathlib import Path
+
 import numba
 import numpy as np
+from numba.misc.appdirs import user_cache_dir
 
 from analysis import cables
+
+
+def _writable(folder: Path) -> bool:
+    """True when ``folder`` (or, if it does not exist yet, its nearest existing parent) is
+    writable by this process."""
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return os.access(folder, os.W_OK | os.X_OK)
+
+
+def _ensure_cache_dir() -> None:
+    """numba caches compiled kernels beside this file or in the user's cache folder; where
+    neither is writable (a read-only install and a HOME without write access) it refuses to
+    compile, so use a per-user folder in the temporary directory instead."""
+    if numba.config.CACHE_DIR:
+        return
+    if _writable(Path(__file__).parent / "__pycache__") or _writable(
+            Path(user_cache_dir(appname="numba", appauthor=False))):
+        return
+    numba.config.CACHE_DIR = _private_temporary_folder()
+
+
+def _private_temporary_folder() -> str:
+    """``TMP/cdpr-bench-numba-UID``, reused across runs only while it is a folder of this user
+    that nobody else can write (the cache holds code); otherwise a fresh one."""
+    if not hasattr(os, "getuid"):  # Windows: the temporary folder is the user's own
+        return os.path.join(tempfile.gettempdir(), "cdpr-bench-numba")
+    path = os.path.join(tempfile.gettempdir(), f"cdpr-bench-numba-{os.getuid()}")
+    try:
+        os.makedirs(path, mode=0o700, exist_ok=True)
+        info = os.lstat(path)
+    except OSError:
+        return tempfile.mkdtemp(prefix="cdpr-bench-numba-")
+    private = stat.S_ISDIR(info.st_mode) and info.st_uid == os.getuid() and not (
+        info.st_mode & (stat.S_IWGRP | stat.S_IWOTH))
+    return path if private else tempfile.mkdtemp(prefix="cdpr-bench-numba-")
+
+
+_ensure_cache_dir()
 
 FREE = 0
 SLIP_POS = 1

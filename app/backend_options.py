@@ -6,12 +6,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import math
 import sys
 
+from app.errors import UsageError
+from app.limits import MIN_SPEED_FACTOR
 from daq import calibration
 from daq.channels import ChannelMap
 from daq.errors import DaqError
 from daq.ni import NiBackend, SyncMode
+from daq.simulated import parse_speed
 
 log = logging.getLogger(__name__)
 
@@ -79,3 +83,15 @@ def before_ni_run(args: argparse.Namespace, channels: ChannelMap) -> dict[str, o
     log.info("shunt check passed: %s", ", ".join(f"{c.channel} {c.error:+.2%}"
                                                  for c in result.checks))
     return record
+
+
+def speed_flag(text: str) -> float:
+    """``--speed``: realtime (1), max (inf) or a factor of at least MIN_SPEED_FACTOR."""
+    try:
+        speed = parse_speed(text)
+    except ValueError as err:
+        raise UsageError(f"--{err}") from None
+    if not math.isinf(speed) and speed < MIN_SPEED_FACTOR:
+        raise UsageError(f"--speed {text}: at least {MIN_SPEED_FACTOR:g} (slower would take "
+                         f"{1 / speed:g} times real time)")
+    return speed

@@ -19,6 +19,7 @@ from analysis.identification import (
 from app.analyze_command import collect
 from app.decay import recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.outputs import PLOT_FORMATS, check_new_file, output_path
 from app.plots import RepetitionCurves, plot_repetitions
 from daq.reader import open_recording, validate_recording
 
@@ -52,8 +53,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--per-run", action="store_true",
                    help="also fit each run alone and report the parameters' scatter between "
                         "runs (mean, SD, standard error of the mean)")
-    p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
-                   help="draw each run beside the fitted model")
+    p.add_argument("--plot", type=output_path, default=None, metavar="FILE.png",
+                   help="draw each run beside the fitted model into a new file (.png, .pdf, "
+                        ".svg, ...; never overwritten)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
 
@@ -122,6 +124,8 @@ def run(args: argparse.Namespace) -> int:
     fixed = {text.partition("=")[0].strip() for text in args.fix}
     if fixed & set(fit):
         raise UsageError(f"{sorted(fixed & set(fit))[0]} is both fitted and fixed")
+    if args.plot is not None:
+        check_new_file(args.plot, "--plot", PLOT_FORMATS)
     records, checks, truths = load_records(args.paths, fit, args.fix,
                                            args.f_pt_from_load_cells)
     result = identify(records, fit)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import datetime as dt
 import json
 import math
 import sys
@@ -15,17 +14,26 @@ from app.backend_options import (
     add_backend_arguments,
     before_ni_run,
     ni_backend,
+    speed_flag,
 )
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.limits import MAX_PROTOCOLS
+from app.outputs import (
+    ClaimedFolder,
+    check_new_folder,
+    claim_default_folder,
+    claim_folder,
+    output_path,
+)
 from app.protocol import Protocol, ProtocolError, load_protocol
 from app.report import summary_dict, write_report
 from app.runner import ProtocolRunner, RunnerProgress, RunnerStage, Verdict
 from app.terminal import ProgressLine, run_with_signals
 from daq.backend import Backend
-from daq.channels import load_channel_map
-from daq.errors import ConfigurationError
+from daq.channels import ChannelMap, load_channel_map
+from daq.errors import ConfigurationError, DaqError
 from daq.run_log import RunLog
-from daq.simulated import Operator, SimulatedBench, parse_speed
+from daq.simulated import Operator, SimulatedBench
 from daq.variability import BenchVariability, VariabilityError, parse_variability
 
 
@@ -38,16 +46,19 @@ def register(commands: argparse._SubParsersAction) -> None:
             "plus a margin (or the maximum duration), analyse against the simulation of the "
             "protocol's parameters, judge by its acceptance criterion. One HDF5 recording per "
             "repetition, summary.json and report.md (with plots) in --out. Exit code 0 when "
-            "every repetition passes, 1 when one does not, 2 for bad input, 130 when stopped."
+            "every repetition passes, 1 when one does not (or the hardware cannot be opened), 2 "
+            "for bad input, 130 when stopped. At most 100 protocols per run and 100 "
+            "repetitions per protocol; docs/protocols.md lists every bound."
         ),
         epilog="example: cdpr-bench run protocols/tmd.toml --simulated-hardware --speed max",
     )
     p.add_argument("protocols", nargs="+", type=Path, metavar="PROTOCOL.toml")
     add_backend_arguments(p)
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="folder for recordings and report (new or empty; default out/run-TIME)")
+    p.add_argument("--out", type=output_path, default=None, metavar="DIR",
+                   help="folder for recordings and report: new or empty, claimed by this run "
+                        "alone (default: a new out/run-TIME)")
     p.add_argument("--speed", default="max", metavar="realtime|max|FACTOR",
-                   help="pace of the simulated bench (default max)")
+                   help="pace of the simulated bench, FACTOR >= 0.01 (default max)")
     p.add_argument("--seed", type=non_negative_int, default=1,
                    help="seed of the simulated noise (repetition k uses seed + k) and of the "
                         "bench variability's draws (default 1)")
@@ -59,11 +70,26 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def _out_dir(args: argparse.Namespace) -> Path:
+def _claim_out(args: argparse.Namespace) -> ClaimedFolder:
     if args.out is None:
-        stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-        return Path("out") / f"run-{stamp}"
-    return args.out
+        return claim_default_folder(Path("out"), "run")
+    return claim_folder(args.out, "--out")
+
+
+def _backend_problem(args: argparse.Namespace, channels: ChannelMap) -> str | None:
+    """Why the chosen hardware cannot be opened (None when it can): the NI backend is opened
+    and closed once, so that a missing driver or device is said once, before any folder or
+    recording exists."""
+    if args.backend != "ni":
+        return None
+    probe = ni_backend(args)
+    try:
+        probe.open(channels)
+    except DaqError as err:
+        return str(err)
+    finally:
+        probe.close()
+    return None
 
 
 def _variabilities(args: argparse.Namespace,
@@ -91,31 +117,39 @@ def _variabilities(args: argparse.Namespace,
 
 
 def run(args: argparse.Namespace) -> int:
+    if len(args.protocols) > MAX_PROTOCOLS:
+        raise UsageError(f"{len(args.protocols)} protocols: at most {MAX_PROTOCOLS} per run")
     try:
         protocols: list[Protocol] = [
             load_protocol(path).with_adjustments(args.assignments) for path in args.protocols
         ]
-        speed = parse_speed(args.speed)
         channels = load_channel_map(args.bench)
         variability = _variabilities(args, protocols)
     except (ProtocolError, ValueError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
+    speed = speed_flag(args.speed)
     names = [p.name for p in protocols]
     if len(set(names)) != len(names):
         raise UsageError("the same protocol name appears twice; its recordings would collide")
-    out = _out_dir(args)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"--out {out}: exists and is not an empty folder (nothing overwritten)")
+    if args.out is not None:
+        check_new_folder(args.out, "--out")
+    problem = _backend_problem(args, channels)
+    if problem is not None:
+        print(f"cdpr-bench run: the {args.backend} backend cannot be opened: {problem}; nothing "
+              "was run", file=sys.stderr)
+        return EXIT_FAILED
+    claim = _claim_out(args)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UsageError(f"--out {out}: cannot create it: {err}") from err
-    with RunLog(out) as run_log:
-        return _run(args, protocols, speed, channels, variability, out, run_log)
+        with RunLog(claim.path) as run_log:
+            return _run_claimed(args, protocols, speed, channels, variability, claim.path,
+                                run_log)
+    finally:
+        claim.release()
 
 
-def _run(args: argparse.Namespace, protocols: list[Protocol], speed: float, channels,
-         variability: dict[str, BenchVariability | None], out: Path, run_log: RunLog) -> int:
+def _run_claimed(args: argparse.Namespace, protocols: list[Protocol], speed: float,
+                 channels: ChannelMap, variability: dict[str, BenchVariability | None],
+                 out: Path, run_log: RunLog) -> int:
     shunt = None
     if args.backend == "ni":
         try:
@@ -152,11 +186,16 @@ def _run(args: argparse.Namespace, protocols: list[Protocol], speed: float, chan
         elif p.stage is RunnerStage.REPETITION_DONE and p.result is not None and not args.json:
             line.finish()
             r = p.result
-            when = f"settling {r.settling_time_s:.2f} s" if r.settling_time_s else "no settling"
-            sim = (f" (simulated {r.simulated_settling_time_s:.2f} s)"
-                   if r.simulated_settling_time_s else "")
-            print(f"{p.protocol} {p.repetition}/{p.repetitions}: {r.verdict.value}, {when}{sim}"
-                  f" -> {r.path}", flush=True)
+            where = f" -> {r.path}" if r.path else " (no recording)"
+            if r.verdict is Verdict.ERROR or r.verdict is Verdict.ABORTED:
+                what = f"{r.verdict.value}: {'; '.join(r.reasons)}"
+            else:
+                when = (f"settling {r.settling_time_s:.2f} s" if r.settling_time_s
+                        else "no settling")
+                sim = (f" (simulated {r.simulated_settling_time_s:.2f} s)"
+                       if r.simulated_settling_time_s else "")
+                what = f"{r.verdict.value}, {when}{sim}"
+            print(f"{p.protocol} {p.repetition}/{p.repetitions}: {what}{where}", flush=True)
 
     runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show,
                             run_id=run_log.run_id, shunt_check=shunt)

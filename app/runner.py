@@ -22,7 +22,7 @@ from analysis import Settling, simulated_settling_time
 from app import __version__
 from app.decay import Decay, compare_with_model, measured_settling, recorded_decay
 from app.protocol import Protocol
-from daq.acquisition import Acquisition, AcquisitionSettings, Progress
+from daq.acquisition import Acquisition, AcquisitionSettings, Progress, StopReason
 from daq.backend import Backend
 from daq.channels import ChannelMap
 from daq.reader import open_recording
@@ -46,6 +46,7 @@ class RepetitionResult:
     protocol: str
     index: int
     path: str
+    """The recording; "" when none was made (the backend did not open)."""
     status: RunStatus
     verdict: Verdict
     reasons: tuple[str, ...]
@@ -224,7 +225,7 @@ class ProtocolRunner:
         missing = [s for s in protocol.required_sensors if s not in channels]
         path = self.recording_path(protocol, k)
         if missing:
-            return self._error(protocol, k, path, f"bench has no channel {', '.join(missing)}")
+            return self._error(protocol, k, f"bench has no channel {', '.join(missing)}")
         settings = AcquisitionSettings(
             max_duration_s=protocol.release.max_duration_s,
             release_displacement_m=protocol.release.displacement_m,
@@ -257,17 +258,17 @@ class ProtocolRunner:
         result = acquisition.run()
         with self._lock:
             self._current = None
-        if not result.path:
-            return self._error(protocol, k, path, str(result.error))
+        if not result.path:  # the backend did not open: no recording was made
+            return self._error(protocol, k, str(result.error))
         self._on_progress(RunnerProgress(RunnerStage.ANALYSING, name, k, n))
         rep = self._analyse(protocol, k, Path(result.path), result.status,
                             str(result.error) if result.error else "")
         self._on_progress(RunnerProgress(RunnerStage.REPETITION_DONE, name, k, n, result=rep))
         return rep
 
-    def _error(self, protocol: Protocol, k: int, path: Path, why: str) -> RepetitionResult:
-        rep = RepetitionResult(protocol.name, k, str(path), RunStatus.FAILED, Verdict.ERROR,
-                               (why,))
+    def _error(self, protocol: Protocol, k: int, why: str) -> RepetitionResult:
+        """A repetition that made no recording (its path is empty)."""
+        rep = RepetitionResult(protocol.name, k, "", RunStatus.FAILED, Verdict.ERROR, (why,))
         self._on_progress(RunnerProgress(RunnerStage.REPETITION_DONE, protocol.name, k,
                                          protocol.repetitions, result=rep))
         return rep
@@ -281,7 +282,8 @@ class ProtocolRunner:
             truth = rec.bench_truth
         base = dict(protocol=protocol.name, index=k, path=str(path), status=status, truth=truth)
         if status is RunStatus.ABORTED:
-            return RepetitionResult(**base, verdict=Verdict.ABORTED, reasons=("aborted",),
+            return RepetitionResult(**base, verdict=Verdict.ABORTED,
+                                    reasons=(error or StopReason.ABORTED.value,),
                                     decay=decay)
         if status is RunStatus.FAILED or decay is None:
             return RepetitionResult(**base, verdict=Verdict.ERROR,
