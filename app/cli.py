@@ -33,6 +33,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "identify": ("app.identify_command", "fit k_c, b_c, mu, b_a, C_em jointly to recorded decays"),
     "devices": ("app.devices_command",
                 "list NI devices and check them against the bench's channel map"),
+    "calibrate": ("app.calibrate_command",
+                  "tare the load cells, calibrate a laser, check the bridges with the shunt"),
+    "sweep": ("app.sweep_command",
+              "settling time over a 1-D or 2-D grid of parameters (heat map, HDF5/CSV)"),
+    "tune": ("app.tune_command",
+             "minimise the settling time over damper parameters; compare classical tunings"),
 }
 
 
