@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 from app.errors import UsageError
 from app.parameters_file import add_parameters_options, assigned_names, load_identified
@@ -56,15 +55,3 @@ def base_parameters(args: argparse.Namespace, varied: list[str]):
     except ParameterError as err:
         raise UsageError(str(err)) from err
     return base, identified
-
-
-def check_new_output(path: Path | None, option: str, suffixes: tuple[str, ...]) -> None:
-    """Refuse an existing file, a missing folder or a wrong suffix (before any computing)."""
-    if path is None:
-        return
-    if path.suffix.lower() not in suffixes:
-        raise UsageError(f"{option} {path}: the name must end in {' or '.join(suffixes)}")
-    if path.exists():
-        raise UsageError(f"{option} {path}: already exists (never overwritten)")
-    if not path.parent.is_dir():
-        raise UsageError(f"{option} {path}: folder {path.parent} does not exist")

@@ -12,11 +12,11 @@ from pathlib import Path
 
 from app.errors import EXIT_ABORTED, EXIT_OK, UsageError
 from app.executors import add_executor_options, check_executor_options, open_executor
+from app.outputs import PLOT_FORMATS, check_new_file
 from app.study_options import (
     DEFAULT_DURATION_S,
     add_study_options,
     base_parameters,
-    check_new_output,
     check_study_options,
 )
 
@@ -122,14 +122,16 @@ def run(args: argparse.Namespace) -> int:
     if args.points_per_task is not None and not 1 <= args.points_per_task <= MAX_POINTS_PER_TASK:
         raise UsageError(f"--points-per-task {args.points_per_task}: must be from 1 to "
                          f"{MAX_POINTS_PER_TASK}")
-    check_new_output(args.plot, "--plot", (".png",))
+    if args.plot is not None:
+        check_new_file(args.plot, "--plot", PLOT_FORMATS)
     identified = None
     if args.resume is not None:
         partial, source = _resume(args)
         spec, out = partial.spec, args.resume
     else:
         check_study_options(args)
-        check_new_output(args.out, "--out", RESULT_SUFFIXES)
+        if args.out is not None:
+            check_new_file(args.out, "--out", tuple(x.lstrip(".") for x in RESULT_SUFFIXES))
         spec, identified = _spec_from_args(args)
         partial = SweepResult.empty(spec)
         out = args.out
