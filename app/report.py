@@ -5,10 +5,26 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from app.outputs import create
 from app.plots import RepetitionCurves, plot_repetitions, plot_settling_comparison
-from app.runner import RunSummary
+from app.protocol import SETTLING_CHART
+from app.runner import ProtocolResult, RunSummary, SettlingSpread
 
 MM = 1e3
+UM_PER_H = 1e6 * 3600.0
+
+
+def _spread_dict(spread: SettlingSpread | None) -> dict[str, float | int | None] | None:
+    if spread is None:
+        return None
+    std = None if spread.n < 2 else spread.std_s
+    return {"n": spread.n, "mean_s": spread.mean_s, "std_s": std, "min_s": spread.min_s,
+            "max_s": spread.max_s, "range_s": spread.range_s}
+
+
+def _variability_name(p: ProtocolResult) -> str:
+    names = {r.truth.variability.name for r in p.repetitions if r.truth is not None}
+    return ", ".join(sorted(names)) or "none"
 
 
 def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[str, object]:
@@ -30,6 +46,9 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
                 "acceptance": p.protocol.acceptance.describe(),
                 "simulated_settling_time_s": p.simulated_settling_time_s,
                 "verdict": p.verdict.value,
+                "settling_spread": _spread_dict(p.spread),
+                "bench_variability": _variability_name(p),
+                "repetitions_not_run": p.protocol.repetitions - len(p.repetitions),
                 "repetitions": [
                     {
                         "index": r.index,
@@ -41,6 +60,7 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
                         "simulated_settling_time_s": r.simulated_settling_time_s,
                         "rms_residual_m": r.rms_residual_m,
                         "release_displacement_m": r.release_displacement_m,
+                        "bench_truth": r.truth.as_json() if r.truth is not None else None,
                     }
                     for r in p.repetitions
                 ],
@@ -54,12 +74,41 @@ def _cell(value: float | None) -> str:
     return "—" if value is None else f"{value:.2f}"
 
 
+def _truth_table(p: ProtocolResult) -> list[str]:
+    """What the simulated bench drew for each repetition, beside what was measured."""
+    reps = [r for r in p.repetitions if r.truth is not None]
+    if not reps:
+        return []
+    lines = ["", "What the simulated bench did (its drawn variability, from each file's "
+             "bench_truth; seed " + ", ".join(sorted({str(r.truth.seed) for r in reps})) + "):",
+             "", "| test | release aim (mm) | release true (mm) | release measured (mm) | hold (s) "
+             "| mu | f_pt (N) | laser drift z1 (µm/h) |", "|---|---|---|---|---|---|---|---|"]
+    for r in reps:
+        t = r.truth
+        measured = ("—" if r.release_displacement_m is None
+                    else f"{r.release_displacement_m * MM:.3f}")
+        lines.append(
+            f"| {r.index} | {t.release_displacement_m * MM:.3f} | {t.release_z1_m * MM:.3f} | "
+            f"{measured} | {t.hold_s:.2f} | {t.mu:.4f} | {t.f_pt:.3f} | "
+            f"{t.laser_drift_m_per_s[0] * UM_PER_H:+.1f} |")
+    return lines
+
+
+def _inline(text: str) -> str:
+    """``text`` as one line of Markdown that cannot end a table cell or start a heading."""
+    return " ".join(text.split()).replace("|", "\\|")
+
+
+def _skipped(summary: RunSummary) -> int:
+    return sum(p.protocol.repetitions - len(p.repetitions) for p in summary.protocols)
+
+
 def write_report(summary: RunSummary, out_dir: Path) -> Path:
     """Write summary.json, report.md and its PNGs into ``out_dir``; returns the report's path."""
     out_dir = Path(out_dir)
     report = out_dir / "report.md"
     names = [p.protocol.name for p in summary.protocols]
-    most = max((p.protocol.repetitions for p in summary.protocols), default=0)
+    most = max((len(p.repetitions) for p in summary.protocols), default=0)
     lines = [
         "# Release tests", "",
         f"cdpr-bench {summary.software_version}; started {summary.started}, finished "
@@ -82,12 +131,22 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
             else:
                 cells.append(f"{rep.settling_time_s:.2f}")
         lines.append(f"| Test {k} | " + " | ".join(cells) + " |")
+    spreads = [p.spread for p in summary.protocols]
+    lines.append("| Tests: mean ± std | " + " | ".join(
+        "—" if s is None else f"{s.mean_s:.2f} ± {_cell(s.std_s if s.n > 1 else None)}"
+        for s in spreads) + " |")
+    lines.append("| Tests: min to max (range) | " + " | ".join(
+        "—" if s is None else f"{s.min_s:.2f} to {s.max_s:.2f} ({s.range_s:.2f})"
+        for s in spreads) + " |")
+    if _skipped(summary):
+        lines += ["", f"{_skipped(summary)} repetitions not run (the run was stopped)."]
     lines += ["", "Settling: last time |z1 - z_eq| exceeds the band (a fraction of the release "
               "displacement), z_eq from the settled tail. Simulated: the protocol's parameters "
-              "from the nominal release.", ""]
+              "from the nominal release. Std: sample standard deviation of the tests that "
+              "settled.", ""]
     if summary.protocols:
         chart = plot_settling_comparison(
-            out_dir / "settling_times.png", names,
+            out_dir / f"{SETTLING_CHART}.png", names,
             [p.simulated_settling_time_s for p in summary.protocols],
             [[r.settling_time_s for r in p.repetitions] for p in summary.protocols],
         )
@@ -95,9 +154,10 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
     for p in summary.protocols:
         proto = p.protocol
         lines += [
-            f"## {proto.name}: {proto.title}", "",
+            f"## {proto.name}: {_inline(proto.title)}", "",
             f"- protocol file `{proto.path}`, sha256 `{proto.sha256}`",
             f"- model `{proto.model.value}`; acceptance: {proto.acceptance.describe()}",
+            f"- simulated bench variability: {_variability_name(p)}",
             f"- verdict: **{p.verdict.value.upper()}**", "",
             "| test | recording | status | settling (s) | simulated (s) | RMS residual (mm) "
             "| verdict | why |",
@@ -106,10 +166,11 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
         rows = []
         for r in p.repetitions:
             rms = "—" if r.rms_residual_m is None else f"{r.rms_residual_m * MM:.3f}"
+            recording = f"`{Path(r.path).name}`" if r.path else "none"
             lines.append(
-                f"| {r.index} | `{Path(r.path).name}` | {r.status.value} | "
+                f"| {r.index} | {recording} | {r.status.value} | "
                 f"{_cell(r.settling_time_s)} | {_cell(r.simulated_settling_time_s)} | {rms} | "
-                f"{r.verdict.value} | {'; '.join(r.reasons)} |"
+                f"{r.verdict.value} | {_inline('; '.join(r.reasons))} |"
             )
             if r.decay is not None:
                 rows.append(RepetitionCurves(
@@ -117,12 +178,16 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
                     None if r.decay.z2 is None else r.decay.z2 - r.decay.z_eq, r.simulated_z1,
                     proto.release.band * (r.release_displacement_m or proto.release.displacement_m),
                 ))
+        lines += _truth_table(p)
+        if len(p.repetitions) < proto.repetitions:
+            lines += ["", f"{proto.repetitions - len(p.repetitions)} of {proto.repetitions} "
+                      "repetitions not run."]
         if rows:
             figure = plot_repetitions(out_dir / f"{proto.name}.png", proto.title, rows)
             lines += ["", f"![{proto.name}]({figure.name})"]
         lines.append("")
-    report.write_text("\n".join(lines), encoding="utf-8")
-    (out_dir / "summary.json").write_text(
-        json.dumps(summary_dict(summary, report), indent=2), encoding="utf-8"
-    )
+    with create(report, text=True) as f:
+        f.write("\n".join(lines))
+    with create(out_dir / "summary.json", text=True) as f:
+        f.write(json.dumps(summary_dict(summary, report), indent=2))
     return report

@@ -22,11 +22,12 @@ from analysis import Settling, simulated_settling_time
 from app import __version__
 from app.decay import Decay, compare_with_model, measured_settling, recorded_decay
 from app.protocol import Protocol
-from daq.acquisition import Acquisition, AcquisitionSettings, Progress
+from daq.acquisition import Acquisition, AcquisitionSettings, Progress, StopReason
 from daq.backend import Backend
 from daq.channels import ChannelMap
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
+from daq.variability import BenchTruth
 
 BackendFactory = Callable[[Protocol, int], Backend]
 """(protocol, repetition number from 1) -> a fresh backend for that repetition."""
@@ -45,6 +46,7 @@ class RepetitionResult:
     protocol: str
     index: int
     path: str
+    """The recording; "" when none was made (the backend did not open)."""
     status: RunStatus
     verdict: Verdict
     reasons: tuple[str, ...]
@@ -52,8 +54,36 @@ class RepetitionResult:
     simulated_settling_time_s: float | None = None
     rms_residual_m: float | None = None
     release_displacement_m: float | None = None
+    truth: BenchTruth | None = None
+    """What the simulated bench did (its drawn variability), when it recorded that."""
     decay: Decay | None = field(default=None, repr=False, compare=False)
     simulated_z1: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class SettlingSpread:
+    """How the repetitions' measured settling times scatter (s)."""
+
+    n: int
+    mean_s: float
+    std_s: float
+    """Sample standard deviation (n - 1 in the denominator); NaN for a single repetition."""
+    min_s: float
+    max_s: float
+
+    @property
+    def range_s(self) -> float:
+        return self.max_s - self.min_s
+
+    @classmethod
+    def of(cls, times: Sequence[float]) -> SettlingSpread | None:
+        """The spread of ``times``; None when there are none."""
+        values = np.asarray(times, dtype=float)
+        if not values.size:
+            return None
+        std = float(np.std(values, ddof=1)) if values.size > 1 else float("nan")
+        return cls(int(values.size), float(values.mean()), std, float(values.min()),
+                   float(values.max()))
 
 
 @dataclass(frozen=True)
@@ -62,6 +92,12 @@ class ProtocolResult:
     simulated_settling_time_s: float | None
     """The protocol's nominal release, simulated (the 'Simulated' row of Table 2)."""
     repetitions: tuple[RepetitionResult, ...]
+
+    @property
+    def spread(self) -> SettlingSpread | None:
+        """Of the repetitions that settled."""
+        return SettlingSpread.of([r.settling_time_s for r in self.repetitions
+                                  if r.settling_time_s is not None])
 
     @property
     def verdict(self) -> Verdict:
@@ -117,6 +153,8 @@ class ProtocolRunner:
         *,
         on_progress: Callable[[RunnerProgress], None] | None = None,
         progress_interval_s: float = 0.25,
+        run_id: str = "",
+        shunt_check: dict[str, object] | None = None,
     ):
         self.protocols = tuple(protocols)
         self.backend_factory = backend_factory
@@ -124,6 +162,10 @@ class ProtocolRunner:
         self.out_dir = Path(out_dir)
         self._on_progress = on_progress or (lambda _p: None)
         self._progress_interval = progress_interval_s
+        self.run_id = run_id
+        """Written into every recording (and the run log's lines)."""
+        self.shunt_check = shunt_check
+        """The shunt check made before the run, written into every recording."""
         self._stop = threading.Event()
         self._current: Acquisition | None = None
         self._lock = threading.Lock()
@@ -183,7 +225,7 @@ class ProtocolRunner:
         missing = [s for s in protocol.required_sensors if s not in channels]
         path = self.recording_path(protocol, k)
         if missing:
-            return self._error(protocol, k, path, f"bench has no channel {', '.join(missing)}")
+            return self._error(protocol, k, f"bench has no channel {', '.join(missing)}")
         settings = AcquisitionSettings(
             max_duration_s=protocol.release.max_duration_s,
             release_displacement_m=protocol.release.displacement_m,
@@ -199,6 +241,7 @@ class ProtocolRunner:
                 parameters=protocol.parameters, title=f"{protocol.title}, repetition {k}/{n}",
                 protocol_name=name, protocol_text=protocol.text,
                 settings={**settings.as_dict(), "repetition": k, "repetitions": n},
+                run_id=self.run_id, shunt_check=self.shunt_check,
             )
             return RecordingWriter.create(path, channels, meta)
 
@@ -215,17 +258,17 @@ class ProtocolRunner:
         result = acquisition.run()
         with self._lock:
             self._current = None
-        if not result.path:
-            return self._error(protocol, k, path, str(result.error))
+        if not result.path:  # the backend did not open: no recording was made
+            return self._error(protocol, k, str(result.error))
         self._on_progress(RunnerProgress(RunnerStage.ANALYSING, name, k, n))
         rep = self._analyse(protocol, k, Path(result.path), result.status,
                             str(result.error) if result.error else "")
         self._on_progress(RunnerProgress(RunnerStage.REPETITION_DONE, name, k, n, result=rep))
         return rep
 
-    def _error(self, protocol: Protocol, k: int, path: Path, why: str) -> RepetitionResult:
-        rep = RepetitionResult(protocol.name, k, str(path), RunStatus.FAILED, Verdict.ERROR,
-                               (why,))
+    def _error(self, protocol: Protocol, k: int, why: str) -> RepetitionResult:
+        """A repetition that made no recording (its path is empty)."""
+        rep = RepetitionResult(protocol.name, k, "", RunStatus.FAILED, Verdict.ERROR, (why,))
         self._on_progress(RunnerProgress(RunnerStage.REPETITION_DONE, protocol.name, k,
                                          protocol.repetitions, result=rep))
         return rep
@@ -236,9 +279,11 @@ class ProtocolRunner:
                  error: str) -> RepetitionResult:
         with open_recording(path) as rec:
             decay = recorded_decay(rec)
-        base = dict(protocol=protocol.name, index=k, path=str(path), status=status)
+            truth = rec.bench_truth
+        base = dict(protocol=protocol.name, index=k, path=str(path), status=status, truth=truth)
         if status is RunStatus.ABORTED:
-            return RepetitionResult(**base, verdict=Verdict.ABORTED, reasons=("aborted",),
+            return RepetitionResult(**base, verdict=Verdict.ABORTED,
+                                    reasons=(error or StopReason.ABORTED.value,),
                                     decay=decay)
         if status is RunStatus.FAILED or decay is None:
             return RepetitionResult(**base, verdict=Verdict.ERROR,
