@@ -41,7 +41,8 @@ def test_validate_gives_every_file_its_expected_verdict_line():
         assert row["ok"] == (EXPECTED[name] == "complete")
     text = subprocess.run([*CLI, "validate", *map(str, files)], capture_output=True, text=True,
                           timeout=SECONDS_PER_FILE * len(files), check=False)
-    assert len(text.stdout.strip().splitlines()) == len(files) and not text.stderr
+    verdicts = [line for line in text.stdout.splitlines() if not line.startswith("  ")]
+    assert len(verdicts) == len(files) and not text.stderr  # indented: calibration lines
 
 
 def test_analyze_gives_every_recording_a_row():
