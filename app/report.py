@@ -16,6 +16,8 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
         "status": "aborted" if summary.aborted else "complete",
         "all_passed": summary.all_passed,
         "software_version": summary.software_version,
+        "operator": summary.operator,
+        "note": summary.note,
         "started": summary.started,
         "finished": summary.finished,
         "report": str(report_path) if report_path else None,
@@ -65,6 +67,7 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
         f"cdpr-bench {summary.software_version}; started {summary.started}, finished "
         f"{summary.finished}; **{'ABORTED' if summary.aborted else 'complete'}**, "
         f"{'all passed' if summary.all_passed else 'not all passed'}.", "",
+        f"Operator: {summary.operator or 'not given'}. Note: {summary.note or 'none'}.", "",
         "## Settling times (s)", "",
         "| | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(names),

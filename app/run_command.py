@@ -6,21 +6,19 @@ import argparse
 import contextlib
 import datetime as dt
 import json
-import math
 import sys
 from pathlib import Path
 
 from app.backend_options import add_backend_arguments
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.protocol import Protocol, ProtocolError, load_protocol
-from app.report import summary_dict, write_report
-from app.runner import ProtocolRunner, RunnerProgress, RunnerStage
+from app.release_tests import BenchChoice, backend_factory, run_and_report
+from app.report import summary_dict
+from app.runner import MAX_NOTE_CHARS, ProtocolRunner, RunnerProgress, RunnerStage
 from app.terminal import ProgressLine, run_with_signals
-from daq.backend import Backend
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError
-from daq.ni import NiBackend
-from daq.simulated import Operator, SimulatedBench, parse_speed
+from daq.simulated import parse_speed
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -48,6 +46,10 @@ def register(commands: argparse._SubParsersAction) -> None:
                    metavar="NAME=VALUE", help="change an adjustable parameter of the protocols")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
                    help="channel map (default: the repository's daq/bench.toml)")
+    p.add_argument("--operator", default="", metavar="NAME",
+                   help="who runs the tests (saved in every recording and in the report)")
+    p.add_argument("--note", default="", metavar="TEXT",
+                   help=f"a note on the run, at most {MAX_NOTE_CHARS} characters (saved likewise)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(run=run)
 
@@ -79,16 +81,7 @@ def run(args: argparse.Namespace) -> int:
     except OSError as err:
         raise UsageError(f"--out {out}: cannot create it: {err}") from err
 
-    def backend(protocol: Protocol, k: int) -> Backend:
-        if args.backend == "ni":
-            return NiBackend(grpc_address=args.ni_grpc)
-        operator = Operator(displacement_m=protocol.release.displacement_m,
-                            hold_s=protocol.release.hold_s)
-        return SimulatedBench(protocol.model, protocol.parameters, operator=operator,
-                              speed=speed, seed=args.seed + k,
-                              block_size=1000 if math.isinf(speed) else 50,
-                              decay_s=protocol.release.max_duration_s + 60.0)
-
+    backend = backend_factory(BenchChoice(args.backend, args.ni_grpc, speed, args.seed))
     line = ProgressLine()
 
     def show(p: RunnerProgress) -> None:
@@ -108,10 +101,14 @@ def run(args: argparse.Namespace) -> int:
             print(f"{p.protocol} {p.repetition}/{p.repetitions}: {r.verdict.value}, {when}{sim}"
                   f" -> {r.path}", flush=True)
 
-    runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show)
-    summary, signals = run_with_signals(runner.run, runner.request_stop)
+    try:
+        runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show,
+                                operator=args.operator, note=args.note)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    (summary, report), signals = run_with_signals(lambda: run_and_report(runner),
+                                                  runner.request_stop)
     line.finish()
-    report = write_report(summary, out)
     if args.json:
         print(json.dumps(summary_dict(summary, report), indent=2))
     else:

@@ -28,6 +28,9 @@ from daq.channels import ChannelMap
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
 
+MAX_OPERATOR_CHARS = 80
+MAX_NOTE_CHARS = 1000
+
 BackendFactory = Callable[[Protocol, int], Backend]
 """(protocol, repetition number from 1) -> a fresh backend for that repetition."""
 
@@ -81,6 +84,8 @@ class RunSummary:
     finished: str
     aborted: bool
     software_version: str = __version__
+    operator: str = ""
+    note: str = ""
 
     @property
     def all_passed(self) -> bool:
@@ -117,6 +122,8 @@ class ProtocolRunner:
         *,
         on_progress: Callable[[RunnerProgress], None] | None = None,
         progress_interval_s: float = 0.25,
+        operator: str = "",
+        note: str = "",
     ):
         self.protocols = tuple(protocols)
         self.backend_factory = backend_factory
@@ -124,6 +131,14 @@ class ProtocolRunner:
         self.out_dir = Path(out_dir)
         self._on_progress = on_progress or (lambda _p: None)
         self._progress_interval = progress_interval_s
+        if len(operator) > MAX_OPERATOR_CHARS or "\n" in operator:
+            raise ValueError(f"operator name: one line of at most {MAX_OPERATOR_CHARS} characters")
+        if len(note) > MAX_NOTE_CHARS:
+            raise ValueError(f"note: at most {MAX_NOTE_CHARS} characters ({len(note)} given)")
+        self.operator = operator
+        self.note = note
+        self.nominal_settling_time_s: dict[str, float | None] = {}
+        """Per protocol name, its nominal release simulated (known before its repetitions)."""
         self._stop = threading.Event()
         self._current: Acquisition | None = None
         self._lock = threading.Lock()
@@ -155,7 +170,8 @@ class ProtocolRunner:
             len(r.repetitions) < r.protocol.repetitions
             or any(rep.verdict is Verdict.ABORTED for rep in r.repetitions) for r in results)
         summary = RunSummary(tuple(results), started, _now(),
-                             aborted=self._stop.is_set() and incomplete)
+                             aborted=self._stop.is_set() and incomplete,
+                             operator=self.operator, note=self.note)
         self._on_progress(RunnerProgress(RunnerStage.FINISHED, "", 0, 0))
         return summary
 
@@ -166,6 +182,7 @@ class ProtocolRunner:
             protocol.model, protocol.parameters, z1_0=protocol.release.displacement_m,
             band=protocol.release.band, duration=protocol.release.max_duration_s,
         )
+        self.nominal_settling_time_s[protocol.name] = nominal.time_s if nominal.settled else None
         reps = []
         for k in range(1, protocol.repetitions + 1):
             if self._stop.is_set():
@@ -199,6 +216,7 @@ class ProtocolRunner:
                 parameters=protocol.parameters, title=f"{protocol.title}, repetition {k}/{n}",
                 protocol_name=name, protocol_text=protocol.text,
                 settings={**settings.as_dict(), "repetition": k, "repetitions": n},
+                operator=self.operator, note=self.note,
             )
             return RecordingWriter.create(path, channels, meta)
 

@@ -339,8 +339,7 @@ class _RunState:
             self._zero_rows.append(block.data)
             if sum(b.shape[1] for b in self._zero_rows) >= self._zero_target:
                 rest = np.concatenate(self._zero_rows, axis=1)[:, : self._zero_target]
-                for spec, row in zip(self.channels.channels, rest, strict=True):
-                    self.zero_offsets[spec.name] = float(row.mean()) if spec.zero else 0.0
+                self.zero_offsets = self.channels.zero_offsets(rest)
                 self._zero_rows = []
                 offset = self.zero_offsets["z1"]
                 self._recent = self._recent - offset

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from daq.config_file import ConfigFileError, Table, load_toml
 from daq.errors import ConfigurationError
 
@@ -96,6 +98,12 @@ class ChannelMap:
 
     def __contains__(self, name: object) -> bool:
         return name in self.names
+
+    def zero_offsets(self, at_rest: np.ndarray) -> dict[str, float]:
+        """The zero of each channel marked ``zero`` (its mean over ``at_rest``, shape (n_channels,
+        n)), 0 for the others; subtracted from the readings that follow."""
+        return {spec.name: float(row.mean()) if spec.zero else 0.0
+                for spec, row in zip(self.channels, at_rest, strict=True)}
 
     def without(self, *names: str) -> ChannelMap:
         """The same map without some channels (e.g. z2 when no damper is mounted)."""

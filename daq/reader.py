@@ -172,6 +172,15 @@ class Recording:
         return json.loads(_text(self._acq["settings"][()]))
 
     @property
+    def operator(self) -> str:
+        """Who ran the test; empty when not given (or a file older than the field)."""
+        return _text(self._entry["user/name"][()]) if "user/name" in self._entry else ""
+
+    @property
+    def note(self) -> str:
+        return _text(self._entry["user/note"][()]) if "user/note" in self._entry else ""
+
+    @property
     def protocol_text(self) -> str:
         return _text(self._entry["protocol"][()]) if "protocol" in self._entry else ""
 

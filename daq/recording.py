@@ -76,6 +76,10 @@ class RunMetadata:
     protocol_text: str = ""
     settings: dict[str, object] = field(default_factory=dict)
     imported_from: str = ""
+    operator: str = ""
+    """Who ran the test (NeXus ``/entry/user/name``)."""
+    note: str = ""
+    """The operator's note on the run (``/entry/user/note``)."""
 
 
 def _utc_now() -> str:
@@ -342,6 +346,10 @@ def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None
     program.attrs["version"] = meta.software_version
     if meta.imported_from:
         entry["imported_from"] = meta.imported_from
+    user = entry.create_group("user")
+    user.attrs["NX_class"] = "NXuser"
+    user["name"] = meta.operator
+    user["note"] = meta.note
 
     data = entry.create_group("data")
     data.attrs["NX_class"] = "NXdata"

@@ -88,7 +88,9 @@ class Fault:
 class Operator:
     """What the simulated operator does: rest, displace (smooth ramp), hold with tremor, release.
 
-    With ``release_after_hold`` false the operator holds until ``SimulatedBench.release()``.
+    With ``release_after_hold`` false the operator holds until ``SimulatedBench.release()`` (a
+    person at the bench, or a GUI's Release button); until then the bench runs in real time
+    whatever its speed, since a person cannot be sped up, and at its speed from the release on.
     """
 
     displacement_m: float = 0.03
@@ -151,6 +153,7 @@ class SimulatedBench:
         self._tremor_phases = phases
         self._channels: ChannelMap | None = None
         self._started_at: float | None = None
+        self._pace_origin = (0.0, 0)  # (clock, samples acquired) where the current pace began
         self._next = 0
         self._lag = 0  # samples the hardware ran ahead because of an injected stall
         self._release_lock = threading.Lock()
@@ -194,6 +197,7 @@ class SimulatedBench:
         if self.operator.release_after_hold:  # the decay is known in advance: compute it now
             self._release_if_due(self._scripted_release_index() + 1)
         self._started_at = self._clock()
+        self._pace_origin = (self._started_at, 0)
 
     def read(self, timeout: float) -> Block:
         if self._channels is None or self._started_at is None:
@@ -238,6 +242,8 @@ class SimulatedBench:
         """The operator lets go now (for ``release_after_hold = False``)."""
         with self._release_lock:
             if self._release_index is None and not self._never_releases:
+                if self._started_at is not None:  # from now on at the bench's own speed
+                    self._pace_origin = (self._clock(), self._acquired() - self._lag)
                 self._release_index = max(self._next, self._earliest_release_index())
 
     @property
@@ -263,19 +269,26 @@ class SimulatedBench:
         o = self.operator
         return math.ceil((o.rest_s + o.ramp_s + o.hold_s) * self.rate)
 
+    @property
+    def _pace(self) -> float:
+        """Current speed: real time while a person holds the end effector, else ``speed``."""
+        waiting = not self.operator.release_after_hold and self._release_index is None
+        return REALTIME if waiting else self.speed
+
     def _acquired(self) -> int:
         """Samples the (simulated) hardware has acquired by now."""
-        if math.isinf(self.speed):
+        pace = self._pace
+        if math.isinf(pace):
             return self._next + self.block_size + self._lag
-        assert self._started_at is not None
-        elapsed = (self._clock() - self._started_at) * self.speed
-        return math.floor(elapsed * self.rate + 1e-9) + self._lag
+        since, acquired = self._pace_origin
+        elapsed = (self._clock() - since) * pace
+        return acquired + math.floor(elapsed * self.rate + 1e-6) + self._lag
 
     def _wait_for(self, needed: int, timeout: float) -> None:
         missing = needed - self._acquired()
         if missing <= 0:
             return
-        wait = missing / (self.rate * self.speed)
+        wait = missing / (self.rate * self._pace)
         if wait > timeout:
             self._sleep(timeout)
             raise DaqTimeoutError(

@@ -4,11 +4,14 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import pytest
+
 from app.protocol import Acceptance, load_protocol
+from app.release_tests import run_and_report
 from app.report import write_report
 from app.runner import ProtocolRunner, RunnerStage, Verdict
 from daq.channels import load_channel_map
-from daq.reader import validate_recording
+from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
 from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, FaultKind, Operator, SimulatedBench
 
@@ -89,3 +92,24 @@ def test_a_fault_gives_an_error_verdict_not_a_physics_one(tmp_path):
     verdicts = [r.verdict for r in summary.protocols[0].repetitions]
     assert verdicts == [Verdict.PASS, Verdict.ERROR, Verdict.PASS]
     assert "cannot be accessed" in summary.protocols[0].repetitions[1].reasons[0]
+
+
+def test_operator_and_note_reach_every_recording_and_the_report(tmp_path):
+    free = replace(load_protocol(ROOT / "protocols/free.toml"), repetitions=2)
+    runner = ProtocolRunner([free], simulated, CHANNELS.without("z2"), tmp_path,
+                            operator="A. Lovelace", note="cable 3 re-tensioned")
+    summary = run_and_report(runner)[0]
+    for rep in summary.protocols[0].repetitions:
+        with open_recording(rep.path) as rec:
+            assert (rec.operator, rec.note) == ("A. Lovelace", "cable 3 re-tensioned")
+    assert "A. Lovelace" in (tmp_path / "report.md").read_text()
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert (data["operator"], data["note"]) == ("A. Lovelace", "cable 3 re-tensioned")
+
+
+def test_operator_name_and_note_are_bounded(tmp_path):
+    free = load_protocol(ROOT / "protocols/free.toml")
+    with pytest.raises(ValueError, match="operator name"):
+        ProtocolRunner([free], simulated, CHANNELS, tmp_path, operator="x" * 81)
+    with pytest.raises(ValueError, match="note"):
+        ProtocolRunner([free], simulated, CHANNELS, tmp_path, note="x" * 1001)

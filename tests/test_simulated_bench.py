@@ -127,8 +127,10 @@ def test_operator_holds_then_the_model_decays():
 
 
 def test_manual_release():
+    fake = FakeTime()
     op = Operator(release_after_hold=False)
-    bench = SimulatedBench(Model.TMD, operator=op, speed=AS_FAST_AS_POSSIBLE, seed=1)
+    bench = SimulatedBench(Model.TMD, operator=op, speed=AS_FAST_AS_POSSIBLE, seed=1,
+                           clock=fake.clock, sleep=fake.sleep)
     bench.open(CHANNELS)
     bench.start()
     for _ in range(60):
@@ -136,6 +138,25 @@ def test_manual_release():
     assert bench.release_index is None
     bench.release()
     assert bench.release_index == 3000
+
+
+@pytest.mark.parametrize("speed", [AS_FAST_AS_POSSIBLE, 20.0])
+def test_a_person_holding_is_real_time_then_the_decay_runs_at_speed(speed):
+    fake = FakeTime()
+    op = Operator(release_after_hold=False)
+    bench = SimulatedBench(Model.TMD, operator=op, speed=speed, block_size=50, seed=1,
+                           clock=fake.clock, sleep=fake.sleep)
+    bench.open(CHANNELS)
+    bench.start()
+    for _ in range(40):  # 4 s of holding at 500 Hz
+        bench.read(5.0)
+    assert sum(fake.sleeps) == pytest.approx(4.0, abs=1e-9)
+    bench.release()
+    fake.sleeps.clear()
+    for _ in range(100):  # 10 s of decay
+        block = bench.read(5.0)
+    assert block.end_index == 7000
+    assert sum(fake.sleeps) == pytest.approx(10.0 / speed, abs=1e-9)
 
 
 def test_free_model_refuses_a_damper_laser():

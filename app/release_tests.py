@@ -1,0 +1,68 @@
+"""What ``cdpr-bench run`` and the window share: the backend of each repetition, the idle
+monitor's backend, and one run of protocols into recordings, ``summary.json`` and ``report.md``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from app.protocol import Protocol
+from app.report import write_report
+from app.runner import BackendFactory, ProtocolRunner, RunSummary
+from daq.backend import Backend
+from daq.ni import NiBackend
+from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, Operator, SimulatedBench
+
+
+@dataclass(frozen=True)
+class BenchChoice:
+    """Which backend runs the repetitions, and how the simulated bench behaves."""
+
+    backend: str = "simulated"
+    """``simulated`` or ``ni``."""
+    ni_grpc: str | None = None
+    speed: float = AS_FAST_AS_POSSIBLE
+    seed: int = 1
+    """Repetition k uses seed + k."""
+    manual_release: bool = False
+    """Simulated bench: the operator holds until ``SimulatedBench.release()`` (a Release
+    button) instead of letting go after the protocol's hold time."""
+    faults: tuple[Fault, ...] = ()
+
+    @property
+    def simulated(self) -> bool:
+        return self.backend == "simulated"
+
+
+def backend_factory(choice: BenchChoice) -> BackendFactory:
+    """(protocol, repetition) -> a fresh backend, for ``ProtocolRunner``."""
+
+    def make(protocol: Protocol, k: int) -> Backend:
+        if not choice.simulated:
+            return NiBackend(grpc_address=choice.ni_grpc)
+        operator = Operator(displacement_m=protocol.release.displacement_m,
+                            hold_s=protocol.release.hold_s,
+                            release_after_hold=not choice.manual_release)
+        return SimulatedBench(protocol.model, protocol.parameters, operator=operator,
+                              speed=choice.speed, seed=choice.seed + k, faults=choice.faults,
+                              block_size=1000 if math.isinf(choice.speed) else 50,
+                              decay_s=protocol.release.max_duration_s + 60.0)
+
+    return make
+
+
+def monitor_backend(choice: BenchChoice, protocol: Protocol) -> Backend:
+    """The backend that the idle monitor reads: the bench at rest, in real time."""
+    if not choice.simulated:
+        return NiBackend(grpc_address=choice.ni_grpc)
+    at_rest = Operator(displacement_m=0.0, tremor_m=0.0, release_after_hold=False)
+    return SimulatedBench(protocol.model, protocol.parameters, operator=at_rest,
+                          speed=1.0, seed=choice.seed)
+
+
+def run_and_report(runner: ProtocolRunner) -> tuple[RunSummary, Path]:
+    """Run every protocol (one recording per repetition in ``runner.out_dir``), then write
+    ``summary.json`` and ``report.md`` there, even when stopped. Returns both."""
+    summary = runner.run()
+    return summary, write_report(summary, runner.out_dir)
