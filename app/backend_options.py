@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 
 
-def add_backend_arguments(p: argparse.ArgumentParser) -> None:
-    hw = p.add_mutually_exclusive_group(required=True)
+def add_backend_arguments(p: argparse.ArgumentParser, *, required: bool = True) -> None:
+    hw = p.add_mutually_exclusive_group(required=required)
     hw.add_argument("--simulated-hardware", dest="backend", action="store_const",
                     const="simulated", help="use the simulated bench")
     hw.add_argument("--backend", choices=["simulated", "ni"], help="which backend to use")

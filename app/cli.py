@@ -13,6 +13,7 @@ from app import (
     __version__,
     analyze_command,
     devices_command,
+    gui_command,
     identify_command,
     import_command,
     record_command,
@@ -49,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     import_command.register(commands)
     identify_command.register(commands)
     devices_command.register(commands)
+    gui_command.register(commands)
     return parser
 
 

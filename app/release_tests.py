@@ -46,7 +46,8 @@ def backend_factory(choice: BenchChoice) -> BackendFactory:
                             release_after_hold=not choice.manual_release)
         return SimulatedBench(protocol.model, protocol.parameters, operator=operator,
                               speed=choice.speed, seed=choice.seed + k, faults=choice.faults,
-                              block_size=1000 if math.isinf(choice.speed) else 50,
+                              block_size=(1000 if math.isinf(choice.speed)
+                                          and not choice.manual_release else 50),
                               decay_s=protocol.release.max_duration_s + 60.0)
 
     return make

@@ -149,6 +149,7 @@ class Acquisition:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._result: AcquisitionResult | None = None
+        self._state: _RunState | None = None
         self._z1 = channels.index("z1")
         self._ranges = np.array([[c.minimum, c.maximum] for c in channels.channels])
         self.phase = Phase.STARTING
@@ -172,13 +173,23 @@ class Acquisition:
     def result(self) -> AcquisitionResult | None:
         return self._result
 
+    @property
+    def zero_offsets(self) -> dict[str, float]:
+        """The zero taken at the start (empty before), for displays of the live buffer."""
+        return dict(self._state.zero_offsets) if self._state is not None else {}
+
+    @property
+    def release_index(self) -> int | None:
+        """The release sample once detected, for displays."""
+        return self._state.release_index if self._state is not None else None
+
     # -- the run ------------------------------------------------------------------------------
 
     def run(self) -> AcquisitionResult:
         s = self.settings
         rate = self.channels.rate_hz
         writer: RecordingWriter | None = None
-        state = _RunState(rate, s, self.channels)
+        state = self._state = _RunState(rate, s, self.channels)
         reason, error = StopReason.DURATION, None
         try:
             info = self.backend.open(self.channels)

@@ -45,6 +45,15 @@ class LiveBuffer:
             self._data[:, :n - head] = data[:, head:]
             self._written = first_index + n
 
+    def since(self, index: int) -> tuple[int, np.ndarray]:
+        """(index of the first returned sample, copy of every sample from ``index`` on); starts
+        at the oldest sample kept when ``index`` is older (the caller sees the gap)."""
+        with self._lock:
+            end = self._written
+            first = min(end, max(index, end - self.capacity, 0))
+            idx = np.arange(first, end) % self.capacity
+            return first, self._data[:, idx].copy()
+
     def latest(self, n: int) -> tuple[int, np.ndarray]:
         """(index of the first returned sample, copy of the newest ``n`` samples in time order)."""
         with self._lock:

@@ -1,9 +1,13 @@
-"""Shared fixtures: a recording writer factory on a temporary folder."""
+"""Shared fixtures: a recording writer factory on a temporary folder. Qt tests run offscreen."""
+
+import os
 
 import pytest
 
 from analysis import Model, Parameters
 from daq.recording import RecordingWriter, RunMetadata
+
+os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
 
 @pytest.fixture

@@ -1,0 +1,304 @@
+"""The window's displays: live values, pretension, the z1 gauge, the decay live, overlays.
+
+Each takes little data per redraw (gui-notes.md): the last seconds as row views, the whole run
+as a min/max envelope. Lengths are shown in mm, forces in N; SI inside.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6 import QtCore, QtWidgets
+
+from app.gui.envelope import MinMaxEnvelope
+from daq.channels import ChannelKind, ChannelMap
+
+MM = 1e3
+PENS = {"z1": pg.mkPen("#1f5fbf", width=1), "z2": pg.mkPen("#d07a00", width=1),
+        "sim": pg.mkPen("#222222", width=1, style=QtCore.Qt.PenStyle.DashLine),
+        "band": pg.mkPen("#2a9d3a", width=1, style=QtCore.Qt.PenStyle.DotLine),
+        "release": pg.mkPen("#888888", width=1, style=QtCore.Qt.PenStyle.DashLine)}
+TENSION_COLOURS = ("#7b2d8b", "#b03060", "#2f7f7f", "#5a6b1f")
+GOOD, WARN, BAD = "#c8f0c8", "#ffe4a8", "#ffb3b3"
+
+pg.setConfigOptions(antialias=False, background="w", foreground="k")
+
+
+def display_unit(kind: ChannelKind) -> tuple[str, float]:
+    """(unit shown, factor from SI): mm for lasers, N for load cells."""
+    return ("mm", MM) if kind is ChannelKind.LASER else ("N", 1.0)
+
+
+def make_plot(title: str, left: str, bottom: str = "time (s)") -> pg.PlotWidget:
+    plot = pg.PlotWidget(title=title)
+    plot.setLabel("left", left)
+    plot.setLabel("bottom", bottom)
+    plot.showGrid(x=True, y=True, alpha=0.2)
+    plot.setMenuEnabled(False)
+    return plot
+
+
+class LiveValues(QtWidgets.QTableWidget):
+    """Every channel's current value (mean of the newest 0.1 s) with its unit."""
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None):
+        super().__init__(0, 4, parent)
+        self.setHorizontalHeaderLabels(["channel", "value", "unit", "physical channel"])
+        self.verticalHeader().setVisible(False)
+        self.horizontalHeader().setStretchLastSection(True)
+        self.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
+        self._channels: ChannelMap | None = None
+
+    def set_channels(self, channels: ChannelMap) -> None:
+        self._channels = channels
+        self.setRowCount(len(channels.channels))
+        for row, spec in enumerate(channels.channels):
+            unit, _ = display_unit(spec.kind)
+            for col, text in enumerate((spec.name, "—", unit, spec.physical_channel)):
+                item = QtWidgets.QTableWidgetItem(text)
+                if col == 1:
+                    item.setTextAlignment(QtCore.Qt.AlignmentFlag.AlignRight
+                                          | QtCore.Qt.AlignmentFlag.AlignVCenter)
+                self.setItem(row, col, item)
+        self.resizeColumnsToContents()
+
+    def show_values(self, values: np.ndarray | None) -> None:
+        """``values``: one per channel (SI), or None when nothing is read."""
+        if self._channels is None:
+            return
+        for row, spec in enumerate(self._channels.channels):
+            _, factor = display_unit(spec.kind)
+            text = "—" if values is None or not np.isfinite(values[row]) else (
+                f"{values[row] * factor:+.3f}")
+            self.item(row, 1).setText(text)
+
+    def value_text(self, name: str) -> str:
+        assert self._channels is not None
+        return self.item(self._channels.index(name), 1).text()
+
+
+class PretensionView(QtWidgets.QWidget):
+    """The four corner tensions against their targets: green within the tolerance, amber within
+    twice, red beyond."""
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent)
+        layout = QtWidgets.QGridLayout(self)
+        self.tolerance = QtWidgets.QDoubleSpinBox(suffix=" N", decimals=2, minimum=0.01,
+                                                  maximum=10.0, singleStep=0.05, value=0.5)
+        self.tolerance.setToolTip("green within the tolerance, amber within twice, red beyond")
+        layout.addWidget(QtWidgets.QLabel("tolerance ±"), 0, 0)
+        layout.addWidget(self.tolerance, 0, 1)
+        self.tiles: list[QtWidgets.QLabel] = []
+        names = ("corner 1 (upper)", "corner 2 (upper)", "corner 3 (lower)", "corner 4 (lower)")
+        for k, name in enumerate(names):
+            tile = QtWidgets.QLabel(f"{name}\n—")
+            tile.setAlignment(QtCore.Qt.AlignmentFlag.AlignCenter)
+            tile.setMinimumHeight(56)
+            tile.setFrameShape(QtWidgets.QFrame.Shape.Box)
+            tile.setProperty("corner", name)
+            layout.addWidget(tile, 1 + k // 2, k % 2)
+            self.tiles.append(tile)
+        self.targets = np.full(4, np.nan)
+        self.note = QtWidgets.QLabel("")
+        self.note.setWordWrap(True)
+        layout.addWidget(self.note, 3, 0, 1, 2)
+
+    def set_targets(self, targets: np.ndarray, explanation: str) -> None:
+        self.targets = np.asarray(targets, dtype=float)
+        self.note.setText(explanation)
+
+    def show_tensions(self, tensions: np.ndarray | None) -> None:
+        tol = self.tolerance.value()
+        for k, tile in enumerate(self.tiles):
+            name = tile.property("corner")
+            if tensions is None or not np.isfinite(tensions[k]):
+                tile.setText(f"{name}\n— (target {self.targets[k]:.2f} N)")
+                tile.setStyleSheet("")
+                continue
+            error = tensions[k] - self.targets[k]
+            colour = GOOD if abs(error) <= tol else WARN if abs(error) <= 2 * tol else BAD
+            tile.setText(f"{name}\n{tensions[k]:.2f} N (target {self.targets[k]:.2f} N, "
+                         f"{error:+.2f} N)")
+            tile.setStyleSheet(f"background: {colour};")
+
+
+class Z1Gauge(QtWidgets.QProgressBar):
+    """z1 against the hold target and its tolerance (mm)."""
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent)
+        self.setTextVisible(True)
+        self.target_m = 0.03
+        self.tolerance_m = 0.003
+        self.setRange(0, 1000)
+        self.show_z1(None)
+
+    def set_target(self, target_m: float, tolerance_m: float) -> None:
+        self.target_m, self.tolerance_m = target_m, tolerance_m
+
+    def show_z1(self, z1_m: float | None) -> None:
+        full = 1.5 * self.target_m
+        head = f"target {self.target_m * MM:+.1f} ± {self.tolerance_m * MM:.1f} mm"
+        if z1_m is None or not np.isfinite(z1_m):
+            self.setValue(0)
+            self.setFormat(f"z1 —   ({head})")
+            self.setStyleSheet("")
+            return
+        self.setValue(int(np.clip(z1_m / full, 0.0, 1.0) * 1000))
+        self.setFormat(f"z1 = {z1_m * MM:+.2f} mm   ({head})")
+        inside = abs(z1_m - self.target_m) <= self.tolerance_m
+        colour = "#5cb85c" if inside else "#f0ad4e"
+        self.setStyleSheet(f"QProgressBar::chunk {{ background: {colour}; }}")
+
+
+class DecayView(QtWidgets.QWidget):
+    """The run live: z1 and z2 over the whole run (min/max envelope), the last seconds in detail,
+    the four tensions; the settling band and the release drawn."""
+
+    def __init__(self, detail_s: float = 10.0, parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent)
+        self.detail_s = detail_s
+        layout = QtWidgets.QGridLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self.overview = make_plot("whole run (min/max envelope)", "z (mm)",
+                                  "time since the start (s)")
+        self.detail = make_plot(f"last {detail_s:g} s", "z (mm)", "time since the start (s)")
+        self.tension = make_plot(f"corner tensions, last {detail_s:g} s", "tension (N)",
+                                 "time since the start (s)")
+        for plot in (self.overview, self.detail, self.tension):
+            plot.addLegend(offset=(-10, 10))
+            plot.getPlotItem().setClipToView(True)
+        layout.addWidget(self.overview, 0, 0, 1, 2)
+        layout.addWidget(self.detail, 1, 0)
+        layout.addWidget(self.tension, 1, 1)
+        layout.setRowStretch(0, 3)
+        layout.setRowStretch(1, 2)
+        self.curves = {name: self.overview.plot([], [], pen=PENS[name], name=name)
+                       for name in ("z1", "z2")}
+        self.detail_curves = {name: self.detail.plot([], [], pen=PENS[name], name=name)
+                              for name in ("z1", "z2")}
+        self.tension_curves = [
+            self.tension.plot([], [], pen=pg.mkPen(c, width=1), name=f"T{k + 1}")
+            for k, c in enumerate(TENSION_COLOURS)]
+        self.bands = []
+        for plot in (self.overview, self.detail):
+            for _sign in (1, -1):
+                line = pg.InfiniteLine(angle=0, pen=PENS["band"])
+                line.setVisible(False)
+                plot.addItem(line)
+                self.bands.append(line)
+        self.release_line = pg.InfiniteLine(angle=90, pen=PENS["release"], label="release",
+                                            labelOpts={"position": 0.95, "color": "#555"})
+        self.release_line.setVisible(False)
+        self.overview.addItem(self.release_line)
+        for plot in (self.overview, self.detail, self.tension):
+            plot.getPlotItem().disableAutoRange(pg.ViewBox.XAxis)
+        self.envelope: MinMaxEnvelope | None = None
+        self._rows: dict[str, int] = {}
+        self._tension_rows: list[int] = []
+
+    def reset(self, channels: ChannelMap, max_samples: int, band_m: float) -> None:
+        """A new repetition: empty curves, the band at ±``band_m`` about zero."""
+        self._rows = {n: channels.index(n) for n in ("z1", "z2") if n in channels}
+        self._tension_rows = [channels.index(n) for n in channels.names if n.startswith("tension")]
+        self.envelope = MinMaxEnvelope(len(channels.names), max_samples, channels.rate_hz)
+        self.rate_hz = channels.rate_hz
+        for name, curve in (*self.curves.items(), *self.detail_curves.items()):
+            curve.setData([], [])
+            curve.setVisible(name in self._rows)
+        for curve in self.tension_curves:
+            curve.setData([], [])
+        for k, line in enumerate(self.bands):
+            line.setValue((1 if k % 2 == 0 else -1) * band_m * MM)
+            line.setVisible(True)
+        self.release_line.setVisible(False)
+        self.overview.setXRange(0, 10.0, padding=0)
+
+    def add(self, first: int, data: np.ndarray) -> None:
+        """New zeroed samples (SI), in order (a gap is left empty)."""
+        if self.envelope is not None:
+            self.envelope.add(first, data)
+
+    def set_release(self, index: int | None) -> None:
+        if index is not None:
+            self.release_line.setValue(index / self.rate_hz)
+            self.release_line.setVisible(True)
+
+    def draw_overview(self) -> None:
+        """Redraw the whole run from the envelope (1-2 Hz is enough)."""
+        if self.envelope is None:
+            return
+        for name, row in self._rows.items():
+            x, y = self.envelope.curve(row)
+            self.curves[name].setData(x, y * MM)
+        end = self.envelope.samples_covered / self.rate_hz
+        self.overview.setXRange(0, max(end, 10.0), padding=0.01)
+
+    def draw_detail(self, first: int, data: np.ndarray) -> None:
+        """The newest seconds (zeroed, SI): ``data`` shape (channels, n) from sample ``first``."""
+        if data.shape[1] == 0:
+            return
+        t = (first + np.arange(data.shape[1])) / self.rate_hz
+        for name, row in self._rows.items():
+            self.detail_curves[name].setData(t, data[row] * MM)
+        step = max(1, data.shape[1] // 1000)
+        for curve, row in zip(self.tension_curves, self._tension_rows, strict=False):
+            curve.setData(t[::step], data[row, ::step])
+        for plot in (self.detail, self.tension):
+            plot.setXRange(max(0.0, t[-1] - self.detail_s), max(t[-1], self.detail_s),
+                           padding=0)
+
+
+class OverlayPlot(pg.PlotWidget):
+    """A recorded decay (z1 about its equilibrium) over the simulation from its release."""
+
+    def __init__(self, title: str = "measured and simulated decay",
+                 parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent, title=title)
+        self.setLabel("left", "z1 - z_eq (mm)")
+        self.setLabel("bottom", "time since the release (s)")
+        self.showGrid(x=True, y=True, alpha=0.2)
+        self.setMenuEnabled(False)
+        self.addLegend(offset=(-10, 10))
+        item = self.getPlotItem()
+        item.setDownsampling(auto=True, mode="peak")
+        item.setClipToView(True)
+        self.measured = self.plot([], [], pen=PENS["z1"], name="measured z1")
+        self.measured_z2 = self.plot([], [], pen=PENS["z2"], name="measured z2")
+        self.simulated = self.plot([], [], pen=PENS["sim"], name="simulated z1")
+        self.bands = [pg.InfiniteLine(angle=0, pen=PENS["band"]) for _ in range(2)]
+        self.settling = pg.InfiniteLine(angle=90, pen=PENS["release"], label="settled",
+                                        labelOpts={"position": 0.9, "color": "#555"})
+        for line in (*self.bands, self.settling):
+            line.setVisible(False)
+            self.addItem(line)
+
+    def show_decay(self, t: np.ndarray, z1: np.ndarray, z2: np.ndarray | None,
+                   simulated: np.ndarray | None, band_m: float | None,
+                   settling_s: float | None) -> None:
+        """Arrays in SI about the equilibrium; t from the release."""
+        self.measured.setData(t, z1 * MM)
+        if z2 is None:
+            self.measured_z2.setData([], [])
+        else:
+            self.measured_z2.setData(t, z2 * MM)
+        if simulated is None:
+            self.simulated.setData([], [])
+        else:
+            self.simulated.setData(t[: simulated.size], simulated[: t.size] * MM)
+        for sign, line in zip((1, -1), self.bands, strict=True):
+            line.setVisible(band_m is not None)
+            if band_m is not None:
+                line.setValue(sign * band_m * MM)
+        self.settling.setVisible(settling_s is not None)
+        if settling_s is not None:
+            self.settling.setValue(settling_s)
+        self.setXRange(0, float(t[-1]) if t.size else 1.0, padding=0.01)
+        self.enableAutoRange(pg.ViewBox.YAxis)
+
+    def clear_decay(self) -> None:
+        for curve in (self.measured, self.measured_z2, self.simulated):
+            curve.setData([], [])
+        for line in (*self.bands, self.settling):
+            line.setVisible(False)

@@ -1,0 +1,91 @@
+"""The run in a plain worker thread, and what the window polls from it (no Qt).
+
+The runner's progress callback runs in the worker thread; it only stores the latest progress and
+queues finished repetitions under a lock. The window's timer takes them with ``poll``.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from app.protocol import Protocol
+from app.release_tests import run_and_report
+from app.runner import (
+    BackendFactory,
+    ProtocolRunner,
+    RepetitionResult,
+    RunnerProgress,
+    RunnerStage,
+    RunSummary,
+)
+from daq.acquisition import Acquisition
+from daq.channels import ChannelMap
+
+
+@dataclass
+class WorkerSnapshot:
+    stage: RunnerStage | None
+    repetition: int
+    repetitions: int
+    acquisition: Acquisition | None
+    finished: list[RepetitionResult] = field(default_factory=list)
+    """Repetitions finished since the previous poll."""
+    done: bool = False
+
+
+class RunWorker:
+    """Runs ``run_and_report(runner)`` in a thread; ``summary``, ``report`` and ``error`` are set
+    when it ends."""
+
+    def __init__(self, protocols: Sequence[Protocol], factory: BackendFactory,
+                 channels: ChannelMap, out_dir: Path, *, operator: str = "", note: str = ""):
+        self.runner = ProtocolRunner(protocols, factory, channels, out_dir,
+                                     on_progress=self._progress, operator=operator, note=note)
+        self.summary: RunSummary | None = None
+        self.report: Path | None = None
+        self.error: BaseException | None = None
+        self._lock = threading.Lock()
+        self._latest: RunnerProgress | None = None
+        self._finished: list[RepetitionResult] = []
+        self._thread = threading.Thread(target=self._run, name="protocol-run", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def join(self, timeout: float | None = None) -> None:
+        self._thread.join(timeout)
+
+    def request_stop(self) -> None:
+        self.runner.request_stop()
+
+    def poll(self) -> WorkerSnapshot:
+        with self._lock:
+            latest, finished, self._finished = self._latest, self._finished, []
+        return WorkerSnapshot(
+            stage=latest.stage if latest else None,
+            repetition=latest.repetition if latest else 0,
+            repetitions=latest.repetitions if latest else 0,
+            acquisition=self.runner.current_acquisition,
+            finished=finished,
+            done=not self._thread.is_alive(),
+        )
+
+    def _progress(self, p: RunnerProgress) -> None:
+        with self._lock:
+            if p.stage is not RunnerStage.FINISHED:
+                self._latest = p
+            if p.result is not None:
+                self._finished.append(p.result)
+
+    def _run(self) -> None:
+        try:
+            self.summary, self.report = run_and_report(self.runner)
+        except Exception as err:  # shown in the window and its log; the window goes on
+            self.error = err

@@ -1,0 +1,115 @@
+"""``cdpr-bench gui``: the operator's window (PySide6 + pyqtgraph, imported only here, lazily)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import os
+import sys
+from pathlib import Path
+
+from app.backend_options import add_backend_arguments
+from app.errors import UsageError, non_negative_int
+from app.protocol import ProtocolError, load_protocol
+from app.release_tests import BenchChoice
+from daq.channels import load_channel_map
+from daq.errors import ConfigurationError
+from daq.simulated import Fault, parse_speed
+
+INSTALL = "pip install -e '.[gui]'"
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "gui",
+        help="the operator's window: protocols, live bench, release tests, results, review",
+        description=(
+            "The operator's window. With a backend: choose a protocol, connect, watch the "
+            "channels and the pretension, run the repetitions live, read the results (the same "
+            "recordings, summary.json and report.md as 'run'). Without one: review recordings."
+        ),
+        epilog="example: cdpr-bench gui --simulated-hardware --speed 10",
+    )
+    add_backend_arguments(p, required=False)
+    p.add_argument("--protocol", type=Path, default=None, metavar="FILE.toml",
+                   help="protocol to select at start (default: tmd from the protocols folder)")
+    p.add_argument("--protocols", type=Path, default=None, metavar="DIR",
+                   help="folder of protocols listed in the window (default: protocols/)")
+    p.add_argument("--open", type=Path, default=None, metavar="FILE.h5",
+                   help="recording to review at start (complete, aborted, failed or "
+                        "interrupted)")
+    p.add_argument("--speed", default=None, metavar="realtime|max|FACTOR",
+                   help="simulated bench: pace of the decay (default realtime; 10 with "
+                        "--screenshot)")
+    p.add_argument("--seed", type=non_negative_int, default=1,
+                   help="simulated bench: noise seed, repetition k uses seed + k (default 1)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
+                   help="simulated bench: inject a fault in every repetition (see 'record')")
+    p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
+                   help="channel map (default: the repository's daq/bench.toml)")
+    p.add_argument("--out", type=Path, default=Path("out/gui"), metavar="DIR",
+                   help="each run writes a new folder in DIR (default out/gui)")
+    p.add_argument("--log", type=Path, default=None, metavar="FILE",
+                   help="log file of the window (default DIR/gui.log, rotated at 1 MB)")
+    p.add_argument("--screenshot", type=Path, default=None, metavar="FILE.png",
+                   help="run one simulated repetition, save a picture of the window in the "
+                        "middle of the decay, then exit")
+    p.set_defaults(run=run)
+
+
+def _protocols_dir(args: argparse.Namespace) -> Path:
+    if args.protocols is not None:
+        return args.protocols
+    here = Path("protocols")
+    return here if here.is_dir() else Path(__file__).resolve().parent.parent / "protocols"
+
+
+def run(args: argparse.Namespace) -> int:
+    for module in ("PySide6", "pyqtgraph"):
+        if importlib.util.find_spec(module) is None:
+            raise UsageError(f"the window needs PySide6 and pyqtgraph ({module} is missing): "
+                             f"{INSTALL}")
+    if args.screenshot is not None:
+        if args.backend == "ni":
+            raise UsageError("--screenshot runs the simulated bench: use --simulated-hardware")
+        args.backend = "simulated"
+        if args.screenshot.exists():
+            raise UsageError(f"--screenshot {args.screenshot}: exists (nothing overwritten)")
+        if not args.screenshot.parent.is_dir():
+            raise UsageError(f"--screenshot {args.screenshot}: no such folder")
+    if args.open is not None and not args.open.is_file():
+        raise UsageError(f"--open {args.open}: no such file")
+    try:
+        speed = parse_speed(args.speed or ("10" if args.screenshot else "realtime"))
+        faults = tuple(Fault.parse(text) for text in args.fault)
+        channels = load_channel_map(args.bench)
+        if args.protocol is not None:
+            load_protocol(args.protocol)
+    except (ValueError, ProtocolError, ConfigurationError) as err:
+        raise UsageError(str(err)) from err
+    if faults and args.backend != "simulated":
+        raise UsageError("--fault needs the simulated bench (--simulated-hardware)")
+    if math.isinf(speed) and args.screenshot:
+        raise UsageError("--screenshot needs a finite --speed (a factor such as 10)")
+    headless = sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if headless and not os.environ.get("QT_QPA_PLATFORM"):
+        if args.screenshot is None:
+            raise UsageError("no display: run it on the bench PC's desktop, or set "
+                             "QT_QPA_PLATFORM=offscreen (or use --screenshot)")
+        os.environ["QT_QPA_PLATFORM"] = "offscreen"
+
+    from app.gui.main import run_window, screenshot  # noqa: PLC0415 (Qt only when it runs)
+    from app.gui.window import GuiOptions  # noqa: PLC0415
+
+    choice = None if args.backend is None else BenchChoice(
+        args.backend, args.ni_grpc, speed, args.seed, faults=faults)
+    options = GuiOptions(choice=choice, channels=channels, protocols_dir=_protocols_dir(args),
+                         out_root=args.out, log_path=args.log or args.out / "gui.log",
+                         protocol=args.protocol, open_file=args.open)
+    if args.screenshot is not None:
+        screenshot(options, args.screenshot)
+        print(f"screenshot: {args.screenshot}")
+        return 0
+    return run_window(options)

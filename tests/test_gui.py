@@ -1,0 +1,255 @@
+"""The operator's window driven by clicks and keys (pytest-qt, offscreen).
+
+A whole simulated TMD protocol, abort, closing during a run, refused entries, a bad protocol file,
+a lost device, and the review of a recording left by a killed run.
+"""
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("PySide6")
+pytest.importorskip("pyqtgraph")
+
+from PySide6 import QtCore, QtWidgets
+
+from app.cli import main as cli_main
+from app.gui.main import gui_logger
+from app.gui.state import RunState
+from app.gui.window import GuiOptions, MainWindow
+from app.release_tests import BenchChoice
+from daq.channels import load_channel_map
+from daq.reader import open_recording, validate_recording
+from daq.simulated import Fault, FaultKind
+
+ROOT = Path(__file__).parent.parent
+LEFT = QtCore.Qt.MouseButton.LeftButton
+ENTER = QtCore.Qt.Key.Key_Return
+FAST = BenchChoice(speed=math.inf)
+
+
+@pytest.fixture
+def make_window(qtbot, tmp_path):
+    def make(choice=FAST, **kw):
+        options = GuiOptions(choice=choice, channels=load_channel_map(),
+                             protocols_dir=ROOT / "protocols", out_root=tmp_path / "out",
+                             log_path=tmp_path / "gui.log", **kw)
+        window = MainWindow(options, gui_logger(options.log_path))
+        qtbot.addWidget(window)
+        window.show()
+        qtbot.waitExposed(window)
+        return window
+
+    yield make
+
+
+def click(qtbot, button):
+    assert button.isEnabled(), f"{button.objectName()} is disabled"
+    qtbot.mouseClick(button, LEFT)
+
+
+def type_into(qtbot, edit, text):
+    qtbot.keyClick(edit, QtCore.Qt.Key.Key_A, QtCore.Qt.KeyboardModifier.ControlModifier)
+    qtbot.keyClicks(edit, text)
+    qtbot.keyClick(edit, ENTER)
+
+
+def connect(qtbot, window):
+    click(qtbot, window.connect_button)
+    qtbot.waitUntil(lambda: window.monitor is not None and window.monitor.device is not None
+                    and window.monitor.live.samples_written > 300, timeout=15000)
+
+
+def messages(window):
+    return window.messages.toPlainText()
+
+
+def test_a_whole_tmd_protocol_from_the_window(qtbot, make_window, tmp_path):
+    window = make_window()
+    qtbot.keyClicks(window.protocol_combo, "free")
+    assert window.protocol.name == "free"
+    qtbot.wait(QtWidgets.QApplication.keyboardInputInterval() + 50)  # a new keyboard search
+    qtbot.keyClicks(window.protocol_combo, "tmd")
+    assert window.protocol.name == "tmd"
+    type_into(qtbot, window.adjust_edits["k_a"], "10")
+    assert window.protocol.parameters.k_a == 10.0
+    qtbot.keyClicks(window.operator_edit, "A. Operator")
+    qtbot.keyClicks(window.note_edit, "k_a lowered to 10")
+    window.manual_release.setFocus()
+    qtbot.keyClick(window.manual_release, QtCore.Qt.Key.Key_Space)
+    assert window.manual_release.isChecked()
+    assert not window.start_button.isEnabled()  # not connected yet
+    connect(qtbot, window)
+    assert window.state is RunState.CONNECTED
+    assert window.live_values.value_text("tension_1") != "—"
+    click(qtbot, window.zero_button)
+    assert "lasers zeroed" in messages(window)
+    # the simulated laser reads +0.030 mm at rest before the zero (its zero offset)
+    qtbot.waitUntil(lambda: abs(float(window.live_values.value_text("z1"))) < 0.01)
+    click(qtbot, window.start_button)
+    assert window.state is RunState.ARMED and not window.start_button.isEnabled()
+    for k in (1, 2, 3):
+        qtbot.waitUntil(window.release_button.isEnabled, timeout=20000)
+        assert f"Repetition {k}/3" in window.guidance.text()
+        click(qtbot, window.release_button)
+        qtbot.waitUntil(lambda k=k: len(window.results) == k, timeout=60000)
+    qtbot.waitUntil(lambda: window.state is RunState.DONE, timeout=30000)
+    assert window.start_button.isEnabled() and window.open_report_button.isEnabled()
+
+    out = window.report_path.parent
+    recordings = sorted(out.glob("*.h5"))
+    assert [p.name for p in recordings] == [f"tmd_rep{k}.h5" for k in (1, 2, 3)]
+    assert cli_main(["validate", *map(str, recordings)]) == 0
+    for path in recordings:
+        with open_recording(path) as rec:
+            assert rec.parameters.k_a == 10.0
+            assert (rec.operator, rec.note) == ("A. Operator", "k_a lowered to 10")
+    summary = json.loads((out / "summary.json").read_text())
+    # the form cdpr-bench run writes (app.report.summary_dict)
+    assert set(summary) >= {"status", "all_passed", "software_version", "started", "finished",
+                            "report", "protocols", "operator", "note"}
+    assert summary["status"] == "complete" and summary["operator"] == "A. Operator"
+    (proto,) = summary["protocols"]
+    assert proto["parameters"]["k_a"] == 10.0 and len(proto["repetitions"]) == 3
+    for rep in proto["repetitions"]:
+        # the simulated bench is the model: measured and simulated settling agree closely
+        assert abs(rep["settling_time_s"] - rep["simulated_settling_time_s"]) < 3.0
+    report = (out / "report.md").read_text()
+    assert "| Simulated |" in report and "| Test 3 |" in report and "A. Operator" in report
+    assert window.table2.rowCount() == 4 and window.rep_table.rowCount() == 3
+    assert window.table2.item(1, 0).text() == f"{proto['repetitions'][0]['settling_time_s']:.2f}"
+
+
+def test_abort_mid_recording_keeps_the_file_and_the_window_ready(qtbot, make_window):
+    window = make_window(BenchChoice(speed=20.0))
+    connect(qtbot, window)
+    click(qtbot, window.start_button)
+    qtbot.waitUntil(lambda: window.state is RunState.RECORDING, timeout=20000)
+    click(qtbot, window.abort_button)
+    qtbot.waitUntil(lambda: window.state is RunState.ABORTED, timeout=20000)
+    (path,) = window.report_path.parent.glob("*.h5")
+    verdict = validate_recording(path)
+    assert not verdict.ok and verdict.verdict.startswith("aborted")
+    assert "ABORTED" in window.report_path.read_text()
+    assert window.start_button.isEnabled() and not window.abort_button.isEnabled()
+    qtbot.waitUntil(lambda: window.monitor is not None and window.monitor.running)
+
+
+def test_closing_during_a_run_asks_then_aborts(qtbot, make_window, monkeypatch):
+    window = make_window(BenchChoice(speed=20.0))
+    connect(qtbot, window)
+    click(qtbot, window.start_button)
+    qtbot.waitUntil(lambda: window.state is RunState.RECORDING, timeout=20000)
+    out = Path(window.worker.runner.out_dir)
+    asked = []
+    no, yes = QtWidgets.QMessageBox.StandardButton.No, QtWidgets.QMessageBox.StandardButton.Yes
+    monkeypatch.setattr(QtWidgets.QMessageBox, "question",
+                        lambda *a, **k: asked.append(a) or no)
+    window.close()
+    assert asked and window.isVisible() and window.worker is not None  # "no": still running
+    monkeypatch.setattr(QtWidgets.QMessageBox, "question", lambda *a, **k: yes)
+    window.close()
+    assert not window.isVisible() and window.worker is None
+    assert validate_recording(out / "tmd_rep1.h5").verdict.startswith("aborted")
+    assert (out / "report.md").exists()
+
+
+def test_a_bad_adjustable_value_is_refused_with_the_reason(qtbot, make_window):
+    window = make_window()
+    edit = window.adjust_edits["k_a"]
+    type_into(qtbot, edit, "1000")
+    assert "outside the protocol's limits [4, 40]" in window.adjust_error.text()
+    assert edit.text() == "12" and window.protocol.parameters.k_a == 12.0
+    type_into(qtbot, edit, "stiff")
+    assert "refused" in window.adjust_error.text() and window.protocol.parameters.k_a == 12.0
+    type_into(qtbot, edit, "20")
+    assert window.adjust_error.text() == "" and window.protocol.parameters.k_a == 20.0
+
+
+def test_a_bad_protocol_file_is_refused_in_the_window(qtbot, make_window, tmp_path,
+                                                      monkeypatch):
+    window = make_window()
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[protocol]\nname = "bad"\nmodel = "tmd"\n[release]\ndisplacement_m = 3\n')
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
+                        lambda *a, **k: (str(bad), ""))
+    click(qtbot, window.protocol_open)
+    assert "refused" in window.protocol_info.text() and "displacement_m" in messages(window)
+    assert window.protocol.name == "tmd"  # the previous choice stays
+    assert "displacement_m" in (tmp_path / "gui.log").read_text()
+    garbage = tmp_path / "garbage.toml"
+    garbage.write_bytes(b"\x00\xff not toml [[[")
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
+                        lambda *a, **k: (str(garbage), ""))
+    click(qtbot, window.protocol_open)
+    assert "garbage.toml" in window.protocol_info.text() and window.isVisible()
+
+
+def test_a_lost_device_fails_the_run_with_a_message_and_the_window_goes_on(qtbot, make_window):
+    choice = BenchChoice(speed=20.0, faults=(Fault(FaultKind.DEVICE_LOST, 6.0),))
+    window = make_window(choice)
+    connect(qtbot, window)
+    click(qtbot, window.start_button)
+    qtbot.waitUntil(lambda: window.state is RunState.FAILED, timeout=30000)
+    assert "cannot be accessed" in messages(window)
+    assert window.rep_table.item(0, 4).text() == "error"
+    assert "cannot be accessed" in (Path(window.options.log_path)).read_text()
+    recordings = sorted(window.report_path.parent.glob("*.h5"))
+    assert len(recordings) == 3  # the runner goes on with the next repetition after a fault
+    assert all(validate_recording(p).verdict.startswith("failed") for p in recordings)
+    assert window.start_button.isEnabled()  # the bench reconnected: ready again
+
+
+KILLED_RUN = textwrap.dedent("""
+    import os, signal, sys
+    from analysis import Model
+    from daq.acquisition import Acquisition, AcquisitionSettings
+    from daq.channels import load_channel_map
+    from daq.recording import RecordingWriter, RunMetadata
+    from daq.simulated import SimulatedBench
+
+    channels = load_channel_map()
+    def writer(device):
+        meta = RunMetadata(software_version="test", device=device, model=Model.TMD)
+        return RecordingWriter.create(sys.argv[1], channels, meta)
+    def progress(p):
+        if p.since_release_s is not None and p.since_release_s > 40:
+            os.kill(os.getpid(), signal.SIGKILL)
+    Acquisition(SimulatedBench(Model.TMD, speed=200.0, seed=3), channels, writer,
+                AcquisitionSettings(max_duration_s=600), on_progress=progress,
+                progress_interval_s=0.05).run()
+""")
+
+
+def test_reopening_the_file_of_a_killed_run(qtbot, make_window, tmp_path, monkeypatch):
+    path = tmp_path / "killed.h5"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", KILLED_RUN, str(path)], env=env, timeout=120,
+                          capture_output=True, check=False)
+    assert done.returncode == -9, done.stderr.decode()
+    window = make_window(None)  # review only: no backend
+    assert not window.connect_button.isEnabled()
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
+                        lambda *a, **k: (str(path), ""))
+    window.tabs.setCurrentIndex(3)
+    click(qtbot, window.review_open)
+    qtbot.waitUntil(lambda: window.review is not None, timeout=30000)
+    assert "interrupted at sample" in window.review_info.text()
+    kinds = [window.events_table.item(r, 1).text() for r in range(window.events_table.rowCount())]
+    assert kinds[:3] == ["zeroed", "armed", "release"]
+    assert window.review.decay.t[-1] > 39.0  # at least the 40 s flushed before the kill
+    assert window.review.comparison is not None
+    assert window.review_plot.simulated.getData()[0].size > 0
+    bad = tmp_path / "not.h5"
+    bad.write_text("not a recording")
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
+                        lambda *a, **k: (str(bad), ""))
+    click(qtbot, window.review_open)
+    qtbot.waitUntil(lambda: "cannot open" in window.review_info.text(), timeout=10000)
+    assert "not an HDF5 file" in messages(window)
