@@ -114,13 +114,16 @@ class PretensionView(QtWidgets.QWidget):
             name = tile.property("corner")
             if tensions is None or not np.isfinite(tensions[k]):
                 tile.setText(f"{name}\n— (target {self.targets[k]:.2f} N)")
+                tile.setProperty("colour", "")
                 tile.setStyleSheet("")
                 continue
             error = tensions[k] - self.targets[k]
             colour = GOOD if abs(error) <= tol else WARN if abs(error) <= 2 * tol else BAD
             tile.setText(f"{name}\n{tensions[k]:.2f} N (target {self.targets[k]:.2f} N, "
                          f"{error:+.2f} N)")
-            tile.setStyleSheet(f"background: {colour};")
+            if tile.property("colour") != colour:
+                tile.setProperty("colour", colour)
+                tile.setStyleSheet(f"background: {colour};")
 
 
 class Z1Gauge(QtWidgets.QProgressBar):
@@ -131,25 +134,44 @@ class Z1Gauge(QtWidgets.QProgressBar):
         self.setTextVisible(True)
         self.target_m = 0.03
         self.tolerance_m = 0.003
+        self._colour = ""
         self.setRange(0, 1000)
         self.show_z1(None)
 
     def set_target(self, target_m: float, tolerance_m: float) -> None:
         self.target_m, self.tolerance_m = target_m, tolerance_m
 
-    def show_z1(self, z1_m: float | None) -> None:
+    def show_z1(self, z1_m: float | None, *, holding: bool = False) -> None:
+        """``holding``: the operator should be at the target (the bar is coloured then)."""
         full = 1.5 * self.target_m
-        head = f"target {self.target_m * MM:+.1f} ± {self.tolerance_m * MM:.1f} mm"
+        head = f"hold target {self.target_m * MM:+.1f} ± {self.tolerance_m * MM:.1f} mm"
         if z1_m is None or not np.isfinite(z1_m):
             self.setValue(0)
             self.setFormat(f"z1 —   ({head})")
-            self.setStyleSheet("")
+            self._set_colour("")
             return
         self.setValue(int(np.clip(z1_m / full, 0.0, 1.0) * 1000))
         self.setFormat(f"z1 = {z1_m * MM:+.2f} mm   ({head})")
         inside = abs(z1_m - self.target_m) <= self.tolerance_m
-        colour = "#5cb85c" if inside else "#f0ad4e"
-        self.setStyleSheet(f"QProgressBar::chunk {{ background: {colour}; }}")
+        self._set_colour(("#5cb85c" if inside else "#f0ad4e") if holding else "")
+
+    def _set_colour(self, colour: str) -> None:
+        if colour != self._colour:  # a style sheet change re-polishes the widget: only on change
+            self._colour = colour
+            self.setStyleSheet(f"QProgressBar::chunk {{ background: {colour}; }}"
+                               if colour else "")
+
+
+def steady_y_range(plot: pg.PlotWidget, low: float, high: float) -> None:
+    """Follow the data's y extent with hysteresis: a new range only when the data leave the
+    current one or fill less than a quarter of it (a changing axis is redrawn, a steady one is
+    not)."""
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return
+    span = max(high - low, 1e-6)
+    (y0, y1) = plot.getPlotItem().vb.viewRange()[1]
+    if low < y0 or high > y1 or span < 0.25 * (y1 - y0):
+        plot.setYRange(low - 0.15 * span, high + 0.15 * span, padding=0)
 
 
 class DecayView(QtWidgets.QWidget):
@@ -163,12 +185,15 @@ class DecayView(QtWidgets.QWidget):
         layout.setContentsMargins(0, 0, 0, 0)
         self.overview = make_plot("whole run (min/max envelope)", "z (mm)",
                                   "time since the start (s)")
-        self.detail = make_plot(f"last {detail_s:g} s", "z (mm)", "time since the start (s)")
+        # the last seconds against a fixed axis (time before now), so that no axis is redrawn
+        # at every frame
+        self.detail = make_plot(f"last {detail_s:g} s", "z (mm)", "time before now (s)")
         self.tension = make_plot(f"corner tensions, last {detail_s:g} s", "tension (N)",
-                                 "time since the start (s)")
+                                 "time before now (s)")
         for plot in (self.overview, self.detail, self.tension):
             plot.addLegend(offset=(-10, 10))
             plot.getPlotItem().setClipToView(True)
+            plot.getPlotItem().setDownsampling(auto=True, mode="peak")
         layout.addWidget(self.overview, 0, 0, 1, 2)
         layout.addWidget(self.detail, 1, 0)
         layout.addWidget(self.tension, 1, 1)
@@ -194,6 +219,9 @@ class DecayView(QtWidgets.QWidget):
         self.overview.addItem(self.release_line)
         for plot in (self.overview, self.detail, self.tension):
             plot.getPlotItem().disableAutoRange(pg.ViewBox.XAxis)
+        for plot in (self.detail, self.tension):
+            plot.setXRange(-detail_s, 0.0, padding=0.01)
+            plot.getPlotItem().disableAutoRange(pg.ViewBox.YAxis)
         self.envelope: MinMaxEnvelope | None = None
         self._rows: dict[str, int] = {}
         self._tension_rows: list[int] = []
@@ -235,19 +263,24 @@ class DecayView(QtWidgets.QWidget):
         end = self.envelope.samples_covered / self.rate_hz
         self.overview.setXRange(0, max(end, 10.0), padding=0.01)
 
-    def draw_detail(self, first: int, data: np.ndarray) -> None:
-        """The newest seconds (zeroed, SI): ``data`` shape (channels, n) from sample ``first``."""
+    def draw_detail(self, data: np.ndarray, *, tensions: bool = True) -> None:
+        """The newest seconds (zeroed, SI), shape (channels, n), the last sample now;
+        ``tensions``: redraw the tension plot too (the window does every other frame)."""
         if data.shape[1] == 0:
             return
-        t = (first + np.arange(data.shape[1])) / self.rate_hz
+        t = (np.arange(data.shape[1]) - (data.shape[1] - 1)) / self.rate_hz
+        rows = list(self._rows.values())
         for name, row in self._rows.items():
             self.detail_curves[name].setData(t, data[row] * MM)
+        steady_y_range(self.detail, float(data[rows].min()) * MM, float(data[rows].max()) * MM)
+        if not tensions:
+            return
         step = max(1, data.shape[1] // 1000)
         for curve, row in zip(self.tension_curves, self._tension_rows, strict=False):
             curve.setData(t[::step], data[row, ::step])
-        for plot in (self.detail, self.tension):
-            plot.setXRange(max(0.0, t[-1] - self.detail_s), max(t[-1], self.detail_s),
-                           padding=0)
+        if self._tension_rows:
+            tensions = data[self._tension_rows]
+            steady_y_range(self.tension, float(tensions.min()), float(tensions.max()))
 
 
 class OverlayPlot(pg.PlotWidget):

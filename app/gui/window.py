@@ -746,7 +746,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.decay_view.draw_overview()
         first, recent = acq.live.latest(int(DETAIL_S * rate))
         recent = recent - zero
-        self.decay_view.draw_detail(first, recent)
+        self.decay_view.draw_detail(recent, tensions=self._ticks % 2 == 0)
         z1_row = acq.channels.index("z1")
         written = first + recent.shape[1]
         z1_now = float(recent[z1_row, -int(0.05 * rate):].mean()) if recent.shape[1] else None
@@ -766,7 +766,7 @@ class MainWindow(QtWidgets.QMainWindow):
             Phase.DONE: "Repetition recorded.",
         }[phase]
         self.guidance.setText(f"Repetition {k}/{n}: {guidance}")
-        self.gauge.show_z1(z1_now)
+        self.gauge.show_z1(z1_now, holding=phase in (Phase.WAITING, Phase.ARMED))
         since = None if release is None else (written - release) / rate
         nominal = self.worker.runner.nominal_settling_time_s.get(protocol.name) if (
             self.worker) else None
