@@ -47,6 +47,9 @@ class LiveValues(QtWidgets.QTableWidget):
         self.verticalHeader().setVisible(False)
         self.horizontalHeader().setStretchLastSection(True)
         self.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
+        font = self.font()
+        font.setPointSize(font.pointSize() + 3)
+        self.setFont(font)
         self._channels: ChannelMap | None = None
 
     def set_channels(self, channels: ChannelMap) -> None:
@@ -61,6 +64,8 @@ class LiveValues(QtWidgets.QTableWidget):
                                           | QtCore.Qt.AlignmentFlag.AlignVCenter)
                 self.setItem(row, col, item)
         self.resizeColumnsToContents()
+        self.setColumnWidth(0, max(self.columnWidth(0), 120))
+        self.setColumnWidth(1, 150)
 
     def show_values(self, values: np.ndarray | None) -> None:
         """``values``: one per channel (SI), or None when nothing is read."""
@@ -69,7 +74,7 @@ class LiveValues(QtWidgets.QTableWidget):
         for row, spec in enumerate(self._channels.channels):
             _, factor = display_unit(spec.kind)
             text = "—" if values is None or not np.isfinite(values[row]) else (
-                f"{values[row] * factor:+.3f}")
+                f"{float(np.round(values[row] * factor, 3)) + 0.0:+.3f}")  # no "-0.000"
             self.item(row, 1).setText(text)
 
     def value_text(self, name: str) -> str:
@@ -117,7 +122,7 @@ class PretensionView(QtWidgets.QWidget):
                 tile.setProperty("colour", "")
                 tile.setStyleSheet("")
                 continue
-            error = tensions[k] - self.targets[k]
+            error = float(np.round(tensions[k] - self.targets[k], 2)) + 0.0  # no "-0.00"
             colour = GOOD if abs(error) <= tol else WARN if abs(error) <= 2 * tol else BAD
             tile.setText(f"{name}\n{tensions[k]:.2f} N (target {self.targets[k]:.2f} N, "
                          f"{error:+.2f} N)")
@@ -283,55 +288,77 @@ class DecayView(QtWidgets.QWidget):
             steady_y_range(self.tension, float(tensions.min()), float(tensions.max()))
 
 
-class OverlayPlot(pg.PlotWidget):
-    """A recorded decay (z1 about its equilibrium) over the simulation from its release."""
+class OverlayPlot(QtWidgets.QWidget):
+    """A recorded decay (about its equilibrium) over the simulation from its release: the whole
+    record beside its first seconds (like the paper's Figures 12 and 14)."""
+
+    START_S = 5.0
 
     def __init__(self, title: str = "measured and simulated decay",
                  parent: QtWidgets.QWidget | None = None):
-        super().__init__(parent, title=title)
-        self.setLabel("left", "z1 - z_eq (mm)")
-        self.setLabel("bottom", "time since the release (s)")
-        self.showGrid(x=True, y=True, alpha=0.2)
-        self.setMenuEnabled(False)
-        self.addLegend(offset=(-10, 10))
-        item = self.getPlotItem()
-        item.setDownsampling(auto=True, mode="peak")
-        item.setClipToView(True)
-        self.measured = self.plot([], [], pen=PENS["z1"], name="measured z1")
-        self.measured_z2 = self.plot([], [], pen=PENS["z2"], name="measured z2")
-        self.simulated = self.plot([], [], pen=PENS["sim"], name="simulated z1")
-        self.bands = [pg.InfiniteLine(angle=0, pen=PENS["band"]) for _ in range(2)]
+        super().__init__(parent)
+        layout = QtWidgets.QHBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self.whole = make_plot(title, "z - z_eq (mm)", "time since the release (s)")
+        self.start = make_plot(f"first {self.START_S:g} s", "z - z_eq (mm)",
+                               "time since the release (s)")
+        layout.addWidget(self.whole, 3)
+        layout.addWidget(self.start, 2)
+        self._curves: list[tuple[pg.PlotDataItem, pg.PlotDataItem, pg.PlotDataItem]] = []
+        self._lines: list[pg.InfiniteLine] = []
+        for plot in (self.whole, self.start):
+            plot.addLegend(offset=(-10, 10))
+            item = plot.getPlotItem()
+            item.setDownsampling(auto=True, mode="peak")
+            item.setClipToView(True)
+            z2 = plot.plot([], [], pen=PENS["z2"], name="measured z2")  # under z1
+            z1 = plot.plot([], [], pen=PENS["z1"], name="measured z1")
+            sim = plot.plot([], [], pen=PENS["sim"], name="simulated z1")
+            self._curves.append((z1, z2, sim))
+            for _ in range(2):
+                band = pg.InfiniteLine(angle=0, pen=PENS["band"])
+                plot.addItem(band)
+                self._lines.append(band)
+        self.simulated = self._curves[0][2]
         self.settling = pg.InfiniteLine(angle=90, pen=PENS["release"], label="settled",
-                                        labelOpts={"position": 0.9, "color": "#555"})
-        for line in (*self.bands, self.settling):
-            line.setVisible(False)
-            self.addItem(line)
+                                        labelOpts={"position": 0.08, "color": "#555"})
+        self.whole.addItem(self.settling)
+        self.clear_decay()
+
+    def set_title(self, title: str) -> None:
+        self.whole.setTitle(title)
 
     def show_decay(self, t: np.ndarray, z1: np.ndarray, z2: np.ndarray | None,
                    simulated: np.ndarray | None, band_m: float | None,
                    settling_s: float | None) -> None:
         """Arrays in SI about the equilibrium; t from the release."""
-        self.measured.setData(t, z1 * MM)
-        if z2 is None:
-            self.measured_z2.setData([], [])
-        else:
-            self.measured_z2.setData(t, z2 * MM)
-        if simulated is None:
-            self.simulated.setData([], [])
-        else:
-            self.simulated.setData(t[: simulated.size], simulated[: t.size] * MM)
-        for sign, line in zip((1, -1), self.bands, strict=True):
+        for k, (c1, c2, csim) in enumerate(self._curves):
+            n = t.size if k == 0 else int(np.searchsorted(t, self.START_S)) + 1
+            c1.setData(t[:n], z1[:n] * MM)
+            if z2 is None:
+                c2.setData([], [])
+            else:
+                c2.setData(t[:n], z2[:n] * MM)
+            if simulated is None:
+                csim.setData([], [])
+            else:
+                m = min(n, simulated.size)
+                csim.setData(t[:m], simulated[:m] * MM)
+        for k, line in enumerate(self._lines):
             line.setVisible(band_m is not None)
             if band_m is not None:
-                line.setValue(sign * band_m * MM)
+                line.setValue((1 if k % 2 == 0 else -1) * band_m * MM)
         self.settling.setVisible(settling_s is not None)
         if settling_s is not None:
             self.settling.setValue(settling_s)
-        self.setXRange(0, float(t[-1]) if t.size else 1.0, padding=0.01)
-        self.enableAutoRange(pg.ViewBox.YAxis)
+        self.whole.setXRange(0, float(t[-1]) if t.size else 1.0, padding=0.01)
+        self.start.setXRange(0, self.START_S, padding=0.01)
+        for plot in (self.whole, self.start):
+            plot.enableAutoRange(pg.ViewBox.YAxis)
 
     def clear_decay(self) -> None:
-        for curve in (self.measured, self.measured_z2, self.simulated):
-            curve.setData([], [])
-        for line in (*self.bands, self.settling):
+        for curves in self._curves:
+            for curve in curves:
+                curve.setData([], [])
+        for line in (*self._lines, self.settling):
             line.setVisible(False)

@@ -317,6 +317,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.table2.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
         self.table2.setMaximumWidth(260)
         t2_box, t2_layout = _group("Settling times (s), like Table 2")
+        t2_box.setMaximumWidth(300)
         t2_layout.addWidget(self.table2)
         layout.addWidget(t2_box, 0, 0)
         self.rep_table = QtWidgets.QTableWidget(0, 7)
@@ -341,6 +342,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.result_plot = OverlayPlot("measured decay over the simulation from its release")
         layout.addWidget(self.result_plot, 1, 0, 1, 2)
         layout.setRowStretch(1, 2)
+        layout.setColumnStretch(1, 1)
         return page
 
     def _build_review_tab(self) -> QtWidgets.QWidget:
@@ -356,6 +358,8 @@ class MainWindow(QtWidgets.QMainWindow):
         layout.addLayout(row, 0, 0, 1, 2)
         self.review_info = _label("No recording open. File > Open recording (Ctrl+O).",
                                   name="review_info")
+        self.review_info.setMinimumWidth(520)
+        self.review_info.setAlignment(QtCore.Qt.AlignmentFlag.AlignTop)
         layout.addWidget(self.review_info, 1, 0)
         self.events_table = QtWidgets.QTableWidget(0, 3)
         self.events_table.setObjectName("events")
@@ -366,6 +370,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.review_plot = OverlayPlot("recorded decay and the model from its release")
         layout.addWidget(self.review_plot, 2, 0, 1, 2)
         layout.setRowStretch(2, 3)
+        layout.setColumnStretch(1, 1)
         return page
 
     @property
@@ -631,7 +636,7 @@ class MainWindow(QtWidgets.QMainWindow):
         first, data = m.latest(n)
         values = data.mean(axis=1) if data.shape[1] else None
         self.live_values.show_values(values)
-        self.status_samples.setText(f"samples: {first + data.shape[1]}")
+        self.status_samples.setText(f"monitor: {first + data.shape[1]} samples")
         tensions = None
         if values is not None and all(f"tension_{k}" in m.channels for k in range(1, 5)):
             tensions = np.array([values[m.channels.index(f"tension_{k}")] for k in range(1, 5)])
@@ -681,6 +686,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self._start_monitor()
             return
         self._reset_results()
+        self.status_lost.setText("lost samples: 0")
+        self.status_lost.setStyleSheet("")
         self.out_label.setText(f"recordings: {out}")
         self._acq = None
         self._aborting = False
@@ -722,6 +729,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self.message(f"repetition {snap.repetition}/{snap.repetitions}: zeroing")
         if acq is not None:
             self._draw_acquisition(acq, protocol, snap.repetition, snap.repetitions)
+        if self._acq is not None:
+            self._show_lost(self._acq)
         if snap.stage is RunnerStage.ANALYSING:
             self.guidance.setText(f"Analysing repetition {snap.repetition}…")
             self._set_state(RunState.ANALYSING)
@@ -787,7 +796,17 @@ class MainWindow(QtWidgets.QMainWindow):
                                     f"{r.max_duration_s:g} s")
         remaining = r.max_duration_s - decayed
         self.status_time.setText(f"elapsed {written / rate:.0f} s, remaining ≤ {remaining:.0f} s")
-        self.status_samples.setText(f"samples: {written}")
+        self.status_samples.setText(f"recorded: {written} samples")
+
+    def _show_lost(self, acq: Acquisition) -> None:
+        """Lost samples: none unless the acquisition ended on a gap or an overflow (it stops
+        there: the samples after the fault are not recorded)."""
+        result = acq.result
+        error = result.error if result is not None else None
+        if error is not None and error.kind in ("gap", "overflow"):
+            self.status_lost.setText(f"lost samples: from sample {error.sample_index} "
+                                     f"({error.kind})")
+            self.status_lost.setStyleSheet("color: #b00000;")
 
     def _finish_run(self, worker: RunWorker) -> None:
         self.worker = None
@@ -815,6 +834,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self._fill_table2(worker)
         self.guidance.setText(f"Run {state.value}. See Results; Start runs the protocol again.")
         self.tabs.setCurrentIndex(2)
+        self.status_time.setText("")
         self._stop_monitor()
         self._start_monitor()
         self._set_state(state)
@@ -879,7 +899,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self._band_of(rep) * abs(rep.release_displacement_m))
         self.result_plot.show_decay(d.t, d.z1 - d.z_eq, None if d.z2 is None else d.z2 - d.z_eq,
                                     rep.simulated_z1, band, rep.settling_time_s)
-        self.result_plot.setTitle(f"test {rep.index}: {rep.verdict.value}, settling "
+        self.result_plot.set_title(f"test {rep.index}: {rep.verdict.value}, settling "
                                   f"{_fmt(rep.settling_time_s)} s (simulated "
                                   f"{_fmt(rep.simulated_settling_time_s)} s)")
 
