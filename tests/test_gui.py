@@ -253,3 +253,12 @@ def test_reopening_the_file_of_a_killed_run(qtbot, make_window, tmp_path, monkey
     click(qtbot, window.review_open)
     qtbot.waitUntil(lambda: "cannot open" in window.review_info.text(), timeout=10000)
     assert "not an HDF5 file" in messages(window)
+
+
+def test_a_backend_that_will_not_connect_is_a_message(qtbot, make_window):
+    window = make_window(BenchChoice("ni", ni_grpc="127.0.0.1:1"))  # nothing listens there
+    click(qtbot, window.connect_button)
+    qtbot.waitUntil(lambda: window.state is RunState.IDLE and window.monitor is None,
+                    timeout=15000)
+    assert "does not answer" in messages(window)
+    assert window.connect_button.isEnabled() and not window.start_button.isEnabled()
