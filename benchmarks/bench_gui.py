@@ -144,18 +144,23 @@ def redraw(app: QtWidgets.QApplication, folder: Path) -> None:
     t = np.arange(n) / channels.rate_hz
     raw_frames = 10
     start = time.perf_counter()
+    for items in view.bands_of.values():
+        for item in items:
+            item.setVisible(False)
+    raw = [view.overview.plot([], []) for _ in range(2)]
     for _ in range(raw_frames):  # the naive way: the raw 20-minute arrays at each frame
-        for name, row in (("z1", 0), ("z2", 1)):
-            view.curves[name].setData(t, data[row] * 1e3)
+        for row, curve in enumerate(raw):
+            curve.setData(t, data[row] * 1e3)
         app.processEvents()
         view.repaint()
     raw_fps = raw_frames / (time.perf_counter() - start)
     w.shutdown()
     w.close()
     assert view.envelope is not None
-    points = view.envelope.curve(0)[0].size
+    points = 2 * view.envelope.bounds(0)[0].size
     print(f"2. redraw with a 20-minute record on screen ({n} samples x 6 channels):")
-    print(f"   envelope ({points} points per curve) + last 10 s + tensions: "
+    print(f"   envelope (min and max of {points // 2} bins per channel, filled) + last 10 s + "
+          "tensions: "
           f"{envelope_fps:5.1f} frames/s (target >= 20)")
     print(f"   raw arrays each frame, pyqtgraph peak downsampling (baseline): {raw_fps:5.1f} "
           "frames/s; "

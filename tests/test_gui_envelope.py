@@ -34,3 +34,12 @@ def test_a_skipped_range_is_a_gap_and_overflow_is_dropped():
 def test_bins_grow_so_that_a_long_run_stays_under_the_bound():
     env = MinMaxEnvelope(6, 7200 * 500, 500.0)
     assert env.bin_size * MAX_BINS >= 7200 * 500 and env.bin_size >= 50
+
+
+def test_bounds_are_the_interleaved_curve_split():
+    env = MinMaxEnvelope(1, 1000, 100.0, bin_size=10)
+    env.add(0, np.arange(95.0)[None, :])
+    t, lo, hi = env.bounds(0)
+    assert t.tolist() == [(b + 0.5) / 10 for b in range(10)]
+    assert lo.tolist() == [10.0 * b for b in range(10)]
+    assert hi.tolist() == [10.0 * b + 9 for b in range(9)] + [94.0]

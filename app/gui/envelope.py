@@ -52,6 +52,11 @@ class MinMaxEnvelope:
         hi[...] = np.fmax(hi, np.fmax.reduce(bins, axis=2))
         self._bins = max(self._bins, b1)
 
+    def bounds(self, row: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(bin centre times in s from sample 0, bin minima, bin maxima); views."""
+        n = 2 * self._bins
+        return self._x[:n:2], self._y[row, :n:2], self._y[row, 1:n:2]
+
     def curve(self, row: int) -> tuple[np.ndarray, np.ndarray]:
         """(time of each point in s from sample 0, value); views, valid until the next add."""
         n = 2 * self._bins

@@ -14,7 +14,7 @@ from app.gui.window import GuiOptions, MainWindow
 
 LOG_BYTES = 1_000_000
 LOG_FILES = 3
-SCREENSHOT_AFTER_RELEASE_S = 25.0
+SCREENSHOT_AFTER_RELEASE_S = 40.0
 SCREENSHOT_TIMEOUT_S = 300.0
 
 
@@ -69,8 +69,7 @@ def screenshot(options: GuiOptions, path: Path,
     window.resize(1600, 1000)
     window.show()
     try:
-        window.operator_edit.setText("screenshot")
-        window.note_edit.setText("cdpr-bench gui --screenshot")
+        window.note_edit.setText("screenshot run (cdpr-bench gui --screenshot), aborted")
         window.connect_bench()
         _wait(app, lambda: window.monitor is not None and window.monitor.device is not None,
               "connecting", 30.0)

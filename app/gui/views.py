@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6 import QtCore, QtWidgets
+from PySide6 import QtCore, QtGui, QtWidgets
 
 from app.gui.envelope import MinMaxEnvelope
 from daq.channels import ChannelKind, ChannelMap
@@ -196,21 +196,34 @@ class DecayView(QtWidgets.QWidget):
         self.tension = make_plot(f"corner tensions, last {detail_s:g} s", "tension (N)",
                                  "time before now (s)")
         for plot in (self.overview, self.detail, self.tension):
-            plot.addLegend(offset=(-10, 10))
+            plot.addLegend(offset=(-10, 10), brush=pg.mkBrush(255, 255, 255, 210))
             plot.getPlotItem().setClipToView(True)
+        for plot in (self.detail, self.tension):  # the overview is an envelope already
             plot.getPlotItem().setDownsampling(auto=True, mode="peak")
         layout.addWidget(self.overview, 0, 0, 1, 2)
         layout.addWidget(self.detail, 1, 0)
         layout.addWidget(self.tension, 1, 1)
         layout.setRowStretch(0, 3)
         layout.setRowStretch(1, 2)
-        self.curves = {name: self.overview.plot([], [], pen=PENS[name], name=name)
-                       for name in ("z1", "z2")}
+        # each bin's min and max, the band between them filled: solid at 20 minutes, a thick
+        # trace of the oscillation at the start
+        self.bands_of: dict[str, tuple[pg.PlotDataItem, pg.PlotDataItem, pg.FillBetweenItem]]
+        self.bands_of = {}
+        for name in ("z2", "z1"):
+            colour = PENS[name].color()
+            lo, hi = (self.overview.plot([], [], pen=pg.mkPen(colour, width=1)) for _ in "lh")
+            fill_colour = QtGui.QColor(colour)
+            fill_colour.setAlpha(120)
+            fill = pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(fill_colour))
+            self.overview.addItem(fill)
+            self.overview.getPlotItem().legend.addItem(hi, f"{name} (min/max per bin)")
+            self.bands_of[name] = (lo, hi, fill)
         self.detail_curves = {name: self.detail.plot([], [], pen=PENS[name], name=name)
-                              for name in ("z1", "z2")}
+                              for name in ("z2", "z1")}  # z1 on top
         self.tension_curves = [
             self.tension.plot([], [], pen=pg.mkPen(c, width=1), name=f"T{k + 1}")
             for k, c in enumerate(TENSION_COLOURS)]
+        self.tension.getPlotItem().legend.setColumnCount(4)
         self.bands = []
         for plot in (self.overview, self.detail):
             for _sign in (1, -1):
@@ -237,7 +250,12 @@ class DecayView(QtWidgets.QWidget):
         self._tension_rows = [channels.index(n) for n in channels.names if n.startswith("tension")]
         self.envelope = MinMaxEnvelope(len(channels.names), max_samples, channels.rate_hz)
         self.rate_hz = channels.rate_hz
-        for name, curve in (*self.curves.items(), *self.detail_curves.items()):
+        for name, (lo, hi, fill) in self.bands_of.items():
+            for item in (lo, hi, fill):
+                item.setVisible(name in self._rows)
+            lo.setData([], [])
+            hi.setData([], [])
+        for name, curve in self.detail_curves.items():
             curve.setData([], [])
             curve.setVisible(name in self._rows)
         for curve in self.tension_curves:
@@ -263,8 +281,10 @@ class DecayView(QtWidgets.QWidget):
         if self.envelope is None:
             return
         for name, row in self._rows.items():
-            x, y = self.envelope.curve(row)
-            self.curves[name].setData(x, y * MM)
+            t, lo, hi = self.envelope.bounds(row)
+            low, high, _ = self.bands_of[name]
+            low.setData(t, lo * MM)
+            high.setData(t, hi * MM)
         end = self.envelope.samples_covered / self.rate_hz
         self.overview.setXRange(0, max(end, 10.0), padding=0.01)
 
