@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from app.backend_options import add_backend_arguments
-from app.errors import UsageError, non_negative_int
+from app.errors import EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.protocol import ProtocolError, load_protocol
 from app.release_tests import BenchChoice
 from daq.channels import load_channel_map
@@ -99,6 +99,10 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError("no display: run it on the bench PC's desktop, or set "
                              "QT_QPA_PLATFORM=offscreen (or use --screenshot)")
         os.environ["QT_QPA_PLATFORM"] = "offscreen"
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out {args.out}: cannot create it: {err}") from err
 
     from app.gui.main import run_window, screenshot  # noqa: PLC0415 (Qt only when it runs)
     from app.gui.window import GuiOptions  # noqa: PLC0415
@@ -109,7 +113,11 @@ def run(args: argparse.Namespace) -> int:
                          out_root=args.out, log_path=args.log or args.out / "gui.log",
                          protocol=args.protocol, open_file=args.open)
     if args.screenshot is not None:
-        screenshot(options, args.screenshot)
+        try:
+            screenshot(options, args.screenshot)
+        except (TimeoutError, RuntimeError, OSError) as err:
+            print(f"cdpr-bench gui: {err} (log: {options.log_path})", file=sys.stderr)
+            return EXIT_FAILED
         print(f"screenshot: {args.screenshot}")
-        return 0
+        return EXIT_OK
     return run_window(options)

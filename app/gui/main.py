@@ -21,7 +21,7 @@ SCREENSHOT_TIMEOUT_S = 300.0
 def gui_logger(path: Path) -> logging.Logger:
     """The window's log: every message and error, rotated at 1 MB, three files kept."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    log = logging.getLogger("cdpr_bench.gui")
+    log = logging.getLogger("app.gui")
     log.setLevel(logging.INFO)
     for handler in list(log.handlers):
         if isinstance(handler, logging.handlers.RotatingFileHandler):

@@ -384,7 +384,8 @@ class MainWindow(QtWidgets.QMainWindow):
         stamp = dt.datetime.now().strftime("%H:%M:%S")
         line = f"{stamp}  {'ERROR: ' if error else ''}{text}"
         self.messages.appendPlainText(line)
-        self.statusBar().showMessage(("error: " if error else "") + text, 15000)
+        if error:  # the status bar keeps the last error in view a while; the list keeps all
+            self.statusBar().showMessage(f"error: {text}", 30000)
         (self.log.error if error else self.log.info)(text)
 
     # -- state --------------------------------------------------------------------------------
@@ -521,12 +522,13 @@ class MainWindow(QtWidgets.QMainWindow):
         return entry.protocol if entry else None
 
     @QtCore.Slot()
-    def _apply_adjustments(self) -> None:
+    def _apply_adjustments(self) -> bool:
         """Check the adjustable fields at once; a bad entry is refused (reverted) with the
-        reason."""
+        reason. True when every field was accepted."""
         base = self._base_protocol()
         if base is None or self.protocol is None:
-            return
+            return False
+        accepted = True
         for name, edit in self.adjust_edits.items():
             current = getattr(self.protocol.parameters, name)
             text = edit.text().strip()
@@ -544,12 +546,14 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.adjust_error.setText(f"{name} = {text!r} refused: {reason}")
                 self.message(f"{name} = {text!r} refused: {reason}", error=True)
                 edit.setText(f"{current:g}")
+                accepted = False
                 continue
             self.protocol = adjusted
             self.adjust_error.setText("")
             self.message(f"{name} set to {getattr(adjusted.parameters, name):g} "
                          f"{Parameters.unit(name)}")
             self._update_targets()
+        return accepted
 
     def _update_targets(self) -> None:
         assert self.protocol is not None
@@ -662,10 +666,13 @@ class MainWindow(QtWidgets.QMainWindow):
 
     @QtCore.Slot()
     def start_run(self) -> None:
-        self._apply_adjustments()
         protocol = self.protocol
         if protocol is None or self.state.running or not self.state.connected:
             return
+        if not self._apply_adjustments():
+            self.message("not started: correct the refused value first", error=True)
+            return
+        protocol = self.protocol
         try:
             out = self._claim_out_dir(protocol)
         except OSError as err:
