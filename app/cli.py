@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from app import (
     __version__,
     analyze_command,
+    calibrate_command,
     devices_command,
     gui_command,
     identify_command,
@@ -51,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     identify_command.register(commands)
     devices_command.register(commands)
     gui_command.register(commands)
+    calibrate_command.register(commands)
     return parser
 
 

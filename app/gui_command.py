@@ -47,7 +47,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
                    help="simulated bench: inject a fault in every repetition (see 'record')")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
-                   help="channel map (default: the repository's daq/bench.toml)")
+                   help="channel map (default: the repository's daq/bench.toml); the "
+                        "calibration panel writes its results into this file")
     p.add_argument("--out", type=Path, default=Path("out/gui"), metavar="DIR",
                    help="each run writes a new folder in DIR (default out/gui)")
     p.add_argument("--log", type=Path, default=None, metavar="FILE",
@@ -90,6 +91,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from err
     if faults and args.backend != "simulated":
         raise UsageError("--fault needs the simulated bench (--simulated-hardware)")
+    if args.backend != "ni" and (args.shunt_check or args.self_test
+                                 or args.allow_simulated_devices):
+        raise UsageError("--shunt-check, --self-test and --allow-simulated-devices are for the "
+                         "NI backend (--backend ni)")
     if math.isinf(speed) and args.screenshot:
         raise UsageError("--screenshot needs a finite --speed (a factor such as 10)")
     headless = sys.platform.startswith("linux") and not (
@@ -108,10 +113,12 @@ def run(args: argparse.Namespace) -> int:
     from app.gui.window import GuiOptions  # noqa: PLC0415
 
     choice = None if args.backend is None else BenchChoice(
-        args.backend, args.ni_grpc, speed, args.seed, faults=faults)
+        args.backend, args.ni_grpc, speed, args.seed, faults=faults,
+        allow_simulated_devices=args.allow_simulated_devices, self_test=args.self_test)
     options = GuiOptions(choice=choice, channels=channels, protocols_dir=_protocols_dir(args),
                          out_root=args.out, log_path=args.log or args.out / "gui.log",
-                         protocol=args.protocol, open_file=args.open)
+                         protocol=args.protocol, open_file=args.open, bench_path=args.bench,
+                         shunt_check=args.shunt_check)
     if args.screenshot is not None:
         try:
             screenshot(options, args.screenshot)

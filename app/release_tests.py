@@ -29,6 +29,10 @@ class BenchChoice:
     """Simulated bench: the operator holds until ``SimulatedBench.release()`` (a Release
     button) instead of letting go after the protocol's hold time."""
     faults: tuple[Fault, ...] = ()
+    allow_simulated_devices: bool = False
+    """NI backend: accept devices simulated in NI MAX."""
+    self_test: bool = False
+    """NI backend: self-test each device before the run."""
 
     @property
     def simulated(self) -> bool:
@@ -40,7 +44,7 @@ def backend_factory(choice: BenchChoice) -> BackendFactory:
 
     def make(protocol: Protocol, k: int) -> Backend:
         if not choice.simulated:
-            return NiBackend(grpc_address=choice.ni_grpc)
+            return ni_backend_for(choice)
         operator = Operator(displacement_m=protocol.release.displacement_m,
                             hold_s=protocol.release.hold_s,
                             release_after_hold=not choice.manual_release)
@@ -56,10 +60,17 @@ def backend_factory(choice: BenchChoice) -> BackendFactory:
 def monitor_backend(choice: BenchChoice, protocol: Protocol) -> Backend:
     """The backend that the idle monitor reads: the bench at rest, in real time."""
     if not choice.simulated:
-        return NiBackend(grpc_address=choice.ni_grpc)
+        return ni_backend_for(choice)
     at_rest = Operator(displacement_m=0.0, tremor_m=0.0, release_after_hold=False)
     return SimulatedBench(protocol.model, protocol.parameters, operator=at_rest,
                           speed=1.0, seed=choice.seed)
+
+
+def ni_backend_for(choice: BenchChoice) -> NiBackend:
+    """The NI backend of ``choice`` (also the raw source of the calibration)."""
+    return NiBackend(grpc_address=choice.ni_grpc,
+                     allow_simulated_devices=choice.allow_simulated_devices,
+                     self_test=choice.self_test)
 
 
 def run_and_report(runner: ProtocolRunner) -> tuple[RunSummary, Path]:

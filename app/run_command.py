@@ -9,15 +9,27 @@ import json
 import sys
 from pathlib import Path
 
-from app.backend_options import add_backend_arguments
+from app.backend_options import (
+    ShuntCheckError,
+    add_backend_arguments,
+    before_ni_run,
+)
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
 from app.protocol import Protocol, ProtocolError, load_protocol
 from app.release_tests import BenchChoice, backend_factory, run_and_report
 from app.report import summary_dict
-from app.runner import MAX_NOTE_CHARS, ProtocolRunner, RunnerProgress, RunnerStage
+from app.runner import (
+    MAX_NOTE_CHARS,
+    ProtocolRunner,
+    RunnerProgress,
+    RunnerStage,
+    Verdict,
+    check_operator,
+)
 from app.terminal import ProgressLine, run_with_signals
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError
+from daq.run_log import RunLog
 from daq.simulated import parse_speed
 
 
@@ -68,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         ]
         speed = parse_speed(args.speed)
         channels = load_channel_map(args.bench)
+        check_operator(args.operator, args.note)
     except (ProtocolError, ValueError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
     names = [p.name for p in protocols]
@@ -80,8 +93,25 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise UsageError(f"--out {out}: cannot create it: {err}") from err
+    with RunLog(out) as run_log:
+        return _run(args, protocols, speed, channels, out, run_log)
 
-    backend = backend_factory(BenchChoice(args.backend, args.ni_grpc, speed, args.seed))
+
+def _run(args: argparse.Namespace, protocols: list[Protocol], speed: float, channels,
+         out: Path, run_log: RunLog) -> int:
+    shunt = None
+    if args.backend == "ni":
+        try:
+            shunt = before_ni_run(args, channels)
+        except ShuntCheckError as err:
+            print(f"cdpr-bench run: {err}; nothing recorded (log: {run_log.path})",
+                  file=sys.stderr)
+            return EXIT_FAILED
+
+    backend = backend_factory(BenchChoice(
+        args.backend, args.ni_grpc, speed, args.seed,
+        allow_simulated_devices=args.allow_simulated_devices, self_test=args.self_test))
+
     line = ProgressLine()
 
     def show(p: RunnerProgress) -> None:
@@ -101,11 +131,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"{p.protocol} {p.repetition}/{p.repetitions}: {r.verdict.value}, {when}{sim}"
                   f" -> {r.path}", flush=True)
 
-    try:
-        runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show,
-                                operator=args.operator, note=args.note)
-    except ValueError as err:
-        raise UsageError(str(err)) from err
+    runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show,
+                            run_id=run_log.run_id, shunt_check=shunt,
+                            operator=args.operator, note=args.note)
     (summary, report), signals = run_with_signals(lambda: run_and_report(runner),
                                                   runner.request_stop)
     line.finish()
@@ -115,6 +143,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"report: {report}")
     if summary.aborted:
         print(f"cdpr-bench run: stopped ({', '.join(signals) or 'stop requested'}); the current "
-              f"recording is saved as aborted, the report says so: {report}", file=sys.stderr)
+              f"recording is saved as aborted, the report says so: {report} (log: "
+              f"{run_log.path})", file=sys.stderr)
         return EXIT_ABORTED
+    if any(r.verdict is Verdict.ERROR for p in summary.protocols for r in p.repetitions):
+        print(f"cdpr-bench run: a recording failed, see {report} (log: {run_log.path})",
+              file=sys.stderr)
     return EXIT_OK if summary.all_passed else EXIT_FAILED

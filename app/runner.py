@@ -32,6 +32,14 @@ MAX_OPERATOR_CHARS = 80
 MAX_NOTE_CHARS = 1000
 
 BackendFactory = Callable[[Protocol, int], Backend]
+
+
+def check_operator(operator: str, note: str) -> None:
+    """The operator's name (one line) and note within their bounds, or ValueError."""
+    if len(operator) > MAX_OPERATOR_CHARS or "\n" in operator:
+        raise ValueError(f"operator name: one line of at most {MAX_OPERATOR_CHARS} characters")
+    if len(note) > MAX_NOTE_CHARS:
+        raise ValueError(f"note: at most {MAX_NOTE_CHARS} characters ({len(note)} given)")
 """(protocol, repetition number from 1) -> a fresh backend for that repetition."""
 
 
@@ -124,6 +132,8 @@ class ProtocolRunner:
         progress_interval_s: float = 0.25,
         operator: str = "",
         note: str = "",
+        run_id: str = "",
+        shunt_check: dict[str, object] | None = None,
     ):
         self.protocols = tuple(protocols)
         self.backend_factory = backend_factory
@@ -131,14 +141,15 @@ class ProtocolRunner:
         self.out_dir = Path(out_dir)
         self._on_progress = on_progress or (lambda _p: None)
         self._progress_interval = progress_interval_s
-        if len(operator) > MAX_OPERATOR_CHARS or "\n" in operator:
-            raise ValueError(f"operator name: one line of at most {MAX_OPERATOR_CHARS} characters")
-        if len(note) > MAX_NOTE_CHARS:
-            raise ValueError(f"note: at most {MAX_NOTE_CHARS} characters ({len(note)} given)")
+        check_operator(operator, note)
         self.operator = operator
         self.note = note
         self.nominal_settling_time_s: dict[str, float | None] = {}
         """Per protocol name, its nominal release simulated (known before its repetitions)."""
+        self.run_id = run_id
+        """Written into every recording (and the run log's lines)."""
+        self.shunt_check = shunt_check
+        """The shunt check made before the run, written into every recording."""
         self._stop = threading.Event()
         self._current: Acquisition | None = None
         self._lock = threading.Lock()
@@ -217,6 +228,7 @@ class ProtocolRunner:
                 protocol_name=name, protocol_text=protocol.text,
                 settings={**settings.as_dict(), "repetition": k, "repetitions": n},
                 operator=self.operator, note=self.note,
+                run_id=self.run_id, shunt_check=self.shunt_check,
             )
             return RecordingWriter.create(path, channels, meta)
 

@@ -5,6 +5,7 @@ thread (``app.gui.worker``) that a timer polls; nothing here acquires or analyse
 
 from __future__ import annotations
 
+import argparse
 import concurrent.futures
 import datetime as dt
 import logging
@@ -15,15 +16,17 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from analysis import Parameters, cables
+from app.backend_options import before_ni_run
 from app.gui.review import Review, load_review
 from app.gui.state import RunState, controls
 from app.gui.views import MM, DecayView, LiveValues, OverlayPlot, PretensionView, Z1Gauge
 from app.gui.worker import RunWorker
 from app.protocol import Protocol, ProtocolError, load_protocol
-from app.release_tests import BenchChoice, backend_factory, monitor_backend
+from app.release_tests import BenchChoice, backend_factory, monitor_backend, ni_backend_for
 from app.runner import MAX_NOTE_CHARS, MAX_OPERATOR_CHARS, RepetitionResult, RunnerStage, Verdict
+from daq import calibration
 from daq.acquisition import Acquisition, Phase
-from daq.channels import ChannelMap
+from daq.channels import ChannelKind, ChannelMap, load_channel_map
 from daq.errors import DaqError
 from daq.monitor import Monitor
 from daq.reader import RecordingFormatError
@@ -48,6 +51,10 @@ class GuiOptions:
     log_path: Path
     protocol: Path | None = None
     open_file: Path | None = None
+    bench_path: Path | None = None
+    """The bench file given with --bench: the calibration panel writes its results there."""
+    shunt_check: bool = False
+    """NI backend: check the bridges with their shunt before each run (as ``run --shunt-check``)."""
 
 
 @dataclass
@@ -101,6 +108,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self._cursor = 0
         self._ticks = 0
         self._aborting = False
+        self._calibrating = False
+        self._cal_job: concurrent.futures.Future | None = None
+        self._cal_done = None
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="review")
         self._review_job: concurrent.futures.Future | None = None
         self.setWindowTitle("cdpr-bench: release tests")
@@ -236,11 +246,50 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _build_calibration(self) -> QtWidgets.QWidget:
         box, layout = _group("Calibration")
-        self.calibration_label = _label(
-            "calibration: not available in this build (load-cell tare, two-point laser "
-            "calibration and shunt check come with cdpr-bench calibrate)", name="calibration")
+        self.calibration_label = _label(name="calibration")
+        self.calibration_label.setTextFormat(QtCore.Qt.TextFormat.RichText)
         layout.addWidget(self.calibration_label)
+        self.calibration_warning = _label(name="calibration_warning")
+        self.calibration_warning.setStyleSheet("color: #a05a00;")
+        layout.addWidget(self.calibration_warning)
+        row = QtWidgets.QHBoxLayout()
+        self.tare_button = _button("Tare…", "tare", self.tare_load_cells)
+        self.laser_button = _button("Laser two-point…", "laser_calibration",
+                                    self.calibrate_laser)
+        self.shunt_button = _button("Shunt check", "shunt_check", self.check_shunts)
+        self.calibration_buttons = (self.tare_button, self.laser_button, self.shunt_button)
+        for b in self.calibration_buttons:
+            row.addWidget(b)
+        layout.addLayout(row)
+        why = self._calibration_unavailable()
+        for b in self.calibration_buttons:
+            b.setToolTip(why or "measures through the NI backend and writes the result, dated, "
+                         f"into {self.options.bench_path} (the previous file kept as a backup)")
+        self._show_calibration()
         return box
+
+    def _calibration_unavailable(self) -> str:
+        """Why the calibration actions cannot run here ('' when they can)."""
+        if self.options.choice is None or self.options.choice.simulated:
+            return "the simulated bench reads in SI: nothing to calibrate (the NI backend can)"
+        if self.options.bench_path is None:
+            return "start with --bench FILE.toml: the calibration is written into that file"
+        return ""
+
+    def _show_calibration(self) -> None:
+        status = calibration.calibration_status(self.options.channels)
+        stale = {c.channel for c in status.stale}
+        lines = []
+        for c in status.channels:
+            when = "nominal, never calibrated" if c.age_days is None else (
+                f"{c.method}, {c.date[:10]} ({c.age_days:.0f} days)")
+            line = f"{c.channel}: {when}"
+            lines.append(f"<span style='color:#a05a00'>{line}</span>" if c.channel in stale
+                         else line)
+        source = self.options.channels.source
+        self.calibration_label.setText(f"in use ({Path(source).name if source else 'bench'}):"
+                                       "<br>" + "<br>".join(lines))
+        self.calibration_warning.setText(status.warning())
 
     def _build_run_controls(self) -> QtWidgets.QWidget:
         box, layout = _group("3. Run")
@@ -411,6 +460,9 @@ class MainWindow(QtWidgets.QMainWindow):
                                        and self.options.choice is not None)
         self.disconnect_button.setEnabled(c.disconnect)
         self.zero_button.setEnabled(c.zero)
+        for b in self.calibration_buttons:
+            b.setEnabled(c.calibrate and not self._calibrating
+                         and not self._calibration_unavailable())
         self.start_button.setEnabled(c.start)
         self.release_button.setEnabled(c.release)
         self.abort_button.setEnabled(c.abort and not self._aborting)
@@ -648,6 +700,139 @@ class MainWindow(QtWidgets.QMainWindow):
         if values is not None:
             self.gauge.show_z1(float(values[m.channels.index("z1")]))
 
+    # -- calibration (daq.calibration, as cdpr-bench calibrate) -------------------------------
+
+    def _calibrate(self, what: str, measure, done) -> None:
+        """Stop the monitor, run ``measure(source)`` off the GUI thread, then ``done(result)``
+        here; the bench is monitored again afterwards."""
+        assert self.options.choice is not None
+        self._stop_monitor()
+        self._calibrating = True
+        self._refresh_controls()
+        self.message(f"{what}: measuring…")
+        source = ni_backend_for(self.options.choice)
+
+        def job():
+            try:
+                return measure(source)
+            finally:
+                source.close()
+
+        self._cal_job = self._pool.submit(job)
+        self._cal_done = (what, done)
+
+    def _show_calibration_job(self) -> None:
+        job = self._cal_job
+        if job is None or not job.done():
+            return
+        what, done = self._cal_done
+        self._cal_job = self._cal_done = None
+        self._calibrating = False
+        try:
+            done(job.result())
+        except (DaqError, ValueError, OSError) as err:
+            self.message(f"{what}: {err}; nothing written", error=True)
+        self._start_monitor()
+        self._refresh_controls()
+
+    def _save_calibration(self, result) -> None:
+        assert self.options.bench_path is not None
+        saved = calibration.save(self.options.bench_path, result)
+        self.options = replace(self.options,
+                               channels=load_channel_map(self.options.bench_path))
+        self._show_calibration()
+        backup = f" (previous file kept as {saved.backup.name})" if saved.backup else ""
+        self.message(f"calibration written into {saved.path}{backup}")
+
+    @QtCore.Slot()
+    def tare_load_cells(self) -> None:
+        answer = QtWidgets.QMessageBox.question(
+            self, "Tare the load cells",
+            "Slacken every cable (no load on the load cells), then press Yes to measure their "
+            "new zeros.")
+        if answer != QtWidgets.QMessageBox.StandardButton.Yes:
+            return
+        channels = self.options.channels
+
+        def done(result: calibration.TareResult) -> None:
+            shifts = ", ".join(f"{z.channel} {z.shift_n:+.3f} N" for z in result.zeros)
+            self.message(f"tare: new zeros measured (readings shift by {shifts})")
+            self._save_calibration(result)
+
+        self._calibrate("tare", lambda source: calibration.tare(source, channels), done)
+
+    @QtCore.Slot()
+    def calibrate_laser(self) -> None:
+        channels = self.options.channels
+        lasers = [c.name for c in channels.channels if c.kind is ChannelKind.LASER]
+        name, ok = QtWidgets.QInputDialog.getItem(self, "Laser two-point calibration",
+                                                  "laser:", lasers, 0, False)
+        if not ok:
+            return
+        points: list[calibration.LaserPoint] = []
+
+        def ask_point() -> None:
+            k = len(points) + 1
+            position, ok = QtWidgets.QInputDialog.getDouble(
+                self, "Laser two-point calibration",
+                f"{name}: position {k} of 2 of the target (mm), then put the target there:",
+                -50.0 if k == 1 else 50.0, -1000.0, 1000.0, 3)
+            if not ok:
+                self.message("laser calibration cancelled: nothing written")
+                return
+            self._calibrate(f"laser {name} point {k}", lambda source: calibration.laser_point(
+                source, channels, name, position / MM), got_point)
+
+        def got_point(point: calibration.LaserPoint) -> None:
+            points.append(point)
+            self.message(f"laser {name}: {point.reading.mean:.6f} V at "
+                         f"{point.position_m * MM:+.3f} mm")
+            if len(points) < 2:
+                QtCore.QTimer.singleShot(0, ask_point)
+                return
+            result = calibration.laser_two_point(channels, name, points[0], points[1])
+            self.message(f"laser {name}: slope {result.scale.slope * MM:.4f} mm/V, offset "
+                         f"{result.scale.offset * MM:+.4f} mm")
+            self._save_calibration(result)
+
+        ask_point()
+
+    @QtCore.Slot()
+    def check_shunts(self) -> None:
+        channels = self.options.channels
+
+        def done(result: calibration.ShuntResult) -> None:
+            checks = ", ".join(f"{c.channel} {c.error:+.2%}" for c in result.checks)
+            self.message(f"shunt check {'passed' if result.passed else 'FAILED'}: {checks}",
+                         error=not result.passed)
+            self._save_calibration(result)
+
+        self._calibrate("shunt check", lambda source: calibration.shunt_check(source, channels),
+                        done)
+
+    def _before_ni_run(self):
+        """The checks of the real bench before a run, as ``run`` makes them: the operator
+        confirms an old calibration; with ``shunt_check`` the bridges are checked in the worker
+        thread (a failed check records nothing)."""
+        choice = self.options.choice
+        assert choice is not None
+        warning = calibration.calibration_status(self.options.channels).warning()
+        if warning:
+            answer = QtWidgets.QMessageBox.warning(
+                self, "Old calibration", f"{warning}.\n\nRun anyway?",
+                QtWidgets.QMessageBox.StandardButton.Yes | QtWidgets.QMessageBox.StandardButton.No,
+                QtWidgets.QMessageBox.StandardButton.No)
+            if answer != QtWidgets.QMessageBox.StandardButton.Yes:
+                return False, None
+            self.log.warning("run started despite: %s", warning)
+        if not self.options.shunt_check:
+            return True, None
+        args = argparse.Namespace(ni_grpc=choice.ni_grpc, shunt_check=True,
+                                  allow_simulated_devices=choice.allow_simulated_devices,
+                                  self_test=choice.self_test)
+        channels = self.options.channels
+        return True, lambda: before_ni_run(args, channels)
+
     # -- the run ------------------------------------------------------------------------------
 
     def _claim_out_dir(self, protocol: Protocol) -> Path:
@@ -673,6 +858,12 @@ class MainWindow(QtWidgets.QMainWindow):
             self.message("not started: correct the refused value first", error=True)
             return
         protocol = self.protocol
+        before = None
+        if not self._simulated:
+            go, before = self._before_ni_run()
+            if not go:
+                self.message("not started: the calibration is too old")
+                return
         try:
             out = self._claim_out_dir(protocol)
         except OSError as err:
@@ -686,7 +877,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.worker = RunWorker([protocol], backend_factory(choice),
                                     self.options.channels, out,
                                     operator=self.operator_edit.text().strip(),
-                                    note=self.note_edit.text().strip())
+                                    note=self.note_edit.text().strip(), before_run=before)
         except ValueError as err:
             self.message(f"cannot start: {err}", error=True)
             out.rmdir()
@@ -1007,6 +1198,7 @@ class MainWindow(QtWidgets.QMainWindow):
             elif self.monitor is not None:
                 self._show_monitor()
             self._show_review_job()
+            self._show_calibration_job()
         except Exception as err:  # a display error is logged and shown, never fatal
             self.log.exception("display error")
             self.message(f"display error: {type(err).__name__}: {err}", error=True)

@@ -6,8 +6,9 @@ queues finished repetitions under a lock. The window's timer takes them with ``p
 
 from __future__ import annotations
 
+import logging
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from app.runner import (
 )
 from daq.acquisition import Acquisition
 from daq.channels import ChannelMap
+from daq.run_log import RunLog
 
 
 @dataclass
@@ -41,9 +43,15 @@ class RunWorker:
     when it ends."""
 
     def __init__(self, protocols: Sequence[Protocol], factory: BackendFactory,
-                 channels: ChannelMap, out_dir: Path, *, operator: str = "", note: str = ""):
+                 channels: ChannelMap, out_dir: Path, *, operator: str = "", note: str = "",
+                 before_run: Callable[[], dict[str, object] | None] | None = None):
+        """``before_run``: called in the worker thread first (the NI pre-run shunt check); its
+        record goes into every recording, its exception ends the run before any."""
+        self.log = RunLog(out_dir)  # the same run log beside the recordings as ``run`` writes
         self.runner = ProtocolRunner(protocols, factory, channels, out_dir,
-                                     on_progress=self._progress, operator=operator, note=note)
+                                     on_progress=self._progress, operator=operator, note=note,
+                                     run_id=self.log.run_id)
+        self._before_run = before_run
         self.summary: RunSummary | None = None
         self.report: Path | None = None
         self.error: BaseException | None = None
@@ -86,6 +94,10 @@ class RunWorker:
 
     def _run(self) -> None:
         try:
-            self.summary, self.report = run_and_report(self.runner)
+            with self.log:
+                if self._before_run is not None:
+                    self.runner.shunt_check = self._before_run()
+                self.summary, self.report = run_and_report(self.runner)
         except Exception as err:  # shown in the window and its log; the window goes on
+            logging.getLogger(__name__).exception("the run failed")
             self.error = err
