@@ -19,14 +19,17 @@ pytest.importorskip("pyqtgraph")
 
 from PySide6 import QtCore, QtWidgets
 
+from analysis import Model
 from app.cli import main as cli_main
 from app.gui.main import gui_logger
 from app.gui.state import RunState
 from app.gui.window import GuiOptions, MainWindow
 from app.release_tests import BenchChoice
+from daq import calibration
 from daq.channels import load_channel_map
+from daq.ni_sim_server import SimulatedDaqmxServer
 from daq.reader import open_recording, validate_recording
-from daq.simulated import Fault, FaultKind
+from daq.simulated import Fault, FaultKind, SimulatedBench
 
 ROOT = Path(__file__).parent.parent
 LEFT = QtCore.Qt.MouseButton.LeftButton
@@ -210,7 +213,8 @@ KILLED_RUN = textwrap.dedent("""
     import os, signal, sys
     from analysis import Model
     from daq.acquisition import Acquisition, AcquisitionSettings
-    from daq.channels import load_channel_map
+    from daq import calibration
+from daq.channels import load_channel_map
     from daq.recording import RecordingWriter, RunMetadata
     from daq.simulated import SimulatedBench
 
@@ -262,3 +266,37 @@ def test_a_backend_that_will_not_connect_is_a_message(qtbot, make_window):
                     timeout=15000)
     assert "does not answer" in messages(window)
     assert window.connect_button.isEnabled() and not window.start_button.isEnabled()
+
+
+def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_path,
+                                                      monkeypatch):
+    bench_file = tmp_path / "bench.toml"
+    bench_file.write_text(Path(load_channel_map().source).read_text())
+    channels = load_channel_map(bench_file)
+
+    def bench():
+        return SimulatedBench(Model.TMD, seed=3, speed=5.0, block_size=50)
+
+    with SimulatedDaqmxServer(bench, channels,
+                              bridge_zero_mv_per_v={"tension_1": 0.05}) as server:
+        window = make_window(BenchChoice("ni", ni_grpc=server.address), bench_path=bench_file)
+        assert "tension_1:" in window.calibration_label.text()
+        connect(qtbot, window)
+        assert window.shunt_button.isEnabled()
+        click(qtbot, window.shunt_button)
+        qtbot.waitUntil(lambda: "calibration written" in messages(window), timeout=30000)
+        assert "shunt check passed" in messages(window)
+        assert {e.method for e in calibration.history(bench_file)} == {"shunt check"}
+        monkeypatch.setattr(QtWidgets.QMessageBox, "question",
+                            lambda *a, **k: QtWidgets.QMessageBox.StandardButton.Yes)
+        server.slack_cables = True
+        qtbot.waitUntil(window.tare_button.isEnabled, timeout=15000)
+        click(qtbot, window.tare_button)
+        qtbot.waitUntil(lambda: messages(window).count("calibration written") == 2,
+                        timeout=30000)
+        today = load_channel_map(bench_file)["tension_1"].calibration.date[:10]
+        assert f"tension_1: tare, {today}" in window.calibration_label.text()
+        zero = load_channel_map(bench_file)["tension_1"].bridge.zero_mv_per_v
+        assert zero == pytest.approx(0.05, abs=0.005)  # the server's zero balance
+        qtbot.waitUntil(lambda: window.monitor is not None and window.monitor.running)
+        window.shutdown()
