@@ -277,19 +277,26 @@ class MainWindow(QtWidgets.QMainWindow):
         return ""
 
     def _show_calibration(self) -> None:
+        """The calibration in use, channels of the same calibration on one line; too old ones
+        (and the warning) in amber on the NI backend."""
         status = calibration.calibration_status(self.options.channels)
         stale = {c.channel for c in status.stale}
-        lines = []
+        groups: dict[tuple[str, bool], list[str]] = {}
         for c in status.channels:
             when = "nominal, never calibrated" if c.age_days is None else (
                 f"{c.method}, {c.date[:10]} ({c.age_days:.0f} days)")
-            line = f"{c.channel}: {when}"
-            lines.append(f"<span style='color:#a05a00'>{line}</span>" if c.channel in stale
-                         else line)
+            groups.setdefault((when, c.channel in stale), []).append(c.channel)
+        real = not self._simulated and self.options.choice is not None
+        lines = []
+        for (when, old), names in groups.items():
+            line = f"{', '.join(names)}: {when}"
+            lines.append(f"<span style='color:#a05a00'>{line}</span>" if old and real else line)
         source = self.options.channels.source
-        self.calibration_label.setText(f"in use ({Path(source).name if source else 'bench'}):"
-                                       "<br>" + "<br>".join(lines))
-        self.calibration_warning.setText(status.warning())
+        head = f"in use ({Path(source).name if source else 'bench'}):"
+        if self._simulated:
+            head = "simulated bench, its sensors read in SI; the bench file's calibration:"
+        self.calibration_label.setText(head + "<br>" + "<br>".join(lines))
+        self.calibration_warning.setText(status.warning() if real else "")
 
     def _build_run_controls(self) -> QtWidgets.QWidget:
         box, layout = _group("3. Run")
