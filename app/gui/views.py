@@ -197,8 +197,8 @@ class DecayView(QtWidgets.QWidget):
                                  "time before now (s)")
         for plot in (self.overview, self.detail, self.tension):
             plot.addLegend(offset=(-10, 10), brush=pg.mkBrush(255, 255, 255, 210))
-            plot.getPlotItem().setClipToView(True)
         for plot in (self.detail, self.tension):  # the overview is an envelope already
+            plot.getPlotItem().setClipToView(True)
             plot.getPlotItem().setDownsampling(auto=True, mode="peak")
         layout.addWidget(self.overview, 0, 0, 1, 2)
         layout.addWidget(self.detail, 1, 0)
@@ -280,13 +280,13 @@ class DecayView(QtWidgets.QWidget):
         """Redraw the whole run from the envelope (1-2 Hz is enough)."""
         if self.envelope is None:
             return
+        end = self.envelope.samples_covered / self.rate_hz
+        self.overview.setXRange(0, max(end, 10.0), padding=0.01)  # first: the fill follows
         for name, row in self._rows.items():
             t, lo, hi = self.envelope.bounds(row)
             low, high, _ = self.bands_of[name]
             low.setData(t, lo * MM)
             high.setData(t, hi * MM)
-        end = self.envelope.samples_covered / self.rate_hz
-        self.overview.setXRange(0, max(end, 10.0), padding=0.01)
 
     def draw_detail(self, data: np.ndarray, *, tensions: bool = True) -> None:
         """The newest seconds (zeroed, SI), shape (channels, n), the last sample now;
