@@ -144,9 +144,8 @@ def redraw(app: QtWidgets.QApplication, folder: Path) -> None:
     t = np.arange(n) / channels.rate_hz
     raw_frames = 10
     start = time.perf_counter()
-    for items in view.bands_of.values():
-        for item in items:
-            item.setVisible(False)
+    for curve in view.curves.values():
+        curve.setVisible(False)
     raw = [view.overview.plot([], []) for _ in range(2)]
     for _ in range(raw_frames):  # the naive way: the raw 20-minute arrays at each frame
         for row, curve in enumerate(raw):
@@ -157,10 +156,9 @@ def redraw(app: QtWidgets.QApplication, folder: Path) -> None:
     w.shutdown()
     w.close()
     assert view.envelope is not None
-    points = 2 * view.envelope.bounds(0)[0].size
+    points = view.envelope.curve(0)[0].size
     print(f"2. redraw with a 20-minute record on screen ({n} samples x 6 channels):")
-    print(f"   envelope (min and max of {points // 2} bins per channel, filled) + last 10 s + "
-          "tensions: "
+    print(f"   envelope ({points // 2} bins per channel, their extremes) + last 10 s + tensions: "
           f"{envelope_fps:5.1f} frames/s (target >= 20)")
     print(f"   raw arrays each frame, pyqtgraph peak downsampling (baseline): {raw_fps:5.1f} "
           "frames/s; "

@@ -1,8 +1,10 @@
 """A min/max envelope of a whole run, built block by block, for drawing 20 minutes at once.
 
-Each bin of ``bin_size`` samples keeps its minimum and maximum; the curve is the bins' min and
-max interleaved, so a line through it covers every sample's excursion with 2 points per bin.
-Preallocated for the longest run; adding a block touches only its bins.
+Each bin of ``bin_size`` samples keeps its minimum and its maximum and when they happened; the
+curve goes through each bin's two extremes in time order (the M4 idea without first and last):
+a line through it covers every sample's excursion with 2 points per bin, looks like the signal
+while bins are wider than pixels and like a solid band when they are narrower. Preallocated for
+the longest run; adding a block touches only its bins.
 """
 
 from __future__ import annotations
@@ -25,9 +27,9 @@ class MinMaxEnvelope:
         self.rate_hz = rate_hz
         self.max_samples = max_samples
         n_bins = math.ceil(max_samples / self.bin_size)
-        centres = (np.arange(n_bins) + 0.5) * self.bin_size / rate_hz
-        self._x = np.repeat(centres, 2)
-        self._y = np.full((n_channels, 2 * n_bins), np.nan)  # min, max, min, max, ...
+        shape = (n_channels, n_bins)
+        self._lo, self._hi = np.full(shape, np.nan), np.full(shape, np.nan)
+        self._lo_at, self._hi_at = np.zeros(shape, np.int64), np.zeros(shape, np.int64)
         self._bins = 0
 
     @property
@@ -41,23 +43,40 @@ class MinMaxEnvelope:
         if end <= first_index:
             return
         data = data[:, : end - first_index]
-        b0, b1 = first_index // self.bin_size, (end - 1) // self.bin_size + 1
-        padded = np.full((data.shape[0], (b1 - b0) * self.bin_size), np.nan)
-        offset = first_index - b0 * self.bin_size
+        bs = self.bin_size
+        b0, b1 = first_index // bs, (end - 1) // bs + 1
+        padded = np.full((data.shape[0], (b1 - b0) * bs), np.nan)
+        offset = first_index - b0 * bs
         padded[:, offset:offset + data.shape[1]] = data
-        bins = padded.reshape(data.shape[0], b1 - b0, self.bin_size)
-        lo = self._y[:, 2 * b0:2 * b1:2]
-        hi = self._y[:, 2 * b0 + 1:2 * b1:2]
-        lo[...] = np.fmin(lo, np.fmin.reduce(bins, axis=2))
-        hi[...] = np.fmax(hi, np.fmax.reduce(bins, axis=2))
+        bins = padded.reshape(data.shape[0], b1 - b0, bs)
+        starts = (b0 + np.arange(b1 - b0)) * bs
+        empty = np.isnan(bins)
+        lo_at = starts + np.where(empty, np.inf, bins).argmin(axis=2)
+        hi_at = starts + np.where(empty, -np.inf, bins).argmax(axis=2)
+        lo, hi = np.fmin.reduce(bins, axis=2), np.fmax.reduce(bins, axis=2)
+        old_lo, old_hi = self._lo[:, b0:b1], self._hi[:, b0:b1]
+        new_lo = ~(old_lo <= lo)  # also where the bin was empty (NaN)
+        new_hi = ~(old_hi >= hi)
+        self._lo_at[:, b0:b1] = np.where(new_lo, lo_at, self._lo_at[:, b0:b1])
+        self._hi_at[:, b0:b1] = np.where(new_hi, hi_at, self._hi_at[:, b0:b1])
+        old_lo[...] = np.where(new_lo, lo, old_lo)
+        old_hi[...] = np.where(new_hi, hi, old_hi)
         self._bins = max(self._bins, b1)
 
-    def bounds(self, row: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(bin centre times in s from sample 0, bin minima, bin maxima); views."""
-        n = 2 * self._bins
-        return self._x[:n:2], self._y[row, :n:2], self._y[row, 1:n:2]
-
     def curve(self, row: int) -> tuple[np.ndarray, np.ndarray]:
-        """(time of each point in s from sample 0, value); views, valid until the next add."""
-        n = 2 * self._bins
-        return self._x[:n], self._y[row, :n]
+        """(time of each point in s from sample 0, value): each bin's two extremes in time
+        order, 2 points per bin."""
+        n = self._bins
+        lo, hi = self._lo[row, :n], self._hi[row, :n]
+        lo_at, hi_at = self._lo_at[row, :n], self._hi_at[row, :n]
+        low_first = lo_at <= hi_at
+        x = np.empty(2 * n)
+        y = np.empty(2 * n)
+        x[0::2] = np.where(low_first, lo_at, hi_at)
+        x[1::2] = np.where(low_first, hi_at, lo_at)
+        y[0::2] = np.where(low_first, lo, hi)
+        y[1::2] = np.where(low_first, hi, lo)
+        gap = np.repeat(np.isnan(lo), 2)  # an empty bin: no time either
+        x = x / self.rate_hz
+        x[gap] = np.nan
+        return x, y

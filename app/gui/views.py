@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6 import QtCore, QtGui, QtWidgets
+from PySide6 import QtCore, QtWidgets
 
 from app.gui.envelope import MinMaxEnvelope
 from daq.channels import ChannelKind, ChannelMap
@@ -205,19 +205,10 @@ class DecayView(QtWidgets.QWidget):
         layout.addWidget(self.tension, 1, 1)
         layout.setRowStretch(0, 3)
         layout.setRowStretch(1, 2)
-        # each bin's min and max, the band between them filled: solid at 20 minutes, a thick
-        # trace of the oscillation at the start
-        self.bands_of: dict[str, tuple[pg.PlotDataItem, pg.PlotDataItem, pg.FillBetweenItem]]
-        self.bands_of = {}
-        for name in ("z2", "z1"):
-            colour = PENS[name].color()
-            lo, hi = (self.overview.plot([], [], pen=pg.mkPen(colour, width=1)) for _ in "lh")
-            fill_colour = QtGui.QColor(colour)
-            fill_colour.setAlpha(120)
-            fill = pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(fill_colour))
-            self.overview.addItem(fill)
-            self.overview.getPlotItem().legend.addItem(hi, f"{name} (min/max per bin)")
-            self.bands_of[name] = (lo, hi, fill)
+        # through each bin's extremes in time order: the signal at the start, a solid band at
+        # 20 minutes; as fast as a plain line (a filled polygon is 20 times slower to draw)
+        self.curves = {name: self.overview.plot([], [], pen=PENS[name], name=name)
+                       for name in ("z2", "z1")}
         self.detail_curves = {name: self.detail.plot([], [], pen=PENS[name], name=name)
                               for name in ("z2", "z1")}  # z1 on top
         self.tension_curves = [
@@ -250,12 +241,7 @@ class DecayView(QtWidgets.QWidget):
         self._tension_rows = [channels.index(n) for n in channels.names if n.startswith("tension")]
         self.envelope = MinMaxEnvelope(len(channels.names), max_samples, channels.rate_hz)
         self.rate_hz = channels.rate_hz
-        for name, (lo, hi, fill) in self.bands_of.items():
-            for item in (lo, hi, fill):
-                item.setVisible(name in self._rows)
-            lo.setData([], [])
-            hi.setData([], [])
-        for name, curve in self.detail_curves.items():
+        for name, curve in (*self.curves.items(), *self.detail_curves.items()):
             curve.setData([], [])
             curve.setVisible(name in self._rows)
         for curve in self.tension_curves:
@@ -281,12 +267,10 @@ class DecayView(QtWidgets.QWidget):
         if self.envelope is None:
             return
         end = self.envelope.samples_covered / self.rate_hz
-        self.overview.setXRange(0, max(end, 10.0), padding=0.01)  # first: the fill follows
+        self.overview.setXRange(0, max(end, 10.0), padding=0.01)
         for name, row in self._rows.items():
-            t, lo, hi = self.envelope.bounds(row)
-            low, high, _ = self.bands_of[name]
-            low.setData(t, lo * MM)
-            high.setData(t, hi * MM)
+            x, y = self.envelope.curve(row)
+            self.curves[name].setData(x, y * MM)
 
     def draw_detail(self, data: np.ndarray, *, tensions: bool = True) -> None:
         """The newest seconds (zeroed, SI), shape (channels, n), the last sample now;
