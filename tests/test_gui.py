@@ -213,8 +213,7 @@ KILLED_RUN = textwrap.dedent("""
     import os, signal, sys
     from analysis import Model
     from daq.acquisition import Acquisition, AcquisitionSettings
-    from daq import calibration
-from daq.channels import load_channel_map
+    from daq.channels import load_channel_map
     from daq.recording import RecordingWriter, RunMetadata
     from daq.simulated import SimulatedBench
 
