@@ -923,6 +923,9 @@ class MainWindow(QtWidgets.QMainWindow):
         snap = worker.poll()
         for rep in snap.finished:
             self._add_result(rep)
+            protocol = worker.runner.protocols[0]
+            self._fill_table2(protocol, worker.runner.nominal_settling_time_s.get(protocol.name),
+                              self.results, final=False)
         acq = snap.acquisition
         protocol = worker.runner.protocols[0]
         if acq is not None and acq is not self._acq:
@@ -1036,7 +1039,9 @@ class MainWindow(QtWidgets.QMainWindow):
             passed = "all passed" if summary.all_passed else "not all passed"
             self.message(f"run {state.value}: {passed}; report {worker.report}",
                          error=state is RunState.FAILED)
-            self._fill_table2(worker)
+            for p in summary.protocols:  # one protocol per run in the window
+                self._fill_table2(p.protocol, p.simulated_settling_time_s, list(p.repetitions),
+                                  final=True)
         self.guidance.setText(f"Run {state.value}. See Results; Start runs the protocol again.")
         self.tabs.setCurrentIndex(2)
         self.status_time.setText("")
@@ -1071,24 +1076,21 @@ class MainWindow(QtWidgets.QMainWindow):
                      f"-> {rep.path}", error=rep.verdict is Verdict.ERROR)
         self.rep_table.selectRow(row)
 
-    def _fill_table2(self, worker: RunWorker) -> None:
-        summary = worker.summary
-        assert summary is not None
-        self.table2.setColumnCount(len(summary.protocols))
-        self.table2.setHorizontalHeaderLabels([p.protocol.name for p in summary.protocols])
-        most = max((p.protocol.repetitions for p in summary.protocols), default=0)
-        self.table2.setRowCount(most + 1)
-        self.table2.setVerticalHeaderLabels(["Simulated", *[f"Test {k}" for k in
-                                                            range(1, most + 1)]])
-        for col, p in enumerate(summary.protocols):
-            self.table2.setItem(0, col, QtWidgets.QTableWidgetItem(
-                _fmt(p.simulated_settling_time_s)))
-            for k in range(1, most + 1):
-                rep = next((r for r in p.repetitions if r.index == k), None)
-                text = "not run" if rep is None else (
-                    rep.verdict.value if rep.settling_time_s is None else
-                    _fmt(rep.settling_time_s))
-                self.table2.setItem(k, col, QtWidgets.QTableWidgetItem(text))
+    def _fill_table2(self, protocol: Protocol, simulated_s: float | None,
+                     repetitions: list[RepetitionResult], *, final: bool) -> None:
+        """The Table 2-like column of the protocol: simulated, then each test (filled as the
+        repetitions finish; ``final``: the ones not run say so)."""
+        self.table2.setColumnCount(1)
+        self.table2.setHorizontalHeaderLabels([protocol.name])
+        n = protocol.repetitions
+        self.table2.setRowCount(n + 1)
+        self.table2.setVerticalHeaderLabels(["Simulated", *[f"Test {k}" for k in range(1, n + 1)]])
+        self.table2.setItem(0, 0, QtWidgets.QTableWidgetItem(_fmt(simulated_s)))
+        for k in range(1, n + 1):
+            rep = next((r for r in repetitions if r.index == k), None)
+            text = ("not run" if final else "") if rep is None else (
+                rep.verdict.value if rep.settling_time_s is None else _fmt(rep.settling_time_s))
+            self.table2.setItem(k, 0, QtWidgets.QTableWidgetItem(text))
 
     @QtCore.Slot()
     def _show_selected_repetition(self) -> None:
