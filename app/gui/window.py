@@ -111,8 +111,11 @@ class MainWindow(QtWidgets.QMainWindow):
         self._calibrating = False
         self._cal_job: concurrent.futures.Future | None = None
         self._cal_done = None
-        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="review")
+        # one thread for the window's short jobs off the GUI thread: a recording's review, a
+        # calibration measurement
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="window-job")
         self._review_job: concurrent.futures.Future | None = None
+        self._review_path: Path | None = None
         self.setWindowTitle("cdpr-bench: release tests")
         self._build()
         self._load_protocols(options.protocol)
