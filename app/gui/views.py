@@ -15,7 +15,7 @@ from daq.channels import ChannelKind, ChannelMap
 
 MM = 1e3
 PENS = {"z1": pg.mkPen("#1f5fbf", width=1), "z2": pg.mkPen("#d07a00", width=1),
-        "sim": pg.mkPen("#222222", width=1, style=QtCore.Qt.PenStyle.DashLine),
+        "sim": pg.mkPen((20, 20, 20, 170), width=1, style=QtCore.Qt.PenStyle.DashLine),
         "band": pg.mkPen("#2a9d3a", width=1, style=QtCore.Qt.PenStyle.DotLine),
         "release": pg.mkPen("#888888", width=1, style=QtCore.Qt.PenStyle.DashLine)}
 TENSION_COLOURS = ("#7b2d8b", "#b03060", "#2f7f7f", "#5a6b1f")
