@@ -241,20 +241,22 @@ def test_reopening_the_file_of_a_killed_run(qtbot, make_window, tmp_path, monkey
     monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
                         lambda *a, **k: (str(path), ""))
     window.tabs.setCurrentIndex(3)
-    click(qtbot, window.review_open)
-    qtbot.waitUntil(lambda: window.review is not None, timeout=30000)
-    assert "interrupted at sample" in window.review_info.text()
-    kinds = [window.events_table.item(r, 1).text() for r in range(window.events_table.rowCount())]
+    click(qtbot, window.review_tab.open_button)
+    qtbot.waitUntil(lambda: window.review_tab.review is not None, timeout=30000)
+    assert "interrupted at sample" in window.review_tab.info.text()
+    events = window.review_tab.events
+    kinds = [events.item(r, 1).text() for r in range(events.rowCount())]
     assert kinds[:3] == ["zeroed", "armed", "release"]
-    assert window.review.decay.t[-1] > 39.0  # at least the 40 s flushed before the kill
-    assert window.review.comparison is not None
-    assert window.review_plot.simulated.getData()[0].size > 0
+    review = window.review_tab.review
+    assert review.decay.t[-1] > 39.0  # at least the 40 s flushed before the kill
+    assert review.comparison is not None
+    assert window.review_tab.plot.simulated.getData()[0].size > 0
     bad = tmp_path / "not.h5"
     bad.write_text("not a recording")
     monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
                         lambda *a, **k: (str(bad), ""))
-    click(qtbot, window.review_open)
-    qtbot.waitUntil(lambda: "cannot open" in window.review_info.text(), timeout=10000)
+    click(qtbot, window.review_tab.open_button)
+    qtbot.waitUntil(lambda: "cannot open" in window.review_tab.info.text(), timeout=10000)
     assert "not an HDF5 file" in messages(window)
 
 

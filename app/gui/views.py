@@ -24,6 +24,11 @@ GOOD, WARN, BAD = "#c8f0c8", "#ffe4a8", "#ffb3b3"
 pg.setConfigOptions(antialias=False, background="w", foreground="k")
 
 
+def fmt(value: float | None, digits: int = 2) -> str:
+    """A number for a table cell; an em dash for none."""
+    return "—" if value is None else f"{value:.{digits}f}"
+
+
 def display_unit(kind: ChannelKind) -> tuple[str, float]:
     """(unit shown, factor from SI): mm for lasers, N for load cells."""
     return ("mm", MM) if kind is ChannelKind.LASER else ("N", 1.0)

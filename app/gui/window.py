@@ -17,9 +17,17 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from analysis import Parameters, cables
 from app.backend_options import before_ni_run
-from app.gui.review import Review, load_review
+from app.gui.review_tab import ReviewTab
 from app.gui.state import RunState, controls
-from app.gui.views import MM, DecayView, LiveValues, OverlayPlot, PretensionView, Z1Gauge
+from app.gui.views import (
+    MM,
+    DecayView,
+    LiveValues,
+    OverlayPlot,
+    PretensionView,
+    Z1Gauge,
+    fmt,
+)
 from app.gui.worker import RunWorker
 from app.protocol import Protocol, ProtocolError, load_protocol
 from app.release_tests import BenchChoice, backend_factory, monitor_backend, ni_backend_for
@@ -29,7 +37,6 @@ from daq.acquisition import Acquisition, Phase
 from daq.channels import ChannelKind, ChannelMap, load_channel_map
 from daq.errors import DaqError
 from daq.monitor import Monitor
-from daq.reader import RecordingFormatError
 from daq.simulated import SimulatedBench
 
 TICK_MS = 40
@@ -85,10 +92,6 @@ def _button(text: str, name: str, slot) -> QtWidgets.QPushButton:
     return button
 
 
-def _fmt(value: float | None, digits: int = 2) -> str:
-    return "—" if value is None else f"{value:.{digits}f}"
-
-
 class MainWindow(QtWidgets.QMainWindow):
     """See the module docstring; ``state`` decides which controls are enabled."""
 
@@ -102,7 +105,6 @@ class MainWindow(QtWidgets.QMainWindow):
         self.monitor: Monitor | None = None
         self.worker: RunWorker | None = None
         self.results: list[RepetitionResult] = []
-        self.review: Review | None = None
         self.report_path: Path | None = None
         self._acq: Acquisition | None = None
         self._cursor = 0
@@ -114,8 +116,6 @@ class MainWindow(QtWidgets.QMainWindow):
         # one thread for the window's short jobs off the GUI thread: a recording's review, a
         # calibration measurement
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="window-job")
-        self._review_job: concurrent.futures.Future | None = None
-        self._review_path: Path | None = None
         self.setWindowTitle("cdpr-bench: release tests")
         self._build()
         self._load_protocols(options.protocol)
@@ -158,7 +158,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.tabs.addTab(self._build_setup_tab(), "Set-up")
         self.tabs.addTab(self._build_run_tab(), "Run")
         self.tabs.addTab(self._build_results_tab(), "Results")
-        self.tabs.addTab(self._build_review_tab(), "Review")
+        self.review_tab = ReviewTab(self._pool, self.options.out_root, self.message)
+        self.tabs.addTab(self.review_tab, "Review")
         self.messages = QtWidgets.QPlainTextEdit()
         self.messages.setObjectName("messages")
         self.messages.setReadOnly(True)
@@ -404,34 +405,6 @@ class MainWindow(QtWidgets.QMainWindow):
         layout.setColumnStretch(1, 1)
         return page
 
-    def _build_review_tab(self) -> QtWidgets.QWidget:
-        page = QtWidgets.QWidget()
-        layout = QtWidgets.QGridLayout(page)
-        row = QtWidgets.QHBoxLayout()
-        self.review_open = _button("Open recording…", "open_recording", self._ask_recording)
-        self.review_reload = _button("Reload", "reload_recording", self._reload_review)
-        self.review_reload.setEnabled(False)
-        row.addWidget(self.review_open)
-        row.addWidget(self.review_reload)
-        row.addStretch(1)
-        layout.addLayout(row, 0, 0, 1, 2)
-        self.review_info = _label("No recording open. File > Open recording (Ctrl+O).",
-                                  name="review_info")
-        self.review_info.setMinimumWidth(520)
-        self.review_info.setAlignment(QtCore.Qt.AlignmentFlag.AlignTop)
-        layout.addWidget(self.review_info, 1, 0)
-        self.events_table = QtWidgets.QTableWidget(0, 3)
-        self.events_table.setObjectName("events")
-        self.events_table.setHorizontalHeaderLabels(["time (s)", "event", "message"])
-        self.events_table.horizontalHeader().setStretchLastSection(True)
-        self.events_table.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
-        layout.addWidget(self.events_table, 1, 1)
-        self.review_plot = OverlayPlot("recorded decay and the model from its release")
-        layout.addWidget(self.review_plot, 2, 0, 1, 2)
-        layout.setRowStretch(2, 3)
-        layout.setColumnStretch(1, 1)
-        return page
-
     @property
     def _simulated(self) -> bool:
         return self.options.choice is not None and self.options.choice.simulated
@@ -476,7 +449,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.start_button.setEnabled(c.start)
         self.release_button.setEnabled(c.release)
         self.abort_button.setEnabled(c.abort and not self._aborting)
-        self.review_open.setEnabled(c.open_recording)
+        self.review_tab.open_button.setEnabled(c.open_recording)
         self.open_recording_action.setEnabled(c.open_recording)
         self.status_state.setText(f"state: {self.state.value}")
 
@@ -1065,8 +1038,8 @@ class MainWindow(QtWidgets.QMainWindow):
         row = self.rep_table.rowCount()
         self.rep_table.insertRow(row)
         rms = None if rep.rms_residual_m is None else rep.rms_residual_m * MM
-        cells = [str(rep.index), _fmt(rep.settling_time_s), _fmt(rep.simulated_settling_time_s),
-                 _fmt(rms, 3), rep.verdict.value, "; ".join(rep.reasons), Path(rep.path).name]
+        cells = [str(rep.index), fmt(rep.settling_time_s), fmt(rep.simulated_settling_time_s),
+                 fmt(rms, 3), rep.verdict.value, "; ".join(rep.reasons), Path(rep.path).name]
         for col, text in enumerate(cells):
             item = QtWidgets.QTableWidgetItem(text)
             item.setToolTip(rep.path if col == 6 else text)
@@ -1088,11 +1061,11 @@ class MainWindow(QtWidgets.QMainWindow):
         n = protocol.repetitions
         self.table2.setRowCount(n + 1)
         self.table2.setVerticalHeaderLabels(["Simulated", *[f"Test {k}" for k in range(1, n + 1)]])
-        self.table2.setItem(0, 0, QtWidgets.QTableWidgetItem(_fmt(simulated_s)))
+        self.table2.setItem(0, 0, QtWidgets.QTableWidgetItem(fmt(simulated_s)))
         for k in range(1, n + 1):
             rep = next((r for r in repetitions if r.index == k), None)
             text = ("not run" if final else "") if rep is None else (
-                rep.verdict.value if rep.settling_time_s is None else _fmt(rep.settling_time_s))
+                rep.verdict.value if rep.settling_time_s is None else fmt(rep.settling_time_s))
             self.table2.setItem(k, 0, QtWidgets.QTableWidgetItem(text))
 
     @QtCore.Slot()
@@ -1110,8 +1083,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.result_plot.show_decay(d.t, d.z1 - d.z_eq, None if d.z2 is None else d.z2 - d.z_eq,
                                     rep.simulated_z1, band, rep.settling_time_s)
         self.result_plot.set_title(f"test {rep.index}: {rep.verdict.value}, settling "
-                                  f"{_fmt(rep.settling_time_s)} s (simulated "
-                                  f"{_fmt(rep.simulated_settling_time_s)} s)")
+                                  f"{fmt(rep.settling_time_s)} s (simulated "
+                                  f"{fmt(rep.simulated_settling_time_s)} s)")
 
     def _band_of(self, rep: RepetitionResult) -> float:
         entry = next((e for e in self.entries if e.protocol and e.protocol.name == rep.protocol),
@@ -1127,77 +1100,13 @@ class MainWindow(QtWidgets.QMainWindow):
 
     @QtCore.Slot()
     def _ask_recording(self) -> None:
-        path, _ = QtWidgets.QFileDialog.getOpenFileName(
-            self, "Open a recording", str(self.options.out_root), "Recordings (*.h5 *.hdf5)")
-        if path:
-            self.open_recording(Path(path))
+        self.tabs.setCurrentIndex(3)
+        self.review_tab.ask()
 
     def open_recording(self, path: Path) -> None:
-        """Read and analyse ``path`` in the background; shown in the Review tab."""
-        if self._review_job is not None:
-            self.message("a recording is still loading", error=True)
-            return
-        self.review_info.setText(f"loading {path}…")
+        """Review ``path`` (read and analysed off the GUI thread) in the Review tab."""
         self.tabs.setCurrentIndex(3)
-        self._review_path = path
-        self._review_job = self._pool.submit(load_review, path)
-
-    @QtCore.Slot()
-    def _reload_review(self) -> None:
-        if self.review is not None:
-            self.open_recording(self.review.path)
-
-    def _show_review_job(self) -> None:
-        job = self._review_job
-        if job is None or not job.done():
-            return
-        self._review_job = None
-        try:
-            review = job.result()
-        except RecordingFormatError as err:
-            self.review_info.setText(f"<b>cannot open</b>: {err}")
-            self.message(f"cannot open the recording: {err}", error=True)
-            return
-        except Exception as err:  # a damaged file must not take the window down
-            self.review_info.setText(f"<b>cannot analyse</b>: {type(err).__name__}: {err}")
-            self.message(f"cannot analyse {self._review_path}: {type(err).__name__}: {err}",
-                         error=True)
-            return
-        self.review = review
-        self.review_reload.setEnabled(True)
-        self._show_review(review)
-        self.message(f"opened {review.path}: {review.verdict}")
-
-    def _show_review(self, r: Review) -> None:
-        m, c = r.measured, r.comparison
-        lines = [f"<b>{r.path.name}</b>: {r.verdict}",
-                 f"model {r.model.value if r.model else 'not named'}; "
-                 f"{r.t.size} samples at {r.rate_hz:g} Hz ({r.t.size / r.rate_hz:.1f} s); "
-                 f"operator {r.operator or 'not given'}; note {r.note or 'none'}"]
-        if m is not None:
-            lines.append(f"settling ({r.band:.0%} band): "
-                         + (f"{m.time_s:.2f} s" if m.settled else "not settled in the record"))
-        if c is not None:
-            sim = c.simulated
-            lines.append(f"model from the measured release ({c.release_displacement_m * MM:+.2f}"
-                         f" mm): settling {_fmt(sim.time_s if sim.settled else None)} s; RMS "
-                         f"residual {c.rms_residual_m * MM:.3f} mm")
-        if r.analysis_note:
-            lines.append(r.analysis_note)
-        self.review_info.setText("<br>".join(lines))
-        self.events_table.setRowCount(len(r.events))
-        for row, e in enumerate(r.events):
-            for col, text in enumerate((f"{e.sample_index / r.rate_hz:.3f}", e.kind, e.message)):
-                self.events_table.setItem(row, col, QtWidgets.QTableWidgetItem(text))
-        self.events_table.resizeColumnsToContents()
-        d = r.decay
-        if d is None or d.t.size < 2:
-            self.review_plot.clear_decay()
-            return
-        band = None if m is None else m.threshold_m
-        self.review_plot.show_decay(d.t, d.z1 - d.z_eq, None if d.z2 is None else d.z2 - d.z_eq,
-                                    None if c is None else c.simulated_z1, band,
-                                    m.time_s if m is not None and m.settled else None)
+        self.review_tab.open(path)
 
     # -- the timer ----------------------------------------------------------------------------
 
@@ -1209,7 +1118,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 self._show_run()
             elif self.monitor is not None:
                 self._show_monitor()
-            self._show_review_job()
+            self.review_tab.poll()
             self._show_calibration_job()
         except Exception as err:  # a display error is logged and shown, never fatal
             self.log.exception("display error")
