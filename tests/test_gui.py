@@ -281,8 +281,8 @@ def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_pa
     with SimulatedDaqmxServer(bench, channels,
                               bridge_zero_mv_per_v={"tension_1": 0.05}) as server:
         window = make_window(BenchChoice("ni", ni_grpc=server.address), bench_path=bench_file)
-        assert "tension_4: nominal, never calibrated" in window.calibration_label.text()
-        assert "never calibrated" in window.calibration_warning.text()
+        assert "tension_4: nominal, never calibrated" in window.calibration_panel.label.text()
+        assert "never calibrated" in window.calibration_panel.warning.text()
         connect(qtbot, window)
         warned = []
         no = QtWidgets.QMessageBox.StandardButton.No
@@ -290,21 +290,21 @@ def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_pa
                             lambda *a, **k: warned.append(a[2]) or no)
         click(qtbot, window.start_button)  # an old calibration: asked, declined, not started
         assert warned and "never calibrated" in warned[0] and window.worker is None
-        assert window.shunt_button.isEnabled()
-        click(qtbot, window.shunt_button)
+        assert window.calibration_panel.shunt_button.isEnabled()
+        click(qtbot, window.calibration_panel.shunt_button)
         qtbot.waitUntil(lambda: "calibration written" in messages(window), timeout=30000)
         assert "shunt check passed" in messages(window)
         assert {e.method for e in calibration.history(bench_file)} == {"shunt check"}
         monkeypatch.setattr(QtWidgets.QMessageBox, "question",
                             lambda *a, **k: QtWidgets.QMessageBox.StandardButton.Yes)
         server.slack_cables = True
-        qtbot.waitUntil(window.tare_button.isEnabled, timeout=15000)
-        click(qtbot, window.tare_button)
+        qtbot.waitUntil(window.calibration_panel.tare_button.isEnabled, timeout=15000)
+        click(qtbot, window.calibration_panel.tare_button)
         qtbot.waitUntil(lambda: messages(window).count("calibration written") == 2,
                         timeout=30000)
         today = load_channel_map(bench_file)["tension_1"].calibration.date[:10]
         assert f"tension_1, tension_2, tension_3, tension_4: tare, {today}" in (
-            window.calibration_label.text())
+            window.calibration_panel.label.text())
         zero = load_channel_map(bench_file)["tension_1"].bridge.zero_mv_per_v
         assert zero == pytest.approx(0.05, abs=0.005)  # the server's zero balance
         qtbot.waitUntil(lambda: window.monitor is not None and window.monitor.running)

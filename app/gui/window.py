@@ -17,6 +17,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from analysis import Parameters, cables
 from app.backend_options import before_ni_run
+from app.gui.calibration_panel import CalibrationPanel
 from app.gui.review_tab import ReviewTab
 from app.gui.state import RunState, controls
 from app.gui.views import (
@@ -30,11 +31,11 @@ from app.gui.views import (
 )
 from app.gui.worker import RunWorker
 from app.protocol import Protocol, ProtocolError, load_protocol
-from app.release_tests import BenchChoice, backend_factory, monitor_backend, ni_backend_for
+from app.release_tests import BenchChoice, backend_factory, monitor_backend
 from app.runner import MAX_NOTE_CHARS, MAX_OPERATOR_CHARS, RepetitionResult, RunnerStage, Verdict
 from daq import calibration
 from daq.acquisition import Acquisition, Phase
-from daq.channels import ChannelKind, ChannelMap, load_channel_map
+from daq.channels import ChannelMap
 from daq.errors import DaqError
 from daq.monitor import Monitor
 from daq.simulated import SimulatedBench
@@ -110,9 +111,6 @@ class MainWindow(QtWidgets.QMainWindow):
         self._cursor = 0
         self._ticks = 0
         self._aborting = False
-        self._calibrating = False
-        self._cal_job: concurrent.futures.Future | None = None
-        self._cal_done = None
         # one thread for the window's short jobs off the GUI thread: a recording's review, a
         # calibration measurement
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="window-job")
@@ -145,7 +143,11 @@ class MainWindow(QtWidgets.QMainWindow):
         column.addWidget(self._build_protocol())
         column.addWidget(self._build_operator())
         column.addWidget(self._build_bench())
-        column.addWidget(self._build_calibration())
+        self.calibration_panel = CalibrationPanel(
+            self._pool, self.options.choice, self.options.bench_path, self.options.channels,
+            message=self.message, pause=self._pause_for_calibration, resume=self._start_monitor,
+            on_saved=self._channels_saved)
+        column.addWidget(self.calibration_panel)
         column.addWidget(self._build_run_controls())
         column.addStretch(1)
         scroll = QtWidgets.QScrollArea()
@@ -247,60 +249,6 @@ class MainWindow(QtWidgets.QMainWindow):
         self.devices_label = _label("not connected", name="devices")
         layout.addWidget(self.devices_label)
         return box
-
-    def _build_calibration(self) -> QtWidgets.QWidget:
-        box, layout = _group("Calibration")
-        self.calibration_label = _label(name="calibration")
-        self.calibration_label.setTextFormat(QtCore.Qt.TextFormat.RichText)
-        layout.addWidget(self.calibration_label)
-        self.calibration_warning = _label(name="calibration_warning")
-        self.calibration_warning.setStyleSheet("color: #a05a00;")
-        layout.addWidget(self.calibration_warning)
-        row = QtWidgets.QHBoxLayout()
-        self.tare_button = _button("Tare…", "tare", self.tare_load_cells)
-        self.laser_button = _button("Laser two-point…", "laser_calibration",
-                                    self.calibrate_laser)
-        self.shunt_button = _button("Shunt check", "shunt_check", self.check_shunts)
-        self.calibration_buttons = (self.tare_button, self.laser_button, self.shunt_button)
-        for b in self.calibration_buttons:
-            row.addWidget(b)
-        layout.addLayout(row)
-        why = self._calibration_unavailable()
-        for b in self.calibration_buttons:
-            b.setToolTip(why or "measures through the NI backend and writes the result, dated, "
-                         f"into {self.options.bench_path} (the previous file kept as a backup)")
-        self._show_calibration()
-        return box
-
-    def _calibration_unavailable(self) -> str:
-        """Why the calibration actions cannot run here ('' when they can)."""
-        if self.options.choice is None or self.options.choice.simulated:
-            return "the simulated bench reads in SI: nothing to calibrate (the NI backend can)"
-        if self.options.bench_path is None:
-            return "start with --bench FILE.toml: the calibration is written into that file"
-        return ""
-
-    def _show_calibration(self) -> None:
-        """The calibration in use, channels of the same calibration on one line; too old ones
-        (and the warning) in amber on the NI backend."""
-        status = calibration.calibration_status(self.options.channels)
-        stale = {c.channel for c in status.stale}
-        groups: dict[tuple[str, bool], list[str]] = {}
-        for c in status.channels:
-            when = "nominal, never calibrated" if c.age_days is None else (
-                f"{c.method}, {c.date[:10]} ({c.age_days:.0f} days)")
-            groups.setdefault((when, c.channel in stale), []).append(c.channel)
-        real = not self._simulated and self.options.choice is not None
-        lines = []
-        for (when, old), names in groups.items():
-            line = f"{', '.join(names)}: {when}"
-            lines.append(f"<span style='color:#a05a00'>{line}</span>" if old and real else line)
-        source = self.options.channels.source
-        head = f"in use ({Path(source).name if source else 'bench'}):"
-        if self._simulated:
-            head = "simulated bench, its sensors read in SI; the bench file's calibration:"
-        self.calibration_label.setText(head + "<br>" + "<br>".join(lines))
-        self.calibration_warning.setText(status.warning() if real else "")
 
     def _build_run_controls(self) -> QtWidgets.QWidget:
         box, layout = _group("3. Run")
@@ -435,18 +383,17 @@ class MainWindow(QtWidgets.QMainWindow):
     def _refresh_controls(self) -> None:
         c = controls(self.state, manual_release=self.manual_release.isChecked(),
                      holding=self._holding(), protocol_ok=self.protocol is not None)
+        free = not self.calibration_panel.busy  # a calibration measurement has the hardware
         for widget in (self.protocol_combo, self.protocol_open, self.operator_edit,
                        self.note_edit, self.manual_release, *self.adjust_edits.values()):
-            widget.setEnabled(c.choose_work)
-        self.open_protocol_action.setEnabled(c.choose_work)
+            widget.setEnabled(c.choose_work and free)
+        self.open_protocol_action.setEnabled(c.choose_work and free)
         self.connect_button.setEnabled(c.connect and self.protocol is not None
                                        and self.options.choice is not None)
-        self.disconnect_button.setEnabled(c.disconnect)
-        self.zero_button.setEnabled(c.zero)
-        for b in self.calibration_buttons:
-            b.setEnabled(c.calibrate and not self._calibrating
-                         and not self._calibration_unavailable())
-        self.start_button.setEnabled(c.start)
+        self.disconnect_button.setEnabled(c.disconnect and free)
+        self.zero_button.setEnabled(c.zero and free)
+        self.calibration_panel.set_allowed(c.calibrate)
+        self.start_button.setEnabled(c.start and free)
         self.release_button.setEnabled(c.release)
         self.abort_button.setEnabled(c.abort and not self._aborting)
         self.review_tab.open_button.setEnabled(c.open_recording)
@@ -683,115 +630,15 @@ class MainWindow(QtWidgets.QMainWindow):
         if values is not None:
             self.gauge.show_z1(float(values[m.channels.index("z1")]))
 
-    # -- calibration (daq.calibration, as cdpr-bench calibrate) -------------------------------
-
-    def _calibrate(self, what: str, measure, done) -> None:
-        """Stop the monitor, run ``measure(source)`` off the GUI thread, then ``done(result)``
-        here; the bench is monitored again afterwards."""
-        assert self.options.choice is not None
+    def _pause_for_calibration(self) -> None:
         self._stop_monitor()
-        self._calibrating = True
-        self._refresh_controls()
-        self.message(f"{what}: measuring…")
-        source = ni_backend_for(self.options.choice)
+        QtCore.QTimer.singleShot(0, self._refresh_controls)  # once the measurement is under way
 
-        def job():
-            try:
-                return measure(source)
-            finally:
-                source.close()
+    def _channels_saved(self, channels: ChannelMap) -> None:
+        """A calibration was written: the bench file's channel map from now on."""
+        self.options = replace(self.options, channels=channels)
 
-        self._cal_job = self._pool.submit(job)
-        self._cal_done = (what, done)
-
-    def _show_calibration_job(self) -> None:
-        job = self._cal_job
-        if job is None or not job.done():
-            return
-        what, done = self._cal_done
-        self._cal_job = self._cal_done = None
-        self._calibrating = False
-        try:
-            done(job.result())
-        except (DaqError, ValueError, OSError) as err:
-            self.message(f"{what}: {err}; nothing written", error=True)
-        self._start_monitor()
-        self._refresh_controls()
-
-    def _save_calibration(self, result) -> None:
-        assert self.options.bench_path is not None
-        saved = calibration.save(self.options.bench_path, result)
-        self.options = replace(self.options,
-                               channels=load_channel_map(self.options.bench_path))
-        self._show_calibration()
-        backup = f" (previous file kept as {saved.backup.name})" if saved.backup else ""
-        self.message(f"calibration written into {saved.path}{backup}")
-
-    @QtCore.Slot()
-    def tare_load_cells(self) -> None:
-        answer = QtWidgets.QMessageBox.question(
-            self, "Tare the load cells",
-            "Slacken every cable (no load on the load cells), then press Yes to measure their "
-            "new zeros.")
-        if answer != QtWidgets.QMessageBox.StandardButton.Yes:
-            return
-        channels = self.options.channels
-
-        def done(result: calibration.TareResult) -> None:
-            shifts = ", ".join(f"{z.channel} {z.shift_n:+.3f} N" for z in result.zeros)
-            self.message(f"tare: new zeros measured (readings shift by {shifts})")
-            self._save_calibration(result)
-
-        self._calibrate("tare", lambda source: calibration.tare(source, channels), done)
-
-    @QtCore.Slot()
-    def calibrate_laser(self) -> None:
-        channels = self.options.channels
-        lasers = [c.name for c in channels.channels if c.kind is ChannelKind.LASER]
-        name, ok = QtWidgets.QInputDialog.getItem(self, "Laser two-point calibration",
-                                                  "laser:", lasers, 0, False)
-        if not ok:
-            return
-        points: list[calibration.LaserPoint] = []
-
-        def ask_point() -> None:
-            k = len(points) + 1
-            position, ok = QtWidgets.QInputDialog.getDouble(
-                self, "Laser two-point calibration",
-                f"{name}: position {k} of 2 of the target (mm), then put the target there:",
-                -50.0 if k == 1 else 50.0, -1000.0, 1000.0, 3)
-            if not ok:
-                self.message("laser calibration cancelled: nothing written")
-                return
-            self._calibrate(f"laser {name} point {k}", lambda source: calibration.laser_point(
-                source, channels, name, position / MM), got_point)
-
-        def got_point(point: calibration.LaserPoint) -> None:
-            points.append(point)
-            self.message(f"laser {name}: {point.reading.mean:.6f} V at "
-                         f"{point.position_m * MM:+.3f} mm")
-            if len(points) < 2:
-                QtCore.QTimer.singleShot(0, ask_point)
-                return
-            result = calibration.laser_two_point(channels, name, points[0], points[1])
-            self.message(f"laser {name}: slope {result.scale.slope * MM:.4f} mm/V, offset "
-                         f"{result.scale.offset * MM:+.4f} mm")
-            self._save_calibration(result)
-
-        ask_point()
-
-    @QtCore.Slot()
-    def check_shunts(self) -> None:
-        channels = self.options.channels
-
-        def done(result: calibration.ShuntResult) -> None:
-            checks = ", ".join(f"{c.channel} {c.error:+.2%}" for c in result.checks)
-            self.message(f"shunt check {'passed' if result.passed else 'FAILED'}: {checks}",
-                         error=not result.passed)
-            self._save_calibration(result)
-
-        self._calibrate("shunt check", lambda source: calibration.shunt_check(source, channels),
-                        done)
+    # -- the real bench before a run ----------------------------------------------------------
 
     def _before_ni_run(self):
         """The checks of the real bench before a run, as ``run`` makes them: the operator
@@ -1119,7 +966,8 @@ class MainWindow(QtWidgets.QMainWindow):
             elif self.monitor is not None:
                 self._show_monitor()
             self.review_tab.poll()
-            self._show_calibration_job()
+            if self.calibration_panel.poll():
+                self._refresh_controls()
         except Exception as err:  # a display error is logged and shown, never fatal
             self.log.exception("display error")
             self.message(f"display error: {type(err).__name__}: {err}", error=True)
