@@ -108,6 +108,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.results: list[RepetitionResult] = []
         self.report_path: Path | None = None
         self._acq: Acquisition | None = None
+        self._release_shown: int | None = None
         self._cursor = 0
         self._ticks = 0
         self._aborting = False
@@ -754,6 +755,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if acq is not None and acq is not self._acq:
             self._acq = acq
             self._cursor = 0
+            self._release_shown = None
             r = protocol.release
             max_samples = int((r.release_timeout_s + r.max_duration_s + 10) * acq.channels.rate_hz)
             self.decay_view.reset(acq.channels, max_samples, r.band * r.displacement_m)
@@ -781,6 +783,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self.decay_view.add(first, data - zero)
             self._cursor = first + data.shape[1]
         release = acq.release_index
+        if release is not None and self._release_shown != release:
+            self._release_shown = release
+            self.message(f"repetition {k}/{n}: release detected at {release / rate:.2f} s "
+                         "(the decay is recorded)")
         self.decay_view.set_release(release)
         if self._ticks % OVERVIEW_TICKS == 0:
             self.decay_view.draw_overview()
