@@ -163,10 +163,10 @@ def redraw(app: QtWidgets.QApplication, folder: Path) -> None:
     print(f"   raw arrays each frame, pyqtgraph peak downsampling (baseline): {raw_fps:5.1f} "
           "frames/s; "
           f"ratio {envelope_fps / raw_fps:.1f}x")
-    print("3. memory:")
-    print(f"   process RSS with the window open {before:6.0f} MB; after the 20-minute record "
-          f"on screen {after:6.0f} MB (+{after - before:.0f} MB, of which the record itself "
-          f"{data.nbytes / 2**20:.0f} MB)")
+    print("3. memory (the whole process: Qt, numpy, numba, h5py and the window):")
+    print(f"   RSS with the 20-minute record on screen {after:6.0f} MB; feeding and drawing it "
+          f"added {after - before:+.0f} MB (the envelope's bins {view.envelope.nbytes / 2**20:.1f}"
+          f" MB); the benchmark's own copy of the record, {data.nbytes / 2**20:.0f} MB, included")
 
 
 def main() -> None:

@@ -33,6 +33,11 @@ class MinMaxEnvelope:
         self._bins = 0
 
     @property
+    def nbytes(self) -> int:
+        """Memory of the preallocated bins."""
+        return sum(a.nbytes for a in (self._lo, self._hi, self._lo_at, self._hi_at))
+
+    @property
     def samples_covered(self) -> int:
         return min(self._bins * self.bin_size, self.max_samples)
 
