@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
@@ -39,7 +40,8 @@ class SimulationStatus(enum.Enum):
     COMPLETED = "completed"
     """Ran for the whole duration."""
     SETTLED = "settled"
-    """Stopped early: the energy bound proves the end effector never leaves the band again."""
+    """Stopped early: a settling proof (the energy bound or the locked damper) shows that the end
+    effector never leaves the band again."""
 
 
 @dataclass(frozen=True)
@@ -83,13 +85,54 @@ class Trajectory:
     def settling(self, band: float = 0.05) -> Settling:
         """Settling of z1 about z_eq = 0 (see ``analysis.settling``).
 
-        A simulation counts as settled only when its energy at the last sample proves that z1
-        can never leave the band again (not merely because the last sample is inside it).
+        A simulation counts as settled only when its last sample proves that z1 can never leave
+        the band again (``integrator.settling_proof``: the energy bound, or the damper locked for
+        good), not merely because the last sample is inside it. ``note`` says which proof held,
+        or why none did.
         """
         result = settling_time(self.t, self.z1, band=band, z_eq=0.0)
-        if result.settled and self.energy()[-1] >= self._band_energy(band):
-            return Settling(math.nan, band, float(result.threshold_m), 0.0, False)
-        return result
+        if not result.settled:
+            note = f"outside the band at the end of the record (t = {self.duration:g} s)"
+            return dataclasses.replace(result, note=note)
+        proven, note = self._settling_proof(band, self.duration - result.time_s)
+        if not proven:
+            return Settling(math.nan, band, float(result.threshold_m), 0.0, False, note)
+        return dataclasses.replace(result, note=note)
+
+    def _settling_proof(self, band: float, inside_s: float) -> tuple[bool, str]:
+        """Whether the last sample proves the band is never left again, and a note saying so."""
+        p = self.parameters
+        c = coefficients(self.model, p, DEFAULT_FRICTION_VELOCITY)
+        edge = self._band_energy(band)
+        z1, v1 = float(self.z1[-1]), float(self.v1[-1])
+        z2 = float(self.z2[-1]) if self.z2 is not None else 0.0
+        v2 = float(self.v2[-1]) if self.v2 is not None else 0.0
+        damper = self.model.has_damper
+        exact = damper and self.friction is Friction.EXACT
+        proof = integrator.settling_proof(z1, v1, z2, v2, damper, exact, c, edge)
+        total = float(integrator.energy(z1, v1, z2, v2, damper, c))
+        stuck = float(integrator.stuck_energy(z1, v1, c))
+        need = float(integrator.lock_friction_bound(z1, v1, z2, c))
+        limit = p.friction_force
+        at = f"at t = {self.duration:g} s"
+        if proof == integrator.PROVEN_BY_ENERGY:
+            return True, (f"proved {at}: energy {total:.6g} J < cable energy at the band edge "
+                          f"{edge:.6g} J")
+        if proof == integrator.PROVEN_BY_LOCK:
+            return True, (f"proved {at}: the damper is locked for good (friction needed at most "
+                          f"{need:.4g} N < mu m_a g = {limit:.4g} N) and its energy when stuck "
+                          f"{stuck:.6g} J < cable energy at the band edge {edge:.6g} J")
+        note = (f"inside the band for the last {inside_s:.4g} s, but energy {total:.4g} J could "
+                f"still carry z1 to the band edge ({edge:.4g} J)")
+        if exact and v1 != v2:
+            note += "; the damper is slipping"
+        elif exact and need * (1.0 + integrator.LOCK_SAFETY) >= limit:
+            note += (f"; the damper is stuck, but friction up to {need:.4g} N may be needed to "
+                     f"hold it, and mu m_a g = {limit:.4g} N")
+        elif exact:
+            note += (f"; the damper is locked for good, but its energy when stuck, "
+                     f"{stuck:.4g} J, could too")
+        return False, note
 
     def _band_energy(self, band: float) -> float:
         p = self.parameters
@@ -114,23 +157,50 @@ def coefficients(model: Model, p: Parameters, friction_velocity: float) -> np.nd
     return c
 
 
-def fastest_rate(model: Model, p: Parameters, amplitude: float, friction: Friction,
-                 friction_velocity: float) -> float:
-    """Upper estimate of the system's fastest rate (1/s) for displacements up to ``amplitude``."""
+def _cable_stiffness(p: Parameters, amplitude: float) -> float:
+    """Largest slope of the cables' force (N/m) for displacements up to ``amplitude``."""
     z = abs(amplitude)
     dz = max(1e-6, 1e-6 * z)
-    k_cable = (
+    return (
         cables.spring_force(z + dz, p.k_c, p.T_w, p.l_o, p.f_pt)
         - cables.spring_force(z - dz, p.k_c, p.T_w, p.l_o, p.f_pt)
     ) / (2 * dz)
+
+
+def _rates(model: Model, p: Parameters, amplitude: float, friction: Friction,
+           friction_velocity: float) -> dict[str, float]:
+    """The system's rates (1/s) by what sets them, for displacements up to ``amplitude``."""
+    z = abs(amplitude)
+    k_cable = max(_cable_stiffness(p, z), 0.0)
     c_cable = 8.0 * p.b_c * z * z / (p.l_o**2 + z * z) + p.b_f
-    rates = [math.sqrt(max(k_cable, 0.0) / p.m_e), c_cable / p.m_e]
+    rates = {"cable stiffness (k_c, f_pt, T_w over m_e)": math.sqrt(k_cable / p.m_e),
+             "cable damping (b_c, b_f over m_e)": c_cable / p.m_e}
     if model.has_damper:
         reduced = 1.0 / p.m_a + 1.0 / p.m_e
-        rates += [math.sqrt(p.k_a * reduced + k_cable / p.m_e), model.relative_damping(p) * reduced]
+        rates["damper spring (k_a over m_a, m_e)"] = math.sqrt(p.k_a * reduced + k_cable / p.m_e)
+        rates["damper damping (b_a, C_em, R_e, R_l over m_a, m_e)"] = (
+            model.relative_damping(p) * reduced)
         if friction is Friction.REGULARISED:
-            rates.append(p.friction_force / friction_velocity * reduced)
-    return max(rates)
+            rates["regularised friction (mu m_a g / friction_velocity)"] = (
+                p.friction_force / friction_velocity * reduced)
+    return rates
+
+
+def fastest_rate(model: Model, p: Parameters, amplitude: float, friction: Friction,
+                 friction_velocity: float) -> float:
+    """Upper estimate of the system's fastest rate (1/s) for displacements up to ``amplitude``."""
+    return max(_rates(model, p, amplitude, friction, friction_velocity).values())
+
+
+def highest_frequency(model: Model, p: Parameters, amplitude: float) -> float:
+    """Upper bound (Hz) of the natural frequencies for displacements up to ``amplitude``.
+
+    The stiffest cable slope over the range, and for a damper the larger eigenvalue of the
+    two-mass system bounded by ``k_a (1/m_a + 1/m_e) + k_cable/m_e`` (a Gershgorin bound).
+    """
+    rates = _rates(model, p, amplitude, Friction.EXACT, DEFAULT_FRICTION_VELOCITY)
+    keys = [k for k in rates if "stiffness" in k or "spring" in k]
+    return max(rates[k] for k in keys) / (2 * math.pi)
 
 
 def sub_steps(model: Model, p: Parameters, amplitude: float, friction: Friction,
@@ -140,6 +210,33 @@ def sub_steps(model: Model, p: Parameters, amplitude: float, friction: Friction,
     if max_step is not None:
         step = min(step, max_step)
     return max(1, math.ceil(dt / step))
+
+
+def check_steps(model: Model, p: Parameters, amplitude: float, duration: float, rate: float,
+                friction: Friction = Friction.EXACT,
+                friction_velocity: float = DEFAULT_FRICTION_VELOCITY,
+                max_step: float | None = None) -> None:
+    """Raise SimulationError, naming the cause, when a simulation of ``duration`` s at ``rate``
+    Hz from displacements up to ``amplitude`` m would have fewer than 2 samples or take more
+    than MAX_STEPS integration steps; costs nothing."""
+    n_samples = math.floor(duration * rate + 1e-9) + 1
+    if n_samples < 2:
+        raise SimulationError(f"duration {duration:g} s x rate {rate:g} Hz gives {n_samples} "
+                              "sample; a record needs at least 2")
+    n_sub = sub_steps(model, p, amplitude, friction, friction_velocity, 1.0 / rate, max_step)
+    if n_sub * n_samples <= MAX_STEPS:
+        return
+    if n_sub == 1:
+        cause = "too many samples: shorten the duration or lower the rate"
+    else:
+        rates = _rates(model, p, amplitude, friction, friction_velocity)
+        fastest = max(rates, key=rates.__getitem__)
+        cause = f"{n_sub:.3g} sub-steps per sample, set by the {fastest}: {rates[fastest]:.3g} 1/s"
+    raise SimulationError(
+        f"this run needs {n_samples:.3g} samples (duration {duration:g} s x rate {rate:g} Hz) "
+        f"x {n_sub:.3g} sub-steps = {n_sub * n_samples:.3g} integration steps "
+        f"(limit {MAX_STEPS:.0e}); {cause}"
+    )
 
 
 def initial_mode(model: Model, friction: Friction, z1: float, v1: float, z2: float, v2: float,
@@ -189,9 +286,10 @@ def simulate(
     friction, friction_velocity:
         Dry-friction treatment; ``friction_velocity`` (m/s) is the tanh scale of REGULARISED.
     stop_band:
-        If given, stop as soon as the mechanical energy falls below the cable energy at
-        ``stop_band * |z1_0|``: from then on ``|z1|`` can never leave that band again, so the
-        settling time for that band is already known (status SETTLED).
+        If given, stop as soon as ``|z1|`` provably can never leave the band ``stop_band * |z1_0|``
+        again (``integrator.settling_proof``: the mechanical energy is below the cable energy at
+        the band edge, or the damper is locked for good and the stuck system's energy is): the
+        settling time for that band is then already known (status SETTLED).
     max_step:
         Largest integration sub-step (s); by default from the system's fastest rate.
     """
@@ -217,12 +315,7 @@ def simulate(
     if max_step is not None:
         max_step = _check("max_step", max_step, positive=True)
     n_sub = sub_steps(model, p, amplitude, friction, friction_velocity, dt, max_step)
-    if n_sub * n_samples > MAX_STEPS:
-        raise SimulationError(
-            f"the system is too stiff for this run: {n_sub} sub-steps per sample (from the "
-            f"damper or cable parameters), {n_sub * n_samples:.3g} integration steps "
-            f"(limit {MAX_STEPS:.0e}); check m_a, k_a, b_a, C_em and R_l"
-        )
+    check_steps(model, p, amplitude, duration, rate, friction, friction_velocity, max_step)
 
     stop_energy = -1.0
     if stop_band is not None:
@@ -246,7 +339,7 @@ def simulate(
         )
     out = out[:, :written]
     status = (
-        SimulationStatus.SETTLED if code == integrator.STOPPED_BY_ENERGY
+        SimulationStatus.SETTLED if code == integrator.STOPPED_SETTLED
         else SimulationStatus.COMPLETED
     )
     return Trajectory(
@@ -275,9 +368,10 @@ def simulated_settling_time(
     rate: float = DEFAULT_RATE_HZ,
     friction: Friction = Friction.EXACT,
 ) -> Settling:
-    """Settling time of a simulated release, stopping as soon as the energy bound allows.
+    """Settling time of a simulated release, stopping as soon as settling is proved.
 
-    Not settled (time NaN) when the energy bound was not reached within ``duration``.
+    Not settled (time NaN) when no proof (``Trajectory.settling``) held within ``duration``;
+    ``note`` of the result says which proof held, or why none did.
     """
     if z1_0 == 0.0:
         raise SimulationError("z1_0 = 0: a release from rest at equilibrium never settles")

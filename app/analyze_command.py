@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -16,10 +14,12 @@ import pandas as pd
 from analysis import backbone, envelope
 from app.decay import compare_with_model, measured_settling, recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.executors import add_executor_options, check_executor_options, open_executor
+from app.outputs import RECORDING_FORMATS, check_new_file, claim_folder, create, output_path
 from app.plots import plot_decay_character
 from daq.reader import open_recording, validate_recording
 
-SUFFIXES = {".h5", ".hdf5", ".nxs", ".nx5"}
+SUFFIXES = {"." + f for f in RECORDING_FORMATS}
 COLUMNS = ["file", "ok", "model", "release_mm", "settling_time_s", "simulated_settling_time_s",
            "difference_s", "rms_residual_mm", "f_start_hz", "f_end_hz", "samples", "reason"]
 
@@ -40,11 +40,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("paths", nargs="+", type=Path, metavar="PATH")
     p.add_argument("--band", type=float, default=0.05, metavar="FRAC",
                    help="settling band, fraction of the release displacement (default 0.05)")
-    p.add_argument("--csv", type=Path, default=None, metavar="FILE", help="write the table as CSV")
-    p.add_argument("--plots", type=Path, default=None, metavar="DIR",
-                   help="write one envelope/backbone figure per run into DIR")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, metavar="N",
-                   help="files analysed in parallel (default: one per core)")
+    p.add_argument("--csv", type=output_path, default=None, metavar="FILE.csv",
+                   help="write the table into a new CSV file (never overwritten)")
+    p.add_argument("--plots", type=output_path, default=None, metavar="DIR",
+                   help="write one envelope/backbone figure per run into DIR (new or empty)")
+    add_executor_options(p, "--jobs")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     p.set_defaults(run=run)
 
@@ -140,17 +140,28 @@ def settling_table(df: pd.DataFrame) -> pd.DataFrame | None:
 def run(args: argparse.Namespace) -> int:
     if not 0.0 < args.band < 1.0:
         raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
-    if args.jobs < 1:
-        raise UsageError("--jobs must be >= 1")
+    check_executor_options(args)
+    if args.csv is not None:
+        check_new_file(args.csv, "--csv", ("csv",))
     files = collect(args.paths)
     if not files:
         raise UsageError("no recordings (.h5, .hdf5, .nxs) found in the paths given")
-    if args.plots is not None:
-        args.plots.mkdir(parents=True, exist_ok=True)
+    if args.plots is None:
+        return _analyse(args, files)
+    plots = claim_folder(args.plots, "--plots")
+    try:
+        return _analyse(args, files)
+    finally:
+        plots.release()
+
+
+def _analyse(args: argparse.Namespace, files: list[Path]) -> int:
     show = sys.stderr.isatty()
     rows = []
-    with ProcessPoolExecutor(max_workers=min(args.jobs, len(files))) as pool:
-        futures = [pool.submit(analyse_file, f, args.band, args.plots) for f in files]
+    args.workers = min(args.workers, len(files))
+    with open_executor(args) as workers:
+        futures = [workers.executor.submit(analyse_file, f, args.band, args.plots)
+                   for f in files]
         for done, future in enumerate(futures, start=1):
             rows.append(future.result())
             if show:
@@ -162,7 +173,8 @@ def run(args: argparse.Namespace) -> int:
     df = pd.DataFrame(rows, columns=COLUMNS)
     df["samples"] = df["samples"].astype("Int64")
     if args.csv is not None:
-        df.to_csv(args.csv, index=False)
+        with create(args.csv, text=True) as f:
+            df.to_csv(f, index=False)
     if args.json:
         clean = df.astype(object).where(df.notna(), None)
         print(json.dumps(clean.to_dict(orient="records"), indent=2, default=_plain))

@@ -6,12 +6,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import math
 import sys
 
+from app.errors import UsageError
+from app.limits import MIN_SPEED_FACTOR
 from daq import calibration
 from daq.channels import ChannelMap
 from daq.errors import DaqError
 from daq.ni import NiBackend, SyncMode
+from daq.simulated import parse_speed
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +38,10 @@ def add_backend_arguments(p: argparse.ArgumentParser, *, required: bool = True) 
     p.add_argument("--shunt-check", action="store_true",
                    help="NI backend: check each bridge with its internal shunt before the run; "
                         "a failed check records nothing")
+    p.add_argument("--bench-variability", default=None, metavar="default|none|FILE.toml",
+                   help="simulated bench: scatter the operator's release and hold, mu, f_pt and "
+                        "the sensors' zero drifts per repetition (seeded, recorded in the file "
+                        "as bench_truth); default: the protocol's [variability] table, else none")
 
 
 def ni_backend(args: argparse.Namespace, *, sync: SyncMode = SyncMode.SAMPLE_CLOCK,
@@ -75,3 +83,15 @@ def before_ni_run(args: argparse.Namespace, channels: ChannelMap) -> dict[str, o
     log.info("shunt check passed: %s", ", ".join(f"{c.channel} {c.error:+.2%}"
                                                  for c in result.checks))
     return record
+
+
+def speed_flag(text: str) -> float:
+    """``--speed``: realtime (1), max (inf) or a factor of at least MIN_SPEED_FACTOR."""
+    try:
+        speed = parse_speed(text)
+    except ValueError as err:
+        raise UsageError(f"--{err}") from None
+    if not math.isinf(speed) and speed < MIN_SPEED_FACTOR:
+        raise UsageError(f"--speed {text}: at least {MIN_SPEED_FACTOR:g} (slower would take "
+                         f"{1 / speed:g} times real time)")
+    return speed

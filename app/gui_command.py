@@ -9,13 +9,14 @@ import os
 import sys
 from pathlib import Path
 
-from app.backend_options import add_backend_arguments
+from app.backend_options import add_backend_arguments, speed_flag
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.outputs import check_new_file
 from app.protocol import ProtocolError, load_protocol
 from app.release_tests import BenchChoice
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError
-from daq.simulated import Fault, parse_speed
+from daq.simulated import Fault
 
 INSTALL = "pip install -e '.[gui]'"
 
@@ -75,20 +76,17 @@ def run(args: argparse.Namespace) -> int:
         if args.backend == "ni":
             raise UsageError("--screenshot runs the simulated bench: use --simulated-hardware")
         args.backend = "simulated"
-        if args.screenshot.exists():
-            raise UsageError(f"--screenshot {args.screenshot}: exists (nothing overwritten)")
-        if not args.screenshot.parent.is_dir():
-            raise UsageError(f"--screenshot {args.screenshot}: no such folder")
+        check_new_file(args.screenshot, "--screenshot", ("png",))
     if args.open is not None and not args.open.is_file():
         raise UsageError(f"--open {args.open}: no such file")
     try:
-        speed = parse_speed(args.speed or ("10" if args.screenshot else "realtime"))
         faults = tuple(Fault.parse(text) for text in args.fault)
         channels = load_channel_map(args.bench)
         if args.protocol is not None:
             load_protocol(args.protocol)
     except (ValueError, ProtocolError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
+    speed = speed_flag(args.speed or ("10" if args.screenshot else "realtime"))
     if faults and args.backend != "simulated":
         raise UsageError("--fault needs the simulated bench (--simulated-hardware)")
     if args.backend != "ni" and (args.shunt_check or args.self_test
@@ -109,8 +107,8 @@ def run(args: argparse.Namespace) -> int:
     except OSError as err:
         raise UsageError(f"--out {args.out}: cannot create it: {err}") from err
 
-    from app.gui.main import run_window, screenshot  # noqa: PLC0415 (Qt only when it runs)
-    from app.gui.window import GuiOptions  # noqa: PLC0415
+    from app.gui.main import run_window, screenshot
+    from app.gui.window import GuiOptions
 
     choice = None if args.backend is None else BenchChoice(
         args.backend, args.ni_grpc, speed, args.seed, faults=faults,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import secrets
 import sys
 from pathlib import Path
 
@@ -15,9 +16,12 @@ from app.backend_options import (
     add_backend_arguments,
     before_ni_run,
     ni_backend,
+    speed_flag,
 )
 from app.decay import MIN_TAIL_S, measured_settling, recorded_decay
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.limits import MAX_RELEASE_TIMEOUT_S
+from app.outputs import RECORDING_FORMATS, check_new_file, output_path
 from app.terminal import ProgressLine, run_with_signals
 from daq.acquisition import MAX_DURATION_S, Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
@@ -26,7 +30,8 @@ from daq.ni import SyncMode
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
 from daq.run_log import RunLog
-from daq.simulated import Fault, FaultKind, Operator, SimulatedBench, parse_speed
+from daq.simulated import Fault, FaultKind, Operator, SimulatedBench
+from daq.variability import MAX_REPETITION, BenchTruth, parse_variability
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -57,69 +62,119 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--set", dest="assignments", action="append", default=[],
                    metavar="NAME=VALUE", help="change one model parameter (SI); repeatable")
     p.add_argument("--duration", type=float, default=1200.0, metavar="S",
-                   help="decay recorded after the release, s (default 1200)")
+                   help=f"decay recorded after the release, s, at most {MAX_DURATION_S:g} "
+                        "(default 1200)")
     p.add_argument("--stop-when-settled", type=float, default=None, metavar="MARGIN_S",
                    help="stop once z1 has stayed in the band for MARGIN_S seconds")
     p.add_argument("--band", type=float, default=0.05, metavar="FRAC",
                    help="settling band as a fraction of the release displacement (default 0.05)")
     p.add_argument("--speed", default="realtime", metavar="realtime|max|FACTOR",
-                   help="pace of the simulated bench (default realtime)")
+                   help="pace of the simulated bench, FACTOR >= 0.01 (default realtime)")
     p.add_argument("--hold", type=float, default=2.0, metavar="S",
                    help="how long the simulated operator holds before releasing (default 2)")
     p.add_argument("--release-timeout", type=float, default=120.0, metavar="S",
-                   help="fail when no release happened this long after the start (default 120)")
+                   help="fail when no release happened this long after the start, s, at most "
+                        f"{MAX_RELEASE_TIMEOUT_S:g} (default 120)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
                    help="inject a fault on the simulated bench; repeatable")
     p.add_argument("--seed", type=non_negative_int, default=None,
-                   help="seed of the simulated noise (an integer >= 0)")
+                   help="seed of the simulated noise and of the bench variability (an integer "
+                        ">= 0; without it the variability's seed is drawn and recorded)")
+    p.add_argument("--repetition", type=int, default=1, metavar="K",
+                   help="with --bench-variability: which repetition of a series to draw "
+                        f"(1..{MAX_REPETITION}, default 1)")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
                    help="channel map (default: the repository's daq/bench.toml)")
-    p.add_argument("--out", type=Path, required=True, metavar="FILE.h5",
-                   help="recording to create (an existing file is never overwritten)")
+    p.add_argument("--out", type=output_path, required=True, metavar="FILE.h5",
+                   help="recording to create, .h5 (an existing file is never overwritten)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
     p.set_defaults(run=run)
 
 
-def _settings(args: argparse.Namespace, faults: list[Fault]) -> AcquisitionSettings:
+def _check_times(args: argparse.Namespace, faults: list[Fault]) -> float:
+    """Every duration flag checked and named; returns the release timeout (s)."""
     timeout = args.release_timeout
+    if not (math.isfinite(timeout) and 0 < timeout <= MAX_RELEASE_TIMEOUT_S):
+        raise UsageError(f"--release-timeout {timeout:g}: must be in (0, "
+                         f"{MAX_RELEASE_TIMEOUT_S:g}] s")
     for fault in faults:
         if fault.kind is FaultKind.NO_RELEASE:
+            if not 0 < fault.at_s <= MAX_RELEASE_TIMEOUT_S:
+                raise UsageError(f"--fault no_release@{fault.at_s:g}: the time is the release "
+                                 f"timeout, must be in (0, {MAX_RELEASE_TIMEOUT_S:g}] s")
             timeout = fault.at_s
-    try:
-        return AcquisitionSettings(
-            max_duration_s=args.duration,
-            release_timeout_s=timeout,
-            stop_when_settled=args.stop_when_settled is not None,
-            settle_margin_s=30.0 if args.stop_when_settled is None else args.stop_when_settled,
-            settle_band=args.band,
-        )
-    except ValueError as err:
-        raise UsageError(str(err)) from err
+    end = timeout + args.duration if math.isfinite(args.duration) else math.inf
+    for fault in faults:
+        if fault.kind is not FaultKind.NO_RELEASE and fault.at_s > end:
+            raise UsageError(f"--fault {fault.kind.value}@{fault.at_s:g}: after the end of the "
+                             f"run ({end:g} s at most: release timeout + --duration)")
+    if not 0.0 < args.band < 1.0:
+        raise UsageError(f"--band {args.band:g}: must be a fraction in (0, 1)")
+    if not (math.isfinite(args.hold) and args.hold >= 0):
+        raise UsageError(f"--hold {args.hold:g}: must be >= 0 s")
+    lets_go = Operator(hold_s=args.hold).release_s
+    if args.backend != "ni" and timeout == args.release_timeout and lets_go >= timeout:
+        raise UsageError(f"--hold {args.hold:g}: the simulated operator lets go {lets_go:g} s "
+                         f"after the start, not before --release-timeout {timeout:g} s: the run "
+                         "could never pass")
+    if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_DURATION_S):
+        raise UsageError(f"--duration {args.duration:g}: must be in (0, {MAX_DURATION_S:g}] s")
+    margin = args.stop_when_settled
+    if margin is not None and not (math.isfinite(margin) and MIN_TAIL_S <= margin
+                                   < args.duration):
+        raise UsageError(f"--stop-when-settled {margin:g}: the margin must be at least "
+                         f"{MIN_TAIL_S:g} s (what the analysis needs to call a run settled) and "
+                         f"shorter than --duration {args.duration:g}")
+    return timeout
+
+
+def _settings(args: argparse.Namespace, timeout: float) -> AcquisitionSettings:
+    return AcquisitionSettings(
+        max_duration_s=args.duration,
+        release_timeout_s=timeout,
+        stop_when_settled=args.stop_when_settled is not None,
+        settle_margin_s=30.0 if args.stop_when_settled is None else args.stop_when_settled,
+        settle_band=args.band,
+    )
+
+
+def _truth(args: argparse.Namespace, params: Parameters) -> BenchTruth | None:
+    """This run's draw of --bench-variability (None for none), seeded by --seed or a fresh,
+    recorded seed."""
+    if not 1 <= args.repetition <= MAX_REPETITION:
+        raise UsageError(f"--repetition {args.repetition}: must be in [1, {MAX_REPETITION}]")
+    if args.bench_variability is None:
+        return None
+    scatter = parse_variability(args.bench_variability)
+    if scatter.is_none:
+        return None
+    seed = args.seed if args.seed is not None else secrets.randbelow(2**31)
+    return scatter.draw(params, Operator().displacement_m, args.hold, seed=seed,
+                        repetition=args.repetition)
 
 
 def run(args: argparse.Namespace) -> int:
     model = Model(args.model)
     try:
         params = Parameters().with_assignments(args.assignments)
-        faults = [Fault.parse(text) for text in args.fault]
-        speed = parse_speed(args.speed)
         channels = load_channel_map(args.bench)
-    except (ParameterError, ValueError, ConfigurationError) as err:
+    except (ParameterError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
+    try:
+        faults = [Fault.parse(text) for text in args.fault]
+    except ValueError as err:
+        raise UsageError(f"--{err}") from None
     if not model.has_damper:
         channels = channels.without("z2")
-    if args.out.exists():
-        raise UsageError(f"{args.out} already exists: choose another --out (nothing overwritten)")
-    if not args.out.parent.is_dir():
-        raise UsageError(f"--out {args.out}: folder {args.out.parent} does not exist")
-    if not (math.isfinite(args.hold) and args.hold >= 0):
-        raise UsageError(f"--hold {args.hold}: must be >= 0 s")
-    if not 0 < args.duration <= MAX_DURATION_S:
-        raise UsageError(f"--duration {args.duration:g}: must be in (0, {MAX_DURATION_S:g}] s")
-    if args.stop_when_settled is not None and args.stop_when_settled < MIN_TAIL_S:
-        raise UsageError(f"--stop-when-settled {args.stop_when_settled:g}: the margin must be at "
-                         f"least {MIN_TAIL_S:g} s (what the analysis needs to call a run settled)")
-    settings = _settings(args, faults)
+    check_new_file(args.out, "--out", RECORDING_FORMATS)
+    settings = _settings(args, _check_times(args, faults))
+    speed = speed_flag(args.speed)
+    try:
+        truth = _truth(args, params)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    if args.backend == "ni" and (faults or truth is not None):
+        raise UsageError("--fault and --bench-variability are for the simulated bench only")
 
     run_log = RunLog(args.out.parent)
     try:
@@ -127,16 +182,15 @@ def run(args: argparse.Namespace) -> int:
     except OSError as err:
         raise UsageError(f"cannot write the run log {run_log.path}: {err}") from err
     try:
-        return _record(args, model, params, faults, speed, channels, settings, run_log)
+        return _record(args, model, params, faults, speed, channels, settings, truth, run_log)
     finally:
         run_log.close()
 
 
-def _record(args, model, params, faults, speed, channels, settings, run_log: RunLog) -> int:
+def _record(args, model, params, faults, speed, channels, settings, truth,
+            run_log: RunLog) -> int:
     shunt = None
     if args.backend == "ni":
-        if faults:
-            raise UsageError("--fault is for the simulated bench only")
         try:
             shunt = before_ni_run(args, channels)
         except ShuntCheckError as err:
@@ -147,7 +201,7 @@ def _record(args, model, params, faults, speed, channels, settings, run_log: Run
                              null_bridge_offsets=args.null_bridges)
     else:
         backend = SimulatedBench(model, params, operator=Operator(hold_s=args.hold),
-                                 faults=faults, speed=speed, seed=args.seed,
+                                 faults=faults, speed=speed, seed=args.seed, truth=truth,
                                  block_size=1000 if math.isinf(speed) else 50,
                                  decay_s=args.duration + 60.0)
 
@@ -190,6 +244,8 @@ def _record(args, model, params, faults, speed, channels, settings, run_log: Run
         summary["error"] = {"kind": e.kind, "code": e.code, "message": e.message,
                             "sample_index": e.sample_index}
     with open_recording(result.path) as rec:
+        recorded_truth = rec.bench_truth
+        summary["bench_truth"] = recorded_truth.as_json() if recorded_truth else None
         decay = recorded_decay(rec)
         if decay is not None:
             settling = measured_settling(decay, args.band)

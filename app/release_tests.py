@@ -4,7 +4,8 @@ monitor's backend, and one run of protocols into recordings, ``summary.json`` an
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.protocol import Protocol
@@ -13,6 +14,7 @@ from app.runner import BackendFactory, ProtocolRunner, RunSummary
 from daq.backend import Backend
 from daq.ni import NiBackend
 from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, Operator, SimulatedBench
+from daq.variability import BenchVariability
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,9 @@ class BenchChoice:
     """Simulated bench: the operator holds until ``SimulatedBench.release()`` (a Release
     button) instead of letting go after the protocol's hold time."""
     faults: tuple[Fault, ...] = ()
+    variability: Mapping[str, BenchVariability | None] = field(default_factory=dict)
+    """Simulated bench: per protocol name, the scatter drawn per repetition (none if absent);
+    see ``variability_of``."""
     allow_simulated_devices: bool = False
     """NI backend: accept devices simulated in NI MAX."""
     self_test: bool = False
@@ -45,16 +50,33 @@ def backend_factory(choice: BenchChoice) -> BackendFactory:
     def make(protocol: Protocol, k: int) -> Backend:
         if not choice.simulated:
             return ni_backend_for(choice)
-        operator = Operator(displacement_m=protocol.release.displacement_m,
-                            hold_s=protocol.release.hold_s,
+        release = protocol.release
+        operator = Operator(displacement_m=release.displacement_m, hold_s=release.hold_s,
                             release_after_hold=not choice.manual_release)
+        scatter = choice.variability.get(protocol.name)
+        truth = None if scatter is None else scatter.draw(
+            protocol.parameters, release.displacement_m, release.hold_s, seed=choice.seed,
+            repetition=k)
         return SimulatedBench(protocol.model, protocol.parameters, operator=operator,
                               speed=choice.speed, seed=choice.seed + k, faults=choice.faults,
+                              truth=truth,
                               block_size=(1000 if math.isinf(choice.speed)
                                           and not choice.manual_release else 50),
                               decay_s=protocol.release.max_duration_s + 60.0)
 
     return make
+
+
+def variability_of(protocol: Protocol,
+                   chosen: BenchVariability | None = None) -> BenchVariability | None:
+    """The bench variability of a protocol's simulated repetitions: ``chosen`` (a command's
+    --bench-variability), else the protocol's own table; None for none. VariabilityError when
+    it does not fit the protocol's release."""
+    scatter = chosen if chosen is not None else protocol.variability
+    if scatter is None or scatter.is_none:
+        return None
+    scatter.check_release(protocol.release.displacement_m)
+    return scatter
 
 
 def monitor_backend(choice: BenchChoice, protocol: Protocol) -> Backend:

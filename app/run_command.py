@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import datetime as dt
 import json
 import sys
 from pathlib import Path
@@ -13,10 +12,20 @@ from app.backend_options import (
     ShuntCheckError,
     add_backend_arguments,
     before_ni_run,
+    ni_backend,
+    speed_flag,
 )
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.limits import MAX_PROTOCOLS
+from app.outputs import (
+    ClaimedFolder,
+    check_new_folder,
+    claim_default_folder,
+    claim_folder,
+    output_path,
+)
 from app.protocol import Protocol, ProtocolError, load_protocol
-from app.release_tests import BenchChoice, backend_factory, run_and_report
+from app.release_tests import BenchChoice, backend_factory, run_and_report, variability_of
 from app.report import summary_dict
 from app.runner import (
     MAX_NOTE_CHARS,
@@ -27,10 +36,10 @@ from app.runner import (
     check_operator,
 )
 from app.terminal import ProgressLine, run_with_signals
-from daq.channels import load_channel_map
-from daq.errors import ConfigurationError
+from daq.channels import ChannelMap, load_channel_map
+from daq.errors import ConfigurationError, DaqError
 from daq.run_log import RunLog
-from daq.simulated import parse_speed
+from daq.variability import BenchVariability, VariabilityError, parse_variability
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -42,18 +51,22 @@ def register(commands: argparse._SubParsersAction) -> None:
             "plus a margin (or the maximum duration), analyse against the simulation of the "
             "protocol's parameters, judge by its acceptance criterion. One HDF5 recording per "
             "repetition, summary.json and report.md (with plots) in --out. Exit code 0 when "
-            "every repetition passes, 1 when one does not, 2 for bad input, 130 when stopped."
+            "every repetition passes, 1 when one does not (or the hardware cannot be opened), 2 "
+            "for bad input, 130 when stopped. At most 100 protocols per run and 100 "
+            "repetitions per protocol; docs/protocols.md lists every bound."
         ),
         epilog="example: cdpr-bench run protocols/tmd.toml --simulated-hardware --speed max",
     )
     p.add_argument("protocols", nargs="+", type=Path, metavar="PROTOCOL.toml")
     add_backend_arguments(p)
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="folder for recordings and report (new or empty; default out/run-TIME)")
+    p.add_argument("--out", type=output_path, default=None, metavar="DIR",
+                   help="folder for recordings and report: new or empty, claimed by this run "
+                        "alone (default: a new out/run-TIME)")
     p.add_argument("--speed", default="max", metavar="realtime|max|FACTOR",
-                   help="pace of the simulated bench (default max)")
+                   help="pace of the simulated bench, FACTOR >= 0.01 (default max)")
     p.add_argument("--seed", type=non_negative_int, default=1,
-                   help="seed of the simulated noise; repetition k uses seed + k (default 1)")
+                   help="seed of the simulated noise (repetition k uses seed + k) and of the "
+                        "bench variability's draws (default 1)")
     p.add_argument("--set", dest="assignments", action="append", default=[],
                    metavar="NAME=VALUE", help="change an adjustable parameter of the protocols")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
@@ -66,39 +79,82 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def _out_dir(args: argparse.Namespace) -> Path:
+def _claim_out(args: argparse.Namespace) -> ClaimedFolder:
     if args.out is None:
-        stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-        return Path("out") / f"run-{stamp}"
-    return args.out
+        return claim_default_folder(Path("out"), "run")
+    return claim_folder(args.out, "--out")
+
+
+def _backend_problem(args: argparse.Namespace, channels: ChannelMap) -> str | None:
+    """Why the chosen hardware cannot be opened (None when it can): the NI backend is opened
+    and closed once, so that a missing driver or device is said once, before any folder or
+    recording exists."""
+    if args.backend != "ni":
+        return None
+    probe = ni_backend(args)
+    try:
+        probe.open(channels)
+    except DaqError as err:
+        return str(err)
+    finally:
+        probe.close()
+    return None
+
+
+def _variabilities(args: argparse.Namespace,
+                   protocols: list[Protocol]) -> dict[str, BenchVariability | None]:
+    """Each protocol's bench variability: --bench-variability, else its own table; None for
+    none. Checked against each protocol's release before anything runs."""
+    chosen = None if args.bench_variability is None else parse_variability(args.bench_variability)
+    if args.backend == "ni":
+        if chosen is not None and not chosen.is_none:
+            raise UsageError("--bench-variability is for the simulated bench only (the real "
+                             "bench scatters by itself)")
+        return {p.name: None for p in protocols}
+    out = {}
+    for protocol in protocols:
+        try:
+            out[protocol.name] = variability_of(protocol, chosen)
+        except VariabilityError as err:
+            raise UsageError(f"{protocol.path}: {err}") from err
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
+    if len(args.protocols) > MAX_PROTOCOLS:
+        raise UsageError(f"{len(args.protocols)} protocols: at most {MAX_PROTOCOLS} per run")
     try:
         protocols: list[Protocol] = [
             load_protocol(path).with_adjustments(args.assignments) for path in args.protocols
         ]
-        speed = parse_speed(args.speed)
         channels = load_channel_map(args.bench)
         check_operator(args.operator, args.note)
+        variability = _variabilities(args, protocols)
     except (ProtocolError, ValueError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
+    speed = speed_flag(args.speed)
     names = [p.name for p in protocols]
     if len(set(names)) != len(names):
         raise UsageError("the same protocol name appears twice; its recordings would collide")
-    out = _out_dir(args)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"--out {out}: exists and is not an empty folder (nothing overwritten)")
+    if args.out is not None:
+        check_new_folder(args.out, "--out")
+    problem = _backend_problem(args, channels)
+    if problem is not None:
+        print(f"cdpr-bench run: the {args.backend} backend cannot be opened: {problem}; nothing "
+              "was run", file=sys.stderr)
+        return EXIT_FAILED
+    claim = _claim_out(args)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UsageError(f"--out {out}: cannot create it: {err}") from err
-    with RunLog(out) as run_log:
-        return _run(args, protocols, speed, channels, out, run_log)
+        with RunLog(claim.path) as run_log:
+            return _run_claimed(args, protocols, speed, channels, variability, claim.path,
+                                run_log)
+    finally:
+        claim.release()
 
 
-def _run(args: argparse.Namespace, protocols: list[Protocol], speed: float, channels,
-         out: Path, run_log: RunLog) -> int:
+def _run_claimed(args: argparse.Namespace, protocols: list[Protocol], speed: float,
+                 channels: ChannelMap, variability: dict[str, BenchVariability | None],
+                 out: Path, run_log: RunLog) -> int:
     shunt = None
     if args.backend == "ni":
         try:
@@ -109,7 +165,7 @@ def _run(args: argparse.Namespace, protocols: list[Protocol], speed: float, chan
             return EXIT_FAILED
 
     backend = backend_factory(BenchChoice(
-        args.backend, args.ni_grpc, speed, args.seed,
+        args.backend, args.ni_grpc, speed, args.seed, variability=variability,
         allow_simulated_devices=args.allow_simulated_devices, self_test=args.self_test))
 
     line = ProgressLine()
@@ -125,11 +181,16 @@ def _run(args: argparse.Namespace, protocols: list[Protocol], speed: float, chan
         elif p.stage is RunnerStage.REPETITION_DONE and p.result is not None and not args.json:
             line.finish()
             r = p.result
-            when = f"settling {r.settling_time_s:.2f} s" if r.settling_time_s else "no settling"
-            sim = (f" (simulated {r.simulated_settling_time_s:.2f} s)"
-                   if r.simulated_settling_time_s else "")
-            print(f"{p.protocol} {p.repetition}/{p.repetitions}: {r.verdict.value}, {when}{sim}"
-                  f" -> {r.path}", flush=True)
+            where = f" -> {r.path}" if r.path else " (no recording)"
+            if r.verdict is Verdict.ERROR or r.verdict is Verdict.ABORTED:
+                what = f"{r.verdict.value}: {'; '.join(r.reasons)}"
+            else:
+                when = (f"settling {r.settling_time_s:.2f} s" if r.settling_time_s
+                        else "no settling")
+                sim = (f" (simulated {r.simulated_settling_time_s:.2f} s)"
+                       if r.simulated_settling_time_s else "")
+                what = f"{r.verdict.value}, {when}{sim}"
+            print(f"{p.protocol} {p.repetition}/{p.repetitions}: {what}{where}", flush=True)
 
     runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show,
                             run_id=run_log.run_id, shunt_check=shunt,

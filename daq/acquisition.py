@@ -59,7 +59,8 @@ class Phase(enum.Enum):
 class StopReason(enum.Enum):
     DURATION = "maximum duration reached"
     SETTLED = "settled"
-    ABORTED = "aborted"
+    ABORTED = "stopped on request"
+    """Ctrl-C, SIGTERM or a stop button: the run's status is then ``aborted``."""
     FAULT = "fault"
 
 
@@ -236,8 +237,10 @@ class Acquisition:
                     raise bad
                 self.phase = state.phase
                 if state.release_overdue():
-                    raise DaqTimeoutError(
-                        f"no release within {s.release_timeout_s:g} s of the start",
+                    raise DaqTimeoutError(  # checked once per block: say when it was seen
+                        f"no release within {s.release_timeout_s:g} s of the start (checked at "
+                        f"the end of each block of samples: seen at "
+                        f"{state.next_index / state.rate:g} s)",
                         sample_index=state.next_index,
                     )
                 now = time.monotonic()

@@ -8,6 +8,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from daq.channels import ChannelMap
+from daq.variability import BenchTruth
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,8 @@ class DeviceInfo:
     """The sample rate the hardware reports (read back); None: the channel map's."""
     hardware: dict[str, dict[str, object]] = field(default_factory=dict)
     """Device name -> what it reports about itself (serial number, chassis, slot, ...)."""
+    truth: BenchTruth | None = None
+    """A simulated bench's drawn variability for this run (``daq.variability``), else None."""
 
 
 @runtime_checkable

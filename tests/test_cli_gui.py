@@ -30,7 +30,7 @@ def test_bad_arguments_are_refused_before_any_window(tmp_path, capsys):
     shot = tmp_path / "shot.png"
     shot.write_bytes(b"")
     assert main(["gui", "--simulated-hardware", "--screenshot", str(shot)]) == 2
-    assert "nothing overwritten" in capsys.readouterr().err
+    assert "already exists" in capsys.readouterr().err
     assert main(["gui", "--open", str(tmp_path / "missing.h5")]) == 2
     assert "no such file" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"

@@ -17,6 +17,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from analysis import Parameters, cables
 from app.backend_options import before_ni_run
+from app.errors import UsageError
 from app.gui.calibration_panel import CalibrationPanel
 from app.gui.review_tab import ReviewTab
 from app.gui.state import RunState, controls
@@ -30,6 +31,7 @@ from app.gui.views import (
     fmt,
 )
 from app.gui.worker import RunWorker
+from app.outputs import claim_default_folder
 from app.protocol import Protocol, ProtocolError, load_protocol
 from app.release_tests import BenchChoice, backend_factory, monitor_backend
 from app.runner import MAX_NOTE_CHARS, MAX_OPERATOR_CHARS, RepetitionResult, RunnerStage, Verdict
@@ -666,20 +668,6 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- the run ------------------------------------------------------------------------------
 
-    def _claim_out_dir(self, protocol: Protocol) -> Path:
-        stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-        root = self.options.out_root
-        root.mkdir(parents=True, exist_ok=True)
-        for k in range(1, 100):
-            path = root / f"{protocol.name}-{stamp}" if k == 1 else (
-                root / f"{protocol.name}-{stamp}-{k}")
-            try:
-                path.mkdir()
-            except FileExistsError:
-                continue
-            return path
-        raise OSError(f"no free folder name in {root}")
-
     @QtCore.Slot()
     def start_run(self) -> None:
         protocol = self.protocol
@@ -696,8 +684,8 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.message("not started: the calibration is too old")
                 return
         try:
-            out = self._claim_out_dir(protocol)
-        except OSError as err:
+            out = claim_default_folder(self.options.out_root, protocol.name).path
+        except UsageError as err:
             self.message(f"cannot create the output folder: {err}", error=True)
             return
         self._stop_monitor()
