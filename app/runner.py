@@ -33,6 +33,7 @@ MAX_OPERATOR_CHARS = 80
 MAX_NOTE_CHARS = 1000
 
 BackendFactory = Callable[[Protocol, int], Backend]
+"""(protocol, repetition number from 1) -> a fresh backend for that repetition."""
 
 
 def check_operator(operator: str, note: str) -> None:
@@ -41,7 +42,6 @@ def check_operator(operator: str, note: str) -> None:
         raise ValueError(f"operator name: one line of at most {MAX_OPERATOR_CHARS} characters")
     if len(note) > MAX_NOTE_CHARS:
         raise ValueError(f"note: at most {MAX_NOTE_CHARS} characters ({len(note)} given)")
-"""(protocol, repetition number from 1) -> a fresh backend for that repetition."""
 
 
 class Verdict(enum.Enum):
