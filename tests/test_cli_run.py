@@ -63,6 +63,22 @@ def test_refusals(tmp_path):
     assert done.returncode == 2 and "'mu' is not adjustable" in done.stderr
     done = run("protocols/nope.toml", "--simulated-hardware", "--out", str(tmp_path / "o2"))
     assert done.returncode == 2 and "no such file" in done.stderr
+    done = run("protocols/tmd.toml", "--simulated-hardware", "--note", "x" * 1001,
+               "--out", str(tmp_path / "o3"))
+    assert done.returncode == 2 and "note: at most 1000" in done.stderr
+    assert not (tmp_path / "o3").exists()
+
+
+def test_operator_and_note_headless(tmp_path):
+    free = tmp_path / "free1.toml"
+    free.write_text((ROOT / "protocols/free.toml").read_text().replace(
+        "repetitions = 3", "repetitions = 1"))
+    done = run(str(free), "--simulated-hardware", "--operator", "B. Tester", "--note",
+               "new cable 2", "--json", "--out", str(tmp_path / "o"))
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert (summary["operator"], summary["note"]) == ("B. Tester", "new cable 2")
+    assert "B. Tester" in Path(summary["report"]).read_text()
 
 
 def test_sigterm_during_the_second_repetition(tmp_path):
