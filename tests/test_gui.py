@@ -4,6 +4,7 @@ A whole simulated TMD protocol, abort, closing during a run, refused entries, a 
 a lost device, and the review of a recording left by a killed run.
 """
 
+import datetime as dt
 import json
 import math
 import os
@@ -298,6 +299,10 @@ def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_pa
         monkeypatch.setattr(QtWidgets.QMessageBox, "question",
                             lambda *a, **k: QtWidgets.QMessageBox.StandardButton.Yes)
         server.slack_cables = True
+        # the bench file's backups are named by the second: one calibration per second
+        saved_at = dt.datetime.now(dt.UTC).replace(microsecond=0)
+        qtbot.waitUntil(lambda: dt.datetime.now(dt.UTC).replace(microsecond=0) > saved_at,
+                        timeout=5000)
         qtbot.waitUntil(window.calibration_panel.tare_button.isEnabled, timeout=15000)
         click(qtbot, window.calibration_panel.tare_button)
         qtbot.waitUntil(lambda: messages(window).count("calibration written") == 2,
