@@ -35,6 +35,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                 "list NI devices and check them against the bench's channel map"),
     "calibrate": ("app.calibrate_command",
                   "tare the load cells, calibrate a laser, check the bridges with the shunt"),
+    "gui": ("app.gui_command",
+            "the operator's window: protocols, live bench, release tests, results, review"),
     "sweep": ("app.sweep_command",
               "settling time over a 1-D or 2-D grid of parameters (heat map, HDF5/CSV)"),
     "tune": ("app.tune_command",

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -26,14 +25,20 @@ from app.outputs import (
     output_path,
 )
 from app.protocol import Protocol, ProtocolError, load_protocol
-from app.report import summary_dict, write_report
-from app.runner import ProtocolRunner, RunnerProgress, RunnerStage, Verdict
+from app.release_tests import BenchChoice, backend_factory, run_and_report, variability_of
+from app.report import summary_dict
+from app.runner import (
+    MAX_NOTE_CHARS,
+    ProtocolRunner,
+    RunnerProgress,
+    RunnerStage,
+    Verdict,
+    check_operator,
+)
 from app.terminal import ProgressLine, run_with_signals
-from daq.backend import Backend
 from daq.channels import ChannelMap, load_channel_map
 from daq.errors import ConfigurationError, DaqError
 from daq.run_log import RunLog
-from daq.simulated import Operator, SimulatedBench
 from daq.variability import BenchVariability, VariabilityError, parse_variability
 
 
@@ -66,6 +71,10 @@ def register(commands: argparse._SubParsersAction) -> None:
                    metavar="NAME=VALUE", help="change an adjustable parameter of the protocols")
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
                    help="channel map (default: the repository's daq/bench.toml)")
+    p.add_argument("--operator", default="", metavar="NAME",
+                   help="who runs the tests (saved in every recording and in the report)")
+    p.add_argument("--note", default="", metavar="TEXT",
+                   help=f"a note on the run, at most {MAX_NOTE_CHARS} characters (saved likewise)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(run=run)
 
@@ -104,15 +113,10 @@ def _variabilities(args: argparse.Namespace,
         return {p.name: None for p in protocols}
     out = {}
     for protocol in protocols:
-        scatter = chosen if chosen is not None else protocol.variability
-        if scatter is not None and scatter.is_none:
-            scatter = None
-        if scatter is not None:
-            try:
-                scatter.check_release(protocol.release.displacement_m)
-            except VariabilityError as err:
-                raise UsageError(f"{protocol.path}: {err}") from err
-        out[protocol.name] = scatter
+        try:
+            out[protocol.name] = variability_of(protocol, chosen)
+        except VariabilityError as err:
+            raise UsageError(f"{protocol.path}: {err}") from err
     return out
 
 
@@ -124,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
             load_protocol(path).with_adjustments(args.assignments) for path in args.protocols
         ]
         channels = load_channel_map(args.bench)
+        check_operator(args.operator, args.note)
         variability = _variabilities(args, protocols)
     except (ProtocolError, ValueError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
@@ -159,19 +164,9 @@ def _run_claimed(args: argparse.Namespace, protocols: list[Protocol], speed: flo
                   file=sys.stderr)
             return EXIT_FAILED
 
-    def backend(protocol: Protocol, k: int) -> Backend:
-        if args.backend == "ni":
-            return ni_backend(args)
-        release = protocol.release
-        operator = Operator(displacement_m=release.displacement_m, hold_s=release.hold_s)
-        scatter = variability[protocol.name]
-        truth = None if scatter is None else scatter.draw(
-            protocol.parameters, release.displacement_m, release.hold_s, seed=args.seed,
-            repetition=k)
-        return SimulatedBench(protocol.model, protocol.parameters, operator=operator,
-                              speed=speed, seed=args.seed + k, truth=truth,
-                              block_size=1000 if math.isinf(speed) else 50,
-                              decay_s=protocol.release.max_duration_s + 60.0)
+    backend = backend_factory(BenchChoice(
+        args.backend, args.ni_grpc, speed, args.seed, variability=variability,
+        allow_simulated_devices=args.allow_simulated_devices, self_test=args.self_test))
 
     line = ProgressLine()
 
@@ -198,10 +193,11 @@ def _run_claimed(args: argparse.Namespace, protocols: list[Protocol], speed: flo
             print(f"{p.protocol} {p.repetition}/{p.repetitions}: {what}{where}", flush=True)
 
     runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show,
-                            run_id=run_log.run_id, shunt_check=shunt)
-    summary, signals = run_with_signals(runner.run, runner.request_stop)
+                            run_id=run_log.run_id, shunt_check=shunt,
+                            operator=args.operator, note=args.note)
+    (summary, report), signals = run_with_signals(lambda: run_and_report(runner),
+                                                  runner.request_stop)
     line.finish()
-    report = write_report(summary, out)
     if args.json:
         print(json.dumps(summary_dict(summary, report), indent=2))
     else:

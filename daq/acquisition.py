@@ -158,6 +158,7 @@ class Acquisition:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._result: AcquisitionResult | None = None
+        self._state: _RunState | None = None
         self._z1 = channels.index("z1")
         self.callback_errors = 0
         """Exceptions the progress callback raised (the first one is logged)."""
@@ -183,13 +184,23 @@ class Acquisition:
     def result(self) -> AcquisitionResult | None:
         return self._result
 
+    @property
+    def zero_offsets(self) -> dict[str, float]:
+        """The zero taken at the start (empty before), for displays of the live buffer."""
+        return dict(self._state.zero_offsets) if self._state is not None else {}
+
+    @property
+    def release_index(self) -> int | None:
+        """The release sample once detected, for displays."""
+        return self._state.release_index if self._state is not None else None
+
     # -- the run ------------------------------------------------------------------------------
 
     def run(self) -> AcquisitionResult:
         s = self.settings
         rate = self.channels.rate_hz
         writer: RecordingWriter | None = None
-        state = _RunState(rate, s, self.channels)
+        state = self._state = _RunState(rate, s, self.channels)
         reason, error = StopReason.DURATION, None
         try:
             info = self.backend.open(self.channels)
@@ -372,8 +383,7 @@ class _RunState:
             self._zero_rows.append(block.data)
             if sum(b.shape[1] for b in self._zero_rows) >= self._zero_target:
                 rest = np.concatenate(self._zero_rows, axis=1)[:, : self._zero_target]
-                for spec, row in zip(self.channels.channels, rest, strict=True):
-                    self.zero_offsets[spec.name] = float(row.mean()) if spec.zero else 0.0
+                self.zero_offsets = self.channels.zero_offsets(rest)
                 self._zero_rows = []
                 offset = self.zero_offsets["z1"]
                 self._recent = self._recent - offset

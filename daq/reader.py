@@ -256,6 +256,15 @@ class Recording:
         return json.loads(self._string(self._acq["settings"]))
 
     @property
+    def operator(self) -> str:
+        """Who ran the test; empty when not given (or a file older than the field)."""
+        return _text(self._entry["user/name"][()]) if "user/name" in self._entry else ""
+
+    @property
+    def note(self) -> str:
+        return _text(self._entry["user/note"][()]) if "user/note" in self._entry else ""
+
+    @property
     def calibration(self) -> dict[str, dict[str, object]]:
         """Channel -> the calibration it was scaled with (method, date, age_days at the run,
         values); empty for files written before the calibration group existed."""

@@ -79,6 +79,10 @@ class RunMetadata:
     protocol_text: str = ""
     settings: dict[str, object] = field(default_factory=dict)
     imported_from: str = ""
+    operator: str = ""
+    """Who ran the test (NeXus ``/entry/user/name``)."""
+    note: str = ""
+    """The operator's note on the run (``/entry/user/note``)."""
     run_id: str = ""
     """The run's id, as in the run log (``daq.run_log``)."""
     shunt_check: dict[str, object] | None = None
@@ -387,6 +391,10 @@ def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None
     program.attrs["version"] = meta.software_version
     if meta.imported_from:
         entry["imported_from"] = meta.imported_from
+    user = entry.create_group("user")
+    user.attrs["NX_class"] = "NXuser"
+    user["name"] = meta.operator
+    user["note"] = meta.note
 
     data = entry.create_group("data")
     data.attrs["NX_class"] = "NXdata"
