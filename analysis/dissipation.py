@@ -20,8 +20,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from analysis.integrator import damper_power, structure_power
 from analysis.models import Friction
-from analysis.simulation import DEFAULT_FRICTION_VELOCITY, Trajectory
+from analysis.simulation import DEFAULT_FRICTION_VELOCITY, Tally, Trajectory
 
 
 @dataclass(frozen=True)
@@ -52,13 +53,8 @@ def _integrals(t, z1, v1, z2, v2, b_c, b_f, l_o, c, force, v_eps, regularised):
     damper = 0.0
     previous_s = previous_d = 0.0
     for k in range(t.size):
-        z, v = z1[k], v1[k]
-        p_s = (8.0 * b_c * z * z / (l_o * l_o + z * z) + b_f) * v * v
-        p_d = 0.0
-        if z2.size:
-            w = v - v2[k]
-            dry = force * np.tanh(w / v_eps) * w if regularised else force * abs(w)
-            p_d = c * w * w + dry
+        p_s = structure_power(z1[k], v1[k], b_c, b_f, l_o)
+        p_d = damper_power(v1[k] - v2[k], c, force, v_eps, regularised) if z2.size else 0.0
         if k:
             h = 0.5 * (t[k] - t[k - 1])
             structure += h * (p_s + previous_s)
@@ -87,3 +83,9 @@ def dissipation(run: Trajectory, friction_velocity: float = DEFAULT_FRICTION_VEL
         z2=None if run.z2 is None else run.z2[ends], v2=None if run.v2 is None else run.v2[ends])
     energy = first_last.energy()
     return Dissipation(damper, structure, float(energy[0] - energy[1]))
+
+
+def tallied_dissipation(tally: Tally) -> Dissipation:
+    """``dissipation`` of the run that ``tally`` sums up (its integrals come from the kernel)."""
+    energy = tally.ends.energy()
+    return Dissipation(tally.damper_j, tally.structure_j, float(energy[0] - energy[-1]))

@@ -293,6 +293,42 @@ def settling_proof(z1, v1, z2, v2, has_damper, exact, c, edge_energy):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def structure_power(z, v, b_c, b_f, l_o):
+    """Power (W) the cables' viscosity and the air friction dissipate at ``z``, ``v``."""
+    return (8.0 * b_c * z * z / (l_o * l_o + z * z) + b_f) * v * v
+
+
+@numba.njit(cache=True, error_model="numpy")
+def damper_power(w, c_rel, force, v_eps, regularised):
+    """Power (W) the damper dissipates at relative velocity ``w``: viscous and dry friction."""
+    dry = force * np.tanh(w / v_eps) * w if regularised else force * abs(w)
+    return c_rel * w * w + dry
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _sample(mode, z1, v1, z2, v2, h, n_sub, c):
+    """Advance one output interval (``n_sub`` steps of ``h``); mode -1 after chattering."""
+    switches = 0
+    for _ in range(n_sub):
+        z1, v1, z2, v2, mode, s = _advance(mode, z1, v1, z2, v2, h, c)
+        switches += s
+        if mode < 0:
+            break
+    return z1, v1, z2, v2, mode, switches
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _stops(k, z1, v1, z2, v2, has_damper, exact, c, stop_energy):
+    """Whether the run stops at sample ``k``: a settling proof checked every
+    PROOF_CHECK_INTERVAL samples when ``stop_energy >= 0``."""
+    return (
+        stop_energy >= 0.0
+        and k % PROOF_CHECK_INTERVAL == 0
+        and settling_proof(z1, v1, z2, v2, has_damper, exact, c, stop_energy) != NOT_PROVEN
+    )
+
+
+@numba.njit(cache=True, error_model="numpy")
 def integrate(state0, mode0, c, dt, n_sub, stop_energy, out):
     """Integrate from ``state0`` and write ``out[:, k]`` = (z1, v1, z2, v2) at ``t = k dt``.
 
@@ -304,24 +340,79 @@ def integrate(state0, mode0, c, dt, n_sub, stop_energy, out):
     mode = mode0
     has_damper = mode0 != FREE
     exact = mode0 not in (FREE, REGULARISED)
-    n = out.shape[1]
     h = dt / n_sub
     switches = 0
     out[0, 0], out[1, 0], out[2, 0], out[3, 0] = z1, v1, z2, v2
-    if (stop_energy >= 0.0
-            and settling_proof(z1, v1, z2, v2, has_damper, exact, c, stop_energy) != NOT_PROVEN):
+    if _stops(0, z1, v1, z2, v2, has_damper, exact, c, stop_energy):
         return 1, switches, STOPPED_SETTLED
-    for k in range(1, n):
-        for _ in range(n_sub):
-            z1, v1, z2, v2, mode, s = _advance(mode, z1, v1, z2, v2, h, c)
+    for k in range(1, out.shape[1]):
+        z1, v1, z2, v2, mode, s = _sample(mode, z1, v1, z2, v2, h, n_sub, c)
+        switches += s
+        if mode < 0:
+            return k, switches, TOO_MANY_SWITCHES
+        out[0, k], out[1, k], out[2, k], out[3, k] = z1, v1, z2, v2
+        if _stops(k, z1, v1, z2, v2, has_damper, exact, c, stop_energy):
+            return k + 1, switches, STOPPED_SETTLED
+    return out.shape[1], switches, OK
+
+
+# Rows of the ``kept`` array of ``integrate_tally``.
+KEPT_OUTSIDE = 1
+"""The last sample with ``|z1| > threshold`` (row 0 is the first sample, row 3 the last)."""
+KEPT_NEXT = 2
+"""The sample after it."""
+
+
+@numba.njit(cache=True, error_model="numpy")
+def integrate_tally(state0, mode0, c, dt, n_sub, stop_energy, n, threshold, kept):
+    """The run of ``integrate`` over up to ``n`` samples, without storing them.
+
+    Keeps in ``kept`` (shape (4, 4), rows (z1, v1, z2, v2)) only the samples a settling time
+    needs: the first (column 0), the last with ``|z1| > threshold`` (KEPT_OUTSIDE), the one
+    after it (KEPT_NEXT) and the last (column 3); and integrates on the way, with the
+    trapezoidal rule over the samples like ``analysis.dissipation``, the power dissipated in the
+    structure and in the damper. Returns (samples written, switches, status, index of the last
+    sample outside the threshold or -1, structure energy J, damper energy J).
+    """
+    z1, v1, z2, v2 = state0[0], state0[1], state0[2], state0[3]
+    mode = mode0
+    has_damper = mode0 != FREE
+    exact = mode0 not in (FREE, REGULARISED)
+    regularised = mode0 == REGULARISED
+    step = dt / n_sub
+    switches = 0
+    outside = -1
+    structure = damper = 0.0
+    p_s = structure_power(z1, v1, c[B_C], c[B_F], c[L_O])
+    p_d = damper_power(v1 - v2, c[C_REL], c[F_FRIC], c[V_EPS], regularised) if has_damper else 0.0
+    kept[0, 0], kept[1, 0], kept[2, 0], kept[3, 0] = z1, v1, z2, v2
+    written, code = n, OK
+    if abs(z1) - threshold > 0.0:
+        outside = 0
+        kept[0, 1], kept[1, 1], kept[2, 1], kept[3, 1] = z1, v1, z2, v2
+    if _stops(0, z1, v1, z2, v2, has_damper, exact, c, stop_energy):
+        written, code = 1, STOPPED_SETTLED
+    else:
+        for k in range(1, n):
+            z1, v1, z2, v2, mode, s = _sample(mode, z1, v1, z2, v2, step, n_sub, c)
             switches += s
             if mode < 0:
-                return k, switches, TOO_MANY_SWITCHES
-        out[0, k], out[1, k], out[2, k], out[3, k] = z1, v1, z2, v2
-        if (
-            stop_energy >= 0.0
-            and k % PROOF_CHECK_INTERVAL == 0
-            and settling_proof(z1, v1, z2, v2, has_damper, exact, c, stop_energy) != NOT_PROVEN
-        ):
-            return k + 1, switches, STOPPED_SETTLED
-    return n, switches, OK
+                written, code = k, TOO_MANY_SWITCHES
+                break
+            if abs(z1) - threshold > 0.0:
+                outside = k
+                kept[0, 1], kept[1, 1], kept[2, 1], kept[3, 1] = z1, v1, z2, v2
+            elif k == outside + 1:
+                kept[0, 2], kept[1, 2], kept[2, 2], kept[3, 2] = z1, v1, z2, v2
+            previous_s, previous_d = p_s, p_d
+            p_s = structure_power(z1, v1, c[B_C], c[B_F], c[L_O])
+            p_d = (damper_power(v1 - v2, c[C_REL], c[F_FRIC], c[V_EPS], regularised)
+                   if has_damper else 0.0)
+            h = 0.5 * (k * dt - (k - 1) * dt)
+            structure += h * (p_s + previous_s)
+            damper += h * (p_d + previous_d)
+            if _stops(k, z1, v1, z2, v2, has_damper, exact, c, stop_energy):
+                written, code = k + 1, STOPPED_SETTLED
+                break
+    kept[0, 3], kept[1, 3], kept[2, 3], kept[3, 3] = z1, v1, z2, v2
+    return written, switches, code, outside, structure, damper

@@ -259,6 +259,90 @@ def _check(name: str, value: float, *, positive: bool = False) -> float:
     return value
 
 
+@dataclass(frozen=True)
+class _Kernel:
+    """The compiled integrator's arguments for one run, checked."""
+
+    state0: np.ndarray
+    mode: int
+    c: np.ndarray
+    dt: float
+    n_sub: int
+    stop_energy: float
+    n_samples: int
+
+
+def _kernel(model: Model, p: Parameters, z1_0: float, z2_0: float | None, v1_0: float,
+            v2_0: float, duration: float, rate: float, friction: Friction,
+            friction_velocity: float, stop_band: float | None, max_step: float | None
+            ) -> _Kernel:
+    """Check the arguments of ``simulate`` (SimulationError) and prepare the kernel's."""
+    if not isinstance(model, Model):
+        raise SimulationError(f"model must be a Model, got {model!r}")
+    if not isinstance(friction, Friction):
+        raise SimulationError(f"friction must be a Friction, got {friction!r}")
+    z1_0 = _check("z1_0", z1_0)
+    z2_0 = z1_0 if z2_0 is None else _check("z2_0", z2_0)
+    v1_0, v2_0 = _check("v1_0", v1_0), _check("v2_0", v2_0)
+    duration = _check("duration", duration, positive=True)
+    rate = _check("rate", rate, positive=True)
+    friction_velocity = _check("friction_velocity", friction_velocity, positive=True)
+    if not model.has_damper:
+        z2_0, v2_0 = 0.0, 0.0
+
+    dt = 1.0 / rate
+    n_samples = math.floor(duration * rate + 1e-9) + 1
+    # displacement the initial velocities can add: v / w0 with w0 the linearised frequency (1/s)
+    w0 = math.sqrt(max(p.linear_stiffness, 1e-12) / p.m_e)
+    amplitude = max(abs(z1_0), abs(z2_0)) + max(abs(v1_0), abs(v2_0)) / w0
+    if max_step is not None:
+        max_step = _check("max_step", max_step, positive=True)
+    n_sub = sub_steps(model, p, amplitude, friction, friction_velocity, dt, max_step)
+    check_steps(model, p, amplitude, duration, rate, friction, friction_velocity, max_step)
+
+    stop_energy = -1.0
+    if stop_band is not None:
+        stop_band = _check("stop_band", stop_band, positive=True)
+        if stop_band >= 1.0:
+            raise SimulationError(f"stop_band = {stop_band!r}: must be a fraction in (0, 1)")
+        stop_energy = float(
+            cables.potential_energy(stop_band * abs(z1_0), p.k_c, p.T_w, p.l_o, p.f_pt)
+        )
+
+    c = coefficients(model, p, friction_velocity)
+    mode = initial_mode(model, friction, z1_0, v1_0, z2_0, v2_0, c)
+    return _Kernel(np.array([z1_0, v1_0, z2_0, v2_0]), mode, c, dt, n_sub, stop_energy,
+                   n_samples)
+
+
+def _raise_chattering(written: int, dt: float) -> None:
+    raise SimulationError(
+        f"stick-slip chattering near t = {written * dt:.3f} s: more than "
+        f"{integrator.MAX_SWITCHES_PER_STEP} switches in one step; try a smaller max_step"
+    )
+
+
+def _trajectory(model: Model, p: Parameters, friction: Friction, rate: float, t: np.ndarray,
+                samples: np.ndarray, code: int, switches: int) -> Trajectory:
+    status = (
+        SimulationStatus.SETTLED if code == integrator.STOPPED_SETTLED
+        else SimulationStatus.COMPLETED
+    )
+    return Trajectory(
+        model=model,
+        parameters=p,
+        friction=friction,
+        rate=rate,
+        t=t,
+        z1=samples[0],
+        v1=samples[1],
+        z2=samples[2] if model.has_damper else None,
+        v2=samples[3] if model.has_damper else None,
+        status=status,
+        switches=int(switches),
+    )
+
+
 def simulate(
     model: Model,
     parameters: Parameters | None = None,
@@ -294,67 +378,69 @@ def simulate(
         Largest integration sub-step (s); by default from the system's fastest rate.
     """
     p = parameters if parameters is not None else Parameters()
-    if not isinstance(model, Model):
-        raise SimulationError(f"model must be a Model, got {model!r}")
-    if not isinstance(friction, Friction):
-        raise SimulationError(f"friction must be a Friction, got {friction!r}")
-    z1_0 = _check("z1_0", z1_0)
-    z2_0 = z1_0 if z2_0 is None else _check("z2_0", z2_0)
-    v1_0, v2_0 = _check("v1_0", v1_0), _check("v2_0", v2_0)
-    duration = _check("duration", duration, positive=True)
-    rate = _check("rate", rate, positive=True)
-    friction_velocity = _check("friction_velocity", friction_velocity, positive=True)
-    if not model.has_damper:
-        z2_0, v2_0 = 0.0, 0.0
-
-    dt = 1.0 / rate
-    n_samples = math.floor(duration * rate + 1e-9) + 1
-    # displacement the initial velocities can add: v / w0 with w0 the linearised frequency (1/s)
-    w0 = math.sqrt(max(p.linear_stiffness, 1e-12) / p.m_e)
-    amplitude = max(abs(z1_0), abs(z2_0)) + max(abs(v1_0), abs(v2_0)) / w0
-    if max_step is not None:
-        max_step = _check("max_step", max_step, positive=True)
-    n_sub = sub_steps(model, p, amplitude, friction, friction_velocity, dt, max_step)
-    check_steps(model, p, amplitude, duration, rate, friction, friction_velocity, max_step)
-
-    stop_energy = -1.0
-    if stop_band is not None:
-        stop_band = _check("stop_band", stop_band, positive=True)
-        if stop_band >= 1.0:
-            raise SimulationError(f"stop_band = {stop_band!r}: must be a fraction in (0, 1)")
-        stop_energy = float(
-            cables.potential_energy(stop_band * abs(z1_0), p.k_c, p.T_w, p.l_o, p.f_pt)
-        )
-
-    c = coefficients(model, p, friction_velocity)
-    mode = initial_mode(model, friction, z1_0, v1_0, z2_0, v2_0, c)
-
-    out = np.empty((4, n_samples))
-    state0 = np.array([z1_0, v1_0, z2_0, v2_0])
-    written, switches, code = integrator.integrate(state0, mode, c, dt, n_sub, stop_energy, out)
+    k = _kernel(model, p, z1_0, z2_0, v1_0, v2_0, duration, rate, friction, friction_velocity,
+                stop_band, max_step)
+    out = np.empty((4, k.n_samples))
+    written, switches, code = integrator.integrate(k.state0, k.mode, k.c, k.dt, k.n_sub,
+                                                   k.stop_energy, out)
     if code == integrator.TOO_MANY_SWITCHES:
-        raise SimulationError(
-            f"stick-slip chattering near t = {written * dt:.3f} s: more than "
-            f"{integrator.MAX_SWITCHES_PER_STEP} switches in one step; try a smaller max_step"
-        )
-    out = out[:, :written]
-    status = (
-        SimulationStatus.SETTLED if code == integrator.STOPPED_SETTLED
-        else SimulationStatus.COMPLETED
-    )
-    return Trajectory(
-        model=model,
-        parameters=p,
-        friction=friction,
-        rate=rate,
-        t=np.arange(written) * dt,
-        z1=out[0],
-        v1=out[1],
-        z2=out[2] if model.has_damper else None,
-        v2=out[3] if model.has_damper else None,
-        status=status,
-        switches=int(switches),
-    )
+        _raise_chattering(written, k.dt)
+    return _trajectory(model, p, friction, rate, np.arange(written) * k.dt, out[:, :written],
+                       code, switches)
+
+
+@dataclass(frozen=True)
+class Tally:
+    """What ``simulate_tally`` keeps of a run: a settling verdict, switches, energies."""
+
+    ends: Trajectory
+    """Only the samples the settling verdict needs: the first, the last outside the band, the
+    one after it and the last (its ``settling`` equals the whole run's; nothing else of it
+    describes the run: it has the run's switches but not its sample count or dissipation)."""
+    band: float
+    structure_j: float
+    """Energy (J) the structure dissipated (trapezoidal rule over the samples, as
+    ``analysis.dissipation``)."""
+    damper_j: float
+    """Energy (J) the damper dissipated (the same)."""
+
+    def settling(self) -> Settling:
+        """``Trajectory.settling(band)`` of the whole run."""
+        return self.ends.settling(self.band)
+
+
+def simulate_tally(
+    model: Model,
+    parameters: Parameters | None = None,
+    *,
+    z1_0: float = 0.03,
+    band: float = 0.05,
+    duration: float = DEFAULT_DURATION_S,
+    rate: float = DEFAULT_RATE_HZ,
+    friction: Friction = Friction.EXACT,
+    friction_velocity: float = DEFAULT_FRICTION_VELOCITY,
+) -> Tally:
+    """``simulate(..., stop_band=band)`` without storing the samples (a sweep's point): the
+    compiled integrator keeps the few samples that decide the settling time for ``band`` and
+    integrates the dissipated powers on the way; the same arithmetic, so the same numbers."""
+    p = parameters if parameters is not None else Parameters()
+    k = _kernel(model, p, z1_0, None, 0.0, 0.0, duration, rate, friction, friction_velocity,
+                band, None)
+    kept = np.empty((4, 4))
+    threshold = float(band * abs(k.state0[0]))  # as in settling_time
+    written, switches, code, outside, structure, damper = integrator.integrate_tally(
+        k.state0, k.mode, k.c, k.dt, k.n_sub, k.stop_energy, k.n_samples, threshold, kept)
+    if code == integrator.TOO_MANY_SWITCHES:
+        _raise_chattering(written, k.dt)
+    index = {0: 0, written - 1: 3}
+    if outside >= 0:
+        index[outside] = integrator.KEPT_OUTSIDE
+        if outside + 1 < written:
+            index[outside + 1] = integrator.KEPT_NEXT
+    at = sorted(index)
+    ends = _trajectory(model, p, friction, rate, np.array(at) * k.dt,
+                       kept[:, [index[i] for i in at]], code, switches)
+    return Tally(ends, band, float(structure), float(damper))
 
 
 def simulated_settling_time(

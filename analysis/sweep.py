@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from analysis.dissipation import dissipation
+from analysis.dissipation import tallied_dissipation
 from analysis.grid import MAX_AXES, MAX_GRID_POINTS, GridAxis, GridError
 from analysis.models import Model
 from analysis.parameters import Parameters
@@ -30,7 +30,7 @@ from analysis.simulation import (
     DEFAULT_DURATION_S,
     DEFAULT_RATE_HZ,
     SimulationError,
-    simulate,
+    simulate_tally,
 )
 
 TASK_SECONDS = 1.0
@@ -165,14 +165,14 @@ def evaluate_point(model: Model, parameters: Parameters, *, z1_0: float = 0.03,
     """Settling time, switches and damper share of one release (the same simulation and verdict
     as ``simulated_settling_time``)."""
     try:
-        run = simulate(model, parameters, z1_0=z1_0, duration=duration, rate=rate,
-                       stop_band=band)
+        tally = simulate_tally(model, parameters, z1_0=z1_0, band=band, duration=duration,
+                               rate=rate)
     except SimulationError:
         return PointResult(index, math.nan, PointStatus.FAILED, -1, math.nan)
-    settling = run.settling(band)
+    settling = tally.settling()
     status = PointStatus.SETTLED if settling.settled else PointStatus.NOT_SETTLED
-    return PointResult(index, settling.time_s, status, run.switches,
-                       dissipation(run).damper_share)
+    return PointResult(index, settling.time_s, status, tally.ends.switches,
+                       tallied_dissipation(tally).damper_share)
 
 
 def evaluate_chunk(spec: SweepSpec, indices: Sequence[int]) -> list[PointResult]:
@@ -232,7 +232,8 @@ def run_sweep(
     if pending.size == 0:
         return result.with_elapsed(0.0)
     if points_per_task is None:  # size the chunks by the cost of the first point, computed here
-        simulate(spec.model, spec.base, z1_0=spec.z1_0, duration=1.0 / spec.rate)  # compile
+        simulate_tally(spec.model, spec.base, z1_0=spec.z1_0, band=spec.band,
+                       duration=1.0 / spec.rate)  # compile
         first = time.perf_counter()
         point = evaluate_chunk(spec, pending[:1])[0]
         result.store(point)

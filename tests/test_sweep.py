@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from analysis import Friction, Model, Parameters, simulate, simulated_settling_time
-from analysis.dissipation import dissipation
+from analysis.dissipation import dissipation, tallied_dissipation
 from analysis.grid import GridAxis, GridError
+from analysis.simulation import simulate_tally
 from analysis.sweep import PointStatus, SweepResult, SweepSpec, run_sweep
 from app.cli import main
 from app.sweep_file import read_sweep, write_sweep
@@ -68,6 +69,21 @@ def test_dissipated_energy_balances_the_energy_lost(model, friction):
     d = dissipation(run)
     assert d.lost_j > 0.5 * run.energy()[0]
     assert d.balance_error < 1e-4  # the quadratures against E(0) - E(end), computed apart
+
+
+@pytest.mark.parametrize(("model", "friction", "duration"), [
+    (Model.FREE, Friction.EXACT, 300.0), (Model.TMD, Friction.EXACT, 1200.0),
+    (Model.TMD, Friction.EXACT, 60.0), (Model.ETMD, Friction.EXACT, 1200.0),
+    (Model.TMD, Friction.REGULARISED, 30.0),
+])
+def test_tally_is_the_whole_run_without_its_samples(model, friction, duration):
+    """A sweep's point keeps no samples: the same verdict, switches and energies, exactly, as
+    the stored trajectory (settled and unsettled runs, with and without stick-slip)."""
+    run = simulate(model, z1_0=-0.02, duration=duration, friction=friction, stop_band=0.04)
+    tally = simulate_tally(model, z1_0=-0.02, band=0.04, duration=duration, friction=friction)
+    assert tally.settling() == run.settling(0.04)
+    assert tally.ends.switches == run.switches and tally.ends.status == run.status
+    assert tallied_dissipation(tally) == dissipation(run)
 
 
 def test_damper_share_limits():
