@@ -104,6 +104,11 @@ ROOT_ITERATIONS = 80
 # it of a switch just after one was taken is not a new switch.
 MARGIN_TOLERANCE = 1e-15
 
+# The right-hand side, the Runge-Kutta step, the switch margin and the per-sample loop are
+# inlined into their callers (``inline="always"``): a call of a compiled function passing the
+# coefficient array costs reference counting and spills, and the kernels take some 200 000
+# steps a run. The arithmetic is unchanged, so are the results; compiling takes a few seconds
+# more, once (cached).
 _spring = cables.spring_force
 _damping = cables.damping_force
 _potential = cables.potential_energy
@@ -126,7 +131,7 @@ def _needed_friction(z1, v1, z2, c):
     return c[M_A] * _stuck_acceleration(z1, v1, c) - c[K_A] * (z1 - z2)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _rhs(mode, z1, v1, z2, v2, c):
     if mode == FREE:
         return v1, -_cable_force(z1, v1, c) / c[M_E], 0.0, 0.0
@@ -145,7 +150,7 @@ def _rhs(mode, z1, v1, z2, v2, c):
     return v1, -(_cable_force(z1, v1, c) + relative) / c[M_E], v2, relative / c[M_A]
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _rk4(mode, z1, v1, z2, v2, h, c):
     a1, b1, c1, d1 = _rhs(mode, z1, v1, z2, v2, c)
     hh = 0.5 * h
@@ -161,7 +166,7 @@ def _rk4(mode, z1, v1, z2, v2, h, c):
     )
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _margin(mode, z1, v1, z2, v2, c):
     """Signed distance to the next switch of ``mode``: positive inside, negative past it."""
     if mode == SLIP_POS:
@@ -305,7 +310,7 @@ def damper_power(w, c_rel, force, v_eps, regularised):
     return c_rel * w * w + dry
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _sample(mode, z1, v1, z2, v2, h, n_sub, c):
     """Advance one output interval (``n_sub`` steps of ``h``); mode -1 after chattering."""
     switches = 0
