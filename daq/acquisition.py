@@ -465,7 +465,7 @@ class _RunState:
         if outside.size:
             self._last_outside = int(outside[-1])
         end = first + z1.size
-        last = self.release_index + round(self.s.max_duration_s * self.rate)
+        last = self.release_index + max(1, round(self.s.max_duration_s * self.rate))
         if end >= last:
             self.next_index = max(last, first)
             self.stop_reason = StopReason.DURATION

@@ -260,3 +260,13 @@ def test_an_unexpected_error_still_closes_the_file_as_failed(writer_factory):
     assert result.status is RunStatus.FAILED and "backend bug" in str(result.error)
     verdict = validate_recording(factory.path)
     assert verdict.verdict.startswith("failed at sample") and verdict.n_samples > 3000
+
+
+@pytest.mark.parametrize("duration_s", [1e-3, 1.5e-3])
+def test_a_duration_below_one_sample_still_keeps_the_release_sample(writer_factory, duration_s):
+    """A decay shorter than one sample interval (2 ms at 500 Hz) still records the release
+    sample itself: the file must hold its own release index, or validate calls it corrupt."""
+    factory = writer_factory(f"short-{duration_s}.h5", CHANNELS)
+    _, result = run(bench(), factory, max_duration_s=duration_s)
+    assert result.status is RunStatus.COMPLETE and result.decay_samples >= 1
+    assert validate_recording(factory.path).ok
