@@ -75,7 +75,7 @@ def register(commands: argparse._SubParsersAction) -> None:
 def read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(time s, channel name -> values) from a CSV with the documented header."""
     try:
-        table = pd.read_csv(path)
+        table = pd.read_csv(path, keep_default_na=False)  # 'nan' in a cell is named as written
     except (OSError, ValueError, pd.errors.ParserError) as err:
         raise UsageError(f"{path}: cannot be read as CSV: {str(err).splitlines()[0]}") from None
     unknown = [c for c in table.columns if c != "time_s" and c not in CSV_COLUMNS]
@@ -91,7 +91,7 @@ def read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         bad = np.flatnonzero(~np.isfinite(numbers))
         if bad.size:
             cell = table[column].iloc[bad[0]]
-            what = "an empty cell" if pd.isna(cell) else repr(str(cell))
+            what = "an empty cell" if not str(cell).strip() else repr(str(cell))
             raise UsageError(f"{path}: column {column!r} row {bad[0] + 2}: {what} is not a "
                              "finite number")
         values[column] = numbers

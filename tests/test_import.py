@@ -70,7 +70,10 @@ def test_tdms_with_a_channel_map(tmp_path, decay):
     [({"time_s": [0, 1, 2], "z9": [1, 2, 3]}, "unknown column 'z9'"),
      ({"time_s": np.arange(20) * 0.002, "z2_m": np.zeros(20)}, "missing column 'z1_m'"),
      ({"time_s": np.r_[np.arange(19) * 0.002, 1.0], "z1_m": np.ones(20)}, "not uniformly"),
-     ({"time_s": np.arange(20) * 0.002, "z1_m": ["x"] + [0.0] * 19}, "row 2: 'x' is not")],
+     ({"time_s": np.arange(20) * 0.002, "z1_m": ["x"] + [0.0] * 19}, "row 2: 'x' is not"),
+     ({"time_s": np.arange(20) * 0.002, "z1_m": [0.0, "nan"] + [0.0] * 18}, "row 3: 'nan' is not"),
+     ({"time_s": np.arange(20) * 0.002, "z1_m": [0.0, None] + [0.0] * 18},
+      "row 3: an empty cell is not")],
 )
 def test_bad_csv(tmp_path, frame, message):
     csv = tmp_path / "bad.csv"
