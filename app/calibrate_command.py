@@ -106,6 +106,10 @@ def run(args: argparse.Namespace, prompt: Callable[[str], str] | None = None) ->
             result = calibration.shunt_check(backend, channels, seconds, tolerance=tolerance)
     except ValueError as err:
         raise UsageError(str(err)) from err
+    except EOFError:
+        skip = " (or pass --yes)" if args.what != "laser" else ""
+        raise UsageError("no operator to press Enter: standard input is closed; run it at a "
+                         f"terminal{skip}; nothing written") from None
     except DaqError as err:
         print(f"cdpr-bench calibrate {args.what}: {err}; nothing written", file=sys.stderr)
         return EXIT_FAILED

@@ -276,6 +276,20 @@ def test_calibrate_laser_command_prompts_at_each_position(bench_file, monkeypatc
     assert "slope -30.000000 mm/V" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("what", [["tare"], ["shunt"], ["laser", "z1", "--positions-mm", "-50",
+                                                     "50"]])
+def test_calibrate_without_an_operator_is_one_line(server, bench_file, what):
+    """stdin closed (a script, a pipe): the prompt cannot be answered; one line, exit 2."""
+    before = bench_file.read_text()
+    out = subprocess.run([sys.executable, "-m", "app.cli", "calibrate", *what, "--bench",
+                          str(bench_file), "--ni-grpc", server.address, "--seconds", "0.2"],
+                         capture_output=True, text=True, check=False, cwd=ROOT,
+                         stdin=subprocess.DEVNULL)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
+    assert "standard input is closed" in out.stderr and "Traceback" not in out.stderr
+    assert bench_file.read_text() == before
+
+
 def test_calibrate_shunt_command_fails_with_the_numbers(bench_file):
     with SimulatedDaqmxServer(bench, CHANNELS, shunt_gain={"tension_2": 1.1}) as server:
         out = subprocess.run([sys.executable, "-m", "app.cli", "calibrate", "shunt",
