@@ -25,7 +25,7 @@ from app.errors import EXIT_OK, UsageError
 from app.limits import MAX_RELEASE_M, MAX_SAMPLES, MAX_SIMULATED_S, NYQUIST_FACTOR
 from app.outputs import PLOT_FORMATS, check_new_file, output_path
 from app.parameters_file import add_parameters_options
-from app.study_options import base_parameters
+from app.study_options import base_parameters, check_release
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -92,11 +92,7 @@ def check_arguments(args: argparse.Namespace, model: Model):
     if not math.isfinite(args.z0) or args.z0 == 0.0:
         raise UsageError(f"--z0 {args.z0:g}: must be a non-zero displacement in m")
     for flag, value in (("--z0", args.z0), ("--z2-0", args.z2_0)):
-        if value is not None and not (math.isfinite(value) and abs(value) <= MAX_RELEASE_M):
-            hint = (f" (did you mean {flag} {value / 1e3:g}, i.e. {value:g} mm?)"
-                    if abs(value) / 1e3 <= MAX_RELEASE_M else "")
-            raise UsageError(f"{flag} {value:g}: displacements are in metres, at most "
-                             f"{MAX_RELEASE_M:g} m{hint}")
+        check_release(flag, value)
     if args.z2_0 is not None and not model.has_damper:
         raise UsageError("--z2-0: the free model has no damper mass")
     if args.friction_velocity is not None:

@@ -6,6 +6,7 @@ import argparse
 import math
 
 from app.errors import UsageError
+from app.limits import MAX_RELEASE_M
 from app.parameters_file import add_parameters_options, assigned_names, load_identified
 
 DEFAULT_DURATION_S = 1200.0
@@ -27,9 +28,19 @@ def add_study_options(parser: argparse.ArgumentParser) -> None:
                         help="show the progress bar on stderr even when it is not a terminal")
 
 
+def check_release(flag: str, value: float | None) -> None:
+    """A release displacement flag (m): finite, within what the bench applies; a hint for mm."""
+    if value is not None and not (math.isfinite(value) and abs(value) <= MAX_RELEASE_M):
+        hint = (f" (did you mean {flag} {value / 1e3:g}, i.e. {value:g} mm?)"
+                if abs(value) / 1e3 <= MAX_RELEASE_M else "")
+        raise UsageError(f"{flag} {value:g}: displacements are in metres, at most "
+                         f"{MAX_RELEASE_M:g} m{hint}")
+
+
 def check_study_options(args: argparse.Namespace) -> None:
-    if not math.isfinite(args.z0) or args.z0 == 0.0 or abs(args.z0) > 0.3:
-        raise UsageError(f"--z0 {args.z0}: must be a non-zero displacement in m, |z0| <= 0.3")
+    if not math.isfinite(args.z0) or args.z0 == 0.0:
+        raise UsageError(f"--z0 {args.z0:g}: must be a non-zero displacement in m")
+    check_release("--z0", args.z0)
     if not 0.0 < args.band < 1.0:
         raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
     if not 0.0 < args.duration <= MAX_DURATION_S:

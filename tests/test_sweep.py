@@ -209,3 +209,15 @@ def test_ctrl_c_keeps_the_partial_result_and_resume_completes_it(tmp_path):
     np.testing.assert_array_equal(finished.settling_time_s, whole.settling_time_s)
     np.testing.assert_array_equal(finished.switches, whole.switches)
     np.testing.assert_array_equal(finished.damper_share, whole.damper_share)
+
+
+@pytest.mark.parametrize(("command", "z0", "message"), [
+    (["sweep", "tmd", "--grid", "k_a=4:40:3"], "10", "did you mean --z0 0.01, i.e. 10 mm?"),
+    (["sweep", "tmd", "--grid", "k_a=4:40:3"], "0.2", "at most 0.15 m"),
+    (["tune", "tmd", "--vary", "k_a", "--bounds", "k_a=4:40"], "30", "did you mean --z0 0.03"),
+])
+def test_z0_has_the_bound_and_the_mm_hint_of_simulate(command, z0, message, capsys):
+    """One bound on a release for every command: the largest the bench applies (0.15 m)."""
+    assert main([*command, "--z0", z0]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and message in err
