@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -44,8 +45,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                 "--fit k_c,b_c,mu,b_a,C_em --json"),
     )
     p.add_argument("paths", nargs="+", type=Path, metavar="PATH")
-    p.add_argument("--fit", default=",".join(FITTABLE), metavar="NAMES",
-                   help=f"comma-separated parameters to fit (default {','.join(FITTABLE)})")
+    p.add_argument("--fit", default=None, metavar="NAMES",
+                   help=f"comma-separated parameters to fit (default {','.join(FITTABLE)}, "
+                        "less those fixed with --fix or that no recording can show)")
     p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter for every run (SI) instead of its metadata value")
     p.add_argument("--f-pt-from-load-cells", action="store_true",
@@ -63,7 +65,7 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def load_records(paths: list[Path], fit: tuple[str, ...], fixes: list[str],
-                 f_pt_from_load_cells: bool = False):
+                 f_pt_from_load_cells: bool = False, drop_hidden: bool = False):
     """Decay records for identification: known settings from each file, fitted ones from
     Table 1, ``--fix`` values for all; with ``f_pt_from_load_cells`` each run's f_pt from its
     own tension check. Also the load-cell checks and any simulated bench's truth, by run (runs
@@ -111,8 +113,13 @@ def load_records(paths: list[Path], fit: tuple[str, ...], fixes: list[str],
             records.append(DecayRecord(rec.model, settings, decay.t, decay.z1, decay.z2, name))
     if no_release:
         raise UsageError(f"no release in {len(no_release)} recordings: {', '.join(no_release)}")
+    if drop_hidden:  # the default --fit: leave out, and name, what no recording can show
+        hidden = unidentifiable(records, fit)
+        for name, why in hidden.items():
+            print(f"note: not fitting {name} ({why})", file=sys.stderr)
+        fit = tuple(n for n in fit if n not in hidden)
     refuse_unidentifiable(records, fit)
-    return records, checks, truths
+    return records, checks, truths, fit
 
 
 def refuse_unidentifiable(records: list[DecayRecord], fit: tuple[str, ...],
@@ -138,17 +145,23 @@ def between_runs(fits: list[tuple[DecayRecord, Identification]],
 
 
 def run(args: argparse.Namespace) -> int:
-    fit = tuple(n.strip() for n in args.fit.split(",") if n.strip())
+    fixed = {text.partition("=")[0].strip() for text in args.fix}
+    if args.fit is None:
+        fit = tuple(n for n in FITTABLE if n not in fixed)
+        if not fit:
+            raise UsageError("--fix: every fittable parameter is fixed; nothing to fit")
+    else:
+        fit = tuple(n.strip() for n in args.fit.split(",") if n.strip())
     bad = [n for n in fit if n not in FITTABLE]
     if bad or not fit:
         raise UsageError(f"--fit {args.fit}: fittable parameters are {', '.join(FITTABLE)}")
-    fixed = {text.partition("=")[0].strip() for text in args.fix}
     if fixed & set(fit):
         raise UsageError(f"{sorted(fixed & set(fit))[0]} is both fitted and fixed")
     if args.plot is not None:
         check_new_file(args.plot, "--plot", PLOT_FORMATS)
-    records, checks, truths = load_records(args.paths, fit, args.fix,
-                                           args.f_pt_from_load_cells)
+    records, checks, truths, fit = load_records(args.paths, fit, args.fix,
+                                                args.f_pt_from_load_cells,
+                                                drop_hidden=args.fit is None)
     if args.per_run:
         for rec in records:
             refuse_unidentifiable([rec], fit, f"{rec.name} alone (--per-run)")

@@ -152,3 +152,14 @@ def test_identify_command_refuses_unidentifiable_parameters_and_names_every_bad_
     assert len(done.stderr.strip().splitlines()) == 1 and "4 of 5 recordings" in done.stderr
     for name in bad:
         assert name in done.stderr
+
+
+def test_the_default_fit_leaves_out_what_the_recordings_cannot_show_and_what_is_fixed():
+    """No --fit: C_em is not fitted to a TMD run (named on stderr) nor mu when --fix sets it;
+    an explicit --fit C_em stays refused (above)."""
+    done = subprocess.run([sys.executable, "-m", "app.cli", "identify",
+                           str(FIXTURES / "recordings" / "tmd.h5"), "--fix", "mu=0.1", "--json"],
+                          capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert "note: not fitting C_em" in done.stderr
+    assert set(json.loads(done.stdout)["parameters"]) == {"k_c", "b_c", "b_a"}
