@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 from pathlib import Path
@@ -182,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
         uncertainty = settling_uncertainty(
             spec.model, spec.parameters_at(best), identified, samples=args.samples,
             z1_0=spec.z1_0, band=spec.band, duration=spec.duration)
-    rate = to_compute / result.elapsed_s if result.elapsed_s > 0 else math.inf
+    rate = to_compute / result.elapsed_s if to_compute and result.elapsed_s > 0 else None
     counts = {STATUS_TEXT[s]: int((result.status == s).sum()) for s in PointStatus}
     if args.json:
         def plain(a):
@@ -223,7 +222,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"  shortest settling time {times.ravel()[best]:.2f} s at {_point_label(spec, best)}")
     if uncertainty is not None:
         print(f"  with the identification's uncertainty (sampling): {uncertainty.describe()}")
-    print(f"  computed in {result.elapsed_s:.1f} s ({rate:.1f} points/s)")
+    if not to_compute:
+        print("  nothing left to compute: the file was complete")
+    else:
+        speed = "" if rate is None else f" ({rate:.1f} points/s)"
+        print(f"  computed in {result.elapsed_s:.1f} s{speed}")
     if out is not None:
         print(f"  results  {out}")
     if args.plot is not None:

@@ -221,3 +221,17 @@ def test_z0_has_the_bound_and_the_mm_hint_of_simulate(command, z0, message, caps
     assert main([*command, "--z0", z0]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and message in err
+
+
+def test_resuming_a_complete_sweep_prints_strict_json(small_result, tmp_path, capsys):
+    """Nothing left to compute: no rate (not 'Infinity', which is not JSON)."""
+    path = write_sweep(tmp_path / "done.h5", small_result)
+    assert main(["sweep", "--resume", str(path), "--json"]) == 0
+
+    def refuse(name):
+        raise ValueError(f"{name} is not JSON")
+
+    summary = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    assert summary["points_per_second"] is None
+    assert main(["sweep", "--resume", str(path)]) == 0
+    assert "inf" not in capsys.readouterr().out
