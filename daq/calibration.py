@@ -68,6 +68,10 @@ MIN_LASER_SEPARATION_M = 0.005
 """The two laser calibration positions must be at least this far apart."""
 DEFAULT_SHUNT_TOLERANCE = 0.02
 """A shunt check passes when measured and expected differ by at most this fraction."""
+MAX_TARE_FRACTION = 0.10
+"""A tare is refused when a cell's mean (a zero balance is a few % of the rated output; a
+loaded cable is far more) or its spread (a cable still moving) exceeds this fraction of the
+cell's rated output: the cables are not slack."""
 
 
 @runtime_checkable
@@ -272,6 +276,13 @@ def tare(source: RawSource, channels: ChannelMap, seconds: float = 2.0, *,
     for name in names:
         bridge = channels[name].bridge
         assert bridge is not None
+        limit = MAX_TARE_FRACTION * bridge.rated_output_mv_per_v
+        reading = readings[name]
+        if abs(reading.mean) > limit or reading.std > limit:
+            raise ValueError(
+                f"{name} reads {reading.mean:+.4f} ± {reading.std:.4f} mV/V, beyond "
+                f"{limit:g} mV/V ({MAX_TARE_FRACTION:.0%} of its rated output): the cable is "
+                "loaded or moving; slacken every cable and tare again")
         zeros.append(ZeroChange(name, readings[name].mean, bridge.zero_mv_per_v, readings[name],
                                 bridge.rated_force_n / bridge.rated_output_mv_per_v))
     return TareResult(_utc(now), tuple(zeros))

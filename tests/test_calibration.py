@@ -147,6 +147,14 @@ def test_tare_measures_the_true_zero_balance(server, bench_file):
     assert shift["tension_1"] == pytest.approx(0.051 * 30 / 2, rel=1e-9)  # 15 N per mV/V
 
 
+def test_a_tare_with_the_cables_loaded_is_refused(server, bench_file):
+    """Cables left tensioned (10 N pretension, the bench oscillating): the readings are far
+    from a zero balance; the tare refuses rather than take the load as the zero."""
+    server.slack_cables = False
+    with pytest.raises(ValueError, match="loaded or moving"):
+        calibration.tare(NiBackend(grpc_address=server.address), CHANNELS, 0.5, now=WHEN)
+
+
 def record(backend, channels, path, seconds=2.0):
     def factory(device):
         return RecordingWriter.create(path, channels, RunMetadata("test", device, Model.TMD))
