@@ -147,6 +147,14 @@ def test_tare_measures_the_true_zero_balance(server, bench_file):
     assert shift["tension_1"] == pytest.approx(0.051 * 30 / 2, rel=1e-9)  # 15 N per mV/V
 
 
+def test_a_tare_with_the_cables_loaded_is_refused(server, bench_file):
+    """Cables left tensioned (10 N pretension, the bench oscillating): the readings are far
+    from a zero balance; the tare refuses rather than take the load as the zero."""
+    server.slack_cables = False
+    with pytest.raises(ValueError, match="loaded or moving"):
+        calibration.tare(NiBackend(grpc_address=server.address), CHANNELS, 0.5, now=WHEN)
+
+
 def record(backend, channels, path, seconds=2.0):
     def factory(device):
         return RecordingWriter.create(path, channels, RunMetadata("test", device, Model.TMD))
@@ -274,6 +282,20 @@ def test_calibrate_laser_command_prompts_at_each_position(bench_file, monkeypatc
     scale = load_channel_map(bench_file)["z2"].scale
     assert (scale.slope, scale.offset) == (pytest.approx(-0.03), pytest.approx(0.002))
     assert "slope -30.000000 mm/V" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("what", [["tare"], ["shunt"], ["laser", "z1", "--positions-mm", "-50",
+                                                     "50"]])
+def test_calibrate_without_an_operator_is_one_line(server, bench_file, what):
+    """stdin closed (a script, a pipe): the prompt cannot be answered; one line, exit 2."""
+    before = bench_file.read_text()
+    out = subprocess.run([sys.executable, "-m", "app.cli", "calibrate", *what, "--bench",
+                          str(bench_file), "--ni-grpc", server.address, "--seconds", "0.2"],
+                         capture_output=True, text=True, check=False, cwd=ROOT,
+                         stdin=subprocess.DEVNULL)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
+    assert "standard input is closed" in out.stderr and "Traceback" not in out.stderr
+    assert bench_file.read_text() == before
 
 
 def test_calibrate_shunt_command_fails_with_the_numbers(bench_file):
