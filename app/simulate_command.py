@@ -108,6 +108,14 @@ def check_arguments(args: argparse.Namespace, model: Model):
     amplitude = max(abs(args.z0), abs(args.z2_0 or 0.0))
     nyquist = NYQUIST_FACTOR * highest_frequency(model, params, amplitude)
     if args.rate <= nyquist:
+        nominal = NYQUIST_FACTOR * highest_frequency(model, Parameters(), amplitude)
+        if args.rate > nominal:  # Table 1 would be sampled well: the changed values are the cause
+            changed = " ".join([f"--set {a}" for a in args.assignments]
+                               + ([f"--parameters {args.parameters}"] if args.parameters else []))
+            raise UsageError(f"{changed}: gives a highest natural frequency of "
+                             f"{nyquist / NYQUIST_FACTOR:.3g} Hz (Table 1: "
+                             f"{nominal / NYQUIST_FACTOR:.3g} Hz), above the Nyquist limit of "
+                             f"--rate {args.rate:g}; check the values and their SI units")
         raise UsageError(f"--rate {args.rate:g}: below the Nyquist rate {nyquist:.3g} Hz of "
                          f"this system (highest natural frequency {nyquist / NYQUIST_FACTOR:.3g}"
                          " Hz, set by the masses and stiffnesses); the samples would alias the "

@@ -79,7 +79,9 @@ def test_coil_parameters_for_the_tmd_are_refused(capsys, name):
     (["tmd", "--friction", "regularised", "--friction-velocity", "0"], ["--friction-velocity"]),
     (["tmd", "--duration", "1e9"], ["--duration 1e+09", "7200"]),
     (["tmd", "--duration", "7000", "--rate", "5000"], ["samples"]),
-    (["tmd", "--set", "m_e=1e-9", "--duration", "1"], ["Nyquist", "masses"]),
+    (["tmd", "--set", "m_e=1e-9", "--duration", "1"], ["--set m_e=1e-9", "SI units"]),
+    (["tmd", "--set", "k_a=1e300", "--duration", "1"], ["--set k_a=1e300", "Table 1"]),
+    (["tmd", "--rate", "5"], ["--rate 5", "Nyquist", "masses"]),
 ])
 def test_simulate_flag_refusals(capsys, argv, words):
     refused(capsys, ["simulate", *argv], *words)
