@@ -6,19 +6,25 @@ array([ 4., 13., 22., 31., 40.])
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from analysis.models import Model
+from analysis.models import Friction, Model
 from analysis.parameters import ParameterError, Parameters
+from analysis.simulation import DEFAULT_FRICTION_VELOCITY, sub_steps
 
 MAX_AXIS_POINTS = 1000
 """Largest number of points on one grid axis."""
 MAX_GRID_POINTS = 100_000
 """Largest number of points of a whole grid (about 40 min on two cores at 50 ms a point)."""
 MAX_AXES = 2
+MAX_POINT_STEPS = 20_000_000
+"""Largest number of integration steps one point of a study may take (about 1.5 s of one core;
+Table 1 released for 1200 s at 500 Hz takes 600 000)."""
 
 _STRUCTURE = ("m_e", "b_f", "k_c", "b_c", "T_w", "l_o", "f_pt")
 _DAMPER = ("m_a", "k_a", "b_a", "mu")
@@ -54,6 +60,24 @@ def check_in_domain(name: str, low: float, high: float, what: str) -> None:
             Parameters().replace(**{name: value})
         except ParameterError as err:
             raise GridError(f"{what} crosses the valid domain of {name}: {err}") from None
+
+
+def check_point_cost(model: Model, base: Parameters, ranges: Mapping[str, tuple[float, float]],
+                     *, z1_0: float, duration: float, rate: float) -> None:
+    """Raise GridError when a point at a corner of ``ranges`` (name -> (low, high)) would need
+    more than MAX_POINT_STEPS integration steps (a stiffness or mass far from the bench's)."""
+    names = list(ranges)
+    samples = math.floor(duration * rate + 1e-9) + 1
+    for corner in itertools.product(*(ranges[n] for n in names)):
+        values = dict(zip(names, corner, strict=True))
+        n_sub = sub_steps(model, base.replace(**values), abs(z1_0), Friction.EXACT,
+                          DEFAULT_FRICTION_VELOCITY, 1.0 / rate)
+        if n_sub * samples > MAX_POINT_STEPS:
+            at = ", ".join(f"{n}={v:g}" for n, v in values.items())
+            raise GridError(
+                f"at {at} one simulation of {duration:g} s needs {n_sub * samples:.3g} "
+                f"integration steps ({n_sub} per sample; at most {MAX_POINT_STEPS:.0e} per "
+                "point): narrow the range or check its SI units")
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from analysis.dissipation import tallied_dissipation
-from analysis.grid import MAX_AXES, MAX_GRID_POINTS, GridAxis, GridError
+from analysis.grid import MAX_AXES, MAX_GRID_POINTS, GridAxis, GridError, check_point_cost
 from analysis.models import Model
 from analysis.parameters import Parameters
 from analysis.settling import DEFAULT_BAND
@@ -92,6 +92,8 @@ class SweepSpec:
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0.0:
                 raise GridError(f"{name} = {value!r}: must be finite and > 0")
+        check_point_cost(self.model, self.base, {a.name: (a.start, a.stop) for a in self.axes},
+                         z1_0=self.z1_0, duration=self.duration, rate=self.rate)
 
     @property
     def shape(self) -> tuple[int, ...]:

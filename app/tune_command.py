@@ -74,7 +74,8 @@ def _bounds(args: argparse.Namespace, names: list[str]) -> dict[str, tuple[float
 
 def run(args: argparse.Namespace) -> int:
     from analysis import Model
-    from analysis.grid import GridError
+    from analysis.grid import GridError, check_point_cost
+    from analysis.simulation import DEFAULT_RATE_HZ
     from analysis.sweep import PointStatus, evaluate_point
     from analysis.tuning import check_bounds, classical_tunings, linear_primary, tune
 
@@ -92,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
     base, identified = base_parameters(args, names)
     try:
         check_bounds(model, bounds)
+        check_point_cost(model, base, bounds, z1_0=args.z0, duration=args.duration,
+                         rate=DEFAULT_RATE_HZ)
         grid_size = (args.grid_points or max(3, round(50 ** (1 / len(names))))) ** len(names)
         if grid_size > args.max_evaluations:
             raise GridError(f"the coarse grid ({grid_size} points) exceeds --max-evaluations "

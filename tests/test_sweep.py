@@ -139,6 +139,8 @@ def _point(result, k):
     ["tmd", "--grid", "k_a=5:6:1001"],
     ["tmd", "--grid", "k_a=5:6:900", "--grid", "m_a=0.01:0.1:900"],  # 810 000 points
     ["tmd", "--grid", "mu=-0.1:0.2:5"],                 # crosses mu >= 0
+    ["tmd", "--grid", "k_a=5:1e9:3"],                   # a corner too stiff to integrate
+    ["tmd", "--grid", "m_a=1e-4:0.2:3"],                # a corner too light
     ["tmd", "--grid", "b_a=0:1:5", "--log", "b_a"],     # log axis from 0
     ["tmd", "--grid", "k_a=5:6:3", "--log", "m_a"],
     ["tmd", "--grid", "k_a=5:6:3", "--grid", "k_a=7:8:3"],
@@ -168,6 +170,14 @@ def test_bad_input_is_one_line_and_exit_2(argv, tmp_path, capsys):
     assert time.perf_counter() - start < 5.0  # refused before computing
     for name in ("OLD.h5", "OLD.png"):
         assert (tmp_path / name).read_text() == "keep"
+
+
+def test_a_point_too_costly_names_its_corner(capsys):
+    """A corner of the grid that would need more than MAX_POINT_STEPS integration steps is refused
+    with its values, before anything is computed: 1e9 N/m needs thousands of sub-steps a sample."""
+    assert main(["sweep", "tmd", "--grid", "k_a=5:1e9:3", "--grid", "m_a=0.05:0.1:2"]) == 2
+    err = capsys.readouterr().err
+    assert "k_a=1e+09, m_a=0.05" in err and "integration steps" in err
 
 
 def test_grid_axis_parse_errors():

@@ -165,6 +165,7 @@ def test_tune_json_contract(capsys):
     ["tmd", "--vary", "k_a", "--max-evaluations", "0"],
     ["tmd", "--vary", "k_a,m_a", "--grid-points", "30", "--max-evaluations", "100"],
     ["tmd", "--vary", "k_a", "--set", "k_a=3"],
+    ["tmd", "--vary", "k_a", "--bounds", "k_a=1e-6:1e9"],  # a corner too stiff to integrate
 ])
 def test_tune_bad_input(argv, capsys):
     assert main(["tune", *argv]) == 2
