@@ -259,6 +259,11 @@ def test_reopening_the_file_of_a_killed_run(qtbot, make_window, tmp_path, monkey
     click(qtbot, window.review_tab.open_button)
     qtbot.waitUntil(lambda: "cannot open" in window.review_tab.info.text(), timeout=10000)
     assert "not an HDF5 file" in messages(window)
+    # nothing of the killed run's file stays beside the refused one
+    assert window.review_tab.events.rowCount() == 0
+    shown = window.review_tab.plot.simulated.getData()[0]
+    assert shown is None or shown.size == 0
+    assert not window.review_tab.reload_button.isEnabled()
 
 
 def test_a_backend_that_will_not_connect_is_a_message(qtbot, make_window):
@@ -314,3 +319,22 @@ def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_pa
         assert zero == pytest.approx(0.05, abs=0.005)  # the server's zero balance
         qtbot.waitUntil(lambda: window.monitor is not None and window.monitor.running)
         window.shutdown()
+
+
+def test_a_short_record_keeps_its_time_axis_in_seconds(qtbot, make_window, monkeypatch):
+    # fixtures' killed.h5 ends 0.1 s after its release: pyqtgraph would relabel the axis
+    # "time since the release (s) (x0.001)" with its automatic SI prefix
+    path = ROOT / "fixtures" / "recordings" / "killed.h5"
+    window = make_window(None)
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
+                        lambda *a, **k: (str(path), ""))
+    window.tabs.setCurrentIndex(3)
+    click(qtbot, window.review_tab.open_button)
+    qtbot.waitUntil(lambda: window.review_tab.review is not None, timeout=30000)
+    assert window.review_tab.review.decay.t[-1] < 1.0
+    qtbot.wait(100)
+    for plot in (window.review_tab.plot.whole, window.review_tab.plot.start):
+        for axis in ("bottom", "left"):
+            label = plot.getAxis(axis).labelString()
+            assert "(s)" in label or "(mm)" in label
+            assert "x0.001" not in label and "x1e" not in label

@@ -88,10 +88,12 @@ class ReviewTab(QtWidgets.QWidget):
         try:
             review = job.result()
         except RecordingFormatError as err:
+            self._clear()
             self.info.setText(f"<b>cannot open</b>: {err}")
             self._message(f"cannot open the recording: {err}", error=True)
             return
         except Exception as err:  # a damaged file must not take the window down
+            self._clear()
             self.info.setText(f"<b>cannot analyse</b>: {type(err).__name__}: {err}")
             self._message(f"cannot analyse {self._path}: {type(err).__name__}: {err}",
                           error=True)
@@ -100,6 +102,13 @@ class ReviewTab(QtWidgets.QWidget):
         self.reload_button.setEnabled(True)
         self.show_review(review)
         self._message(f"opened {review.path}: {review.verdict}")
+
+    def _clear(self) -> None:
+        """Nothing of the previous recording stays in view beside a file that failed."""
+        self.review = None
+        self.reload_button.setEnabled(False)
+        self.events.setRowCount(0)
+        self.plot.clear_decay()
 
     def show_review(self, r: Review) -> None:
         m, c = r.measured, r.comparison

@@ -38,6 +38,8 @@ def make_plot(title: str, left: str, bottom: str = "time (s)") -> pg.PlotWidget:
     plot = pg.PlotWidget(title=title)
     plot.setLabel("left", left)
     plot.setLabel("bottom", bottom)
+    for axis in ("left", "bottom"):  # the unit is in the label: never a "(x0.001)" beside it
+        plot.getAxis(axis).enableAutoSIPrefix(False)
     plot.showGrid(x=True, y=True, alpha=0.2)
     plot.setMenuEnabled(False)
     return plot
