@@ -135,8 +135,11 @@ def test_abort_mid_recording_keeps_the_file_and_the_window_ready(qtbot, make_win
     connect(qtbot, window)
     click(qtbot, window.start_button)
     qtbot.waitUntil(lambda: window.state is RunState.RECORDING, timeout=20000)
+    assert "in use by the run" in window.devices_label.text()  # not a stale "connecting…"
+    qtbot.waitUntil(lambda: "to go" in window.run_labels["expected"].text(), timeout=5000)
     click(qtbot, window.abort_button)
     qtbot.waitUntil(lambda: window.state is RunState.ABORTED, timeout=20000)
+    assert "to go" not in window.run_labels["expected"].text()  # nothing left to wait for
     (path,) = window.report_path.parent.glob("*.h5")
     verdict = validate_recording(path)
     assert not verdict.ok and verdict.verdict.startswith("aborted")
@@ -272,6 +275,7 @@ def test_a_backend_that_will_not_connect_is_a_message(qtbot, make_window):
     qtbot.waitUntil(lambda: window.state is RunState.IDLE and window.monitor is None,
                     timeout=15000)
     assert "does not answer" in messages(window)
+    assert "then press Connect again" in messages(window)  # what to do next
     assert window.connect_button.isEnabled() and not window.start_button.isEnabled()
 
 
@@ -338,3 +342,13 @@ def test_a_short_record_keeps_its_time_axis_in_seconds(qtbot, make_window, monke
             label = plot.getAxis(axis).labelString()
             assert "(s)" in label or "(mm)" in label
             assert "x0.001" not in label and "x1e" not in label
+
+
+def test_paths_inside_the_working_folder_are_shown_short(qtbot, make_window, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    window = make_window()
+    assert f"<span style='color:#666'>{Path('protocols', 'tmd.toml')}</span>" in (
+        window.protocol_info.text())
+    bench = window.findChildren(QtWidgets.QLabel)
+    assert any(lab.text().endswith(f"channel map {Path('daq', 'bench.toml')}") for lab in bench)
+    assert not any(str(ROOT) in lab.text() for lab in bench if "channel map" in lab.text())

@@ -6,6 +6,8 @@ as a min/max envelope. Lengths are shown in mm, forces in N; SI inside.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtWidgets
@@ -27,6 +29,14 @@ pg.setConfigOptions(antialias=False, background="w", foreground="k")
 def fmt(value: float | None, digits: int = 2) -> str:
     """A number for a table cell; an em dash for none."""
     return "—" if value is None else f"{value:.{digits}f}"
+
+
+def shown_path(path: str | Path) -> str:
+    """A path as the operator reads it: relative to the working folder when inside it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def display_unit(kind: ChannelKind) -> tuple[str, float]:

@@ -29,6 +29,7 @@ from app.gui.views import (
     PretensionView,
     Z1Gauge,
     fmt,
+    shown_path,
 )
 from app.gui.worker import RunWorker
 from app.outputs import claim_default_folder
@@ -241,7 +242,8 @@ class MainWindow(QtWidgets.QMainWindow):
             what = f"simulated bench (decay at speed {speed}; seed {c.seed})"
         else:
             what = "NI-DAQmx" + (f" via gRPC {c.ni_grpc}" if c.ni_grpc else " (local driver)")
-        layout.addWidget(_label(f"backend: {what}; channel map {self.options.channels.source}"))
+        layout.addWidget(_label(f"backend: {what}; channel map "
+                                f"{shown_path(self.options.channels.source)}"))
         row = QtWidgets.QHBoxLayout()
         self.connect_button = _button("Connect", "connect", self.connect_bench)
         self.disconnect_button = _button("Disconnect", "disconnect", self.disconnect_bench)
@@ -495,7 +497,7 @@ class MainWindow(QtWidgets.QMainWindow):
             f"{p.repetitions} repetitions; release from {r.displacement_m * MM:+.1f} mm, "
             f"band {r.band:.0%}, at most {r.max_duration_s:g} s, stop {r.settle_margin_s:g} s "
             f"after settling<br>acceptance: {p.acceptance.describe()}<br>"
-            f"<span style='color:#666'>{p.path}</span>")
+            f"<span style='color:#666'>{shown_path(p.path)}</span>")
         adjustable = {a.name for a in p.adjustable}
         values = ", ".join(f"{name} = {value:g} {Parameters.unit(name)}"
                            for name, value in p.parameters.as_dict().items()
@@ -616,7 +618,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self.message(f"connected: {devices}")
         if not m.running:
             why = m.error or "the monitor stopped"
-            self.message(f"bench: {why}", error=True)
+            self.message(f"bench: {why}. Check the bench and its connection, then press "
+                         "Connect again.", error=True)
             self.monitor = None
             self.devices_label.setText(f"not connected: {why}")
             self._set_state(RunState.IDLE)
@@ -708,6 +711,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.out_label.setText(f"recordings: {out}")
         self._acq = None
         self._aborting = False
+        self.devices_label.setText("in use by the run (read again when it ends)")
         self.worker.start()
         self.message(f"run started: {protocol.name}, {protocol.repetitions} repetitions -> {out}")
         self.tabs.setCurrentIndex(1)
@@ -862,6 +866,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.guidance.setText(f"Run {state.value}. See Results; Start runs the protocol again.")
         self.tabs.setCurrentIndex(2)
         self.status_time.setText("")
+        self.run_labels["expected"].setText("")  # no "about N s to go" once the run is over
         self._stop_monitor()
         self._start_monitor()
         self._set_state(state)
