@@ -858,6 +858,12 @@ class MainWindow(QtWidgets.QMainWindow):
             else:
                 state = RunState.DONE
             passed = "all passed" if summary.all_passed else "not all passed"
+            errors = [r for p in summary.protocols for r in p.repetitions
+                      if r.verdict is Verdict.ERROR]
+            if errors:  # what went wrong and what to do next, not only "not all passed"
+                passed = (f"{len(errors)} of {len(verdicts)} repetitions ended in an error "
+                          f"(first: {'; '.join(errors[0].reasons)}); check the bench, then "
+                          "Start again")
             self.message(f"run {state.value}: {passed}; report {worker.report}",
                          error=state is RunState.FAILED)
             for p in summary.protocols:  # one protocol per run in the window
