@@ -179,6 +179,19 @@ def test_a_bad_adjustable_value_is_refused_with_the_reason(qtbot, make_window):
     assert window.adjust_error.text() == "" and window.protocol.parameters.k_a == 20.0
 
 
+def test_a_refused_protocol_at_start_up_leaves_the_default_usable(qtbot, make_window, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('title = "x"\n')
+    window = make_window(protocol=bad)
+    assert "refused" in window.adjust_error.text() and "bad.toml" in window.adjust_error.text()
+    # the protocol shown in the list is the one described and run, and the bench can be reached
+    assert window.protocol_combo.currentText() == "tmd" and window.protocol.name == "tmd"
+    assert "TMD" in window.protocol_info.text()
+    connect(qtbot, window)
+    assert window.start_button.isEnabled()
+    window.shutdown()
+
+
 def test_a_bad_protocol_file_is_refused_in_the_window(qtbot, make_window, tmp_path,
                                                       monkeypatch):
     window = make_window()

@@ -70,6 +70,7 @@ def screenshot(options: GuiOptions, path: Path,
     window.show()
     try:
         window.note_edit.setText("screenshot run (cdpr-bench gui --screenshot), aborted")
+        window.note_edit.home(False)  # the note's start in view, not its end
         window.connect_bench()
         _wait(app, lambda: window.monitor is not None and window.monitor.device is not None,
               "connecting", 30.0)

@@ -414,11 +414,16 @@ class MainWindow(QtWidgets.QMainWindow):
             self.message(f"no protocol files in {folder}", error=True)
         for path in paths:
             self._add_entry(path)
-        if chosen is not None:
-            self.load_protocol_file(chosen)
-        elif self.entries:
+        if chosen is not None and self.load_protocol_file(chosen):
+            return
+        if self.entries:  # the default; a refused --protocol stays named in red above the form
+            refused = self.protocol_info.text() if chosen is not None else ""
             names = [e.path.stem for e in self.entries]
-            self.protocol_combo.setCurrentIndex(names.index("tmd") if "tmd" in names else 0)
+            index = names.index("tmd") if "tmd" in names else 0
+            if index == self.protocol_combo.currentIndex():
+                self._select_protocol(index)
+            self.protocol_combo.setCurrentIndex(index)
+            self.adjust_error.setText(refused)
 
     def _add_entry(self, path: Path) -> int:
         try:
