@@ -219,6 +219,12 @@ def test_a_lost_device_fails_the_run_with_a_message_and_the_window_goes_on(qtbot
     qtbot.waitUntil(lambda: window.state is RunState.FAILED, timeout=30000)
     assert "cannot be accessed" in messages(window)
     assert window.rep_table.item(0, 4).text() == "error"
+    table = window.rep_table
+    table.clearSelection()
+    qtbot.mouseClick(table.viewport(), LEFT, pos=table.visualItemRect(table.item(0, 1)).center())
+    assert table.selectedItems()[0].row() == 0
+    title = window.result_plot.whole.getPlotItem().titleLabel.text
+    assert "settling none (simulated none)" in title and "— s" not in title
     assert "cannot be accessed" in (Path(window.options.log_path)).read_text()
     recordings = sorted(window.report_path.parent.glob("*.h5"))
     assert len(recordings) == 3  # the runner goes on with the next repetition after a fault

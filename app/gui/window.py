@@ -939,9 +939,12 @@ class MainWindow(QtWidgets.QMainWindow):
             self._band_of(rep) * abs(rep.release_displacement_m))
         self.result_plot.show_decay(d.t, d.z1 - d.z_eq, None if d.z2 is None else d.z2 - d.z_eq,
                                     rep.simulated_z1, band, rep.settling_time_s)
+        def seconds(value: float | None) -> str:
+            return "none" if value is None else f"{fmt(value)} s"
+
         self.result_plot.set_title(f"test {rep.index}: {rep.verdict.value}, settling "
-                                  f"{fmt(rep.settling_time_s)} s (simulated "
-                                  f"{fmt(rep.simulated_settling_time_s)} s)")
+                                   f"{seconds(rep.settling_time_s)} (simulated "
+                                   f"{seconds(rep.simulated_settling_time_s)})")
 
     def _band_of(self, rep: RepetitionResult) -> float:
         entry = next((e for e in self.entries if e.protocol and e.protocol.name == rep.protocol),
