@@ -140,6 +140,7 @@ def test_abort_mid_recording_keeps_the_file_and_the_window_ready(qtbot, make_win
     click(qtbot, window.abort_button)
     qtbot.waitUntil(lambda: window.state is RunState.ABORTED, timeout=20000)
     assert "to go" not in window.run_labels["expected"].text()  # nothing left to wait for
+    assert "run aborted: stopped by the operator" in messages(window)
     (path,) = window.report_path.parent.glob("*.h5")
     verdict = validate_recording(path)
     assert not verdict.ok and verdict.verdict.startswith("aborted")
@@ -374,3 +375,22 @@ def test_paths_inside_the_working_folder_are_shown_short(qtbot, make_window, mon
     bench = window.findChildren(QtWidgets.QLabel)
     assert any(lab.text().endswith(f"channel map {Path('daq', 'bench.toml')}") for lab in bench)
     assert not any(str(ROOT) in lab.text() for lab in bench if "channel map" in lab.text())
+
+
+def test_abort_while_holding_before_the_release(qtbot, make_window):
+    window = make_window(BenchChoice(speed=20.0))
+    window.manual_release.setFocus()
+    qtbot.keyClick(window.manual_release, QtCore.Qt.Key.Key_Space)
+    connect(qtbot, window)
+    click(qtbot, window.start_button)
+    qtbot.waitUntil(window.release_button.isEnabled, timeout=20000)
+    click(qtbot, window.abort_button)
+    qtbot.waitUntil(lambda: window.state is RunState.ABORTED, timeout=20000)
+    assert [window.table2.item(k, 0).text() for k in (1, 2, 3)] == ["aborted", "not run",
+                                                                     "not run"]
+    table = window.rep_table
+    table.clearSelection()
+    qtbot.mouseClick(table.viewport(), LEFT, pos=table.visualItemRect(table.item(0, 1)).center())
+    # no decay was recorded: the empty plot says so rather than a generic title
+    assert "aborted, no decay recorded" in window.result_plot.whole.getPlotItem().titleLabel.text
+    assert window.start_button.isEnabled() and not window.release_button.isEnabled()

@@ -865,7 +865,9 @@ class MainWindow(QtWidgets.QMainWindow):
             passed = "all passed" if summary.all_passed else "not all passed"
             errors = [r for p in summary.protocols for r in p.repetitions
                       if r.verdict is Verdict.ERROR]
-            if errors:  # what went wrong and what to do next, not only "not all passed"
+            if summary.aborted:
+                passed = "stopped by the operator; the recordings so far are kept"
+            elif errors:  # what went wrong and what to do next, not only "not all passed"
                 passed = (f"{len(errors)} of {len(verdicts)} repetitions ended in an error "
                           f"(first: {'; '.join(errors[0].reasons)}); check the bench, then "
                           "Start again")
@@ -933,6 +935,8 @@ class MainWindow(QtWidgets.QMainWindow):
         rep = self.results[min(rows)]
         if rep.decay is None:
             self.result_plot.clear_decay()
+            self.result_plot.set_title(f"test {rep.index}: {rep.verdict.value}, no decay "
+                                       "recorded")
             return
         d = rep.decay
         band = None if rep.release_displacement_m is None else (
