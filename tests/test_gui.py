@@ -127,6 +127,8 @@ def test_a_whole_tmd_protocol_from_the_window(qtbot, make_window, tmp_path):
     report = (out / "report.md").read_text()
     assert "| Simulated |" in report and "| Test 3 |" in report and "A. Operator" in report
     assert window.table2.rowCount() == 4 and window.rep_table.rowCount() == 3
+    table = window.rep_table  # the recording's name is in view beside a long "why"
+    assert table.visualItemRect(table.item(0, 6)).right() <= table.viewport().width()
     assert window.table2.item(1, 0).text() == f"{proto['repetitions'][0]['settling_time_s']:.2f}"
 
 

@@ -282,7 +282,8 @@ class MainWindow(QtWidgets.QMainWindow):
     def _build_setup_tab(self) -> QtWidgets.QWidget:
         page = QtWidgets.QWidget()
         layout = QtWidgets.QHBoxLayout(page)
-        values_box, values_layout = _group("Live values (zeroed lasers; load cells as read)")
+        values_box, values_layout = _group(
+            "Live values (lasers from their last zero; load cells as read)")
         self.live_values = LiveValues()
         values_layout.addWidget(self.live_values)
         layout.addWidget(values_box, 1)
@@ -340,7 +341,9 @@ class MainWindow(QtWidgets.QMainWindow):
              "recording"])
         self.rep_table.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
         self.rep_table.setSelectionBehavior(QtWidgets.QAbstractItemView.SelectionBehavior.SelectRows)
-        self.rep_table.horizontalHeader().setStretchLastSection(True)
+        # "why" takes the room left (elided, whole in its tooltip): the recording stays in view
+        self.rep_table.horizontalHeader().setSectionResizeMode(
+            5, QtWidgets.QHeaderView.ResizeMode.Stretch)
         self.rep_table.itemSelectionChanged.connect(self._show_selected_repetition)
         rep_box, rep_layout = _group("Repetitions (select one to see its decay)")
         rep_layout.addWidget(self.rep_table)
@@ -906,7 +909,8 @@ class MainWindow(QtWidgets.QMainWindow):
                 item.setBackground(QtGui.QColor("#ffb3b3" if rep.verdict is Verdict.ERROR
                                                 else "#ffe4a8"))
             self.rep_table.setItem(row, col, item)
-        self.rep_table.resizeColumnsToContents()
+        for col in (0, 1, 2, 3, 4, 6):
+            self.rep_table.resizeColumnToContents(col)
         self.message(f"repetition {rep.index}: {rep.verdict.value}: {'; '.join(rep.reasons)} "
                      f"-> {rep.path}", error=rep.verdict is Verdict.ERROR)
         self.rep_table.selectRow(row)
