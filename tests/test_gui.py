@@ -13,6 +13,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("PySide6")
@@ -396,3 +397,17 @@ def test_abort_while_holding_before_the_release(qtbot, make_window):
     # no decay was recorded: the empty plot says so rather than a generic title
     assert "aborted, no decay recorded" in window.result_plot.whole.getPlotItem().titleLabel.text
     assert window.start_button.isEnabled() and not window.release_button.isEnabled()
+
+
+def test_a_reading_at_zero_is_never_shown_as_minus_zero(qtbot):
+    from app.gui.views import PretensionView, Z1Gauge
+
+    gauge = Z1Gauge()
+    qtbot.addWidget(gauge)
+    gauge.show_z1(-2e-6)  # -0.002 mm: noise about a zeroed laser
+    assert gauge.format().startswith("z1 = +0.00 mm")
+    tiles = PretensionView()
+    qtbot.addWidget(tiles)
+    tiles.set_targets(np.array([26.8, 26.8, 20.0, 20.0]), "")
+    tiles.show_tensions(np.array([26.799, 26.8, 20.0, 20.004]))
+    assert "+0.00 N)" in tiles.tiles[0].text() and "-0.00" not in tiles.tiles[0].text()

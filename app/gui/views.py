@@ -31,6 +31,11 @@ def fmt(value: float | None, digits: int = 2) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
 
 
+def signed(value: float, digits: int) -> str:
+    """A signed number rounded to ``digits``, never "-0.00"."""
+    return f"{float(np.round(value, digits)) + 0.0:+.{digits}f}"
+
+
 def shown_path(path: str | Path) -> str:
     """A path as the operator reads it: relative to the working folder when inside it."""
     try:
@@ -91,7 +96,7 @@ class LiveValues(QtWidgets.QTableWidget):
         for row, spec in enumerate(self._channels.channels):
             _, factor = display_unit(spec.kind)
             text = "—" if values is None or not np.isfinite(values[row]) else (
-                f"{float(np.round(values[row] * factor, 3)) + 0.0:+.3f}")  # no "-0.000"
+                signed(values[row] * factor, 3))
             self.item(row, 1).setText(text)
 
     def value_text(self, name: str) -> str:
@@ -139,10 +144,10 @@ class PretensionView(QtWidgets.QWidget):
                 tile.setProperty("colour", "")
                 tile.setStyleSheet("")
                 continue
-            error = float(np.round(tensions[k] - self.targets[k], 2)) + 0.0  # no "-0.00"
+            error = tensions[k] - self.targets[k]
             colour = GOOD if abs(error) <= tol else WARN if abs(error) <= 2 * tol else BAD
             tile.setText(f"{name}\n{tensions[k]:.2f} N (target {self.targets[k]:.2f} N, "
-                         f"{error:+.2f} N)")
+                         f"{signed(error, 2)} N)")
             if tile.property("colour") != colour:
                 tile.setProperty("colour", colour)
                 tile.setStyleSheet(f"background: {colour};")
@@ -173,7 +178,7 @@ class Z1Gauge(QtWidgets.QProgressBar):
             self._set_colour("")
             return
         self.setValue(int(np.clip(z1_m / full, 0.0, 1.0) * 1000))
-        self.setFormat(f"z1 = {z1_m * MM:+.2f} mm   ({head})")
+        self.setFormat(f"z1 = {signed(z1_m * MM, 2)} mm   ({head})")
         inside = abs(z1_m - self.target_m) <= self.tolerance_m
         self._set_colour(("#5cb85c" if inside else "#f0ad4e") if holding else "")
 
