@@ -13,6 +13,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("PySide6")
@@ -127,6 +128,8 @@ def test_a_whole_tmd_protocol_from_the_window(qtbot, make_window, tmp_path):
     report = (out / "report.md").read_text()
     assert "| Simulated |" in report and "| Test 3 |" in report and "A. Operator" in report
     assert window.table2.rowCount() == 4 and window.rep_table.rowCount() == 3
+    table = window.rep_table  # the recording's name is in view beside a long "why"
+    assert table.visualItemRect(table.item(0, 6)).right() <= table.viewport().width()
     assert window.table2.item(1, 0).text() == f"{proto['repetitions'][0]['settling_time_s']:.2f}"
 
 
@@ -135,8 +138,12 @@ def test_abort_mid_recording_keeps_the_file_and_the_window_ready(qtbot, make_win
     connect(qtbot, window)
     click(qtbot, window.start_button)
     qtbot.waitUntil(lambda: window.state is RunState.RECORDING, timeout=20000)
+    assert "in use by the run" in window.devices_label.text()  # not a stale "connecting…"
+    qtbot.waitUntil(lambda: "to go" in window.run_labels["expected"].text(), timeout=5000)
     click(qtbot, window.abort_button)
     qtbot.waitUntil(lambda: window.state is RunState.ABORTED, timeout=20000)
+    assert "to go" not in window.run_labels["expected"].text()  # nothing left to wait for
+    assert "run aborted: stopped by the operator" in messages(window)
     (path,) = window.report_path.parent.glob("*.h5")
     verdict = validate_recording(path)
     assert not verdict.ok and verdict.verdict.startswith("aborted")
@@ -176,6 +183,19 @@ def test_a_bad_adjustable_value_is_refused_with_the_reason(qtbot, make_window):
     assert window.adjust_error.text() == "" and window.protocol.parameters.k_a == 20.0
 
 
+def test_a_refused_protocol_at_start_up_leaves_the_default_usable(qtbot, make_window, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('title = "x"\n')
+    window = make_window(protocol=bad)
+    assert "refused" in window.adjust_error.text() and "bad.toml" in window.adjust_error.text()
+    # the protocol shown in the list is the one described and run, and the bench can be reached
+    assert window.protocol_combo.currentText() == "tmd" and window.protocol.name == "tmd"
+    assert "TMD" in window.protocol_info.text()
+    connect(qtbot, window)
+    assert window.start_button.isEnabled()
+    window.shutdown()
+
+
 def test_a_bad_protocol_file_is_refused_in_the_window(qtbot, make_window, tmp_path,
                                                       monkeypatch):
     window = make_window()
@@ -203,11 +223,20 @@ def test_a_lost_device_fails_the_run_with_a_message_and_the_window_goes_on(qtbot
     qtbot.waitUntil(lambda: window.state is RunState.FAILED, timeout=30000)
     assert "cannot be accessed" in messages(window)
     assert window.rep_table.item(0, 4).text() == "error"
+    table = window.rep_table
+    table.clearSelection()
+    qtbot.mouseClick(table.viewport(), LEFT, pos=table.visualItemRect(table.item(0, 1)).center())
+    assert table.selectedItems()[0].row() == 0
+    title = window.result_plot.whole.getPlotItem().titleLabel.text
+    assert "settling none (simulated none)" in title and "— s" not in title
     assert "cannot be accessed" in (Path(window.options.log_path)).read_text()
     recordings = sorted(window.report_path.parent.glob("*.h5"))
     assert len(recordings) == 3  # the runner goes on with the next repetition after a fault
     assert all(validate_recording(p).verdict.startswith("failed") for p in recordings)
     assert window.start_button.isEnabled()  # the bench reconnected: ready again
+    # the run's last line says what failed and what to do, not only "not all passed"
+    assert "run failed: 3 of 3 repetitions ended in an error (first: device" in messages(window)
+    assert "check the bench, then Start again" in window.statusBar().currentMessage()
 
 
 KILLED_RUN = textwrap.dedent("""
@@ -259,6 +288,11 @@ def test_reopening_the_file_of_a_killed_run(qtbot, make_window, tmp_path, monkey
     click(qtbot, window.review_tab.open_button)
     qtbot.waitUntil(lambda: "cannot open" in window.review_tab.info.text(), timeout=10000)
     assert "not an HDF5 file" in messages(window)
+    # nothing of the killed run's file stays beside the refused one
+    assert window.review_tab.events.rowCount() == 0
+    shown = window.review_tab.plot.simulated.getData()[0]
+    assert shown is None or shown.size == 0
+    assert not window.review_tab.reload_button.isEnabled()
 
 
 def test_a_backend_that_will_not_connect_is_a_message(qtbot, make_window):
@@ -267,6 +301,7 @@ def test_a_backend_that_will_not_connect_is_a_message(qtbot, make_window):
     qtbot.waitUntil(lambda: window.state is RunState.IDLE and window.monitor is None,
                     timeout=15000)
     assert "does not answer" in messages(window)
+    assert "then press Connect again" in messages(window)  # what to do next
     assert window.connect_button.isEnabled() and not window.start_button.isEnabled()
 
 
@@ -314,3 +349,65 @@ def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_pa
         assert zero == pytest.approx(0.05, abs=0.005)  # the server's zero balance
         qtbot.waitUntil(lambda: window.monitor is not None and window.monitor.running)
         window.shutdown()
+
+
+def test_a_short_record_keeps_its_time_axis_in_seconds(qtbot, make_window, monkeypatch):
+    # fixtures' killed.h5 ends 0.1 s after its release: pyqtgraph would relabel the axis
+    # "time since the release (s) (x0.001)" with its automatic SI prefix
+    path = ROOT / "fixtures" / "recordings" / "killed.h5"
+    window = make_window(None)
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
+                        lambda *a, **k: (str(path), ""))
+    window.tabs.setCurrentIndex(3)
+    click(qtbot, window.review_tab.open_button)
+    qtbot.waitUntil(lambda: window.review_tab.review is not None, timeout=30000)
+    assert window.review_tab.review.decay.t[-1] < 1.0
+    qtbot.wait(100)
+    for plot in (window.review_tab.plot.whole, window.review_tab.plot.start):
+        for axis in ("bottom", "left"):
+            label = plot.getAxis(axis).labelString()
+            assert "(s)" in label or "(mm)" in label
+            assert "x0.001" not in label and "x1e" not in label
+
+
+def test_paths_inside_the_working_folder_are_shown_short(qtbot, make_window, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    window = make_window()
+    assert f"<span style='color:#666'>{Path('protocols', 'tmd.toml')}</span>" in (
+        window.protocol_info.text())
+    bench = window.findChildren(QtWidgets.QLabel)
+    assert any(lab.text().endswith(f"channel map {Path('daq', 'bench.toml')}") for lab in bench)
+    assert not any(str(ROOT) in lab.text() for lab in bench if "channel map" in lab.text())
+
+
+def test_abort_while_holding_before_the_release(qtbot, make_window):
+    window = make_window(BenchChoice(speed=20.0))
+    window.manual_release.setFocus()
+    qtbot.keyClick(window.manual_release, QtCore.Qt.Key.Key_Space)
+    connect(qtbot, window)
+    click(qtbot, window.start_button)
+    qtbot.waitUntil(window.release_button.isEnabled, timeout=20000)
+    click(qtbot, window.abort_button)
+    qtbot.waitUntil(lambda: window.state is RunState.ABORTED, timeout=20000)
+    assert [window.table2.item(k, 0).text() for k in (1, 2, 3)] == ["aborted", "not run",
+                                                                     "not run"]
+    table = window.rep_table
+    table.clearSelection()
+    qtbot.mouseClick(table.viewport(), LEFT, pos=table.visualItemRect(table.item(0, 1)).center())
+    # no decay was recorded: the empty plot says so rather than a generic title
+    assert "aborted, no decay recorded" in window.result_plot.whole.getPlotItem().titleLabel.text
+    assert window.start_button.isEnabled() and not window.release_button.isEnabled()
+
+
+def test_a_reading_at_zero_is_never_shown_as_minus_zero(qtbot):
+    from app.gui.views import PretensionView, Z1Gauge
+
+    gauge = Z1Gauge()
+    qtbot.addWidget(gauge)
+    gauge.show_z1(-2e-6)  # -0.002 mm: noise about a zeroed laser
+    assert gauge.format().startswith("z1 = +0.00 mm")
+    tiles = PretensionView()
+    qtbot.addWidget(tiles)
+    tiles.set_targets(np.array([26.8, 26.8, 20.0, 20.0]), "")
+    tiles.show_tensions(np.array([26.799, 26.8, 20.0, 20.004]))
+    assert "+0.00 N)" in tiles.tiles[0].text() and "-0.00" not in tiles.tiles[0].text()

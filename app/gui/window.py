@@ -29,6 +29,7 @@ from app.gui.views import (
     PretensionView,
     Z1Gauge,
     fmt,
+    shown_path,
 )
 from app.gui.worker import RunWorker
 from app.outputs import claim_default_folder
@@ -241,7 +242,8 @@ class MainWindow(QtWidgets.QMainWindow):
             what = f"simulated bench (decay at speed {speed}; seed {c.seed})"
         else:
             what = "NI-DAQmx" + (f" via gRPC {c.ni_grpc}" if c.ni_grpc else " (local driver)")
-        layout.addWidget(_label(f"backend: {what}; channel map {self.options.channels.source}"))
+        layout.addWidget(_label(f"backend: {what}; channel map "
+                                f"{shown_path(self.options.channels.source)}"))
         row = QtWidgets.QHBoxLayout()
         self.connect_button = _button("Connect", "connect", self.connect_bench)
         self.disconnect_button = _button("Disconnect", "disconnect", self.disconnect_bench)
@@ -280,7 +282,8 @@ class MainWindow(QtWidgets.QMainWindow):
     def _build_setup_tab(self) -> QtWidgets.QWidget:
         page = QtWidgets.QWidget()
         layout = QtWidgets.QHBoxLayout(page)
-        values_box, values_layout = _group("Live values (zeroed lasers; load cells as read)")
+        values_box, values_layout = _group(
+            "Live values (lasers from their last zero; load cells as read)")
         self.live_values = LiveValues()
         values_layout.addWidget(self.live_values)
         layout.addWidget(values_box, 1)
@@ -338,7 +341,9 @@ class MainWindow(QtWidgets.QMainWindow):
              "recording"])
         self.rep_table.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
         self.rep_table.setSelectionBehavior(QtWidgets.QAbstractItemView.SelectionBehavior.SelectRows)
-        self.rep_table.horizontalHeader().setStretchLastSection(True)
+        # "why" takes the room left (elided, whole in its tooltip): the recording stays in view
+        self.rep_table.horizontalHeader().setSectionResizeMode(
+            5, QtWidgets.QHeaderView.ResizeMode.Stretch)
         self.rep_table.itemSelectionChanged.connect(self._show_selected_repetition)
         rep_box, rep_layout = _group("Repetitions (select one to see its decay)")
         rep_layout.addWidget(self.rep_table)
@@ -412,11 +417,16 @@ class MainWindow(QtWidgets.QMainWindow):
             self.message(f"no protocol files in {folder}", error=True)
         for path in paths:
             self._add_entry(path)
-        if chosen is not None:
-            self.load_protocol_file(chosen)
-        elif self.entries:
+        if chosen is not None and self.load_protocol_file(chosen):
+            return
+        if self.entries:  # the default; a refused --protocol stays named in red above the form
+            refused = self.protocol_info.text() if chosen is not None else ""
             names = [e.path.stem for e in self.entries]
-            self.protocol_combo.setCurrentIndex(names.index("tmd") if "tmd" in names else 0)
+            index = names.index("tmd") if "tmd" in names else 0
+            if index == self.protocol_combo.currentIndex():
+                self._select_protocol(index)
+            self.protocol_combo.setCurrentIndex(index)
+            self.adjust_error.setText(refused)
 
     def _add_entry(self, path: Path) -> int:
         try:
@@ -495,7 +505,7 @@ class MainWindow(QtWidgets.QMainWindow):
             f"{p.repetitions} repetitions; release from {r.displacement_m * MM:+.1f} mm, "
             f"band {r.band:.0%}, at most {r.max_duration_s:g} s, stop {r.settle_margin_s:g} s "
             f"after settling<br>acceptance: {p.acceptance.describe()}<br>"
-            f"<span style='color:#666'>{p.path}</span>")
+            f"<span style='color:#666'>{shown_path(p.path)}</span>")
         adjustable = {a.name for a in p.adjustable}
         values = ", ".join(f"{name} = {value:g} {Parameters.unit(name)}"
                            for name, value in p.parameters.as_dict().items()
@@ -616,7 +626,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self.message(f"connected: {devices}")
         if not m.running:
             why = m.error or "the monitor stopped"
-            self.message(f"bench: {why}", error=True)
+            self.message(f"bench: {why}. Check the bench and its connection, then press "
+                         "Connect again.", error=True)
             self.monitor = None
             self.devices_label.setText(f"not connected: {why}")
             self._set_state(RunState.IDLE)
@@ -708,6 +719,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.out_label.setText(f"recordings: {out}")
         self._acq = None
         self._aborting = False
+        self.devices_label.setText("in use by the run (read again when it ends)")
         self.worker.start()
         self.message(f"run started: {protocol.name}, {protocol.repetitions} repetitions -> {out}")
         self.tabs.setCurrentIndex(1)
@@ -854,6 +866,14 @@ class MainWindow(QtWidgets.QMainWindow):
             else:
                 state = RunState.DONE
             passed = "all passed" if summary.all_passed else "not all passed"
+            errors = [r for p in summary.protocols for r in p.repetitions
+                      if r.verdict is Verdict.ERROR]
+            if summary.aborted:
+                passed = "stopped by the operator; the recordings so far are kept"
+            elif errors:  # what went wrong and what to do next, not only "not all passed"
+                passed = (f"{len(errors)} of {len(verdicts)} repetitions ended in an error "
+                          f"(first: {'; '.join(errors[0].reasons)}); check the bench, then "
+                          "Start again")
             self.message(f"run {state.value}: {passed}; report {worker.report}",
                          error=state is RunState.FAILED)
             for p in summary.protocols:  # one protocol per run in the window
@@ -862,6 +882,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.guidance.setText(f"Run {state.value}. See Results; Start runs the protocol again.")
         self.tabs.setCurrentIndex(2)
         self.status_time.setText("")
+        self.run_labels["expected"].setText("")  # no "about N s to go" once the run is over
         self._stop_monitor()
         self._start_monitor()
         self._set_state(state)
@@ -888,7 +909,8 @@ class MainWindow(QtWidgets.QMainWindow):
                 item.setBackground(QtGui.QColor("#ffb3b3" if rep.verdict is Verdict.ERROR
                                                 else "#ffe4a8"))
             self.rep_table.setItem(row, col, item)
-        self.rep_table.resizeColumnsToContents()
+        for col in (0, 1, 2, 3, 4, 6):
+            self.rep_table.resizeColumnToContents(col)
         self.message(f"repetition {rep.index}: {rep.verdict.value}: {'; '.join(rep.reasons)} "
                      f"-> {rep.path}", error=rep.verdict is Verdict.ERROR)
         self.rep_table.selectRow(row)
@@ -917,15 +939,20 @@ class MainWindow(QtWidgets.QMainWindow):
         rep = self.results[min(rows)]
         if rep.decay is None:
             self.result_plot.clear_decay()
+            self.result_plot.set_title(f"test {rep.index}: {rep.verdict.value}, no decay "
+                                       "recorded")
             return
         d = rep.decay
         band = None if rep.release_displacement_m is None else (
             self._band_of(rep) * abs(rep.release_displacement_m))
         self.result_plot.show_decay(d.t, d.z1 - d.z_eq, None if d.z2 is None else d.z2 - d.z_eq,
                                     rep.simulated_z1, band, rep.settling_time_s)
+        def seconds(value: float | None) -> str:
+            return "none" if value is None else f"{fmt(value)} s"
+
         self.result_plot.set_title(f"test {rep.index}: {rep.verdict.value}, settling "
-                                  f"{fmt(rep.settling_time_s)} s (simulated "
-                                  f"{fmt(rep.simulated_settling_time_s)} s)")
+                                   f"{seconds(rep.settling_time_s)} (simulated "
+                                   f"{seconds(rep.simulated_settling_time_s)})")
 
     def _band_of(self, rep: RepetitionResult) -> float:
         entry = next((e for e in self.entries if e.protocol and e.protocol.name == rep.protocol),
