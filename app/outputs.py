@@ -10,7 +10,6 @@ appeared in the meantime.
 
 from __future__ import annotations
 
-import argparse
 import datetime as dt
 import os
 from collections.abc import Iterator
@@ -31,13 +30,6 @@ CLAIM_MARKER = ".cdpr-bench-claim"
 """Created exclusively in a claimed folder (holds the owner's process id); removed on release."""
 
 MAX_DEFAULT_ATTEMPTS = 1000
-
-
-def output_path(text: str) -> Path:
-    """argparse type of an output flag: a path with a name (``''`` is refused, not '.')."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("needs a name, got ''")
-    return Path(text)
 
 
 def check_new_file(path: Path, flag: str, formats: tuple[str, ...]) -> Path:

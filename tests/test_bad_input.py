@@ -15,7 +15,7 @@ from nptdms import ChannelObject, TdmsWriter
 
 from analysis import Model, Parameters, simulate
 from analysis.simulation import highest_frequency
-from app.cli import main
+from app.cli.main import main
 from daq.reader import open_recording
 
 ROOT = Path(__file__).parent.parent

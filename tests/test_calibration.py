@@ -12,8 +12,8 @@ import h5py
 import numpy as np
 import pytest
 
+import app.cli.main as cli
 from analysis import Model
-from app import cli
 from app.protocol import load_protocol
 from app.runner import ProtocolRunner
 from daq import calibration
@@ -21,10 +21,10 @@ from daq.acquisition import Acquisition, AcquisitionSettings
 from daq.channels import ChannelKind, LinearScale, load_channel_map
 from daq.errors import ConfigurationError
 from daq.ni import NiBackend
-from daq.ni_sim_server import SimulatedDaqmxServer
 from daq.reader import open_recording, validate_recording
 from daq.recording import RecordingWriter, RunMetadata
 from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
+from daq.testing.ni_sim_server import SimulatedDaqmxServer
 
 CHANNELS = load_channel_map()
 LOAD_CELLS = [c.name for c in CHANNELS.channels if c.kind is ChannelKind.LOAD_CELL]

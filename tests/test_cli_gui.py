@@ -5,13 +5,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-from app.cli import main
+from app.cli.main import main
 
 ROOT = Path(__file__).parent.parent
 
 
 def test_the_command_line_does_not_import_qt():
-    code = "import sys, app.cli; app.cli.build_parser(); print('PySide6' in sys.modules)"
+    code = "import sys, app.cli.main; app.cli.main.build_parser(); print('PySide6' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=ROOT)
     assert out.stdout.strip() == "False"

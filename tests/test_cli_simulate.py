@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from analysis import Model, Parameters, simulated_settling_time
-from app.cli import main
+from app.cli.main import main
 
 
 def run_cli(capsys, *argv):

@@ -22,16 +22,16 @@ pytest.importorskip("pyqtgraph")
 from PySide6 import QtCore, QtWidgets
 
 from analysis import Model
-from app.cli import main as cli_main
+from app.cli.main import main as cli_main
 from app.gui.main import gui_logger
 from app.gui.state import RunState
 from app.gui.window import GuiOptions, MainWindow
 from app.release_tests import BenchChoice
 from daq import calibration
 from daq.channels import load_channel_map
-from daq.ni_sim_server import SimulatedDaqmxServer
 from daq.reader import open_recording, validate_recording
 from daq.simulated import Fault, FaultKind, SimulatedBench
+from daq.testing.ni_sim_server import SimulatedDaqmxServer
 
 ROOT = Path(__file__).parent.parent
 LEFT = QtCore.Qt.MouseButton.LeftButton

@@ -13,10 +13,10 @@ from daq.acquisition import Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
 from daq.errors import BufferOverflowError, ConfigurationError, DeviceLostError
 from daq.ni import DRIVER_MISSING, NiBackend, SyncMode
-from daq.ni_sim_server import SimulatedDaqmxServer
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
 from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, FaultKind, SimulatedBench
+from daq.testing.ni_sim_server import SimulatedDaqmxServer
 
 CHANNELS = load_channel_map()
 NI_NEWTONS = 15875  # nidaqmx.constants.ForceUnits.NEWTONS.value

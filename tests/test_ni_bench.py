@@ -30,10 +30,10 @@ from daq.acquisition import Acquisition, AcquisitionSettings
 from daq.channels import ChannelKind, load_channel_map
 from daq.errors import BufferOverflowError, ConfigurationError, DaqTimeoutError
 from daq.ni import BRIDGE_TASK, LASER_TASK, NiBackend, SyncMode, map_daqmx_error
-from daq.ni_sim_server import SimulatedDaqmxServer
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
 from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
+from daq.testing.ni_sim_server import SimulatedDaqmxServer
 
 CHANNELS = load_channel_map()
 LOAD_CELLS = [c for c in CHANNELS.channels if c.kind is ChannelKind.LOAD_CELL]

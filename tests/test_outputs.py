@@ -12,7 +12,7 @@ from matplotlib.backend_bases import FigureCanvasBase
 
 from analysis import settling_time
 from app import outputs
-from app.cli import main
+from app.cli.main import main
 from app.errors import UsageError
 from app.outputs import CLAIM_MARKER, PLOT_FORMATS, claim_folder
 from app.plots import DecayCurve, plot_decay

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from analysis import Model
-from app.cli import main
+from app.cli.main import main
 from app.protocol import ProtocolError, load_protocol
 from app.report import write_report
 from app.runner import ProtocolResult, RunSummary

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from app import cli
+import app.cli.main as cli
 
 ROOT = Path(__file__).parent.parent
 HEAVY = ("pandas", "matplotlib", "scipy", "numba", "nidaqmx", "h5py")
@@ -19,7 +19,7 @@ HEAVY = ("pandas", "matplotlib", "scipy", "numba", "nidaqmx", "h5py")
 
 def imported_after(argv):
     """The heavy modules a fresh process has imported after ``main(argv)``."""
-    code = (f"import sys, json\nfrom app.cli import main\ntry:\n    main({argv!r})\n"
+    code = (f"import sys, json\nfrom app.cli.main import main\ntry:\n    main({argv!r})\n"
             "except SystemExit:\n    pass\n"
             f"print(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)), "
             "file=sys.stderr)")
@@ -39,8 +39,8 @@ def test_simulate_imports_only_what_it_needs():
 
 
 def test_every_command_is_in_the_table_and_has_its_help(capsys):
-    for name, (module, summary) in cli.COMMANDS.items():
-        assert callable(importlib.import_module(module).register) and summary
+    for name, summary in cli.COMMANDS.items():
+        assert callable(importlib.import_module(cli.command_module(name)).register) and summary
         with pytest.raises(SystemExit) as exc:
             cli.main([name, "--help"])
         assert exc.value.code == 0
@@ -48,7 +48,7 @@ def test_every_command_is_in_the_table_and_has_its_help(capsys):
     with pytest.raises(SystemExit):
         cli.main(["--help"])
     top = capsys.readouterr().out
-    assert all(summary in " ".join(top.split()) for _, summary in cli.COMMANDS.values())
+    assert all(summary in " ".join(top.split()) for summary in cli.COMMANDS.values())
 
 
 def test_ctrl_c_while_a_command_is_still_loading(capsys, monkeypatch):

@@ -17,7 +17,7 @@ from analysis.dissipation import dissipation, tallied_dissipation
 from analysis.grid import GridAxis, GridError
 from analysis.simulation import simulate_tally
 from analysis.sweep import PointStatus, SweepResult, SweepSpec, run_sweep
-from app.cli import main
+from app.cli.main import main
 from app.sweep_file import read_sweep, write_sweep
 
 SMALL = SweepSpec(Model.TMD, Parameters(),

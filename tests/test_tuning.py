@@ -18,7 +18,7 @@ from analysis.tuning import (
     linear_primary,
     tune,
 )
-from app.cli import main
+from app.cli.main import main
 
 M = 0.128  # mass ratio of Table 1, m_a / m_e
 

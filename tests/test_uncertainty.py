@@ -7,7 +7,7 @@ import pytest
 
 from analysis import Model, Parameters, simulated_settling_time
 from analysis.uncertainty import draw, identified_from_summary, settling_uncertainty
-from app.cli import main
+from app.cli.main import main
 
 
 def summary(b_c=(90.0, 0.9), mu=(0.1, 0.002), rho=-0.5):

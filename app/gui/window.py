@@ -16,7 +16,7 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from analysis import Parameters, cables
-from app.backend_options import before_ni_run
+from app.cli.backend_options import before_ni_run
 from app.errors import UsageError
 from app.gui.calibration_panel import CalibrationPanel
 from app.gui.review_tab import ReviewTab

@@ -17,8 +17,9 @@ except ImportError:  # pragma: no cover
 
 from analysis import Model, ParameterError, Parameters
 from app import __version__
+from app.cli.option_types import output_path
 from app.errors import EXIT_OK, UsageError
-from app.outputs import RECORDING_FORMATS, check_new_file, output_path
+from app.outputs import RECORDING_FORMATS, check_new_file
 from app.plausibility import check_record
 from daq.backend import Block, DeviceInfo
 from daq.channels import ChannelKind, ChannelMap, ChannelSpec, load_channel_map

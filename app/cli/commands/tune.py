@@ -7,9 +7,10 @@ import argparse
 import json
 import math
 
+from app.cli.executor_options import add_executor_options, executor_choice
+from app.cli.study_options import add_study_options, base_parameters, check_study_options
 from app.errors import EXIT_OK, UsageError
-from app.executors import add_executor_options, check_executor_options, open_executor
-from app.study_options import add_study_options, base_parameters, check_study_options
+from app.executors import open_executor
 
 DEFAULT_EVALUATIONS = 400
 
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     from analysis.sweep import PointStatus, evaluate_point
     from analysis.tuning import check_bounds, classical_tunings, linear_primary, tune
 
-    check_executor_options(args)
+    where = executor_choice(args)
     check_study_options(args)
     names = [n.strip() for n in args.vary.split(",") if n.strip()]
     if not 1 <= len(names) <= 4 or len(set(names)) != len(names):
@@ -104,16 +105,16 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from err
     options = {"z1_0": args.z0, "band": args.band, "duration": args.duration}
 
-    from app.terminal import CountProgress
+    from app.cli.terminal import CountProgress
 
     bar = CountProgress("evaluations", force=args.progress)
     try:
-        if args.workers == 1 and args.scheduler is None and not args.dask:
+        if where.in_process:
             result = tune(model, base, bounds, grid_points=args.grid_points,
                           max_evaluations=args.max_evaluations, seed=args.seed, progress=bar,
                           **options)
         else:
-            with open_executor(args) as workers:
+            with open_executor(where) as workers:
                 result = tune(model, base, bounds, executor=workers.executor,
                               workers=workers.count, grid_points=args.grid_points,
                               max_evaluations=args.max_evaluations, seed=args.seed,

@@ -19,10 +19,11 @@ from analysis.identification import (
     tension_check,
     unidentifiable,
 )
-from app.analyze_command import collect, labels
+from app.cli.commands.analyze import collect, labels
+from app.cli.option_types import output_path
 from app.decay import recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
-from app.outputs import PLOT_FORMATS, check_new_file, output_path
+from app.outputs import PLOT_FORMATS, check_new_file
 from app.plots import RepetitionCurves, plot_repetitions
 from daq.reader import open_recording, validate_recording
 

@@ -9,15 +9,16 @@ import signal
 import sys
 from pathlib import Path
 
-from app.errors import EXIT_ABORTED, EXIT_OK, UsageError
-from app.executors import add_executor_options, check_executor_options, open_executor
-from app.outputs import PLOT_FORMATS, check_new_file
-from app.study_options import (
+from app.cli.executor_options import add_executor_options, executor_choice
+from app.cli.study_options import (
     DEFAULT_DURATION_S,
     add_study_options,
     base_parameters,
     check_study_options,
 )
+from app.errors import EXIT_ABORTED, EXIT_OK, UsageError
+from app.executors import open_executor
+from app.outputs import PLOT_FORMATS, check_new_file
 
 RESULT_SUFFIXES = (".h5", ".hdf5", ".nxs", ".csv")
 MAX_POINTS_PER_TASK = 10_000
@@ -117,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     from analysis.sweep import PointStatus, SweepResult, run_sweep
     from app.sweep_file import STATUS_TEXT, write_sweep
 
-    check_executor_options(args)
+    where = executor_choice(args)
     if args.points_per_task is not None and not 1 <= args.points_per_task <= MAX_POINTS_PER_TASK:
         raise UsageError(f"--points-per-task {args.points_per_task}: must be from 1 to "
                          f"{MAX_POINTS_PER_TASK}")
@@ -136,18 +137,18 @@ def run(args: argparse.Namespace) -> int:
         out = args.out
         source = str(args.parameters) if args.parameters is not None else None
 
-    from app.terminal import CountProgress
+    from app.cli.terminal import CountProgress
 
     bar = CountProgress("points", force=args.progress)
     to_compute = partial.pending.size
     interrupted = False
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
-        if args.workers == 1 and args.scheduler is None and not args.dask:
+        if where.in_process:
             result = run_sweep(spec, None, result=partial, progress=bar,
                                points_per_task=args.points_per_task)
         else:
-            with open_executor(args) as workers:
+            with open_executor(where) as workers:
                 result = run_sweep(spec, workers.executor, result=partial, workers=workers.count,
                                    points_per_task=args.points_per_task, progress=bar)
     except KeyboardInterrupt:

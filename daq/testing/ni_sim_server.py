@@ -1178,9 +1178,10 @@ def _assignment(text: str) -> tuple[str, float]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m daq.ni_sim_server``: serve the simulated chassis until Ctrl-C or SIGTERM."""
+    """``python -m daq.testing.ni_sim_server``: serve the simulated chassis until Ctrl-C or
+    SIGTERM."""
     parser = argparse.ArgumentParser(
-        prog="python -m daq.ni_sim_server",
+        prog="python -m daq.testing.ni_sim_server",
         description="Simulated NI gRPC Device Server (NiDAQmx service) backed by the simulated "
                     "bench; prints its address (127.0.0.1:PORT) on the first line of stdout.")
     parser.add_argument("--port", type=int, default=31763, help="TCP port, 0 for a free one")

@@ -3,9 +3,9 @@
 ``COMMANDS`` below is the whole list: the top-level ``--help`` is built from it without importing
 any command module, and only the chosen subcommand's module is imported (so ``cdpr-bench --help``
 and ``--version`` start in a fraction of a second). To add a command, add one line
-``"name": ("app.name_command", "one-line help"),`` and give the module a ``register(commands)``
-that adds the subparser and ``set_defaults(run=...)``; heavy imports (pandas, matplotlib, scipy,
-numba, nidaqmx, Qt, dask) go inside its run function.
+``"name": "one-line help",`` and a module ``app/cli/commands/name.py`` with a
+``register(commands)`` that adds the subparser and ``set_defaults(run=...)``; heavy imports
+(pandas, matplotlib, scipy, numba, nidaqmx, Qt, dask) go inside its run function.
 
 A user mistake ends with one line on stderr and exit code 2, never a traceback.
 """
@@ -20,28 +20,26 @@ from collections.abc import Sequence
 from app import __version__
 from app.errors import EXIT_ABORTED, EXIT_USAGE, UsageError
 
-COMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("app.simulate_command",
-                 "simulate one release of a model and report its settling time"),
-    "record": ("app.record_command", "record one release test into an HDF5 file"),
-    "run": ("app.run_command", "run release tests per protocol and write a report"),
-    "validate": ("app.validate_command",
-                 "check recordings: complete, interrupted, aborted, failed or not a recording"),
-    "analyze": ("app.analyze_command",
-                "re-analyse recordings: settling, envelope, backbone, comparison with the model"),
-    "import": ("app.import_command", "turn a CSV or TDMS decay record into a cdpr-bench recording"),
-    "identify": ("app.identify_command", "fit k_c, b_c, mu, b_a, C_em jointly to recorded decays"),
-    "devices": ("app.devices_command",
-                "list NI devices and check them against the bench's channel map"),
-    "calibrate": ("app.calibrate_command",
-                  "tare the load cells, calibrate a laser, check the bridges with the shunt"),
-    "gui": ("app.gui_command",
-            "the operator's window: protocols, live bench, release tests, results, review"),
-    "sweep": ("app.sweep_command",
-              "settling time over a 1-D or 2-D grid of parameters (heat map, HDF5/CSV)"),
-    "tune": ("app.tune_command",
-             "minimise the settling time over damper parameters; compare classical tunings"),
+COMMANDS: dict[str, str] = {
+    "simulate": "simulate one release of a model and report its settling time",
+    "record": "record one release test into an HDF5 file",
+    "run": "run release tests per protocol and write a report",
+    "validate": "check recordings: complete, interrupted, aborted, failed or not a recording",
+    "analyze": "re-analyse recordings: settling, envelope, backbone, comparison with the model",
+    "import": "turn a CSV or TDMS decay record into a cdpr-bench recording",
+    "identify": "fit k_c, b_c, mu, b_a, C_em jointly to recorded decays",
+    "devices": "list NI devices and check them against the bench's channel map",
+    "calibrate": "tare the load cells, calibrate a laser, check the bridges with the shunt",
+    "gui": "the operator's window: protocols, live bench, release tests, results, review",
+    "sweep": "settling time over a 1-D or 2-D grid of parameters (heat map, HDF5/CSV)",
+    "tune": "minimise the settling time over damper parameters; compare classical tunings",
 }
+"""Every subcommand and its one-line help; its module is ``command_module(name)``."""
+
+
+def command_module(name: str) -> str:
+    """The module of subcommand ``name``: ``app.cli.commands.NAME`` (``import_`` for import)."""
+    return f"app.cli.commands.{name}_" if name == "import" else f"app.cli.commands.{name}"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -73,9 +71,9 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     commands.required = True
     chosen = _chosen(argv)
-    for name, (module, summary) in COMMANDS.items():
+    for name, summary in COMMANDS.items():
         if name == chosen:
-            importlib.import_module(module).register(commands)
+            importlib.import_module(command_module(name)).register(commands)
         else:
             commands.add_parser(name, help=summary, add_help=False)
     return parser
@@ -97,6 +95,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"cdpr-bench {command}: interrupted", file=sys.stderr)
         return EXIT_ABORTED
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import math
 
+from app.cli.parameters_file import add_parameters_options, assigned_names, load_identified
 from app.errors import UsageError
 from app.limits import MAX_RELEASE_M
-from app.parameters_file import add_parameters_options, assigned_names, load_identified
 
 DEFAULT_DURATION_S = 1200.0
 MAX_DURATION_S = 7200.0

@@ -21,11 +21,12 @@ from analysis.simulation import (
     highest_frequency,
 )
 from app import __version__
+from app.cli.option_types import output_path
+from app.cli.parameters_file import add_parameters_options
+from app.cli.study_options import base_parameters, check_release
 from app.errors import EXIT_OK, UsageError
 from app.limits import MAX_RELEASE_M, MAX_SAMPLES, MAX_SIMULATED_S, NYQUIST_FACTOR
-from app.outputs import PLOT_FORMATS, check_new_file, output_path
-from app.parameters_file import add_parameters_options
-from app.study_options import base_parameters, check_release
+from app.outputs import PLOT_FORMATS, check_new_file
 
 
 def register(commands: argparse._SubParsersAction) -> None:

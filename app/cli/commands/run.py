@@ -8,21 +8,22 @@ import json
 import sys
 from pathlib import Path
 
-from app.backend_options import (
+from app.cli.backend_options import (
     ShuntCheckError,
     add_backend_arguments,
     before_ni_run,
     ni_backend,
     speed_flag,
 )
-from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.cli.option_types import non_negative_int, output_path
+from app.cli.terminal import ProgressLine, run_with_signals
+from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
 from app.limits import MAX_PROTOCOLS
 from app.outputs import (
     ClaimedFolder,
     check_new_folder,
     claim_default_folder,
     claim_folder,
-    output_path,
 )
 from app.protocol import Protocol, ProtocolError, load_protocol
 from app.release_tests import BenchChoice, backend_factory, run_and_report, variability_of
@@ -35,7 +36,6 @@ from app.runner import (
     Verdict,
     check_operator,
 )
-from app.terminal import ProgressLine, run_with_signals
 from daq.channels import ChannelMap, load_channel_map
 from daq.errors import ConfigurationError, DaqError
 from daq.run_log import RunLog

@@ -11,18 +11,19 @@ from pathlib import Path
 
 from analysis import Model, ParameterError, Parameters
 from app import __version__
-from app.backend_options import (
+from app.cli.backend_options import (
     ShuntCheckError,
     add_backend_arguments,
     before_ni_run,
     ni_backend,
     speed_flag,
 )
+from app.cli.option_types import non_negative_int, output_path
+from app.cli.terminal import ProgressLine, run_with_signals
 from app.decay import MIN_TAIL_S, measured_settling, recorded_decay
-from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
 from app.limits import MAX_RELEASE_TIMEOUT_S
-from app.outputs import RECORDING_FORMATS, check_new_file, output_path
-from app.terminal import ProgressLine, run_with_signals
+from app.outputs import RECORDING_FORMATS, check_new_file
 from daq.acquisition import MAX_DURATION_S, Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError, DaqError

@@ -9,8 +9,9 @@ import os
 import sys
 from pathlib import Path
 
-from app.backend_options import add_backend_arguments, speed_flag
-from app.errors import EXIT_FAILED, EXIT_OK, UsageError, non_negative_int
+from app.cli.backend_options import add_backend_arguments, speed_flag
+from app.cli.option_types import non_negative_int
+from app.errors import EXIT_FAILED, EXIT_OK, UsageError
 from app.outputs import check_new_file
 from app.protocol import ProtocolError, load_protocol
 from app.release_tests import BenchChoice

@@ -8,16 +8,19 @@ import math
 import os
 import sys
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from analysis import backbone, envelope
+from app.cli.executor_options import add_executor_options, executor_choice
+from app.cli.option_types import output_path
 from app.decay import compare_with_model, measured_settling, recorded_decay
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
-from app.executors import add_executor_options, check_executor_options, open_executor
-from app.outputs import RECORDING_FORMATS, check_new_file, claim_folder, create, output_path
+from app.executors import ExecutorChoice, open_executor
+from app.outputs import RECORDING_FORMATS, check_new_file, claim_folder, create
 from app.plots import plot_decay_character
 from daq.reader import open_recording, validate_recording
 
@@ -158,27 +161,26 @@ def settling_table(df: pd.DataFrame) -> pd.DataFrame | None:
 def run(args: argparse.Namespace) -> int:
     if not 0.0 < args.band < 1.0:
         raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
-    check_executor_options(args)
+    where = executor_choice(args)
     if args.csv is not None:
         check_new_file(args.csv, "--csv", ("csv",))
     files = collect(args.paths)
     if not files:
         raise UsageError("no recordings (.h5, .hdf5, .nxs) found in the paths given")
     if args.plots is None:
-        return _analyse(args, files)
+        return _analyse(args, files, where)
     plots = claim_folder(args.plots, "--plots")
     try:
-        return _analyse(args, files)
+        return _analyse(args, files, where)
     finally:
         plots.release()
 
 
-def _analyse(args: argparse.Namespace, files: list[Path]) -> int:
+def _analyse(args: argparse.Namespace, files: list[Path], where: ExecutorChoice) -> int:
     show = sys.stderr.isatty()
     rows = []
-    args.workers = min(args.workers, len(files))
     names = labels(files)
-    with open_executor(args) as workers:
+    with open_executor(replace(where, workers=min(where.workers, len(files)))) as workers:
         futures = [workers.executor.submit(analyse_file, f, args.band, args.plots, names[f])
                    for f in files]
         for done, future in enumerate(futures, start=1):

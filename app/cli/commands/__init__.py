@@ -1,0 +1,1 @@
+"""One module per subcommand, each with ``register(commands)``; listed in ``app.cli.main``."""
