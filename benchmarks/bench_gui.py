@@ -27,7 +27,7 @@ from analysis import Model, Parameters, cables, simulate
 from app.gui.main import application, gui_logger
 from app.gui.state import RunState
 from app.gui.window import GuiOptions, MainWindow
-from app.release_tests import BenchChoice
+from app.run_setup import BenchChoice
 from daq.channels import load_channel_map
 
 ROOT = Path(__file__).parent.parent

@@ -26,7 +26,7 @@ from app.cli.main import main as cli_main
 from app.gui.main import gui_logger
 from app.gui.state import RunState
 from app.gui.window import GuiOptions, MainWindow
-from app.release_tests import BenchChoice
+from app.run_setup import BenchChoice
 from daq import calibration
 from daq.channels import load_channel_map
 from daq.reader import open_recording, validate_recording

@@ -7,7 +7,7 @@ import pytest
 
 from analysis import Model, Parameters, cables
 from app.protocol import load_protocol
-from app.release_tests import BenchChoice, monitor_backend
+from app.run_setup import BenchChoice, monitor_backend
 from daq.channels import load_channel_map
 from daq.errors import DeviceLostError
 from daq.monitor import Monitor

@@ -7,7 +7,6 @@ from pathlib import Path
 import pytest
 
 from app.protocol import Acceptance, load_protocol
-from app.release_tests import run_and_report
 from app.report import write_report
 from app.runner import ProtocolRunner, RunnerStage, Verdict
 from daq.channels import load_channel_map
@@ -99,7 +98,8 @@ def test_operator_and_note_reach_every_recording_and_the_report(tmp_path):
     free = replace(load_protocol(ROOT / "protocols/free.toml"), repetitions=2)
     runner = ProtocolRunner([free], simulated, CHANNELS.without("z2"), tmp_path,
                             operator="A. Lovelace", note="cable 3 re-tensioned")
-    summary = run_and_report(runner)[0]
+    summary = runner.run()
+    write_report(summary, tmp_path)
     for rep in summary.protocols[0].repetitions:
         with open_recording(rep.path) as rec:
             assert (rec.operator, rec.note) == ("A. Lovelace", "cable 3 re-tensioned")

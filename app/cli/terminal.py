@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import signal
 import sys
 import threading
@@ -12,6 +13,14 @@ from typing import TextIO, TypeVar
 from daq.acquisition import Progress
 
 T = TypeVar("T")
+
+log = logging.getLogger(__name__)
+
+
+def warn(text: str) -> None:
+    """``warning: text`` on stderr, and in the log (the run's log when one is open)."""
+    print(f"warning: {text}", file=sys.stderr)
+    log.warning(text)
 
 
 class ProgressLine:

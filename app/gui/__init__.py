@@ -1,7 +1,7 @@
 """The operator's window (PySide6 + pyqtgraph): presentation only.
 
 It drives the same ``ProtocolRunner``, backends, live buffer and report writer as ``cdpr-bench
-run`` (``app.release_tests``); the acquisition runs in a plain worker thread that the window polls
+run`` (``app.run_setup``); the acquisition runs in a plain worker thread that the window polls
 from a timer. Qt is imported only by the modules of this package that need it, and only when
 ``cdpr-bench gui`` runs.
 """

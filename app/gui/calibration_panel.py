@@ -11,7 +11,7 @@ from pathlib import Path
 
 from PySide6 import QtCore, QtWidgets
 
-from app.release_tests import BenchChoice, ni_backend_for
+from app.run_setup import BenchChoice, ni_backend_for
 from daq import calibration
 from daq.channels import ChannelKind, ChannelMap, load_channel_map
 from daq.errors import DaqError

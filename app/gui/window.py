@@ -1,11 +1,10 @@
 """The operator's main window: choose the work, connect, set up, run the repetitions, read the
-results, review recordings. Presentation only: the run is ``app.release_tests``'s, in a worker
+results, review recordings. Presentation only: the run is ``app.run_setup``'s, in a worker
 thread (``app.gui.worker``) that a timer polls; nothing here acquires or analyses by itself.
 """
 
 from __future__ import annotations
 
-import argparse
 import concurrent.futures
 import datetime as dt
 import logging
@@ -16,7 +15,6 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from analysis import Parameters, cables
-from app.cli.backend_options import before_ni_run
 from app.errors import UsageError
 from app.gui.calibration_panel import CalibrationPanel
 from app.gui.review_tab import ReviewTab
@@ -34,9 +32,15 @@ from app.gui.views import (
 from app.gui.worker import RunWorker
 from app.outputs import claim_default_folder
 from app.protocol import Protocol, ProtocolError, load_protocol
-from app.release_tests import BenchChoice, backend_factory, monitor_backend
+from app.run_setup import (
+    BenchChoice,
+    BenchUnavailableError,
+    RunRequest,
+    RunSetupError,
+    monitor_backend,
+    prepare_run,
+)
 from app.runner import MAX_NOTE_CHARS, MAX_OPERATOR_CHARS, RepetitionResult, RunnerStage, Verdict
-from daq import calibration
 from daq.acquisition import Acquisition, Phase
 from daq.channels import ChannelMap
 from daq.errors import DaqError
@@ -66,6 +70,8 @@ class GuiOptions:
     """The bench file given with --bench: the calibration panel writes its results there."""
     shunt_check: bool = False
     """NI backend: check the bridges with their shunt before each run (as ``run --shunt-check``)."""
+    bench_variability: str | None = None
+    """Simulated bench: ``--bench-variability`` (None: each protocol's own table)."""
 
 
 @dataclass
@@ -512,6 +518,16 @@ class MainWindow(QtWidgets.QMainWindow):
                            if name not in adjustable)
         self.parameters_label.setText(f"fixed parameters: {values}")
 
+    def _reload_protocol(self) -> None:
+        """Read the chosen protocol's file again (it changed on disk) and show it."""
+        index = self.protocol_combo.currentIndex()
+        path = self.entries[index].path
+        try:
+            self.entries[index] = ProtocolEntry(path, load_protocol(path))
+        except ProtocolError as err:
+            self.entries[index] = ProtocolEntry(path, None, str(err))
+        self._select_protocol(index)
+
     def _base_protocol(self) -> Protocol | None:
         entry = self.entries[self.protocol_combo.currentIndex()] if self.entries else None
         return entry.protocol if entry else None
@@ -652,67 +668,74 @@ class MainWindow(QtWidgets.QMainWindow):
         """A calibration was written: the bench file's channel map from now on."""
         self.options = replace(self.options, channels=channels)
 
-    # -- the real bench before a run ----------------------------------------------------------
-
-    def _before_ni_run(self):
-        """The checks of the real bench before a run, as ``run`` makes them: the operator
-        confirms an old calibration; with ``shunt_check`` the bridges are checked in the worker
-        thread (a failed check records nothing)."""
-        choice = self.options.choice
-        assert choice is not None
-        warning = calibration.calibration_status(self.options.channels).warning()
-        if warning:
-            answer = QtWidgets.QMessageBox.warning(
-                self, "Old calibration", f"{warning}.\n\nRun anyway?",
-                QtWidgets.QMessageBox.StandardButton.Yes | QtWidgets.QMessageBox.StandardButton.No,
-                QtWidgets.QMessageBox.StandardButton.No)
-            if answer != QtWidgets.QMessageBox.StandardButton.Yes:
-                return False, None
-            self.log.warning("run started despite: %s", warning)
-        if not self.options.shunt_check:
-            return True, None
-        args = argparse.Namespace(ni_grpc=choice.ni_grpc, shunt_check=True,
-                                  allow_simulated_devices=choice.allow_simulated_devices,
-                                  self_test=choice.self_test)
-        channels = self.options.channels
-        return True, lambda: before_ni_run(args, channels)
-
     # -- the run ------------------------------------------------------------------------------
+
+    def _assignments(self, protocol: Protocol) -> list[str]:
+        """The operator's changes to the chosen protocol, as ``run --set`` takes them."""
+        base = self._base_protocol()
+        assert base is not None
+        return [f"{a.name}={getattr(protocol.parameters, a.name)!r}" for a in protocol.adjustable
+                if getattr(protocol.parameters, a.name) != getattr(base.parameters, a.name)]
+
+    def _run_request(self, protocol: Protocol) -> RunRequest:
+        """What ``cdpr-bench run`` would be given for the chosen protocol and the fields."""
+        assert self.options.choice is not None
+        choice = replace(self.options.choice,
+                         manual_release=self._simulated and self.manual_release.isChecked())
+        return RunRequest(protocols=(Path(protocol.path),), choice=choice,
+                          assignments=self._assignments(protocol),
+                          bench=self.options.bench_path,
+                          bench_variability=self.options.bench_variability,
+                          shunt_check=self.options.shunt_check,
+                          operator=self.operator_edit.text().strip(),
+                          note=self.note_edit.text().strip())
+
+    def _confirm_calibration(self, warning: str) -> bool:
+        """The operator confirms a run on an old calibration (``run`` warns and goes on)."""
+        answer = QtWidgets.QMessageBox.warning(
+            self, "Old calibration", f"{warning}.\n\nRun anyway?",
+            QtWidgets.QMessageBox.StandardButton.Yes | QtWidgets.QMessageBox.StandardButton.No,
+            QtWidgets.QMessageBox.StandardButton.No)
+        if answer != QtWidgets.QMessageBox.StandardButton.Yes:
+            return False
+        self.log.warning("run started despite: %s", warning)
+        return True
 
     @QtCore.Slot()
     def start_run(self) -> None:
-        protocol = self.protocol
-        if protocol is None or self.state.running or not self.state.connected:
+        """Set the run up as ``cdpr-bench run`` does (``app.run_setup.prepare_run``), then start
+        it in the worker thread."""
+        if self.protocol is None or self.state.running or not self.state.connected:
             return
         if not self._apply_adjustments():
             self.message("not started: correct the refused value first", error=True)
             return
         protocol = self.protocol
-        before = None
-        if not self._simulated:
-            go, before = self._before_ni_run()
-            if not go:
-                self.message("not started: the calibration is too old")
-                return
+        self._stop_monitor()  # the probe and the run need the hardware
+        try:
+            prepared = prepare_run(self._run_request(protocol))
+        except (RunSetupError, BenchUnavailableError) as err:
+            self.message(f"not started: {err}", error=True)
+            self._start_monitor()
+            return
+        if prepared.protocols[0].sha256 != protocol.sha256:
+            self._reload_protocol()
+            self.message(f"not started: {shown_path(protocol.path)} changed since it was "
+                         "chosen and is read again: check it, then Start", error=True)
+            self._start_monitor()
+            return
+        if prepared.calibration_warning and not self._confirm_calibration(
+                prepared.calibration_warning):
+            self.message("not started: the calibration is too old")
+            self._start_monitor()
+            return
         try:
             out = claim_default_folder(self.options.out_root, protocol.name).path
         except UsageError as err:
             self.message(f"cannot create the output folder: {err}", error=True)
-            return
-        self._stop_monitor()
-        assert self.options.choice is not None
-        choice = replace(self.options.choice,
-                         manual_release=self._simulated and self.manual_release.isChecked())
-        try:
-            self.worker = RunWorker([protocol], backend_factory(choice),
-                                    self.options.channels, out,
-                                    operator=self.operator_edit.text().strip(),
-                                    note=self.note_edit.text().strip(), before_run=before)
-        except ValueError as err:
-            self.message(f"cannot start: {err}", error=True)
-            out.rmdir()
             self._start_monitor()
             return
+        self.worker = RunWorker(prepared, out)
         self._reset_results()
         self.status_lost.setText("lost samples: 0")
         self.status_lost.setStyleSheet("")

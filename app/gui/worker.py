@@ -8,22 +8,12 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from app.protocol import Protocol
-from app.release_tests import run_and_report
-from app.runner import (
-    BackendFactory,
-    ProtocolRunner,
-    RepetitionResult,
-    RunnerProgress,
-    RunnerStage,
-    RunSummary,
-)
+from app.run_setup import PreparedRun
+from app.runner import RepetitionResult, RunnerProgress, RunnerStage, RunSummary
 from daq.acquisition import Acquisition
-from daq.channels import ChannelMap
 from daq.run_log import RunLog
 
 
@@ -39,19 +29,14 @@ class WorkerSnapshot:
 
 
 class RunWorker:
-    """Runs ``run_and_report(runner)`` in a thread; ``summary``, ``report`` and ``error`` are set
-    when it ends."""
+    """Runs ``prepared.run_and_report`` into ``out_dir`` in a thread (the shunt check, when
+    asked, in that thread too); ``summary``, ``report`` and ``error`` are set when it ends."""
 
-    def __init__(self, protocols: Sequence[Protocol], factory: BackendFactory,
-                 channels: ChannelMap, out_dir: Path, *, operator: str = "", note: str = "",
-                 before_run: Callable[[], dict[str, object] | None] | None = None):
-        """``before_run``: called in the worker thread first (the NI pre-run shunt check); its
-        record goes into every recording, its exception ends the run before any."""
+    def __init__(self, prepared: PreparedRun, out_dir: Path):
         self.log = RunLog(out_dir)  # the same run log beside the recordings as ``run`` writes
-        self.runner = ProtocolRunner(protocols, factory, channels, out_dir,
-                                     on_progress=self._progress, operator=operator, note=note,
-                                     run_id=self.log.run_id)
-        self._before_run = before_run
+        self.prepared = prepared
+        self.runner = prepared.runner(out_dir, run_id=self.log.run_id,
+                                      on_progress=self._progress)
         self.summary: RunSummary | None = None
         self.report: Path | None = None
         self.error: BaseException | None = None
@@ -95,9 +80,7 @@ class RunWorker:
     def _run(self) -> None:
         try:
             with self.log:
-                if self._before_run is not None:
-                    self.runner.shunt_check = self._before_run()
-                self.summary, self.report = run_and_report(self.runner)
+                self.summary, self.report = self.prepared.run_and_report(self.runner)
         except Exception as err:  # shown in the window and its log; the window goes on
             logging.getLogger(__name__).exception("the run failed")
             self.error = err

@@ -9,15 +9,16 @@ import os
 import sys
 from pathlib import Path
 
-from app.cli.backend_options import add_backend_arguments, speed_flag
+from app.cli.backend_options import add_backend_arguments, bench_choice, speed_flag
 from app.cli.option_types import non_negative_int
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
 from app.outputs import check_new_file
 from app.protocol import ProtocolError, load_protocol
-from app.release_tests import BenchChoice
+from app.run_setup import check_choice
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError
 from daq.simulated import Fault
+from daq.variability import parse_variability
 
 INSTALL = "pip install -e '.[gui]'"
 
@@ -80,20 +81,18 @@ def run(args: argparse.Namespace) -> int:
         check_new_file(args.screenshot, "--screenshot", ("png",))
     if args.open is not None and not args.open.is_file():
         raise UsageError(f"--open {args.open}: no such file")
+    speed = speed_flag(args.speed or ("10" if args.screenshot else "realtime"))
     try:
         faults = tuple(Fault.parse(text) for text in args.fault)
         channels = load_channel_map(args.bench)
         if args.protocol is not None:
             load_protocol(args.protocol)
-    except (ValueError, ProtocolError, ConfigurationError) as err:
+        if args.bench_variability is not None:
+            parse_variability(args.bench_variability)
+        requested = bench_choice(args, speed=speed, seed=args.seed, faults=faults)
+        check_choice(requested, shunt_check=args.shunt_check)  # also with no backend (review)
+    except (ValueError, ProtocolError, ConfigurationError) as err:  # RunSetupError too
         raise UsageError(str(err)) from err
-    speed = speed_flag(args.speed or ("10" if args.screenshot else "realtime"))
-    if faults and args.backend != "simulated":
-        raise UsageError("--fault needs the simulated bench (--simulated-hardware)")
-    if args.backend != "ni" and (args.shunt_check or args.self_test
-                                 or args.allow_simulated_devices):
-        raise UsageError("--shunt-check, --self-test and --allow-simulated-devices are for the "
-                         "NI backend (--backend ni)")
     if math.isinf(speed) and args.screenshot:
         raise UsageError("--screenshot needs a finite --speed (a factor such as 10)")
     headless = sys.platform.startswith("linux") and not (
@@ -111,13 +110,12 @@ def run(args: argparse.Namespace) -> int:
     from app.gui.main import run_window, screenshot
     from app.gui.window import GuiOptions
 
-    choice = None if args.backend is None else BenchChoice(
-        args.backend, args.ni_grpc, speed, args.seed, faults=faults,
-        allow_simulated_devices=args.allow_simulated_devices, self_test=args.self_test)
-    options = GuiOptions(choice=choice, channels=channels, protocols_dir=_protocols_dir(args),
-                         out_root=args.out, log_path=args.log or args.out / "gui.log",
+    options = GuiOptions(choice=None if args.backend is None else requested, channels=channels,
+                         protocols_dir=_protocols_dir(args), out_root=args.out,
+                         log_path=args.log or args.out / "gui.log",
                          protocol=args.protocol, open_file=args.open, bench_path=args.bench,
-                         shunt_check=args.shunt_check)
+                         shunt_check=args.shunt_check,
+                         bench_variability=args.bench_variability)
     if args.screenshot is not None:
         try:
             screenshot(options, args.screenshot)

@@ -11,19 +11,15 @@ from pathlib import Path
 
 from analysis import Model, ParameterError, Parameters
 from app import __version__
-from app.cli.backend_options import (
-    ShuntCheckError,
-    add_backend_arguments,
-    before_ni_run,
-    ni_backend,
-    speed_flag,
-)
+from app.cli.backend_options import add_backend_arguments, bench_choice, speed_flag
 from app.cli.option_types import non_negative_int, output_path
-from app.cli.terminal import ProgressLine, run_with_signals
+from app.cli.terminal import ProgressLine, run_with_signals, warn
 from app.decay import MIN_TAIL_S, measured_settling, recorded_decay
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
 from app.limits import MAX_RELEASE_TIMEOUT_S
 from app.outputs import RECORDING_FORMATS, check_new_file
+from app.run_setup import ShuntCheckError, ni_backend_for, shunt_check
+from daq import calibration
 from daq.acquisition import MAX_DURATION_S, Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError, DaqError
@@ -192,14 +188,19 @@ def _record(args, model, params, faults, speed, channels, settings, truth,
             run_log: RunLog) -> int:
     shunt = None
     if args.backend == "ni":
+        choice = bench_choice(args)
+        warning = calibration.calibration_status(channels).warning()
+        if warning:  # said, and kept in the run's log
+            warn(warning)
         try:
-            shunt = before_ni_run(args, channels)
+            if args.shunt_check:
+                shunt = shunt_check(ni_backend_for(choice), channels)
         except ShuntCheckError as err:
             print(f"cdpr-bench record: {err}; nothing recorded (log: {run_log.path})",
                   file=sys.stderr)
             return EXIT_FAILED
-        backend = ni_backend(args, sync=SyncMode(args.sync),
-                             null_bridge_offsets=args.null_bridges)
+        backend = ni_backend_for(choice, sync=SyncMode(args.sync),
+                                 null_bridge_offsets=args.null_bridges)
     else:
         backend = SimulatedBench(model, params, operator=Operator(hold_s=args.hold),
                                  faults=faults, speed=speed, seed=args.seed, truth=truth,

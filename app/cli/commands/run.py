@@ -8,38 +8,22 @@ import json
 import sys
 from pathlib import Path
 
-from app.cli.backend_options import (
-    ShuntCheckError,
-    add_backend_arguments,
-    before_ni_run,
-    ni_backend,
-    speed_flag,
-)
+from app.cli.backend_options import add_backend_arguments, bench_choice, speed_flag
 from app.cli.option_types import non_negative_int, output_path
-from app.cli.terminal import ProgressLine, run_with_signals
+from app.cli.terminal import ProgressLine, run_with_signals, warn
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
-from app.limits import MAX_PROTOCOLS
-from app.outputs import (
-    ClaimedFolder,
-    check_new_folder,
-    claim_default_folder,
-    claim_folder,
-)
-from app.protocol import Protocol, ProtocolError, load_protocol
-from app.release_tests import BenchChoice, backend_factory, run_and_report, variability_of
+from app.outputs import ClaimedFolder, check_new_folder, claim_default_folder, claim_folder
 from app.report import summary_dict
-from app.runner import (
-    MAX_NOTE_CHARS,
-    ProtocolRunner,
-    RunnerProgress,
-    RunnerStage,
-    Verdict,
-    check_operator,
+from app.run_setup import (
+    BenchUnavailableError,
+    PreparedRun,
+    RunRequest,
+    RunSetupError,
+    ShuntCheckError,
+    prepare_run,
 )
-from daq.channels import ChannelMap, load_channel_map
-from daq.errors import ConfigurationError, DaqError
+from app.runner import MAX_NOTE_CHARS, RunnerProgress, RunnerStage, Verdict
 from daq.run_log import RunLog
-from daq.variability import BenchVariability, VariabilityError, parse_variability
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -85,89 +69,34 @@ def _claim_out(args: argparse.Namespace) -> ClaimedFolder:
     return claim_folder(args.out, "--out")
 
 
-def _backend_problem(args: argparse.Namespace, channels: ChannelMap) -> str | None:
-    """Why the chosen hardware cannot be opened (None when it can): the NI backend is opened
-    and closed once, so that a missing driver or device is said once, before any folder or
-    recording exists."""
-    if args.backend != "ni":
-        return None
-    probe = ni_backend(args)
-    try:
-        probe.open(channels)
-    except DaqError as err:
-        return str(err)
-    finally:
-        probe.close()
-    return None
-
-
-def _variabilities(args: argparse.Namespace,
-                   protocols: list[Protocol]) -> dict[str, BenchVariability | None]:
-    """Each protocol's bench variability: --bench-variability, else its own table; None for
-    none. Checked against each protocol's release before anything runs."""
-    chosen = None if args.bench_variability is None else parse_variability(args.bench_variability)
-    if args.backend == "ni":
-        if chosen is not None and not chosen.is_none:
-            raise UsageError("--bench-variability is for the simulated bench only (the real "
-                             "bench scatters by itself)")
-        return {p.name: None for p in protocols}
-    out = {}
-    for protocol in protocols:
-        try:
-            out[protocol.name] = variability_of(protocol, chosen)
-        except VariabilityError as err:
-            raise UsageError(f"{protocol.path}: {err}") from err
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
-    if len(args.protocols) > MAX_PROTOCOLS:
-        raise UsageError(f"{len(args.protocols)} protocols: at most {MAX_PROTOCOLS} per run")
-    try:
-        protocols: list[Protocol] = [
-            load_protocol(path).with_adjustments(args.assignments) for path in args.protocols
-        ]
-        channels = load_channel_map(args.bench)
-        check_operator(args.operator, args.note)
-        variability = _variabilities(args, protocols)
-    except (ProtocolError, ValueError, ConfigurationError) as err:
-        raise UsageError(str(err)) from err
-    speed = speed_flag(args.speed)
-    names = [p.name for p in protocols]
-    if len(set(names)) != len(names):
-        raise UsageError("the same protocol name appears twice; its recordings would collide")
+    request = RunRequest(
+        protocols=args.protocols, choice=bench_choice(args, speed=speed_flag(args.speed),
+                                                      seed=args.seed),
+        assignments=args.assignments, bench=args.bench,
+        bench_variability=args.bench_variability, shunt_check=args.shunt_check,
+        operator=args.operator, note=args.note)
     if args.out is not None:
         check_new_folder(args.out, "--out")
-    problem = _backend_problem(args, channels)
-    if problem is not None:
-        print(f"cdpr-bench run: the {args.backend} backend cannot be opened: {problem}; nothing "
+    try:
+        prepared = prepare_run(request)
+    except RunSetupError as err:
+        raise UsageError(str(err)) from err
+    except BenchUnavailableError as err:
+        print(f"cdpr-bench run: the {args.backend} backend cannot be opened: {err}; nothing "
               "was run", file=sys.stderr)
         return EXIT_FAILED
     claim = _claim_out(args)
     try:
         with RunLog(claim.path) as run_log:
-            return _run_claimed(args, protocols, speed, channels, variability, claim.path,
-                                run_log)
+            return _run_claimed(args, prepared, run_log)
     finally:
         claim.release()
 
 
-def _run_claimed(args: argparse.Namespace, protocols: list[Protocol], speed: float,
-                 channels: ChannelMap, variability: dict[str, BenchVariability | None],
-                 out: Path, run_log: RunLog) -> int:
-    shunt = None
-    if args.backend == "ni":
-        try:
-            shunt = before_ni_run(args, channels)
-        except ShuntCheckError as err:
-            print(f"cdpr-bench run: {err}; nothing recorded (log: {run_log.path})",
-                  file=sys.stderr)
-            return EXIT_FAILED
-
-    backend = backend_factory(BenchChoice(
-        args.backend, args.ni_grpc, speed, args.seed, variability=variability,
-        allow_simulated_devices=args.allow_simulated_devices, self_test=args.self_test))
-
+def _run_claimed(args: argparse.Namespace, prepared: PreparedRun, run_log: RunLog) -> int:
+    if prepared.calibration_warning:  # said, and kept in the run's log
+        warn(prepared.calibration_warning)
     line = ProgressLine()
 
     def show(p: RunnerProgress) -> None:
@@ -192,11 +121,14 @@ def _run_claimed(args: argparse.Namespace, protocols: list[Protocol], speed: flo
                 what = f"{r.verdict.value}, {when}{sim}"
             print(f"{p.protocol} {p.repetition}/{p.repetitions}: {what}{where}", flush=True)
 
-    runner = ProtocolRunner(protocols, backend, channels, out, on_progress=show,
-                            run_id=run_log.run_id, shunt_check=shunt,
-                            operator=args.operator, note=args.note)
-    (summary, report), signals = run_with_signals(lambda: run_and_report(runner),
-                                                  runner.request_stop)
+    runner = prepared.runner(run_log.folder, run_id=run_log.run_id, on_progress=show)
+    try:
+        (summary, report), signals = run_with_signals(lambda: prepared.run_and_report(runner),
+                                                      runner.request_stop)
+    except ShuntCheckError as err:
+        print(f"cdpr-bench run: {err}; nothing recorded (log: {run_log.path})",
+              file=sys.stderr)
+        return EXIT_FAILED
     line.finish()
     if args.json:
         print(json.dumps(summary_dict(summary, report), indent=2))

@@ -1,0 +1,182 @@
+"""One run set-up: the same protocol through ``cdpr-bench run`` and through the window writes the
+same recordings, summary.json and report.md (a ``[variability]`` table and an operator's change
+included), and both refuse the same requests with the same reason."""
+
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6")
+pytest.importorskip("pyqtgraph")
+
+from app.cli.main import main as cli_main
+from app.gui.main import gui_logger
+from app.gui.state import RunState
+from app.gui.window import GuiOptions, MainWindow
+from app.run_setup import BenchChoice, RunRequest, RunSetupError, prepare_run
+from daq.channels import load_channel_map
+from daq.reader import open_recording
+
+ROOT = Path(__file__).parent.parent
+SEED = 4
+PROTOCOL = """\
+[protocol]
+name = "tmd_scatter"
+title = "TMD with the bench's scatter"
+model = "tmd"
+repetitions = 2
+
+[parameters]
+m_a = 0.067
+k_a = 12.0
+b_a = 0.4
+mu = 0.1
+
+[adjustable]
+k_a = { min = 4.0, max = 40.0 }
+
+[release]
+displacement_m = 0.03
+max_duration_s = 600
+band = 0.05
+settle_margin_s = 10
+
+[sensors]
+required = ["z1", "z2", "tension_1", "tension_2", "tension_3", "tension_4"]
+
+[acceptance]
+simulated_tolerance = 0.5
+
+[variability]
+preset = "default"
+mu_drift = 0.05
+"""
+TOO_WIDE = "release_displacement_sd_m = 0.005\n"
+"""A release scatter too wide for a 20 mm release (at most a sixth of it)."""
+
+
+@pytest.fixture
+def protocol(tmp_path) -> Path:
+    path = tmp_path / "tmd_scatter.toml"
+    path.write_text(PROTOCOL)
+    return path
+
+
+def run_headless(protocol: Path, out: Path, *extra: str) -> int:
+    return cli_main(["run", str(protocol), "--simulated-hardware", "--speed", "max",
+                     "--seed", str(SEED), "--out", str(out), "--operator", "A. Operator",
+                     "--note", "same as the window", *extra])
+
+
+@pytest.fixture
+def window(qtbot, tmp_path):
+    def make(**options) -> MainWindow:
+        gui = GuiOptions(choice=BenchChoice(speed=math.inf, seed=SEED),
+                         channels=load_channel_map(), protocols_dir=ROOT / "protocols",
+                         out_root=tmp_path / "gui", log_path=tmp_path / "gui.log", **options)
+        w = MainWindow(gui, gui_logger(gui.log_path))
+        qtbot.addWidget(w)
+        w.show()
+        return w
+
+    return make
+
+
+def start_in_window(qtbot, w: MainWindow, protocol: Path, k_a: str) -> None:
+    assert w.load_protocol_file(protocol)
+    w.adjust_edits["k_a"].setText(k_a)
+    w.adjust_edits["k_a"].editingFinished.emit()
+    w.operator_edit.setText("A. Operator")
+    w.note_edit.setText("same as the window")
+    w.connect_bench()
+    qtbot.waitUntil(lambda: w.monitor is not None and w.monitor.device is not None,
+                    timeout=15000)
+    w.start_run()
+
+
+def comparable_summary(folder: Path) -> dict:
+    summary = json.loads((folder / "summary.json").read_text())
+    for key in ("started", "finished", "report"):
+        summary.pop(key)
+    for protocol in summary["protocols"]:
+        for rep in protocol["repetitions"]:
+            rep["path"] = Path(rep["path"]).name
+    return summary
+
+
+def comparable_report(folder: Path) -> str:
+    text = (folder / "report.md").read_text().replace(str(folder), "FOLDER")
+    return re.sub(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\S*", "TIME", text)
+
+
+def test_run_and_the_window_write_the_same(qtbot, window, protocol, tmp_path):
+    headless = tmp_path / "run"
+    assert run_headless(protocol, headless, "--set", "k_a=10") == 0
+    w = window()
+    start_in_window(qtbot, w, protocol, "10")
+    qtbot.waitUntil(lambda: w.state is RunState.DONE, timeout=120000)
+    shown = w.report_path.parent
+
+    for k in (1, 2):
+        name = f"tmd_scatter_rep{k}.h5"
+        with open_recording(headless / name) as a, open_recording(shown / name) as b:
+            assert a.bench_truth is not None  # the protocol's [variability] table scattered it
+            assert a.bench_truth == b.bench_truth
+            assert a.parameters == b.parameters and a.parameters.k_a == 10.0
+            assert (a.operator, a.note) == (b.operator, b.note) == ("A. Operator",
+                                                                    "same as the window")
+            assert np.array_equal(a.signal("z1"), b.signal("z1"))
+    with open_recording(headless / "tmd_scatter_rep1.h5") as r1, \
+            open_recording(headless / "tmd_scatter_rep2.h5") as r2:
+        assert r1.bench_truth.mu != r2.bench_truth.mu  # mu drifts between the repetitions
+    assert comparable_summary(headless) == comparable_summary(shown)
+    assert comparable_report(headless) == comparable_report(shown)
+    assert "variability: none" not in comparable_report(shown)
+
+
+def test_run_and_the_window_refuse_the_same(qtbot, window, protocol, tmp_path, capsys):
+    protocol.write_text(PROTOCOL.replace("displacement_m = 0.03", "displacement_m = 0.02"))
+    wide = tmp_path / "wide.toml"
+    wide.write_text(TOO_WIDE)
+    request = RunRequest((protocol,), BenchChoice(), bench_variability=str(wide))
+    with pytest.raises(RunSetupError) as refused:
+        prepare_run(request)
+    reason = str(refused.value)
+    assert "too large for a release of 0.02 m" in reason
+
+    assert run_headless(protocol, tmp_path / "run", "--bench-variability", str(wide)) == 2
+    assert reason in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+    w = window(bench_variability=str(wide))
+    start_in_window(qtbot, w, protocol, "12")
+    assert w.worker is None and w.state is RunState.CONNECTED
+    assert f"not started: {reason}" in w.messages.toPlainText()
+    assert not (tmp_path / "gui").exists() or not any((tmp_path / "gui").iterdir())
+
+
+def test_a_change_beyond_its_limits_is_refused_alike(qtbot, window, protocol, tmp_path, capsys):
+    assert run_headless(protocol, tmp_path / "run", "--set", "k_a=50") == 2
+    said = capsys.readouterr().err
+    w = window()
+    assert w.load_protocol_file(protocol)
+    w.adjust_edits["k_a"].setText("50")
+    w.adjust_edits["k_a"].editingFinished.emit()
+    shown = w.adjust_error.text()
+    reason = shown.partition("refused: ")[2]
+    assert reason and reason in said
+    assert w.protocol.parameters.k_a == 12.0
+
+
+@pytest.mark.parametrize("command", ["run", "gui"])
+def test_a_missing_variability_file_is_refused_at_start(command, protocol, tmp_path, capsys):
+    argv = [command, "--simulated-hardware", "--bench-variability", str(tmp_path / "none.toml"),
+            "--out", str(tmp_path / "o")]
+    argv += [str(protocol)] if command == "run" else ["--protocol", str(protocol)]
+    assert cli_main(argv) == 2
+    assert "none.toml" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
