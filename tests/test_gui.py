@@ -248,11 +248,14 @@ KILLED_RUN = textwrap.dedent("""
     from daq.simulated import SimulatedBench
 
     channels = load_channel_map()
+    opened = []
     def writer(device):
         meta = RunMetadata(software_version="test", device=device, model=Model.TMD)
-        return RecordingWriter.create(sys.argv[1], channels, meta)
-    def progress(p):
+        opened.append(RecordingWriter.create(sys.argv[1], channels, meta))
+        return opened[0]
+    def progress(p):  # killed right after a flush 40 s into the decay, whatever the load
         if p.since_release_s is not None and p.since_release_s > 40:
+            opened[0].flush()
             os.kill(os.getpid(), signal.SIGKILL)
     Acquisition(SimulatedBench(Model.TMD, speed=200.0, seed=3), channels, writer,
                 AcquisitionSettings(max_duration_s=600), on_progress=progress,

@@ -180,3 +180,16 @@ def test_a_missing_variability_file_is_refused_at_start(command, protocol, tmp_p
     assert cli_main(argv) == 2
     assert "none.toml" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_protocol_changed_on_disk_is_read_again_not_run(qtbot, window, protocol):
+    w = window()
+    assert w.load_protocol_file(protocol)
+    w.connect_bench()
+    qtbot.waitUntil(lambda: w.monitor is not None and w.monitor.device is not None,
+                    timeout=15000)
+    protocol.write_text(PROTOCOL.replace("repetitions = 2", "repetitions = 3"))
+    w.start_run()
+    assert w.worker is None
+    assert "changed since it was chosen" in w.messages.toPlainText()
+    assert w.protocol.repetitions == 3  # what Start would now run is what the form shows
