@@ -25,7 +25,6 @@ from nidaqmx.constants import (
 )
 
 from analysis import Model
-from daq import ni_sim_server
 from daq.acquisition import Acquisition, AcquisitionSettings
 from daq.channels import ChannelKind, load_channel_map
 from daq.errors import BufferOverflowError, ConfigurationError, DaqTimeoutError
@@ -33,7 +32,10 @@ from daq.ni import BRIDGE_TASK, LASER_TASK, NiBackend, SyncMode, map_daqmx_error
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
 from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
-from daq.testing.ni_sim_server import SimulatedDaqmxServer
+from daq.testing.ni_grpc import sample_stream
+from daq.testing.ni_grpc.chassis import SimulatedChassis
+from daq.testing.ni_grpc.devices import SimulatedDevices
+from daq.testing.ni_grpc.server import SimulatedDaqmxServer
 
 CHANNELS = load_channel_map()
 LOAD_CELLS = [c for c in CHANNELS.channels if c.kind is ChannelKind.LOAD_CELL]
@@ -225,15 +227,13 @@ def test_a_module_with_another_serial_number_is_refused(serve, tmp_path, writer_
 
 
 def test_a_device_in_another_slot_is_refused(serve, writer_factory, monkeypatch):
-    original = ni_sim_server._Servicer.GetDeviceAttributeUInt32
+    original = SimulatedDevices.device_attribute_uint32
 
-    def moved(self, request, context):  # the 6363 answers from slot 5
-        response = original(self, request, context)
-        if request.device_name == "PXI1Slot3" and request.attribute_raw == 0x232A:
-            response.value = 5
-        return response
+    def moved(self, device_name, attribute):  # the 6363 answers from slot 5
+        value = original(self, device_name, attribute)
+        return 5 if device_name == "PXI1Slot3" and attribute == 0x232A else value
 
-    monkeypatch.setattr(ni_sim_server._Servicer, "GetDeviceAttributeUInt32", moved)
+    monkeypatch.setattr(SimulatedDevices, "device_attribute_uint32", moved)
     server = serve()
     result = record(NiBackend(grpc_address=server.address), writer_factory("slot.h5", CHANNELS))
     assert "PXI1Slot3 sits in chassis 1 slot 5, expected chassis 1 slot 3" in str(result.error)
@@ -336,8 +336,8 @@ def test_a_reader_that_falls_behind_gets_daqmx_overflow(serve, writer_factory, m
     rather than overwriting unread samples. The simulated hardware's clock jumps 60 s."""
     server = serve(speed=5.0)
     offset = [0.0]
-    real = ni_sim_server._clock
-    monkeypatch.setattr(ni_sim_server, "_clock", lambda: real() + offset[0])
+    real = sample_stream._clock
+    monkeypatch.setattr(sample_stream, "_clock", lambda: real() + offset[0])
 
     class Stalling(NiBackend):
         def read(self, timeout):
@@ -355,11 +355,10 @@ def test_a_reader_that_falls_behind_gets_daqmx_overflow(serve, writer_factory, m
 
 def test_an_overwrite_mode_the_driver_did_not_take_is_refused(serve, writer_factory,
                                                               monkeypatch):
-    def ignored(self, request, context):  # a driver that keeps overwriting
-        self._task(request.task).overwrite = OverwriteMode.OVERWRITE_UNREAD_SAMPLES.value
-        return ni_sim_server.pb.SetReadAttributeInt32Response()
+    def ignored(self, task_name, attribute, value):  # a driver that keeps overwriting
+        self._task(task_name).overwrite = OverwriteMode.OVERWRITE_UNREAD_SAMPLES.value
 
-    monkeypatch.setattr(ni_sim_server._Servicer, "SetReadAttributeInt32", ignored)
+    monkeypatch.setattr(SimulatedChassis, "set_read_attribute_int32", ignored)
     server = serve()
     result = record(NiBackend(grpc_address=server.address), writer_factory("w.h5", CHANNELS))
     assert isinstance(result.error, ConfigurationError)

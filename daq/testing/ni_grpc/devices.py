@@ -1,0 +1,91 @@
+"""The devices of the simulated chassis: the modules of the channel map, with the product
+type, serial number, PXI chassis and slot, NI MAX simulation flag and self-test that NI-DAQmx
+reports, and the NI-DAQmx version."""
+
+from __future__ import annotations
+
+import re
+
+from nidaqmx.error_codes import DAQmxErrors
+
+from daq.channels import EXPECTED_PRODUCTS, ChannelMap
+from daq.testing.ni_grpc.hardware import ChassisHardware
+from daq.testing.ni_grpc.tasks import DaqmxError, unsupported_attribute
+
+DRIVER_VERSION = (25, 5, 0)
+"""What the chassis reports as the NI-DAQmx version (major, minor, update)."""
+
+# DAQmx attribute IDs the devices answer (all others: -200452).
+_SYS_MAJOR, _SYS_MINOR, _SYS_UPDATE, _SYS_DEV_NAMES = 0x1272, 0x1923, 0x2F22, 0x193B
+_DEV_PRODUCT_TYPE, _DEV_SERIAL, _DEV_CHASSIS, _DEV_SLOT, _DEV_SIMULATED = (
+    0x631, 0x632, 0x2329, 0x232A, 0x22CA)
+_SERIAL_BASE = 0x01F0_0000
+"""Simulated serial numbers: this plus 16 * chassis + slot."""
+_PXI_NAME = re.compile(r"PXI(\d+)Slot(\d+)$", re.IGNORECASE)
+
+
+class SimulatedDevices:
+    """The chassis' devices (``PXI<c>Slot<s>`` names give the chassis and slot); device names
+    are matched case-insensitively, as DAQmx does."""
+
+    def __init__(self, channels: ChannelMap, hardware: ChassisHardware):
+        self.hardware = hardware
+        self.products = {c.device: EXPECTED_PRODUCTS[c.kind] for c in channels.channels}
+        """Device name -> product type."""
+        self._names = {d.casefold(): d for d in self.products}
+
+    def device(self, name: str) -> str:
+        """The device's own spelling of ``name``."""
+        device = self._names.get(name.casefold())
+        if device is None:
+            raise DaqmxError(DAQmxErrors.INVALID_DEVICE_ID,
+                             f"Device identifier is invalid. Device Specified: {name}")
+        return device
+
+    def check_terminal(self, terminal: str, what: str) -> None:
+        """Refuse a terminal (``/Device/...``) on a device the chassis does not have."""
+        device = terminal.lstrip("/").split("/", 1)[0].casefold()
+        if device not in self._names:
+            raise DaqmxError(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
+                             f"{what} {terminal!r}: no device {device!r} in the simulated "
+                             f"chassis (devices: {', '.join(sorted(self.products))})")
+
+    def system_attribute_uint32(self, attribute: int) -> int:
+        versions = dict(zip((_SYS_MAJOR, _SYS_MINOR, _SYS_UPDATE), DRIVER_VERSION, strict=True))
+        if attribute not in versions:
+            raise unsupported_attribute(attribute, "system")
+        return versions[attribute]
+
+    def system_attribute_string(self, attribute: int) -> str:
+        if attribute != _SYS_DEV_NAMES:
+            raise unsupported_attribute(attribute, "system")
+        return ", ".join(sorted(self.products))
+
+    def device_attribute_string(self, device_name: str, attribute: int) -> str:
+        device = self.device(device_name)
+        if attribute != _DEV_PRODUCT_TYPE:
+            raise unsupported_attribute(attribute, "device")
+        return self.products[device]
+
+    def device_attribute_uint32(self, device_name: str, attribute: int) -> int:
+        device = self.device(device_name)
+        found = _PXI_NAME.match(device)
+        chassis, slot = (int(found[1]), int(found[2])) if found else (0, 0)
+        values = {_DEV_SERIAL: self.hardware.serials.get(device, _SERIAL_BASE + 16 * chassis
+                                                         + slot),
+                  _DEV_CHASSIS: chassis, _DEV_SLOT: slot}
+        if attribute not in values:
+            raise unsupported_attribute(attribute, "device")
+        return values[attribute]
+
+    def device_attribute_bool(self, device_name: str, attribute: int) -> bool:
+        self.device(device_name)
+        if attribute != _DEV_SIMULATED:
+            raise unsupported_attribute(attribute, "device")
+        return self.hardware.simulated_devices
+
+    def self_test_device(self, device_name: str) -> None:
+        device = self.device(device_name)
+        if device in self.hardware.self_test_failures:
+            raise DaqmxError(DAQmxErrors.SELF_TEST_FAILED,
+                             f"Self-test of the device failed (simulated). Device: {device}")

@@ -1,0 +1,81 @@
+"""What the simulated chassis holds of a DAQmx task: its channels, clock, trigger and read
+position, and the DAQmx error the chassis answers with."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from nidaqmx.constants import OverwriteMode
+from nidaqmx.error_codes import DAQmxErrors
+
+from daq.channels import ChannelSpec
+
+INTERNAL_CLOCK = ("", "onboardclock")
+"""Sample clock sources (casefolded) that mean the device's own clock."""
+
+
+class DaqmxError(Exception):
+    """A DAQmx error (code, message) for the client; ``samps_read`` only for reads."""
+
+    def __init__(self, code: int, message: str, samps_read: int | None = None):
+        super().__init__(message)
+        self.code = int(code)
+        self.message = message
+        self.samps_read = samps_read
+
+
+def unsupported_attribute(attribute: int, where: str) -> DaqmxError:
+    """-200452 for a DAQmx attribute the simulation does not answer."""
+    return DaqmxError(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                      f"{where} attribute 0x{attribute:X} is not supported by the simulated "
+                      "NI-DAQmx server")
+
+
+def default_buffer(rate: float) -> int:
+    """DAQmx's input buffer for a continuous acquisition without an explicit size."""
+    for limit, size in ((100.0, 1_000), (10_000.0, 10_000), (1_000_000.0, 100_000)):
+        if rate <= limit:
+            return size
+    return 1_000_000
+
+
+@dataclass
+class ChannelState:
+    """One virtual channel of a task and how its configuration changes what it reads."""
+
+    name: str
+    spec: ChannelSpec
+    gain: float = 1.0
+    """Served value = gain * bench value + offset (configuration versus the map's calibration)."""
+    offset: float = 0.0
+    per_mv_per_v: float = 0.0
+    """Change of the served value per mV/V at the bridge (load cells; 0 for lasers)."""
+    setup: dict[str, object] = field(default_factory=dict)
+    """The bridge setup as the client configured it (load cells)."""
+    shunt: bool = False
+
+
+@dataclass
+class TaskState:
+    """One DAQmx task of the chassis."""
+
+    name: str
+    channels: list[ChannelState] = field(default_factory=list)
+    clock_source: str | None = None
+    """None until CfgSampClkTiming; '' for the onboard clock."""
+    start_trigger: str | None = None
+    buffer_size: int = 0
+    rate: float = 0.0
+    """The sample rate the task reads back (after the chassis' coercion)."""
+    ref_clk_src: str = ""
+    ref_clk_rate: float = 0.0
+    overwrite: int = OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES.value
+    running: bool = False
+    first_index: int | None = None
+    """Acquisition index of this task's first sample; None while waiting for the clock master."""
+    position: int = 0
+    error: DaqmxError | None = None
+
+    @property
+    def is_clock_master(self) -> bool:
+        return (self.clock_source or "").casefold() in INTERNAL_CLOCK and not self.start_trigger
