@@ -16,7 +16,7 @@ it reads each task's sample rate back and refuses one the driver coerced. The ov
 "do not overwrite unread samples", read back after setting it, so that a reader that falls
 behind gets DAQmx error -200222 instead of losing samples silently. DAQmx errors become the
 typed errors of ``daq.errors`` with the DAQmx code kept. With ``grpc_address`` the same code
-drives a remote NI gRPC Device Server (or the test double ``daq.testing.ni_sim_server``); tasks
+drives a remote NI gRPC Device Server (or the test double ``daq.testing.ni_server``); tasks
 a client that died left on that server (same names) are cleared first.
 """
 

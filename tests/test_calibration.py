@@ -24,7 +24,7 @@ from daq.ni import NiBackend
 from daq.reader import open_recording, validate_recording
 from daq.recording import RecordingWriter, RunMetadata
 from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
-from daq.testing.ni_grpc.server import SimulatedDaqmxServer
+from daq.testing.ni_server.grpc_server import SimulatedDaqmxServer
 
 CHANNELS = load_channel_map()
 LOAD_CELLS = [c.name for c in CHANNELS.channels if c.kind is ChannelKind.LOAD_CELL]

@@ -31,7 +31,7 @@ from daq import calibration
 from daq.channels import load_channel_map
 from daq.reader import open_recording, validate_recording
 from daq.simulated import Fault, FaultKind, SimulatedBench
-from daq.testing.ni_grpc.server import SimulatedDaqmxServer
+from daq.testing.ni_server.grpc_server import SimulatedDaqmxServer
 
 ROOT = Path(__file__).parent.parent
 LEFT = QtCore.Qt.MouseButton.LeftButton

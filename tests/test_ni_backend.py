@@ -16,7 +16,7 @@ from daq.ni import DRIVER_MISSING, NiBackend, SyncMode
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
 from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, FaultKind, SimulatedBench
-from daq.testing.ni_grpc.server import SimulatedDaqmxServer
+from daq.testing.ni_server.grpc_server import SimulatedDaqmxServer
 
 CHANNELS = load_channel_map()
 NI_NEWTONS = 15875  # nidaqmx.constants.ForceUnits.NEWTONS.value

@@ -32,10 +32,10 @@ from daq.ni import BRIDGE_TASK, LASER_TASK, NiBackend, SyncMode, map_daqmx_error
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
 from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
-from daq.testing.ni_grpc import sample_stream
-from daq.testing.ni_grpc.chassis import SimulatedChassis
-from daq.testing.ni_grpc.devices import SimulatedDevices
-from daq.testing.ni_grpc.server import SimulatedDaqmxServer
+from daq.testing.ni_server import sample_stream
+from daq.testing.ni_server.chassis import SimulatedChassis
+from daq.testing.ni_server.devices import SimulatedDevices
+from daq.testing.ni_server.grpc_server import SimulatedDaqmxServer
 
 CHANNELS = load_channel_map()
 LOAD_CELLS = [c for c in CHANNELS.channels if c.kind is ChannelKind.LOAD_CELL]

@@ -35,7 +35,7 @@ from nidaqmx.stream_readers import AnalogMultiChannelReader
 from analysis import Model
 from daq.channels import ChannelKind, load_channel_map
 from daq.simulated import AS_FAST_AS_POSSIBLE, REALTIME, Fault, FaultKind, SimulatedBench
-from daq.testing.ni_grpc.server import SimulatedDaqmxServer
+from daq.testing.ni_server.grpc_server import SimulatedDaqmxServer
 
 CHANNELS = load_channel_map()
 LOAD_CELLS = [c for c in CHANNELS.channels if c.kind is ChannelKind.LOAD_CELL]
@@ -327,7 +327,7 @@ def test_configuration_mistakes_get_daqmx_errors(serve, connect):
 
 def test_the_command_line_server_serves_until_sigterm():
     process = subprocess.Popen(
-        [sys.executable, "-m", "daq.testing.ni_grpc", "--port", "0", "--speed", "max",
+        [sys.executable, "-m", "daq.testing.ni_server", "--port", "0", "--speed", "max",
          "--seed", "1", "--fault", "device_lost@5"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -28,7 +28,7 @@ from nidaqmx.constants import (
 from nidaqmx.error_codes import DAQmxErrors
 
 from daq.channels import ChannelKind, LinearScale
-from daq.testing.ni_grpc.tasks import ChannelState, DaqmxError
+from daq.testing.ni_server.tasks import ChannelState, DaqmxError
 
 _NEWTONS_PER_UNIT = {
     ForceUnits.NEWTONS.value: 1.0,

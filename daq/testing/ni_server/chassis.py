@@ -1,5 +1,5 @@
 """The simulated PXIe chassis as NI-DAQmx sees it: devices, scales, tasks, channels, timing
-and the acquisition, fed by the simulated bench. No gRPC here: ``servicer`` decodes the
+and the acquisition, fed by the simulated bench. No gRPC here: ``grpc_servicer`` decodes the
 requests into these calls.
 
 The chassis holds the devices of the channel map (``PXI1Slot2`` = PXIe-4330 for the load cells,
@@ -78,7 +78,7 @@ from nidaqmx.utils import unflatten_channel_string
 
 from daq.backend import Backend
 from daq.channels import EXPECTED_PRODUCTS, ChannelKind, ChannelMap
-from daq.testing.ni_grpc.channel_setup import (
+from daq.testing.ni_server.channel_setup import (
     BridgeWiring,
     ChannelRequest,
     CustomScale,
@@ -89,10 +89,10 @@ from daq.testing.ni_grpc.channel_setup import (
     set_up_voltage,
     voltage_scale,
 )
-from daq.testing.ni_grpc.devices import SimulatedDevices
-from daq.testing.ni_grpc.hardware import ChassisHardware
-from daq.testing.ni_grpc.sample_stream import SampleStream
-from daq.testing.ni_grpc.tasks import (
+from daq.testing.ni_server.devices import SimulatedDevices
+from daq.testing.ni_server.hardware import ChassisHardware
+from daq.testing.ni_server.sample_stream import SampleStream
+from daq.testing.ni_server.tasks import (
     INTERNAL_CLOCK,
     ChannelState,
     DaqmxError,

@@ -9,8 +9,8 @@ import re
 from nidaqmx.error_codes import DAQmxErrors
 
 from daq.channels import EXPECTED_PRODUCTS, ChannelMap
-from daq.testing.ni_grpc.hardware import ChassisHardware
-from daq.testing.ni_grpc.tasks import DaqmxError, unsupported_attribute
+from daq.testing.ni_server.hardware import ChassisHardware
+from daq.testing.ni_server.tasks import DaqmxError, unsupported_attribute
 
 DRIVER_VERSION = (25, 5, 0)
 """What the chassis reports as the NI-DAQmx version (major, minor, update)."""

@@ -14,7 +14,7 @@ from nidaqmx.error_codes import DAQmxErrors
 from daq.backend import Backend
 from daq.channels import ChannelMap
 from daq.errors import DaqError, DaqTimeoutError
-from daq.testing.ni_grpc.tasks import DaqmxError, TaskState
+from daq.testing.ni_server.tasks import DaqmxError, TaskState
 
 
 def _clock() -> float:

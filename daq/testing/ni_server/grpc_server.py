@@ -12,9 +12,9 @@ from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 
 from daq.backend import Backend
 from daq.channels import ChannelMap, LinearScale, load_channel_map
-from daq.testing.ni_grpc.chassis import SimulatedChassis
-from daq.testing.ni_grpc.hardware import ChassisHardware, requested_rate
-from daq.testing.ni_grpc.servicer import IMPLEMENTED_RPCS, DaqmxServicer
+from daq.testing.ni_server.chassis import SimulatedChassis
+from daq.testing.ni_server.grpc_servicer import IMPLEMENTED_RPCS, DaqmxServicer
+from daq.testing.ni_server.hardware import ChassisHardware, requested_rate
 
 
 class SimulatedDaqmxServer:

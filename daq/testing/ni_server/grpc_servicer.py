@@ -20,14 +20,14 @@ from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 from nidaqmx.constants import FillMode
 from session_pb2 import Session, SessionInitializationBehavior
 
-from daq.testing.ni_grpc.channel_setup import (
+from daq.testing.ni_server.channel_setup import (
     BridgeWiring,
     ChannelRequest,
     CustomScale,
     TwoPointLine,
 )
-from daq.testing.ni_grpc.chassis import SimulatedChassis, TaskCreation
-from daq.testing.ni_grpc.tasks import DaqmxError
+from daq.testing.ni_server.chassis import SimulatedChassis, TaskCreation
+from daq.testing.ni_server.tasks import DaqmxError
 
 IMPLEMENTED_RPCS = (
     "GetSystemInfoAttributeUInt32", "GetSystemInfoAttributeString", "GetDeviceAttributeString",

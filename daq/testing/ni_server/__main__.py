@@ -1,4 +1,4 @@
-"""``python -m daq.testing.ni_grpc``: serve the simulated chassis until Ctrl-C or SIGTERM."""
+"""``python -m daq.testing.ni_server``: serve the simulated chassis until Ctrl-C or SIGTERM."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from analysis import Model
 from daq.channels import load_channel_map
 from daq.errors import DaqError
 from daq.simulated import Fault, SimulatedBench, parse_speed
-from daq.testing.ni_grpc.server import SimulatedDaqmxServer
+from daq.testing.ni_server.grpc_server import SimulatedDaqmxServer
 
 
 def _read_error(text: str) -> tuple[int, int]:
@@ -43,7 +43,7 @@ def _assignment(text: str) -> tuple[str, float]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Serve the simulated chassis on the command line's options; prints the address first."""
     parser = argparse.ArgumentParser(
-        prog="python -m daq.testing.ni_grpc",
+        prog="python -m daq.testing.ni_server",
         description="Simulated NI gRPC Device Server (NiDAQmx service) backed by the simulated "
                     "bench; prints its address (127.0.0.1:PORT) on the first line of stdout.")
     parser.add_argument("--port", type=int, default=31763, help="TCP port, 0 for a free one")
@@ -78,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         server.slack_cables = args.slack_cables
         server.start(args.port)
     except (DaqError, OSError) as err:
-        print(f"ni_grpc: {err}", file=sys.stderr)
+        print(f"ni_server: {err}", file=sys.stderr)
         return 2
     stopping = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stopping.set())
