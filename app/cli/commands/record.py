@@ -10,24 +10,22 @@ import sys
 from pathlib import Path
 
 from analysis import Model, ParameterError, Parameters
-from app import __version__
 from app.cli.backend_options import add_backend_arguments, bench_choice, speed_flag
 from app.cli.option_types import non_negative_int, output_path
 from app.cli.terminal import ProgressLine, run_with_signals, warn
-from app.decay import MIN_TAIL_S, measured_settling, recorded_decay
+from app.decay import MIN_TAIL_S
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
 from app.limits import MAX_RELEASE_TIMEOUT_S
 from app.outputs import RECORDING_FORMATS, check_new_file
-from app.run_setup import ShuntCheckError, ni_backend_for, shunt_check
-from daq import calibration
-from daq.acquisition import MAX_DURATION_S, Acquisition, AcquisitionSettings
+from app.release_record import RecordRequest, ReleaseRecording
+from app.run_setup import ShuntCheckError
+from daq.acquisition import MAX_DURATION_S, AcquisitionSettings
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError, DaqError
 from daq.ni import SyncMode
-from daq.reader import open_recording
-from daq.recording import RecordingWriter, RunMetadata, RunStatus
+from daq.recording import RunStatus
 from daq.run_log import RunLog
-from daq.simulated import Fault, FaultKind, Operator, SimulatedBench
+from daq.simulated import Fault, FaultKind, Operator
 from daq.variability import MAX_REPETITION, BenchTruth, parse_variability
 
 
@@ -178,55 +176,39 @@ def run(args: argparse.Namespace) -> int:
         run_log.open()
     except OSError as err:
         raise UsageError(f"cannot write the run log {run_log.path}: {err}") from err
+    request = RecordRequest(
+        out=args.out, model=model, parameters=params, channels=channels, settings=settings,
+        choice=bench_choice(args, speed=speed, faults=tuple(faults)), hold_s=args.hold,
+        seed=args.seed, truth=truth, sync=SyncMode(args.sync), null_bridges=args.null_bridges,
+        shunt_check=args.shunt_check, run_id=run_log.run_id)
+    progress = ProgressLine()
     try:
-        return _record(args, model, params, faults, speed, channels, settings, truth, run_log)
+        return _record(args, ReleaseRecording(request, on_progress=progress), progress,
+                       run_log)
     finally:
         run_log.close()
 
 
-def _record(args, model, params, faults, speed, channels, settings, truth,
+def _record(args: argparse.Namespace, recording: ReleaseRecording, progress: ProgressLine,
             run_log: RunLog) -> int:
-    shunt = None
-    if args.backend == "ni":
-        choice = bench_choice(args)
-        warning = calibration.calibration_status(channels).warning()
-        if warning:  # said, and kept in the run's log
-            warn(warning)
-        try:
-            if args.shunt_check:
-                shunt = shunt_check(ni_backend_for(choice), channels)
-        except ShuntCheckError as err:
-            print(f"cdpr-bench record: {err}; nothing recorded (log: {run_log.path})",
-                  file=sys.stderr)
-            return EXIT_FAILED
-        backend = ni_backend_for(choice, sync=SyncMode(args.sync),
-                                 null_bridge_offsets=args.null_bridges)
-    else:
-        backend = SimulatedBench(model, params, operator=Operator(hold_s=args.hold),
-                                 faults=faults, speed=speed, seed=args.seed, truth=truth,
-                                 block_size=1000 if math.isinf(speed) else 50,
-                                 decay_s=args.duration + 60.0)
-
-    def writer(device):
-        meta = RunMetadata(
-            software_version=__version__, device=device, model=model, parameters=params,
-            title=f"{model.value} release test", settings=settings.as_dict(),
-            run_id=run_log.run_id, shunt_check=shunt,
-        )
-        return RecordingWriter.create(args.out, channels, meta)
-
-    progress = ProgressLine()
-    acquisition = Acquisition(backend, channels, writer, settings, on_progress=progress)
+    if recording.calibration_warning:  # said, and kept in the run's log
+        warn(recording.calibration_warning)
     try:
-        result, signals = run_with_signals(acquisition.run, acquisition.request_stop)
-        progress.finish()
+        outcome, signals = run_with_signals(recording.run, recording.request_stop)
+    except ShuntCheckError as err:
+        print(f"cdpr-bench record: {err}; nothing recorded (log: {run_log.path})",
+              file=sys.stderr)
+        return EXIT_FAILED
     except DaqError as err:  # the recording could not even be created
         raise UsageError(str(err)) from err
-
+    finally:
+        progress.finish()
+    result = outcome.result
     if not result.path:  # the backend could not even be opened: no recording was made
         print(f"cdpr-bench record: {result.error}; no recording was made (log: "
               f"{run_log.path})", file=sys.stderr)
         return EXIT_FAILED
+    settling = outcome.settling
     summary: dict[str, object] = {
         "path": str(args.out),
         "status": result.status.value,
@@ -235,23 +217,18 @@ def _record(args, model, params, faults, speed, channels, settings, truth,
         "release_index": result.release_index,
         "decay_samples": result.decay_samples,
         "signals": signals,
-        "settling_time_s": None,
+        "settling_time_s": settling.time_s if settling is not None and settling.settled
+        else None,
         "band": args.band,
         "error": None,
         "run_id": run_log.run_id,
         "log": str(run_log.path),
+        "bench_truth": outcome.bench_truth.as_json() if outcome.bench_truth else None,
     }
     if result.error is not None:
         e = result.error
         summary["error"] = {"kind": e.kind, "code": e.code, "message": e.message,
                             "sample_index": e.sample_index}
-    with open_recording(result.path) as rec:
-        recorded_truth = rec.bench_truth
-        summary["bench_truth"] = recorded_truth.as_json() if recorded_truth else None
-        decay = recorded_decay(rec)
-        if decay is not None:
-            settling = measured_settling(decay, args.band)
-            summary["settling_time_s"] = settling.time_s if settling.settled else None
 
     if args.json:
         print(json.dumps(summary, indent=2))
