@@ -23,9 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.design_comparison import Design, DesignComparison, DesignSettling, compare_designs
 from analysis.grid import GridAxis, GridError, check_adjustable, check_in_domain
 from analysis.models import Model
 from analysis.parameters import Parameters
+from analysis.settling import DEFAULT_BAND
+from analysis.simulation import DEFAULT_DURATION_S, DEFAULT_RATE_HZ
 from analysis.sweep import (
     PointStatus,
     SweepResult,
@@ -34,6 +37,7 @@ from analysis.sweep import (
     evaluate_point,
     run_sweep,
 )
+from analysis.uncertainty import IdentifiedValues
 
 DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
     "m_a": (0.01, 0.2), "k_a": (2.0, 40.0), "b_a": (0.0, 1.0), "mu": (0.0, 0.2),
@@ -141,6 +145,72 @@ class Tuning:
     message: str
 
 
+def check_bounds(model: Model, bounds: Mapping[str, tuple[float, float]]) -> None:
+    """Raise GridError for a parameter a tuning cannot vary or a range it cannot search."""
+    if not bounds:
+        raise GridError("nothing to vary")
+    for name, (low, high) in bounds.items():
+        check_adjustable(model, name)
+        if not (math.isfinite(low) and math.isfinite(high)) or not low < high:
+            raise GridError(f"bounds {name}={low:g}:{high:g}: need finite LO < HI")
+        check_in_domain(name, low, high, f"bounds {name}={low:g}:{high:g}")
+
+
+def coarse_grid_points(dimensions: int, grid_points: int | None = None) -> int:
+    """Points per axis of the coarse grid: ``grid_points``, or about 50 in all by default."""
+    return grid_points or max(3, round(50 ** (1.0 / dimensions)))
+
+
+@dataclass(frozen=True)
+class TuningSpec:
+    """A tuning: minimise the settling time of ``model`` over ``bounds`` (name -> (low, high),
+    SI) from ``base``, with ``max_evaluations`` simulations in all, coarse grid included.
+
+    Checked on construction (GridError), before anything is computed: the bounds, the
+    evaluations, the grid and the cost of its corners.
+    """
+
+    model: Model
+    base: Parameters
+    bounds: Mapping[str, tuple[float, float]]
+    grid_points: int | None = None
+    """Coarse-grid points per axis (default: about 50 in all)."""
+    max_evaluations: int = 400
+    seed: int = 1
+    z1_0: float = 0.03
+    band: float = DEFAULT_BAND
+    duration: float = DEFAULT_DURATION_S
+    rate: float = DEFAULT_RATE_HZ
+
+    def __post_init__(self) -> None:
+        check_bounds(self.model, self.bounds)
+        if not 1 <= self.max_evaluations <= MAX_EVALUATIONS:
+            raise GridError(f"max_evaluations = {self.max_evaluations}: must be from 1 to "
+                            f"{MAX_EVALUATIONS}")
+        grid = self.grid
+        if grid.size > self.max_evaluations:
+            raise GridError(f"the coarse grid ({grid.size} points) exceeds max_evaluations "
+                            f"({self.max_evaluations})")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.bounds)
+
+    @property
+    def grid(self) -> SweepSpec:
+        """The coarse grid the optimiser starts from (a sweep, checked like one)."""
+        n_axis = coarse_grid_points(len(self.bounds), self.grid_points)
+        return SweepSpec(self.model, self.base,
+                         tuple(GridAxis(n, lo, hi, n_axis) for n, (lo, hi) in self.bounds.items()),
+                         self.z1_0, self.band, self.duration, self.rate)
+
+    @property
+    def options(self) -> dict[str, float]:
+        """The release, band, duration and rate of every simulation (``evaluate_point``)."""
+        return {"z1_0": self.z1_0, "band": self.band, "duration": self.duration,
+                "rate": self.rate}
+
+
 def _penalised(time_s: float, status: PointStatus, duration: float) -> float:
     """Objective: the settling time, or twice the duration for a point that never settled."""
     return time_s if status is PointStatus.SETTLED else 2.0 * duration
@@ -158,63 +228,36 @@ def _evaluate_vectors(model: Model, base: Parameters, names: tuple[str, ...],
     return out
 
 
-def check_bounds(model: Model, bounds: Mapping[str, tuple[float, float]]) -> None:
-    """Raise GridError for a parameter a tuning cannot vary or a range it cannot search."""
-    if not bounds:
-        raise GridError("nothing to vary")
-    for name, (low, high) in bounds.items():
-        check_adjustable(model, name)
-        if not (math.isfinite(low) and math.isfinite(high)) or not low < high:
-            raise GridError(f"bounds {name}={low:g}:{high:g}: need finite LO < HI")
-        check_in_domain(name, low, high, f"bounds {name}={low:g}:{high:g}")
-
-
 def tune(
-    model: Model,
-    base: Parameters,
-    bounds: Mapping[str, tuple[float, float]],
-    *,
+    spec: TuningSpec,
     executor: Executor | None = None,
+    *,
     workers: int = 1,
-    grid_points: int | None = None,
-    max_evaluations: int = 400,
-    seed: int = 1,
     progress: Callable[[int, int, float], None] | None = None,
-    **options: float,
 ) -> Tuning:
-    """Minimise the settling time over ``bounds`` (name -> (low, high), SI).
+    """Minimise the settling time over ``spec.bounds``.
 
-    A coarse grid (``grid_points`` per axis, about 50 points in all by default) is evaluated
-    first; its best points seed scipy's differential evolution (no gradient polish: the
-    settling time is not smooth), which runs until ``max_evaluations`` designs in all.
-    ``options``: z1_0, band, duration, rate of the simulations.
+    The coarse grid is evaluated first; its best points seed scipy's differential evolution
+    (no gradient polish: the settling time is not smooth), which runs until
+    ``spec.max_evaluations`` designs in all. ``executor``: any ``concurrent.futures.Executor``
+    (None evaluates in this process); ``workers`` only sizes its tasks.
     """
     from scipy.optimize import differential_evolution
 
-    check_bounds(model, bounds)
-    if not 1 <= max_evaluations <= MAX_EVALUATIONS:
-        raise GridError(f"max_evaluations = {max_evaluations}: must be from 1 to "
-                        f"{MAX_EVALUATIONS}")
-    names = tuple(bounds)
-    d = len(names)
-    n_axis = grid_points or max(3, round(50 ** (1.0 / d)))
-    duration = float(options.get("duration", 1200.0))
-    spec = SweepSpec(model, base, tuple(GridAxis(n, lo, hi, n_axis) for n, (lo, hi)
-                                        in bounds.items()), **options)
-    if spec.size > max_evaluations:
-        raise GridError(f"the coarse grid ({spec.size} points) exceeds max_evaluations "
-                        f"({max_evaluations})")
+    model, base, bounds, options = spec.model, spec.base, spec.bounds, spec.options
+    max_evaluations, duration = spec.max_evaluations, spec.duration
+    names = spec.names
+    grid_spec = spec.grid
     evaluations: list[Evaluation] = []
-    start_total = max_evaluations
 
     def grid_progress(done: int, _total: int, elapsed: float) -> None:
         if progress is not None:
-            progress(done, start_total, elapsed)
+            progress(done, max_evaluations, elapsed)
 
-    grid: SweepResult = run_sweep(spec, executor, workers=workers, progress=grid_progress)
-    for index in range(spec.size):
-        p = spec.parameters_at(index)
-        position = np.unravel_index(index, spec.shape)
+    grid: SweepResult = run_sweep(grid_spec, executor, workers=workers, progress=grid_progress)
+    for index in range(grid_spec.size):
+        p = grid_spec.parameters_at(index)
+        position = np.unravel_index(index, grid_spec.shape)
         evaluations.append(Evaluation({n: getattr(p, n) for n in names},
                                       float(grid.settling_time_s[position]),
                                       PointStatus(int(grid.status[position]))))
@@ -244,6 +287,7 @@ def tune(
     def mapper(_func, iterable):  # scipy's ``workers``: evaluate a generation at once
         return objective_values(list(iterable))
 
+    d = len(names)
     scores = np.array([_penalised(e.settling_time_s, e.status, duration) for e in evaluations])
     population = max(5, min(15 * d, len(evaluations)))
     remaining = max_evaluations - len(evaluations)
@@ -254,10 +298,74 @@ def tune(
         outcome = differential_evolution(
             lambda x: math.nan, [bounds[n] for n in names], init=init,
             maxiter=remaining // population, polish=False, updating="deferred",
-            workers=mapper, seed=seed, tol=1e-6,
+            workers=mapper, seed=spec.seed, tol=1e-6,
         )
         message = f"differential evolution: {outcome.message}"
     best = min(evaluations, key=lambda e: (_penalised(e.settling_time_s, e.status, duration)))
-    grid_best = min(evaluations[:spec.size],
+    grid_best = min(evaluations[:grid_spec.size],
                     key=lambda e: (_penalised(e.settling_time_s, e.status, duration)))
     return Tuning(best, grid_best, evaluations, message)
+
+
+@dataclass(frozen=True)
+class TuningStudy:
+    """Result of ``tuning_study``: the optimisation, the classical tunings, and the designs
+    compared in this order: the reference (``spec.base``), the optimum, the coarse grid's best,
+    then each classical tuning (labelled with `` *`` when infeasible; its note says why)."""
+
+    spec: TuningSpec
+    tuning: Tuning
+    baselines: list[ClassicalTuning]
+    comparison: DesignComparison
+
+    @property
+    def reference(self) -> DesignSettling:
+        return self.comparison.designs[0]
+
+    @property
+    def optimum(self) -> DesignSettling:
+        return self.comparison.designs[1]
+
+    @property
+    def grid_best(self) -> DesignSettling:
+        return self.comparison.designs[2]
+
+    @property
+    def baseline_designs(self) -> tuple[DesignSettling, ...]:
+        """The classical tunings' designs, in the order of ``baselines``."""
+        return self.comparison.designs[3:]
+
+    @property
+    def primary(self) -> LinearPrimary:
+        return linear_primary(self.spec.base)
+
+    @property
+    def mass_ratio(self) -> float:
+        """``m_a / m_e`` of the base parameters."""
+        return self.spec.base.m_a / self.spec.base.m_e
+
+
+def tuning_study(
+    spec: TuningSpec,
+    executor: Executor | None = None,
+    *,
+    workers: int = 1,
+    progress: Callable[[int, int, float], None] | None = None,
+    reference: str = "reference",
+    identified: IdentifiedValues | None = None,
+    samples: int = 100,
+) -> TuningStudy:
+    """``tune`` beside the classical tunings: every design (labelled ``reference`` for
+    ``spec.base``) released with and without dry friction, with the 95 % interval over
+    ``identified`` (what each design leaves uncertain; None: no interval), ranked.
+
+    GridError, before anything is computed, for a model without a damper.
+    """
+    baselines = classical_tunings(spec.model, spec.base)
+    tuning = tune(spec, executor, workers=workers, progress=progress)
+    designs = [Design(reference), Design("optimum", tuning.best.parameters),
+               Design("coarse-grid best", tuning.grid_best.parameters)]
+    designs += [Design(t.name if t.feasible else f"{t.name} *", t.changes) for t in baselines]
+    comparison = compare_designs(spec.model, spec.base, designs, identified=identified,
+                                 samples=samples, **spec.options)
+    return TuningStudy(spec, tuning, baselines, comparison)

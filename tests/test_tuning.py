@@ -12,6 +12,7 @@ from analysis import Model, Parameters, cables, simulated_settling_time
 from analysis.grid import GridAxis, GridError
 from analysis.sweep import PointStatus, SweepSpec, run_sweep
 from analysis.tuning import (
+    TuningSpec,
     classical_tunings,
     den_hartog,
     free_decay_optimum,
@@ -131,7 +132,7 @@ def test_tuning_is_at_least_as_good_as_the_best_grid_point():
     bounds = {"k_a": (4.0, 30.0)}
     grid = run_sweep(SweepSpec(Model.TMD, Parameters(), (GridAxis("k_a", 4.0, 30.0, 14),)))
     settled = grid.status == PointStatus.SETTLED
-    result = tune(Model.TMD, Parameters(), bounds, grid_points=5, max_evaluations=45)
+    result = tune(TuningSpec(Model.TMD, Parameters(), bounds, grid_points=5, max_evaluations=45))
     assert result.best.status is PointStatus.SETTLED
     assert result.best.settling_time_s <= np.min(grid.settling_time_s[settled]) + 1e-9
     again = simulated_settling_time(Model.TMD, Parameters(**result.best.parameters))

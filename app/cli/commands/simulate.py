@@ -6,14 +6,7 @@ import argparse
 import json
 import math
 
-from analysis import (
-    DEFAULT_BAND,
-    Friction,
-    Model,
-    Parameters,
-    SimulationError,
-    simulate,
-)
+from analysis import DEFAULT_BAND, Friction, Model, Parameters, SimulationError
 from analysis.simulation import (
     DEFAULT_DURATION_S,
     DEFAULT_FRICTION_VELOCITY,
@@ -130,26 +123,21 @@ def check_arguments(args: argparse.Namespace, model: Model):
 
 
 def run(args: argparse.Namespace) -> int:
+    from analysis.simulated_release import simulate_release
+
     model = Model(args.model)
     params, identified = check_arguments(args, model)
     try:
-        trajectory = simulate(
+        release = simulate_release(
             model, params, z1_0=args.z0, z2_0=args.z2_0, duration=args.duration,
-            rate=args.rate, friction=Friction(args.friction),
+            rate=args.rate, band=args.band, friction=Friction(args.friction),
             friction_velocity=args.friction_velocity or DEFAULT_FRICTION_VELOCITY,
-            stop_band=args.band if args.stop_when_settled else None,
+            stop_when_settled=args.stop_when_settled, identified=identified,
+            samples=args.samples,
         )
     except SimulationError as err:
         raise UsageError(str(err)) from err
-
-    settling = trajectory.settling(args.band)
-    uncertainty = None
-    if identified is not None and identified.names and settling.settled:
-        from analysis.uncertainty import settling_uncertainty
-
-        uncertainty = settling_uncertainty(model, params, identified, samples=args.samples,
-                                           z1_0=args.z0, band=args.band, duration=args.duration,
-                                           rate=args.rate)
+    trajectory, settling, uncertainty = release.trajectory, release.settling, release.uncertainty
     if args.plot is not None:
         from app.plots import DecayCurve, plot_decay
 

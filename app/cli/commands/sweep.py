@@ -106,17 +106,15 @@ def _resume(args: argparse.Namespace):
     return result, source
 
 
-def _point_label(spec, index: int) -> str:
-    p = spec.parameters_at(index)
+def _point_label(spec, p) -> str:
     units = {a.name: "" if p.unit(a.name) == "1" else " " + p.unit(a.name) for a in spec.axes}
     return ", ".join(f"{a.name} = {getattr(p, a.name):.4g}{units[a.name]}" for a in spec.axes)
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from analysis.sweep import PointStatus, SweepResult, run_sweep
-    from app.sweep_file import STATUS_TEXT, write_sweep
+    from analysis.sweep import SweepResult, run_sweep
+    from analysis.sweep_summary import summarise_sweep
+    from app.sweep_file import write_sweep
 
     where = executor_choice(args)
     if args.points_per_task is not None and not 1 <= args.points_per_task <= MAX_POINTS_PER_TASK:
@@ -172,64 +170,74 @@ def run(args: argparse.Namespace) -> int:
         plot_sweep(args.plot, result, f"{spec.model.value.upper()}: settling time over {names}"
                    f" (band {spec.band:.0%}, z1(0) = {spec.z1_0 * 1e3:g} mm)")
 
-    times = result.settling_time_s
-    settled = result.status == PointStatus.SETTLED
-    best = int(np.nanargmin(np.where(settled, times, np.nan))) if settled.any() else None
-    uncertainty = None
-    if identified is not None and best is not None and identified.names:
-        from analysis.uncertainty import settling_uncertainty
-
-        uncertainty = settling_uncertainty(
-            spec.model, spec.parameters_at(best), identified, samples=args.samples,
-            z1_0=spec.z1_0, band=spec.band, duration=spec.duration)
-    rate = to_compute / result.elapsed_s if to_compute and result.elapsed_s > 0 else None
-    counts = {STATUS_TEXT[s]: int((result.status == s).sum()) for s in PointStatus}
+    summary = summarise_sweep(result, computed=to_compute, identified=identified,
+                              samples=args.samples)
+    files = {"parameters_file": source, "out": None if out is None else str(out),
+             "plot": None if args.plot is None else str(args.plot)}
     if args.json:
-        def plain(a):
-            return np.where(np.isfinite(a), a, None).tolist() if a.dtype.kind == "f" else a.tolist()
+        print(json.dumps(_summary_data(result, summary, files), indent=2))
+    else:
+        _print_summary(result, summary, files)
+    return EXIT_OK
 
-        summary = {
-            "model": spec.model.value,
-            "axes": [{"name": a.name, "unit": spec.base.unit(a.name), "log": a.log,
-                      "values": a.values.tolist()} for a in spec.axes],
-            "shape": list(spec.shape),
-            "settling_time_s": plain(times),
-            "status": np.vectorize(lambda s: STATUS_TEXT[PointStatus(s)])(result.status).tolist(),
-            "stick_slip_switches": result.switches.tolist(),
-            "damper_dissipation_share": plain(result.damper_share),
-            "counts": counts,
-            "best": None if best is None else {
-                "parameters": {a.name: getattr(spec.parameters_at(best), a.name)
-                               for a in spec.axes},
-                "settling_time_s": float(times.ravel()[best]),
-            },
-            "uncertainty": None if uncertainty is None else {
-                "method": "sampling", "samples": uncertainty.samples,
-                "low_s": uncertainty.low_s, "high_s": uncertainty.high_s,
-                "settled_fraction": uncertainty.settled_fraction},
-            "band": spec.band, "z1_0_m": spec.z1_0, "duration_s": spec.duration,
-            "parameters": spec.base.as_dict(), "parameters_file": source,
-            "elapsed_s": result.elapsed_s, "points_per_second": rate,
-            "out": None if out is None else str(out),
-            "plot": None if args.plot is None else str(args.plot),
-        }
-        print(json.dumps(summary, indent=2))
-        return EXIT_OK
+
+def _summary_data(result, summary, files: dict[str, str | None]) -> dict:
+    import numpy as np
+
+    from analysis.sweep import PointStatus
+    from app.sweep_file import STATUS_TEXT
+
+    spec, best, uncertainty = result.spec, summary.best, summary.uncertainty
+
+    def plain(a):
+        return np.where(np.isfinite(a), a, None).tolist() if a.dtype.kind == "f" else a.tolist()
+
+    return {
+        "model": spec.model.value,
+        "axes": [{"name": a.name, "unit": spec.base.unit(a.name), "log": a.log,
+                  "values": a.values.tolist()} for a in spec.axes],
+        "shape": list(spec.shape),
+        "settling_time_s": plain(result.settling_time_s),
+        "status": np.vectorize(lambda s: STATUS_TEXT[PointStatus(s)])(result.status).tolist(),
+        "stick_slip_switches": result.switches.tolist(),
+        "damper_dissipation_share": plain(result.damper_share),
+        "counts": {STATUS_TEXT[s]: n for s, n in summary.counts.items()},
+        "best": None if best is None else {
+            "parameters": {a.name: getattr(best.parameters, a.name) for a in spec.axes},
+            "settling_time_s": best.settling_time_s,
+        },
+        "uncertainty": None if uncertainty is None else {
+            "method": "sampling", "samples": uncertainty.samples,
+            "low_s": uncertainty.low_s, "high_s": uncertainty.high_s,
+            "settled_fraction": uncertainty.settled_fraction},
+        "band": spec.band, "z1_0_m": spec.z1_0, "duration_s": spec.duration,
+        "parameters": spec.base.as_dict(), "parameters_file": files["parameters_file"],
+        "elapsed_s": result.elapsed_s, "points_per_second": summary.points_per_second,
+        "out": files["out"], "plot": files["plot"],
+    }
+
+
+def _print_summary(result, summary, files: dict[str, str | None]) -> None:
+    from app.sweep_file import STATUS_TEXT
+
+    spec, best, rate = result.spec, summary.best, summary.points_per_second
     shape = " x ".join(str(n) for n in spec.shape)
     print(f"{spec.model.value} sweep over {' x '.join(a.name for a in spec.axes)} "
           f"({shape} = {spec.size} points), band {spec.band:.0%}, z1(0) = {spec.z1_0 * 1e3:g} mm")
+    counts = {STATUS_TEXT[s]: n for s, n in summary.counts.items()}
     print("  " + ", ".join(f"{k} {v}" for k, v in counts.items() if v or k == "settled"))
     if best is not None:
-        print(f"  shortest settling time {times.ravel()[best]:.2f} s at {_point_label(spec, best)}")
-    if uncertainty is not None:
-        print(f"  with the identification's uncertainty (sampling): {uncertainty.describe()}")
-    if not to_compute:
+        print(f"  shortest settling time {best.settling_time_s:.2f} s at "
+              f"{_point_label(spec, best.parameters)}")
+    if summary.uncertainty is not None:
+        print("  with the identification's uncertainty (sampling): "
+              f"{summary.uncertainty.describe()}")
+    if not summary.computed:
         print("  nothing left to compute: the file was complete")
     else:
         speed = "" if rate is None else f" ({rate:.1f} points/s)"
         print(f"  computed in {result.elapsed_s:.1f} s{speed}")
-    if out is not None:
-        print(f"  results  {out}")
-    if args.plot is not None:
-        print(f"  plot     {args.plot}")
-    return EXIT_OK
+    if files["out"] is not None:
+        print(f"  results  {files['out']}")
+    if files["plot"] is not None:
+        print(f"  plot     {files['plot']}")

@@ -75,10 +75,8 @@ def _bounds(args: argparse.Namespace, names: list[str]) -> dict[str, tuple[float
 
 def run(args: argparse.Namespace) -> int:
     from analysis import Model
-    from analysis.grid import GridError, check_point_cost
-    from analysis.simulation import DEFAULT_RATE_HZ
-    from analysis.sweep import PointStatus, evaluate_point
-    from analysis.tuning import check_bounds, classical_tunings, linear_primary, tune
+    from analysis.grid import GridError
+    from analysis.tuning import TuningSpec, coarse_grid_points, tuning_study
 
     where = executor_choice(args)
     check_study_options(args)
@@ -92,132 +90,104 @@ def run(args: argparse.Namespace) -> int:
     model = Model(args.model)
     bounds = _bounds(args, names)
     base, identified = base_parameters(args, names)
+    grid_size = coarse_grid_points(len(names), args.grid_points) ** len(names)
+    if grid_size > args.max_evaluations:
+        raise UsageError(f"the coarse grid ({grid_size} points) exceeds --max-evaluations "
+                         f"{args.max_evaluations}")
     try:
-        check_bounds(model, bounds)
-        check_point_cost(model, base, bounds, z1_0=args.z0, duration=args.duration,
-                         rate=DEFAULT_RATE_HZ)
-        grid_size = (args.grid_points or max(3, round(50 ** (1 / len(names))))) ** len(names)
-        if grid_size > args.max_evaluations:
-            raise GridError(f"the coarse grid ({grid_size} points) exceeds --max-evaluations "
-                            f"{args.max_evaluations}")
-        baselines = classical_tunings(model, base)
+        spec = TuningSpec(model, base, bounds, grid_points=args.grid_points,
+                          max_evaluations=args.max_evaluations, seed=args.seed, z1_0=args.z0,
+                          band=args.band, duration=args.duration)
     except GridError as err:
         raise UsageError(str(err)) from err
-    options = {"z1_0": args.z0, "band": args.band, "duration": args.duration}
 
     from app.cli.terminal import CountProgress
 
     bar = CountProgress("evaluations", force=args.progress)
+    study_options = {"progress": bar, "identified": identified, "samples": args.samples,
+                     "reference": "Table 1" if args.parameters is None else "identified bench"}
     try:
         if where.in_process:
-            result = tune(model, base, bounds, grid_points=args.grid_points,
-                          max_evaluations=args.max_evaluations, seed=args.seed, progress=bar,
-                          **options)
+            study = tuning_study(spec, **study_options)
         else:
             with open_executor(where) as workers:
-                result = tune(model, base, bounds, executor=workers.executor,
-                              workers=workers.count, grid_points=args.grid_points,
-                              max_evaluations=args.max_evaluations, seed=args.seed,
-                              progress=bar, **options)
+                study = tuning_study(spec, workers.executor, workers=workers.count,
+                                     **study_options)
     finally:
         bar.finish()
-
-    reference = "Table 1" if args.parameters is None else "identified bench"
-    designs = [(reference, {}), ("optimum", result.best.parameters),
-               ("coarse-grid best", result.grid_best.parameters)]
-    designs += [(t.name if t.feasible else f"{t.name} *", t.changes) for t in baselines]
-    rows = []
-    for label, changes in designs:
-        p = base.replace(**changes)
-        with_friction = evaluate_point(model, p, **options)
-        without = evaluate_point(model, p.replace(mu=0.0), **options)
-        uncertainty = None
-        # the design's own settings are not uncertain
-        uncertain = identified.without(list(changes)) if identified is not None else None
-        if uncertain is not None and uncertain.names:
-            from analysis.uncertainty import settling_uncertainty
-
-            uncertainty = settling_uncertainty(model, p, uncertain, samples=args.samples,
-                                               **options)
-        rows.append((label, changes, with_friction, without, uncertainty))
-
-    def seconds(point) -> float | None:
-        return point.settling_time_s if point.status is PointStatus.SETTLED else None
-
-    def ranking(column: int) -> list[str]:
-        keyed = [(r[column].settling_time_s if r[column].status is PointStatus.SETTLED
-                  else math.inf, r[0]) for r in rows]
-        return [label for _, label in sorted(keyed)]
-
-    primary = linear_primary(base)
-    note = _ranking_note(ranking(2), ranking(3))
     if args.json:
-        def entry(row, tuning=None):
-            _, changes, with_friction, without, uncertainty = row
-            out = {"parameters": changes, "settling_time_s": seconds(with_friction),
-                   "settling_time_without_dry_friction_s": seconds(without)}
-            if uncertainty is not None:
-                out["uncertainty_95_s"] = [uncertainty.low_s, uncertainty.high_s]
-            if tuning is not None:
-                out.update(name=tuning.name, frequency_ratio=tuning.frequency_ratio,
-                           damping_ratio=tuning.damping_ratio,
-                           viscous_n_s_per_m=tuning.viscous_n_s_per_m,
-                           feasible=tuning.feasible, note=tuning.note)
-            return out
+        print(json.dumps(_summary(study, names, identified is not None), indent=2))
+    else:
+        _print_table(study, names)
+    return EXIT_OK
 
-        summary = {
-            "model": model.value, "vary": names, "bounds": {n: list(b) for n, b in bounds.items()},
-            "best": entry(rows[1]),
-            "grid_best": entry(rows[2]),
-            "reference": dict(entry(rows[0]), name=rows[0][0]),
-            "baselines": [entry(row, t) for row, t in zip(rows[3:], baselines, strict=True)],
-            "evaluations": [{"parameters": e.parameters,
-                             "settling_time_s": e.settling_time_s
-                             if e.status is PointStatus.SETTLED else None,
-                             "status": e.status.name.lower()} for e in result.evaluations],
-            "linearised_primary": {"stiffness_n_per_m": primary.stiffness_n_per_m,
-                                   "frequency_rad_s": primary.frequency_rad_s,
-                                   "mass_ratio": base.m_a / base.m_e},
-            "uncertainty_method": None if identified is None else "sampling",
-            "ranking_note": note, "message": result.message,
-            "band": args.band, "z1_0_m": args.z0, "duration_s": args.duration,
-            "parameters": base.as_dict(),
-        }
-        print(json.dumps(summary, indent=2))
-        return EXIT_OK
 
-    print(f"{model.value} tuning of {', '.join(names)}: {len(result.evaluations)} simulations "
-          f"({result.message}); band {args.band:.0%}, z1(0) = {args.z0 * 1e3:g} mm")
+def _seconds(evaluation) -> float | None:
+    from analysis.sweep import PointStatus
+
+    return evaluation.settling_time_s if evaluation.status is PointStatus.SETTLED else None
+
+
+def _entry(design, tuning=None) -> dict:
+    out = {"parameters": dict(design.design.changes), "settling_time_s": design.settling_time_s,
+           "settling_time_without_dry_friction_s": design.settling_time_without_dry_friction_s}
+    if design.uncertainty is not None:
+        out["uncertainty_95_s"] = [design.uncertainty.low_s, design.uncertainty.high_s]
+    if tuning is not None:
+        out.update(name=tuning.name, frequency_ratio=tuning.frequency_ratio,
+                   damping_ratio=tuning.damping_ratio,
+                   viscous_n_s_per_m=tuning.viscous_n_s_per_m,
+                   feasible=tuning.feasible, note=tuning.note)
+    return out
+
+
+def _summary(study, names: list[str], sampled: bool) -> dict:
+    spec, primary = study.spec, study.primary
+    return {
+        "model": spec.model.value, "vary": names,
+        "bounds": {n: list(b) for n, b in spec.bounds.items()},
+        "best": _entry(study.optimum),
+        "grid_best": _entry(study.grid_best),
+        "reference": dict(_entry(study.reference), name=study.reference.design.label),
+        "baselines": [_entry(d, t) for d, t in zip(study.baseline_designs, study.baselines,
+                                                   strict=True)],
+        "evaluations": [{"parameters": e.parameters, "settling_time_s": _seconds(e),
+                         "status": e.status.name.lower()} for e in study.tuning.evaluations],
+        "linearised_primary": {"stiffness_n_per_m": primary.stiffness_n_per_m,
+                               "frequency_rad_s": primary.frequency_rad_s,
+                               "mass_ratio": study.mass_ratio},
+        "uncertainty_method": "sampling" if sampled else None,
+        "ranking_note": study.comparison.ranking_note, "message": study.tuning.message,
+        "band": spec.band, "z1_0_m": spec.z1_0, "duration_s": spec.duration,
+        "parameters": spec.base.as_dict(),
+    }
+
+
+def _print_table(study, names: list[str]) -> None:
+    spec, primary, base = study.spec, study.primary, study.spec.base
+    print(f"{spec.model.value} tuning of {', '.join(names)}: {len(study.tuning.evaluations)} "
+          f"simulations ({study.tuning.message}); band {spec.band:.0%}, "
+          f"z1(0) = {spec.z1_0 * 1e3:g} mm")
     print(f"linearised primary: K0 = (8 f_pt + 4 T_w)/l_o = {primary.stiffness_n_per_m:.2f} N/m, "
           f"w1 = {primary.frequency_rad_s:.3f} rad/s ({primary.frequency_rad_s / 2 / math.pi:.3f}"
-          f" Hz), mass ratio m_a/m_e = {base.m_a / base.m_e:.4f}")
-    columns = list(dict.fromkeys([*names, *(k for t in baselines for k in t.changes)]))
+          f" Hz), mass ratio m_a/m_e = {study.mass_ratio:.4f}")
+    columns = list(dict.fromkeys([*names, *(k for t in study.baselines for k in t.changes)]))
     head = f"{'design':18s}" + "".join(f"{c:>11s}" for c in columns)
     print(head + f"{'settling':>12s}{'mu = 0':>10s}")
-    for label, changes, with_friction, without, uncertainty in rows:
-        p = base.replace(**changes)
-        cells = "".join(f"{getattr(p, c):11.4g}" for c in columns)
 
-        def text(point):
-            return (f"{point.settling_time_s:.1f} s" if point.status is PointStatus.SETTLED
-                    else "never")
+    def text(seconds: float | None) -> str:
+        return "never" if seconds is None else f"{seconds:.1f} s"
 
-        line = f"{label:18s}{cells}{text(with_friction):>12s}{text(without):>10s}"
-        if uncertainty is not None:
-            line += f"   {uncertainty.describe()}"
+    for design in study.comparison.designs:
+        cells = "".join(f"{getattr(design.parameters, c):11.4g}" for c in columns)
+        line = (f"{design.design.label:18s}{cells}{text(design.settling_time_s):>12s}"
+                f"{text(design.settling_time_without_dry_friction_s):>10s}")
+        if design.uncertainty is not None:
+            line += f"   {design.uncertainty.describe()}"
         print(line)
-    for t in baselines:
+    for t in study.baselines:
         if t.note:
             print(f"  * {t.name}: {t.note}")
     print(f"units: {', '.join(f'{c} {base.unit(c)}' for c in columns)}; "
           "'mu = 0': the same design without dry friction")
-    print(note)
-    return EXIT_OK
-
-
-def _ranking_note(with_friction: list[str], without: list[str]) -> str:
-    a, b = " < ".join(with_friction), " < ".join(without)
-    if with_friction == without:
-        return f"ranking (shortest first), with and without dry friction alike: {a}"
-    return (f"dry friction changes the ranking (shortest first): with it {a}; "
-            f"without it (mu = 0) {b}")
+    print(study.comparison.ranking_note)
