@@ -22,7 +22,8 @@ MAX_RELEASE_M = 0.15
 MAX_RELEASE_TIMEOUT_S = 3600.0
 """How long a run waits for the operator's release."""
 MAX_SIMULATED_S = 7200.0
-"""Simulated time of ``simulate``, s (like the bench's longest record)."""
+"""Simulated time of one release (``simulate``, ``sweep``, ``tune``), s (like the bench's
+longest record)."""
 MAX_SAMPLES = 20_000_000
 """Samples of one simulated record (duration x rate): 160 MB per channel."""
 NYQUIST_FACTOR = 2.0

@@ -7,23 +7,25 @@ import math
 
 from app.cli.parameters_file import add_parameters_options, assigned_names, load_identified
 from app.errors import UsageError
-from app.limits import MAX_RELEASE_M
+from app.limits import MAX_RELEASE_M, MAX_SIMULATED_S
 
+DEFAULT_RELEASE_M = 0.03
+DEFAULT_BAND = 0.05
 DEFAULT_DURATION_S = 1200.0
-MAX_DURATION_S = 7200.0
 
 
 def add_study_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="assignments", action="append", default=[],
                         metavar="NAME=VALUE", help="fix one parameter (SI units); repeatable")
     add_parameters_options(parser)
-    parser.add_argument("--z0", type=float, default=0.03, metavar="M",
-                        help="release displacement of both degrees of freedom, m (default 0.03)")
-    parser.add_argument("--band", type=float, default=0.05, metavar="FRAC",
-                        help="settling band, fraction of |z1(0)| (default 0.05)")
+    parser.add_argument("--z0", type=float, default=DEFAULT_RELEASE_M, metavar="M",
+                        help="release displacement of both degrees of freedom, m (default "
+                             f"{DEFAULT_RELEASE_M:g})")
+    parser.add_argument("--band", type=float, default=DEFAULT_BAND, metavar="FRAC",
+                        help=f"settling band, fraction of |z1(0)| (default {DEFAULT_BAND:g})")
     parser.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
                         help=f"longest simulated time per point, s (default "
-                             f"{DEFAULT_DURATION_S:g}, at most {MAX_DURATION_S:g})")
+                             f"{DEFAULT_DURATION_S:g}, at most {MAX_SIMULATED_S:g})")
     parser.add_argument("--progress", action="store_true",
                         help="show the progress bar on stderr even when it is not a terminal")
 
@@ -43,8 +45,8 @@ def check_study_options(args: argparse.Namespace) -> None:
     check_release("--z0", args.z0)
     if not 0.0 < args.band < 1.0:
         raise UsageError(f"--band {args.band}: must be a fraction in (0, 1)")
-    if not 0.0 < args.duration <= MAX_DURATION_S:
-        raise UsageError(f"--duration {args.duration}: must be in (0, {MAX_DURATION_S:g}] s")
+    if not 0.0 < args.duration <= MAX_SIMULATED_S:
+        raise UsageError(f"--duration {args.duration}: must be in (0, {MAX_SIMULATED_S:g}] s")
 
 
 def base_parameters(args: argparse.Namespace, varied: list[str]):

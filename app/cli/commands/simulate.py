@@ -16,7 +16,7 @@ from analysis.simulation import (
 from app import __version__
 from app.cli.option_types import output_path
 from app.cli.parameters_file import add_parameters_options
-from app.cli.study_options import base_parameters, check_release
+from app.cli.study_options import DEFAULT_RELEASE_M, base_parameters, check_release
 from app.errors import EXIT_OK, UsageError
 from app.limits import MAX_RELEASE_M, MAX_SAMPLES, MAX_SIMULATED_S, NYQUIST_FACTOR
 from app.outputs import PLOT_FORMATS, check_new_file
@@ -42,9 +42,9 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="change one parameter (SI units); repeatable",
     )
     add_parameters_options(p)
-    p.add_argument("--z0", type=float, default=0.03, metavar="M",
+    p.add_argument("--z0", type=float, default=DEFAULT_RELEASE_M, metavar="M",
                    help="initial displacement of both degrees of freedom, m, non-zero, "
-                        f"|z0| <= {MAX_RELEASE_M:g} (default 0.03)")
+                        f"|z0| <= {MAX_RELEASE_M:g} (default {DEFAULT_RELEASE_M:g})")
     p.add_argument("--z2-0", type=float, default=None, metavar="M",
                    help="initial displacement of the damper mass, m (default: --z0; "
                         "tmd and etmd only)")

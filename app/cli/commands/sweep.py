@@ -11,7 +11,9 @@ from pathlib import Path
 
 from app.cli.executor_options import add_executor_options, executor_choice
 from app.cli.study_options import (
+    DEFAULT_BAND,
     DEFAULT_DURATION_S,
+    DEFAULT_RELEASE_M,
     add_study_options,
     base_parameters,
     check_study_options,
@@ -91,7 +93,7 @@ def _resume(args: argparse.Namespace):
                          "give none of them")
     if args.out is not None:
         raise UsageError("--resume writes back to its own file: no --out")
-    defaults = (("--z0", args.z0, 0.03), ("--band", args.band, 0.05),
+    defaults = (("--z0", args.z0, DEFAULT_RELEASE_M), ("--band", args.band, DEFAULT_BAND),
                 ("--duration", args.duration, DEFAULT_DURATION_S))
     changed = [flag for flag, value, default in defaults if value != default]
     if changed:
