@@ -289,14 +289,16 @@ def tune(
 
     d = len(names)
     scores = np.array([_penalised(e.settling_time_s, e.status, duration) for e in evaluations])
-    population = max(5, min(15 * d, len(evaluations)))
-    remaining = max_evaluations - len(evaluations)
+    population = max(5, min(15 * d, len(evaluations)))  # scipy's smallest is five
+    missing = population - min(population, len(evaluations))  # a smaller grid: random designs
+    remaining = max_evaluations - len(evaluations) - missing
     message = "coarse grid only (no evaluations left for the optimiser)"
     if remaining >= population:
         order = np.argsort(scores, kind="stable")[:population]
-        init = np.array([[evaluations[k].parameters[n] for n in names] for k in order])
+        init = [[evaluations[k].parameters[n] for n in names] for k in order]
+        init += np.random.default_rng(spec.seed).uniform(low, high, (missing, d)).tolist()
         outcome = differential_evolution(
-            lambda x: math.nan, [bounds[n] for n in names], init=init,
+            lambda x: math.nan, [bounds[n] for n in names], init=np.array(init),
             maxiter=remaining // population, polish=False, updating="deferred",
             workers=mapper, seed=spec.seed, tol=1e-6,
         )

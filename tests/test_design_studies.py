@@ -126,17 +126,18 @@ def test_a_tuning_spec_is_refused_before_any_computing(bounds, options, message)
 
 
 def test_the_tuning_study_compares_every_design_as_single_simulations():
-    spec = TuningSpec(Model.TMD, Parameters(), {"k_a": (4.0, 30.0)}, grid_points=3,
-                      max_evaluations=3, band=BAND)
+    spec = TuningSpec(Model.TMD, Parameters(), {"k_a": (4.0, 30.0)}, grid_points=2,
+                      max_evaluations=12, band=BAND)
     study = tuning_study(spec, reference="Table 1")
     labels = [r.design.label for r in study.comparison.designs]
     assert labels == ["Table 1", "optimum", "coarse-grid best", "den_hartog", "free_decay"]
     assert study.reference.design.changes == {}
     assert [r.design.changes for r in study.baseline_designs] == [
         t.changes for t in classical_tunings(Model.TMD, Parameters())]
-    grid = [settling(Model.TMD, Parameters(k_a=k)) for k in (4.0, 17.0, 30.0)]
+    grid = [settling(Model.TMD, Parameters(k_a=k)) for k in (4.0, 30.0)]
     assert study.grid_best.settling_time_s == pytest.approx(min(grid), abs=1e-9)
     assert study.optimum.design.changes == study.tuning.best.parameters
+    assert study.optimum.settling_time_s < study.grid_best.settling_time_s  # the optimiser ran
     for design in study.comparison.designs:
         p = Parameters().replace(**design.design.changes)
         assert design.settling_time_s == pytest.approx(settling(Model.TMD, p), abs=1e-9)

@@ -140,6 +140,22 @@ def test_tuning_is_at_least_as_good_as_the_best_grid_point():
     assert 5 < len(result.evaluations) <= 45
 
 
+def test_a_grid_smaller_than_the_optimisers_first_population(capsys):
+    """Two grid points, and differential evolution needs five to start: random designs within
+    the bounds complete its first population, and the evaluations stay within the budget."""
+    spec = TuningSpec(Model.TMD, Parameters(), {"k_a": (4.0, 30.0)}, grid_points=2,
+                      max_evaluations=12, band=0.3)
+    result = tune(spec)
+    assert result.message.startswith("differential evolution")
+    assert 2 < len(result.evaluations) <= 12
+    assert all(4.0 <= e.parameters["k_a"] <= 30.0 for e in result.evaluations)
+    again = simulated_settling_time(Model.TMD, Parameters(**result.best.parameters), band=0.3)
+    assert again.time_s == pytest.approx(result.best.settling_time_s, abs=1e-9)
+    assert main(["tune", "tmd", "--vary", "k_a,b_a", "--grid-points", "2", "--max-evaluations",
+                 "14", "--band", "0.3", "--workers", "1", "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)["evaluations"]) <= 14
+
+
 def test_tune_json_contract(capsys):
     code = main(["tune", "tmd", "--vary", "k_a,b_a", "--grid-points", "3",
                  "--max-evaluations", "20", "--workers", "1", "--json"])
