@@ -6,14 +6,7 @@ import argparse
 import json
 import math
 
-from analysis import (
-    DEFAULT_BAND,
-    Friction,
-    Model,
-    Parameters,
-    SimulationError,
-    simulate,
-)
+from analysis import DEFAULT_BAND, Friction, Model, Parameters, SimulationError
 from analysis.simulation import (
     DEFAULT_DURATION_S,
     DEFAULT_FRICTION_VELOCITY,
@@ -23,7 +16,7 @@ from analysis.simulation import (
 from app import __version__
 from app.cli.option_types import output_path
 from app.cli.parameters_file import add_parameters_options
-from app.cli.study_options import base_parameters, check_release
+from app.cli.study_options import DEFAULT_RELEASE_M, base_parameters, check_release
 from app.errors import EXIT_OK, UsageError
 from app.limits import MAX_RELEASE_M, MAX_SAMPLES, MAX_SIMULATED_S, NYQUIST_FACTOR
 from app.outputs import PLOT_FORMATS, check_new_file
@@ -49,9 +42,9 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="change one parameter (SI units); repeatable",
     )
     add_parameters_options(p)
-    p.add_argument("--z0", type=float, default=0.03, metavar="M",
+    p.add_argument("--z0", type=float, default=DEFAULT_RELEASE_M, metavar="M",
                    help="initial displacement of both degrees of freedom, m, non-zero, "
-                        f"|z0| <= {MAX_RELEASE_M:g} (default 0.03)")
+                        f"|z0| <= {MAX_RELEASE_M:g} (default {DEFAULT_RELEASE_M:g})")
     p.add_argument("--z2-0", type=float, default=None, metavar="M",
                    help="initial displacement of the damper mass, m (default: --z0; "
                         "tmd and etmd only)")
@@ -130,26 +123,21 @@ def check_arguments(args: argparse.Namespace, model: Model):
 
 
 def run(args: argparse.Namespace) -> int:
+    from analysis.simulated_release import simulate_release
+
     model = Model(args.model)
     params, identified = check_arguments(args, model)
     try:
-        trajectory = simulate(
+        release = simulate_release(
             model, params, z1_0=args.z0, z2_0=args.z2_0, duration=args.duration,
-            rate=args.rate, friction=Friction(args.friction),
+            rate=args.rate, band=args.band, friction=Friction(args.friction),
             friction_velocity=args.friction_velocity or DEFAULT_FRICTION_VELOCITY,
-            stop_band=args.band if args.stop_when_settled else None,
+            stop_when_settled=args.stop_when_settled, identified=identified,
+            samples=args.samples,
         )
     except SimulationError as err:
         raise UsageError(str(err)) from err
-
-    settling = trajectory.settling(args.band)
-    uncertainty = None
-    if identified is not None and identified.names and settling.settled:
-        from analysis.uncertainty import settling_uncertainty
-
-        uncertainty = settling_uncertainty(model, params, identified, samples=args.samples,
-                                           z1_0=args.z0, band=args.band, duration=args.duration,
-                                           rate=args.rate)
+    trajectory, settling, uncertainty = release.trajectory, release.settling, release.uncertainty
     if args.plot is not None:
         from app.plots import DecayCurve, plot_decay
 
