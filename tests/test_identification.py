@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from scipy.stats import chi2
 
 from analysis import Model, Parameters, cables, identify, simulate, tension_check
 from analysis.identification import FITTABLE, DecayRecord, unidentifiable
@@ -37,19 +38,58 @@ def runs():
     return out
 
 
-def test_joint_fit_recovers_the_truth_within_one_percent(runs):
+def test_joint_fit_recovers_the_truth_within_its_standard_errors(runs):
+    """Measured on these runs (seed 7): errors 0.001 % (mu) to 0.042 % (b_c), at most 1.5
+    standard errors; standard errors 0.002 % (k_c) to 0.033 % (b_c) of the values."""
     records = [DecayRecord(model, Parameters(R_l=r_l), run.t, z1, z2, name)
                for name, (model, r_l, run, z1, z2) in runs.items()]
     result = identify(records)
     assert result.success
     for name in ("k_c", "b_c", "mu", "b_a", "C_em"):
         truth = getattr(TRUTH, name)
-        assert result.values[name] == pytest.approx(truth, rel=0.01), name
-        assert 0 < result.stderr[name] < 0.01 * truth
+        assert result.values[name] == pytest.approx(truth, rel=1e-3), name
+        assert 0 < result.stderr[name] < 1e-3 * truth, name
+        assert abs(result.values[name] - truth) < 4 * result.stderr[name], name
     assert all(9e-6 < rms < 1.2e-5 for rms in result.rms_residual_m.values())  # = the noise
     assert result.correlation.shape == (5, 5) and not result.warnings
     for name, offsets in result.offsets_m.items():
         assert offsets[0] == pytest.approx(2e-5, abs=3e-6), name
+
+
+def test_noise_free_runs_give_the_truth_to_the_solver_tolerance():
+    """Data that are the model itself: all five parameters from Table 1's starting values to
+    1e-6 (measured: 1e-13); ETMD at two resistances separates b_a and C_em."""
+    records = []
+    for r_l in (5.0, 100.0):
+        run = simulate(Model.ETMD, TRUTH.replace(R_l=r_l), duration=2.0)
+        records.append(DecayRecord(Model.ETMD, Parameters(R_l=r_l), run.t, run.z1, run.z2))
+    result = identify(records)
+    assert result.success and not result.warnings
+    for name in FITTABLE:
+        assert result.values[name] == pytest.approx(getattr(TRUTH, name), rel=1e-6), name
+
+
+REALISATIONS = 6
+
+
+def test_the_standard_errors_match_the_scatter_over_noise_realisations():
+    """(estimate - truth) / stderr over seeded noise draws has an RMS of 1 when the standard
+    errors are right. Bounds: the 0.1 % and 99.9 % points of sqrt(chi2_n / n) with n the number
+    of realisations (as if a realisation's four errors were one draw: the safe side for
+    correlated parameters). Measured over 20 draws of this case: RMS 1.00."""
+    fit = ("k_c", "b_c", "mu", "b_a")
+    run = simulate(Model.TMD, TRUTH, duration=4.0)
+    errors = []
+    for seed in range(REALISATIONS):
+        rng = np.random.default_rng(seed)
+        z1, z2 = measured(run.z1, 2e-5, rng), measured(run.z2, -2e-5, rng)
+        # started at the truth: the scatter about the optimum is the question, not convergence
+        result = identify([DecayRecord(Model.TMD, TRUTH, run.t, z1, z2)], fit)
+        assert result.success and not result.warnings
+        errors += [(result.values[n] - getattr(TRUTH, n)) / result.stderr[n] for n in fit]
+    rms = math.sqrt(np.mean(np.square(errors)))
+    low, high = np.sqrt(chi2.ppf([0.001, 0.999], REALISATIONS) / REALISATIONS)
+    assert low < rms < high, f"RMS of error / stderr = {rms:.2f}, expected {low:.2f} .. {high:.2f}"
 
 
 def test_one_load_resistance_cannot_separate_b_a_and_c_em(runs):
