@@ -1,4 +1,5 @@
-"""Shared fixtures: a recording writer factory on a temporary folder. Qt tests run offscreen."""
+"""Shared fixtures: a recording writer factory on a temporary folder. Qt tests run offscreen.
+Under CI=1 a skip that is not an environment fact (tests/needs.py) is a failure."""
 
 import os
 
@@ -6,8 +7,36 @@ import pytest
 
 from analysis import Model, Parameters
 from daq.recording import RecordingWriter, RunMetadata
+from tests.needs import ENVIRONMENT_FACT, IN_CI
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+
+
+def _forbidden_skip(report: pytest.TestReport | pytest.CollectReport) -> str | None:
+    """The reason of a skip that CI must not accept, None for anything else."""
+    if not (IN_CI and report.skipped) or hasattr(report, "wasxfail"):
+        return None
+    longrepr = report.longrepr
+    reason = str(longrepr[2] if isinstance(longrepr, tuple) else longrepr)
+    return None if reason.removeprefix("Skipped: ").startswith(ENVIRONMENT_FACT) else reason
+
+
+def _fail_forbidden_skip(report):
+    reason = _forbidden_skip(report)
+    if reason is not None:
+        report.outcome = "failed"
+        report.longrepr = f"CI=1 accepts no skip but an environment fact: {reason}"
+    return report
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    return _fail_forbidden_skip((yield))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_make_collect_report(collector):
+    return _fail_forbidden_skip((yield))
 
 
 @pytest.fixture

@@ -3,6 +3,7 @@
 A whole simulated TMD protocol, abort, closing during a run, refused entries, a bad protocol file,
 a lost device, and the review of a recording left by a killed run.
 """
+# ruff: noqa: E402 (the imports follow need(): without those packages the file is skipped)
 
 import datetime as dt
 import json
@@ -16,8 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("PySide6")
-pytest.importorskip("pyqtgraph")
+from tests.needs import need_qt
+
+need_qt()
 
 from PySide6 import QtCore, QtWidgets
 

@@ -1,4 +1,5 @@
 """The simulated NI gRPC Device Server, driven end to end by the official nidaqmx client."""
+# ruff: noqa: E402 (the imports follow need(): without those packages the file is skipped)
 
 import contextlib
 import signal
@@ -10,8 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("grpc")
-pytest.importorskip("nidaqmx")
+from tests.needs import need
+
+need("grpc")
+need("nidaqmx")
 
 import grpc
 import nidaqmx

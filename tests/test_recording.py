@@ -21,6 +21,7 @@ from daq.channels import load_channel_map
 from daq.errors import RecordingError
 from daq.reader import RecordingFormatError, open_recording, validate_recording
 from daq.recording import FORMAT_VERSION, Event, RecordingWriter, RunMetadata, RunStatus
+from tests.needs import environment_fact
 
 CHANNELS = load_channel_map()
 CLI = [sys.executable, "-m", "app.cli"]
@@ -226,11 +227,11 @@ def tiny_filesystem(tmp_path):
     mount = tmp_path / "tiny"
     mount.mkdir()
     if shutil.which("mount") is None or os.geteuid() != 0:
-        pytest.skip("needs root and mount(8) to make a small tmpfs")
+        environment_fact("not root, or no mount(8): cannot make a small tmpfs")
     made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount)],
                           capture_output=True, text=True, check=False)
     if made.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.strip()}")
+        environment_fact(f"cannot mount a tmpfs here: {made.stderr.strip()}")
     yield mount
     subprocess.run(["umount", str(mount)], check=False)
 

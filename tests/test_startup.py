@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 import app.cli.main as cli
+from tests.needs import environment_fact, need
 
 ROOT = Path(__file__).parent.parent
 HEAVY = ("pandas", "matplotlib", "scipy", "numba", "nidaqmx", "h5py")
@@ -61,10 +62,10 @@ def test_ctrl_c_while_a_command_is_still_loading(capsys, monkeypatch):
     assert err == "cdpr-bench simulate: interrupted\n"
 
 
-@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("setpriv") is None,
-                    reason="needs root and setpriv to become a user without a writable home")
 def test_a_home_that_is_not_writable():
     """As 'nobody' with HOME unwritable, the numba cache beside the code is unwritable too."""
+    if os.geteuid() != 0 or shutil.which("setpriv") is None:
+        environment_fact("not root, or no setpriv: cannot become a user without a home")
     env = {**os.environ, "HOME": "/nonexistent"}
     env.pop("NUMBA_CACHE_DIR", None)
     cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable]
@@ -73,7 +74,7 @@ def test_a_home_that_is_not_writable():
         done = subprocess.run([*cmd, *argv], capture_output=True, text=True, cwd=ROOT,
                               env=env, check=False, timeout=300)
         if "Permission denied" in done.stderr and "Traceback" not in done.stderr:
-            pytest.skip("this checkout is not readable by 'nobody'")
+            environment_fact("this checkout is not readable by 'nobody'")
         assert done.returncode == 0, done.stderr
     # numba compiles (and caches) into a private temporary folder, not beside the code
     cache = Path(done.stdout.strip())
@@ -81,13 +82,13 @@ def test_a_home_that_is_not_writable():
 
 
 def test_run_without_the_ni_driver_says_so_once_and_runs_nothing(tmp_path):
-    pytest.importorskip("nidaqmx")
+    need("nidaqmx")
     out = tmp_path / "o"
     done = subprocess.run([sys.executable, "-m", "app.cli", "run", "protocols/tmd.toml",
                            "--backend", "ni", "--out", str(out)], capture_output=True,
                           text=True, cwd=ROOT, check=False, timeout=120)
     if done.returncode == 0:
-        pytest.skip("an NI-DAQmx driver is installed here")
+        environment_fact("an NI-DAQmx driver is installed here")
     assert done.returncode == 1
     assert done.stderr.count("\n") == 1 and "cannot be opened" in done.stderr
     assert "nothing was run" in done.stderr and done.stdout == ""

@@ -19,6 +19,7 @@ from analysis.simulation import simulate_tally
 from analysis.sweep import PointStatus, SweepResult, SweepSpec, run_sweep
 from app.cli.main import main
 from app.sweep_file import read_sweep, write_sweep
+from tests.needs import need
 
 SMALL = SweepSpec(Model.TMD, Parameters(),
                   (GridAxis("m_a", 0.04, 0.1, 2), GridAxis("k_a", 8.0, 14.0, 3)))
@@ -187,7 +188,7 @@ def test_grid_axis_parse_errors():
 
 
 def test_dask_cluster_gives_the_local_result(small_result):
-    distributed = pytest.importorskip("distributed")
+    distributed = need("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
