@@ -2,8 +2,10 @@
 
 import datetime as real_dt
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +18,7 @@ from app.cli.main import main
 from app.errors import UsageError
 from app.outputs import CLAIM_MARKER, PLOT_FORMATS, claim_folder
 from app.plots import DecayCurve, plot_decay
+from tests.needs import environment_fact
 
 ROOT = Path(__file__).parent.parent
 
@@ -165,11 +168,69 @@ def test_run_into_a_folder_that_cannot_be_created(capsys):
     assert "--out" in err and len(err.strip().splitlines()) == 1
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+NOBODY = 65534
+
+
+def run_as_nobody(argv: list[str], home: Path) -> subprocess.CompletedProcess:
+    """``cdpr-bench argv`` as the user 'nobody' with its own ``home`` (root writes into any
+    folder)."""
+    if shutil.which("setpriv") is None:
+        environment_fact("root without setpriv: cannot become a user that permissions bind")
+    home.mkdir()
+    os.chown(home, NOBODY, NOBODY)
+    cmd = ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups",
+           sys.executable, "-m", "app.cli", *argv]
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, check=False,
+                          timeout=120, env={**os.environ, "HOME": str(home)})
+    if "Permission denied" in done.stderr and "Traceback" in done.stderr:
+        environment_fact("this checkout is not readable by 'nobody'")
+    return done
+
+
 def test_run_into_a_read_only_folder(capsys, tmp_path):
-    folder = tmp_path / "ro"
+    """Real permissions: the folder is not writable by whoever runs (as root: 'nobody')."""
+    protocol = str(ROOT / "protocols/free.toml")
+    if os.geteuid() != 0:
+        folder = tmp_path / "ro"
+        folder.mkdir()
+        folder.chmod(0o500)
+        for out in (folder, folder / "new"):
+            assert main(["run", protocol, "--simulated-hardware", "--out", str(out)]) == 2
+            assert "not writable" in capsys.readouterr().err
+        return
+    # root's tmp_path is private to root: a world-readable folder that only root may write
+    top = Path(tempfile.mkdtemp(prefix="cdpr-bench-ro-"))
+    try:
+        top.chmod(0o755)
+        folder = top / "ro"
+        folder.mkdir(mode=0o755)
+        for k, out in enumerate((folder, folder / "new")):
+            done = run_as_nobody(["run", protocol, "--simulated-hardware", "--out", str(out)],
+                                 top / f"home{k}")
+            assert done.returncode == 2, done.stderr
+            assert "not writable" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+            assert not any(folder.iterdir())
+    finally:
+        shutil.rmtree(top)
+
+
+@pytest.mark.parametrize("inside", [False, True], ids=["existing folder", "new folder inside"])
+def test_a_folder_the_system_refuses_to_write_is_refused_before_running(capsys, tmp_path,
+                                                                        monkeypatch, inside):
+    """The refusal path whoever runs the tests (root included): os.access says no."""
+    folder = tmp_path / "locked"
     folder.mkdir()
-    folder.chmod(0o500)
+    real_access = os.access
+
+    def access(path, mode, **kw):
+        if Path(path) == folder and mode & os.W_OK:
+            return False
+        return real_access(path, mode, **kw)
+
+    monkeypatch.setattr(os, "access", access)
+    out = folder / "new" if inside else folder
     assert main(["run", str(ROOT / "protocols/free.toml"), "--simulated-hardware",
-                 "--out", str(folder)]) == 2
-    assert "not writable" in capsys.readouterr().err
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"folder {folder} is not writable" in err and len(err.strip().splitlines()) == 1
+    assert not any(folder.iterdir())
