@@ -1,6 +1,5 @@
 """The HDF5 recording: layout, flushing, crash safety, a live follower, bad files, full disk."""
 
-import datetime as dt
 import json
 import os
 import shutil
@@ -130,27 +129,44 @@ def start_realtime_recording(path, *extra):
     )
 
 
-def wait_for_samples(path, n, timeout=20.0):
+def wait_for_samples(path, n, timeout=20.0) -> int:
+    """Wait until a reader sees at least ``n`` samples in ``path``; returns what it saw."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if path.exists():
             try:
                 with open_recording(path) as rec:
                     if rec.n_samples >= n:
-                        return
+                        return rec.n_samples
             except (RecordingFormatError, OSError, KeyError):
                 pass
         time.sleep(0.1)
     raise AssertionError(f"{path} never reached {n} samples")
 
 
+def test_the_file_lags_the_acquisition_by_less_than_a_second(tmp_path):
+    """Blocks of known duration (1 to 250 samples at 500 Hz) on a clock that advances by each
+    block's duration: after every block the file holds every sample but less than one second's
+    worth, with the default flush interval (what a crash can lose)."""
+    clock, rate = FakeClock(), 500
+    rng = np.random.default_rng(0)
+    w = RecordingWriter.create(tmp_path / "r.h5", CHANNELS, metadata(), clock=clock)
+    lags = []
+    while w.samples_written < 60 * rate:
+        n = int(rng.integers(1, rate // 2 + 1))
+        clock.now += n / rate  # the block's last sample is acquired now
+        w.append(block(w.samples_written, n))
+        assert w._file["entry/data/z1"].shape == (w.samples_saved,)
+        lags.append(w.samples_written - w.samples_saved)
+    assert max(lags) < rate and lags.count(0) >= 60  # flushed at least once a second
+    w.close(RunStatus.COMPLETE)
+
+
 def test_kill_minus_9_leaves_a_readable_interrupted_file(tmp_path):
     path = tmp_path / "killed.h5"
     proc = start_realtime_recording(path)
     try:
-        wait_for_samples(path, 1000)
-        time.sleep(1.3)
-        killed_at = time.time()
+        seen = wait_for_samples(path, 1000)  # what a follower read just before the kill
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(10)
@@ -159,10 +175,7 @@ def test_kill_minus_9_leaves_a_readable_interrupted_file(tmp_path):
         n = f["entry/data/z1"].shape[0]
         assert f["entry/data/time"].shape[0] == n
         assert f["entry/status"][()] == b"running"
-        start = f["entry/start_time"][()].decode()
-    started = dt.datetime.fromisoformat(start).timestamp()
-    expected = (killed_at - started) * 500
-    assert n >= expected - 500, f"{n} samples, {expected:.0f} acquired before the kill"
+    assert n >= seen, f"{n} samples after the kill, {seen} visible before it"
     verdict = validate_recording(path)
     assert not verdict.ok and verdict.verdict.startswith(f"interrupted at sample {n}")
     assert "corrupt" not in verdict.verdict

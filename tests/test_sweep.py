@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import h5py
 import numpy as np
@@ -159,16 +158,19 @@ def _point(result, k):
     ["tmd", "--resume", "OLD.h5"],
     ["--resume", "OLD.h5", "--band", "0.02"],
 ])
-def test_bad_input_is_one_line_and_exit_2(argv, tmp_path, capsys):
+def test_bad_input_is_one_line_and_exit_2(argv, tmp_path, capsys, monkeypatch):
+    def computed(*args, **kwargs):
+        raise AssertionError("a point was computed before the refusal")
+
+    for name in ("evaluate_point", "simulate_tally"):  # every simulation of a sweep
+        monkeypatch.setattr(f"analysis.sweep.{name}", computed)
     for name in ("OLD.h5", "OLD.png"):
         (tmp_path / name).write_text("keep")
     argv = [str(tmp_path / a) if a.startswith("OLD") else a for a in argv]
-    start = time.perf_counter()
     code = main(["sweep", *argv])
     err = capsys.readouterr().err
     assert code == 2, err
     assert len(err.strip().splitlines()) == 1 and "error" in err
-    assert time.perf_counter() - start < 5.0  # refused before computing
     for name in ("OLD.h5", "OLD.png"):
         assert (tmp_path / name).read_text() == "keep"
 
