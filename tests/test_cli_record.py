@@ -4,12 +4,12 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
+from tests.test_recording import wait_for_samples
 
 CLI = [sys.executable, "-m", "app.cli", "record", "--simulated-hardware"]
 
@@ -78,17 +78,14 @@ def test_signal_saves_the_run_as_aborted(tmp_path, signum):
     out = tmp_path / "s.h5"
     proc = subprocess.Popen([*CLI, "--speed", "realtime", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and not out.exists():
-        time.sleep(0.05)
-    time.sleep(1.0)
+    seen = wait_for_samples(out, 300)
     proc.send_signal(signum)
     stdout, err = proc.communicate(timeout=20)
     assert proc.returncode == 130
     assert "aborted" in err and "Traceback" not in err
     assert "(aborted: stopped on request)" in stdout  # not "aborted (aborted: aborted)"
     verdict = validate_recording(out)
-    assert verdict.verdict.startswith("aborted at sample") and verdict.n_samples > 250
+    assert verdict.verdict.startswith("aborted at sample") and verdict.n_samples >= seen
     assert verdict.verdict.endswith(": stopped on request")
 
 

@@ -4,10 +4,10 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from daq.reader import validate_recording
+from tests.test_recording import wait_for_samples
 
 ROOT = Path(__file__).parent.parent
 CLI = [sys.executable, "-m", "app.cli", "run"]
@@ -86,10 +86,7 @@ def test_sigterm_during_the_second_repetition(tmp_path):
     proc = subprocess.Popen([*CLI, "protocols/tmd.toml", "--simulated-hardware", "--speed", "150",
                              "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (out / "tmd_rep2.h5").exists():
-        time.sleep(0.05)
-    time.sleep(0.5)
+    wait_for_samples(out / "tmd_rep2.h5", 1, timeout=60)  # the second repetition records
     proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr

@@ -188,15 +188,20 @@ def test_a_second_process_follows_a_running_recording(tmp_path):
         wait_for_samples(path, 100)
         counts = []
         with open_recording(path) as rec:
-            for _ in range(12):
-                rec.refresh()
+            deadline = time.monotonic() + 60  # a hang guard, not a timing goal
+            while rec.status is RunStatus.RUNNING and time.monotonic() < deadline:
                 counts.append(rec.n_samples)
-                time.sleep(0.25)
-            assert rec.status is RunStatus.RUNNING or counts[-1] > counts[0]
+                time.sleep(0.1)
+                rec.refresh()
+            status, final = rec.status, rec.n_samples
     finally:
         proc.wait(30)
-    assert counts == sorted(counts) and counts[-1] - counts[0] >= 500
     assert proc.returncode == 0, proc.stderr.read()
+    # the follower saw the file grow while it was written (flushes every 0.5 s of 3.5 s)
+    assert counts == sorted(counts) and len(set(counts)) >= 3, counts
+    assert status is RunStatus.COMPLETE and final >= counts[-1]
+    with open_recording(path) as rec:
+        assert final == rec.n_samples  # the follower ends with what a new reader sees
     assert validate_recording(path).ok
 
 
