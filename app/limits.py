@@ -29,5 +29,3 @@ NYQUIST_FACTOR = 2.0
 """A sample rate must exceed this many times the system's highest natural frequency."""
 MIN_SPEED_FACTOR = 0.01
 """Slowest pace of the simulated bench, as a factor of real time."""
-MAX_JOBS = 256
-"""Parallel workers of ``analyze``."""

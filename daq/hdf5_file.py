@@ -28,8 +28,7 @@ SIGNATURE = b"\x89HDF\r\n\x1a\n"
 GLOBAL_HEAP_SIGNATURE = b"GCOL\x01\x00\x00\x00"
 # HDF5 looks for the signature at 0 and at 512, 1024, 2048, ... (after a user block).
 FIRST_USER_BLOCK = 512
-# Superblock status flags (versions 3+): a writer has the file open, a SWMR writer has it open.
-WRITE_ACCESS = 0x01
+# Superblock status flag (versions 3+): a SWMR writer has the file open (0x01: any writer).
 SWMR_WRITE_ACCESS = 0x04
 # SWMR metadata read attempts: HDF5's default is 100 with doubling sleeps (2^100 ns in all);
 # 20 attempts sleep about 1 ms in all, ample for a reader racing a live writer's flush.

@@ -294,11 +294,6 @@ class Recording:
         except (KeyError, TypeError, ValueError, VariabilityError) as err:
             raise RecordingFormatError(f"{self.path}: damaged bench_truth block: {err}") from err
 
-    @property
-    def channel_attributes(self) -> dict[str, dict[str, object]]:
-        group = self._entry["instrument"]
-        return {n: {k: v for k, v in group[n].attrs.items()} for n in self.channel_names}
-
     # -- data ---------------------------------------------------------------------------------
 
     @property
