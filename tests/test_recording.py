@@ -1,6 +1,5 @@
 """The HDF5 recording: layout, flushing, crash safety, a live follower, bad files, full disk."""
 
-import datetime as dt
 import json
 import os
 import shutil
@@ -21,6 +20,7 @@ from daq.channels import load_channel_map
 from daq.errors import RecordingError
 from daq.reader import RecordingFormatError, open_recording, validate_recording
 from daq.recording import FORMAT_VERSION, Event, RecordingWriter, RunMetadata, RunStatus
+from tests.needs import environment_fact
 
 CHANNELS = load_channel_map()
 CLI = [sys.executable, "-m", "app.cli"]
@@ -129,27 +129,44 @@ def start_realtime_recording(path, *extra):
     )
 
 
-def wait_for_samples(path, n, timeout=20.0):
+def wait_for_samples(path, n, timeout=20.0) -> int:
+    """Wait until a reader sees at least ``n`` samples in ``path``; returns what it saw."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if path.exists():
             try:
                 with open_recording(path) as rec:
                     if rec.n_samples >= n:
-                        return
+                        return rec.n_samples
             except (RecordingFormatError, OSError, KeyError):
                 pass
         time.sleep(0.1)
     raise AssertionError(f"{path} never reached {n} samples")
 
 
+def test_the_file_lags_the_acquisition_by_less_than_a_second(tmp_path):
+    """Blocks of known duration (1 to 250 samples at 500 Hz) on a clock that advances by each
+    block's duration: after every block the file holds every sample but less than one second's
+    worth, with the default flush interval (what a crash can lose)."""
+    clock, rate = FakeClock(), 500
+    rng = np.random.default_rng(0)
+    w = RecordingWriter.create(tmp_path / "r.h5", CHANNELS, metadata(), clock=clock)
+    lags = []
+    while w.samples_written < 60 * rate:
+        n = int(rng.integers(1, rate // 2 + 1))
+        clock.now += n / rate  # the block's last sample is acquired now
+        w.append(block(w.samples_written, n))
+        assert w._file["entry/data/z1"].shape == (w.samples_saved,)
+        lags.append(w.samples_written - w.samples_saved)
+    assert max(lags) < rate and lags.count(0) >= 60  # flushed at least once a second
+    w.close(RunStatus.COMPLETE)
+
+
 def test_kill_minus_9_leaves_a_readable_interrupted_file(tmp_path):
     path = tmp_path / "killed.h5"
     proc = start_realtime_recording(path)
     try:
-        wait_for_samples(path, 1000)
-        time.sleep(1.3)
-        killed_at = time.time()
+        seen = wait_for_samples(path, 1000)  # what a follower read just before the kill
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(10)
@@ -158,10 +175,7 @@ def test_kill_minus_9_leaves_a_readable_interrupted_file(tmp_path):
         n = f["entry/data/z1"].shape[0]
         assert f["entry/data/time"].shape[0] == n
         assert f["entry/status"][()] == b"running"
-        start = f["entry/start_time"][()].decode()
-    started = dt.datetime.fromisoformat(start).timestamp()
-    expected = (killed_at - started) * 500
-    assert n >= expected - 500, f"{n} samples, {expected:.0f} acquired before the kill"
+    assert n >= seen, f"{n} samples after the kill, {seen} visible before it"
     verdict = validate_recording(path)
     assert not verdict.ok and verdict.verdict.startswith(f"interrupted at sample {n}")
     assert "corrupt" not in verdict.verdict
@@ -174,15 +188,20 @@ def test_a_second_process_follows_a_running_recording(tmp_path):
         wait_for_samples(path, 100)
         counts = []
         with open_recording(path) as rec:
-            for _ in range(12):
-                rec.refresh()
+            deadline = time.monotonic() + 60  # a hang guard, not a timing goal
+            while rec.status is RunStatus.RUNNING and time.monotonic() < deadline:
                 counts.append(rec.n_samples)
-                time.sleep(0.25)
-            assert rec.status is RunStatus.RUNNING or counts[-1] > counts[0]
+                time.sleep(0.1)
+                rec.refresh()
+            status, final = rec.status, rec.n_samples
     finally:
         proc.wait(30)
-    assert counts == sorted(counts) and counts[-1] - counts[0] >= 500
     assert proc.returncode == 0, proc.stderr.read()
+    # the follower saw the file grow while it was written (flushes every 0.5 s of 3.5 s)
+    assert counts == sorted(counts) and len(set(counts)) >= 3, counts
+    assert status is RunStatus.COMPLETE and final >= counts[-1]
+    with open_recording(path) as rec:
+        assert final == rec.n_samples  # the follower ends with what a new reader sees
     assert validate_recording(path).ok
 
 
@@ -226,11 +245,11 @@ def tiny_filesystem(tmp_path):
     mount = tmp_path / "tiny"
     mount.mkdir()
     if shutil.which("mount") is None or os.geteuid() != 0:
-        pytest.skip("needs root and mount(8) to make a small tmpfs")
+        environment_fact("not root, or no mount(8): cannot make a small tmpfs")
     made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount)],
                           capture_output=True, text=True, check=False)
     if made.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.strip()}")
+        environment_fact(f"cannot mount a tmpfs here: {made.stderr.strip()}")
     yield mount
     subprocess.run(["umount", str(mount)], check=False)
 

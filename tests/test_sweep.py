@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import h5py
 import numpy as np
@@ -19,6 +18,7 @@ from analysis.simulation import simulate_tally
 from analysis.sweep import PointStatus, SweepResult, SweepSpec, run_sweep
 from app.cli.main import main
 from app.sweep_file import read_sweep, write_sweep
+from tests.needs import need
 
 SMALL = SweepSpec(Model.TMD, Parameters(),
                   (GridAxis("m_a", 0.04, 0.1, 2), GridAxis("k_a", 8.0, 14.0, 3)))
@@ -158,16 +158,19 @@ def _point(result, k):
     ["tmd", "--resume", "OLD.h5"],
     ["--resume", "OLD.h5", "--band", "0.02"],
 ])
-def test_bad_input_is_one_line_and_exit_2(argv, tmp_path, capsys):
+def test_bad_input_is_one_line_and_exit_2(argv, tmp_path, capsys, monkeypatch):
+    def computed(*args, **kwargs):
+        raise AssertionError("a point was computed before the refusal")
+
+    for name in ("evaluate_point", "simulate_tally"):  # every simulation of a sweep
+        monkeypatch.setattr(f"analysis.sweep.{name}", computed)
     for name in ("OLD.h5", "OLD.png"):
         (tmp_path / name).write_text("keep")
     argv = [str(tmp_path / a) if a.startswith("OLD") else a for a in argv]
-    start = time.perf_counter()
     code = main(["sweep", *argv])
     err = capsys.readouterr().err
     assert code == 2, err
     assert len(err.strip().splitlines()) == 1 and "error" in err
-    assert time.perf_counter() - start < 5.0  # refused before computing
     for name in ("OLD.h5", "OLD.png"):
         assert (tmp_path / name).read_text() == "keep"
 
@@ -187,7 +190,7 @@ def test_grid_axis_parse_errors():
 
 
 def test_dask_cluster_gives_the_local_result(small_result):
-    distributed = pytest.importorskip("distributed")
+    distributed = need("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
