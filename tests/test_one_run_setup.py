@@ -1,6 +1,7 @@
 """One run set-up: the same protocol through ``cdpr-bench run`` and through the window writes the
 same recordings, summary.json and report.md (a ``[variability]`` table and an operator's change
 included), and both refuse the same requests with the same reason."""
+# ruff: noqa: E402 (the imports follow need_qt(): without Qt the file is skipped, or fails in CI)
 
 import json
 import math
@@ -10,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("PySide6")
-pytest.importorskip("pyqtgraph")
+from tests.needs import need_qt
+
+need_qt()
 
 from app.cli.main import main as cli_main
 from app.gui.main import gui_logger

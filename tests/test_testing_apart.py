@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
+from tests.needs import need
 
 ROOT = Path(__file__).resolve().parents[1]
 TESTING = ROOT / "daq" / "testing"
@@ -63,7 +63,7 @@ def test_the_import_scan_sees_every_form_of_import():
 
 
 def test_the_simulated_chassis_imports_no_grpc():
-    pytest.importorskip("nidaqmx")  # the chassis speaks DAQmx's constants and error codes
+    need("nidaqmx")  # the chassis speaks DAQmx's constants and error codes
     assert {"chassis", "sample_stream"} <= set(CHASSIS_MODULES)
     for name in CHASSIS_MODULES:
         imports = imports_of(NI_SERVER / f"{name}.py")
