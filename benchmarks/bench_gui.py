@@ -25,7 +25,7 @@ from PySide6 import QtCore, QtWidgets
 
 from analysis import Model, Parameters, cables, simulate
 from app.gui.main import application, gui_logger
-from app.gui.state import RunState
+from app.gui.presenter import RunState
 from app.gui.window import GuiOptions, MainWindow
 from app.run_setup import BenchChoice
 from daq.channels import load_channel_map
@@ -88,11 +88,11 @@ def latency(app: QtWidgets.QApplication, folder: Path) -> None:
     w = window(folder, speed=1.0)
     idle = heartbeat(5.0)
     w.connect_bench()
-    wait(app, lambda: w.monitor is not None and w.monitor.live.samples_written > 300)
+    wait(app, lambda: w.bench.monitor is not None and w.bench.monitor.live.samples_written > 300)
     w.start_run()
-    wait(app, lambda: w.state is RunState.RECORDING)
+    wait(app, lambda: w.presenter.state is RunState.RECORDING)
     live = heartbeat(LIVE_S)
-    samples = w._acq.live.samples_written if w._acq is not None else 0
+    samples = w.acquisition.live.samples_written if w.acquisition is not None else 0
     w.shutdown()
     w.close()
     print(f"1. event-loop latency, {HEARTBEAT_MS} ms precise heartbeat, lateness (ms):")
@@ -119,7 +119,7 @@ def redraw(app: QtWidgets.QApplication, folder: Path) -> None:
     data = twenty_minutes(channels)
     n = data.shape[1]
     before = rss_mb()
-    view = w.decay_view
+    view = w.run_tab.decay_view
     w.tabs.setCurrentIndex(1)
     view.reset(channels, n + 5000, 0.0015)
     for first in range(0, n, 50):  # block by block, as the live buffer hands them over

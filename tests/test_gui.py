@@ -24,7 +24,7 @@ from PySide6 import QtCore, QtWidgets
 from analysis import Model
 from app.cli.main import main as cli_main
 from app.gui.main import gui_logger
-from app.gui.state import RunState
+from app.gui.presenter import RunState
 from app.gui.window import GuiOptions, MainWindow
 from app.run_setup import BenchChoice
 from daq import calibration
@@ -66,9 +66,10 @@ def type_into(qtbot, edit, text):
 
 
 def connect(qtbot, window):
-    click(qtbot, window.connect_button)
-    qtbot.waitUntil(lambda: window.monitor is not None and window.monitor.device is not None
-                    and window.monitor.live.samples_written > 300, timeout=15000)
+    click(qtbot, window.bench.connect_button)
+    bench = window.bench
+    qtbot.waitUntil(lambda: bench.monitor is not None and bench.monitor.device is not None
+                    and bench.monitor.live.samples_written > 300, timeout=15000)
 
 
 def messages(window):
@@ -77,37 +78,39 @@ def messages(window):
 
 def test_a_whole_tmd_protocol_from_the_window(qtbot, make_window, tmp_path):
     window = make_window()
-    qtbot.keyClicks(window.protocol_combo, "free")
-    assert window.protocol.name == "free"
+    qtbot.keyClicks(window.protocol_panel.combo, "free")
+    assert window.protocol_panel.protocol.name == "free"
     qtbot.wait(QtWidgets.QApplication.keyboardInputInterval() + 50)  # a new keyboard search
-    qtbot.keyClicks(window.protocol_combo, "tmd")
-    assert window.protocol.name == "tmd"
-    type_into(qtbot, window.adjust_edits["k_a"], "10")
-    assert window.protocol.parameters.k_a == 10.0
-    qtbot.keyClicks(window.operator_edit, "A. Operator")
-    qtbot.keyClicks(window.note_edit, "k_a lowered to 10")
-    window.manual_release.setFocus()
-    qtbot.keyClick(window.manual_release, QtCore.Qt.Key.Key_Space)
-    assert window.manual_release.isChecked()
-    assert not window.start_button.isEnabled()  # not connected yet
+    qtbot.keyClicks(window.protocol_panel.combo, "tmd")
+    assert window.protocol_panel.protocol.name == "tmd"
+    type_into(qtbot, window.protocol_panel.adjust_edits["k_a"], "10")
+    assert window.protocol_panel.protocol.parameters.k_a == 10.0
+    qtbot.keyClicks(window.operator_panel.operator_edit, "A. Operator")
+    qtbot.keyClicks(window.operator_panel.note_edit, "k_a lowered to 10")
+    window.run_controls.manual_release.setFocus()
+    qtbot.keyClick(window.run_controls.manual_release, QtCore.Qt.Key.Key_Space)
+    assert window.run_controls.manual_release.isChecked()
+    assert not window.run_controls.start_button.isEnabled()  # not connected yet
     connect(qtbot, window)
-    assert window.state is RunState.CONNECTED
-    assert window.live_values.value_text("tension_1") != "—"
-    click(qtbot, window.zero_button)
+    assert window.presenter.state is RunState.CONNECTED
+    assert window.setup_tab.live_values.value_text("tension_1") != "—"
+    click(qtbot, window.bench.zero_button)
     assert "lasers zeroed" in messages(window)
     # the simulated laser reads +0.030 mm at rest before the zero (its zero offset)
-    qtbot.waitUntil(lambda: abs(float(window.live_values.value_text("z1"))) < 0.01)
-    click(qtbot, window.start_button)
-    assert window.state is RunState.ARMED and not window.start_button.isEnabled()
+    qtbot.waitUntil(lambda: abs(float(window.setup_tab.live_values.value_text("z1"))) < 0.01)
+    click(qtbot, window.run_controls.start_button)
+    assert window.presenter.state is RunState.ARMED
+    assert not window.run_controls.start_button.isEnabled()
     for k in (1, 2, 3):
-        qtbot.waitUntil(window.release_button.isEnabled, timeout=20000)
-        assert f"Repetition {k}/3" in window.guidance.text()
-        click(qtbot, window.release_button)
-        qtbot.waitUntil(lambda k=k: len(window.results) == k, timeout=60000)
-    qtbot.waitUntil(lambda: window.state is RunState.DONE, timeout=30000)
-    assert window.start_button.isEnabled() and window.open_report_button.isEnabled()
+        qtbot.waitUntil(window.run_controls.release_button.isEnabled, timeout=20000)
+        assert f"Repetition {k}/3" in window.run_tab.guidance.text()
+        click(qtbot, window.run_controls.release_button)
+        qtbot.waitUntil(lambda k=k: len(window.results_tab.results) == k, timeout=60000)
+    qtbot.waitUntil(lambda: window.presenter.state is RunState.DONE, timeout=30000)
+    assert window.run_controls.start_button.isEnabled()
+    assert window.results_tab.open_report_button.isEnabled()
 
-    out = window.report_path.parent
+    out = window.results_tab.report_path.parent
     recordings = sorted(out.glob("*.h5"))
     assert [p.name for p in recordings] == [f"tmd_rep{k}.h5" for k in (1, 2, 3)]
     assert cli_main(["validate", *map(str, recordings)]) == 0
@@ -127,36 +130,38 @@ def test_a_whole_tmd_protocol_from_the_window(qtbot, make_window, tmp_path):
         assert abs(rep["settling_time_s"] - rep["simulated_settling_time_s"]) < 3.0
     report = (out / "report.md").read_text()
     assert "| Simulated |" in report and "| Test 3 |" in report and "A. Operator" in report
-    assert window.table2.rowCount() == 4 and window.rep_table.rowCount() == 3
-    table = window.rep_table  # the recording's name is in view beside a long "why"
+    results = window.results_tab
+    assert results.table2.rowCount() == 4 and results.rep_table.rowCount() == 3
+    table = results.rep_table  # the recording's name is in view beside a long "why"
     assert table.visualItemRect(table.item(0, 6)).right() <= table.viewport().width()
-    assert window.table2.item(1, 0).text() == f"{proto['repetitions'][0]['settling_time_s']:.2f}"
+    assert results.table2.item(1, 0).text() == f"{proto['repetitions'][0]['settling_time_s']:.2f}"
 
 
 def test_abort_mid_recording_keeps_the_file_and_the_window_ready(qtbot, make_window):
     window = make_window(BenchChoice(speed=20.0))
     connect(qtbot, window)
-    click(qtbot, window.start_button)
-    qtbot.waitUntil(lambda: window.state is RunState.RECORDING, timeout=20000)
-    assert "in use by the run" in window.devices_label.text()  # not a stale "connecting…"
-    qtbot.waitUntil(lambda: "to go" in window.run_labels["expected"].text(), timeout=5000)
-    click(qtbot, window.abort_button)
-    qtbot.waitUntil(lambda: window.state is RunState.ABORTED, timeout=20000)
-    assert "to go" not in window.run_labels["expected"].text()  # nothing left to wait for
+    click(qtbot, window.run_controls.start_button)
+    qtbot.waitUntil(lambda: window.presenter.state is RunState.RECORDING, timeout=20000)
+    assert "in use by the run" in window.bench.devices_label.text()  # not a stale "connecting…"
+    qtbot.waitUntil(lambda: "to go" in window.run_tab.labels["expected"].text(), timeout=5000)
+    click(qtbot, window.run_controls.abort_button)
+    qtbot.waitUntil(lambda: window.presenter.state is RunState.ABORTED, timeout=20000)
+    assert "to go" not in window.run_tab.labels["expected"].text()  # nothing left to wait for
     assert "run aborted: stopped by the operator" in messages(window)
-    (path,) = window.report_path.parent.glob("*.h5")
+    (path,) = window.results_tab.report_path.parent.glob("*.h5")
     verdict = validate_recording(path)
     assert not verdict.ok and verdict.verdict.startswith("aborted")
-    assert "ABORTED" in window.report_path.read_text()
-    assert window.start_button.isEnabled() and not window.abort_button.isEnabled()
-    qtbot.waitUntil(lambda: window.monitor is not None and window.monitor.running)
+    assert "ABORTED" in window.results_tab.report_path.read_text()
+    assert window.run_controls.start_button.isEnabled()
+    assert not window.run_controls.abort_button.isEnabled()
+    qtbot.waitUntil(lambda: window.bench.monitor is not None and window.bench.monitor.running)
 
 
 def test_closing_during_a_run_asks_then_aborts(qtbot, make_window, monkeypatch):
     window = make_window(BenchChoice(speed=20.0))
     connect(qtbot, window)
-    click(qtbot, window.start_button)
-    qtbot.waitUntil(lambda: window.state is RunState.RECORDING, timeout=20000)
+    click(qtbot, window.run_controls.start_button)
+    qtbot.waitUntil(lambda: window.presenter.state is RunState.RECORDING, timeout=20000)
     out = Path(window.worker.runner.out_dir)
     asked = []
     no, yes = QtWidgets.QMessageBox.StandardButton.No, QtWidgets.QMessageBox.StandardButton.Yes
@@ -173,26 +178,28 @@ def test_closing_during_a_run_asks_then_aborts(qtbot, make_window, monkeypatch):
 
 def test_a_bad_adjustable_value_is_refused_with_the_reason(qtbot, make_window):
     window = make_window()
-    edit = window.adjust_edits["k_a"]
+    panel = window.protocol_panel
+    edit = panel.adjust_edits["k_a"]
     type_into(qtbot, edit, "1000")
-    assert "outside the protocol's limits [4, 40]" in window.adjust_error.text()
-    assert edit.text() == "12" and window.protocol.parameters.k_a == 12.0
+    assert "outside the protocol's limits [4, 40]" in panel.adjust_error.text()
+    assert edit.text() == "12" and panel.protocol.parameters.k_a == 12.0
     type_into(qtbot, edit, "stiff")
-    assert "refused" in window.adjust_error.text() and window.protocol.parameters.k_a == 12.0
+    assert "refused" in panel.adjust_error.text() and panel.protocol.parameters.k_a == 12.0
     type_into(qtbot, edit, "20")
-    assert window.adjust_error.text() == "" and window.protocol.parameters.k_a == 20.0
+    assert panel.adjust_error.text() == "" and panel.protocol.parameters.k_a == 20.0
 
 
 def test_a_refused_protocol_at_start_up_leaves_the_default_usable(qtbot, make_window, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('title = "x"\n')
     window = make_window(protocol=bad)
-    assert "refused" in window.adjust_error.text() and "bad.toml" in window.adjust_error.text()
+    panel = window.protocol_panel
+    assert "refused" in panel.adjust_error.text() and "bad.toml" in panel.adjust_error.text()
     # the protocol shown in the list is the one described and run, and the bench can be reached
-    assert window.protocol_combo.currentText() == "tmd" and window.protocol.name == "tmd"
-    assert "TMD" in window.protocol_info.text()
+    assert panel.combo.currentText() == "tmd" and panel.protocol.name == "tmd"
+    assert "TMD" in panel.info.text()
     connect(qtbot, window)
-    assert window.start_button.isEnabled()
+    assert window.run_controls.start_button.isEnabled()
     window.shutdown()
 
 
@@ -203,37 +210,37 @@ def test_a_bad_protocol_file_is_refused_in_the_window(qtbot, make_window, tmp_pa
     bad.write_text('[protocol]\nname = "bad"\nmodel = "tmd"\n[release]\ndisplacement_m = 3\n')
     monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
                         lambda *a, **k: (str(bad), ""))
-    click(qtbot, window.protocol_open)
-    assert "refused" in window.protocol_info.text() and "displacement_m" in messages(window)
-    assert window.protocol.name == "tmd"  # the previous choice stays
+    click(qtbot, window.protocol_panel.open_button)
+    assert "refused" in window.protocol_panel.info.text() and "displacement_m" in messages(window)
+    assert window.protocol_panel.protocol.name == "tmd"  # the previous choice stays
     assert "displacement_m" in (tmp_path / "gui.log").read_text()
     garbage = tmp_path / "garbage.toml"
     garbage.write_bytes(b"\x00\xff not toml [[[")
     monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
                         lambda *a, **k: (str(garbage), ""))
-    click(qtbot, window.protocol_open)
-    assert "garbage.toml" in window.protocol_info.text() and window.isVisible()
+    click(qtbot, window.protocol_panel.open_button)
+    assert "garbage.toml" in window.protocol_panel.info.text() and window.isVisible()
 
 
 def test_a_lost_device_fails_the_run_with_a_message_and_the_window_goes_on(qtbot, make_window):
     choice = BenchChoice(speed=20.0, faults=(Fault(FaultKind.DEVICE_LOST, 6.0),))
     window = make_window(choice)
     connect(qtbot, window)
-    click(qtbot, window.start_button)
-    qtbot.waitUntil(lambda: window.state is RunState.FAILED, timeout=30000)
+    click(qtbot, window.run_controls.start_button)
+    qtbot.waitUntil(lambda: window.presenter.state is RunState.FAILED, timeout=30000)
     assert "cannot be accessed" in messages(window)
-    assert window.rep_table.item(0, 4).text() == "error"
-    table = window.rep_table
+    assert window.results_tab.rep_table.item(0, 4).text() == "error"
+    table = window.results_tab.rep_table
     table.clearSelection()
     qtbot.mouseClick(table.viewport(), LEFT, pos=table.visualItemRect(table.item(0, 1)).center())
     assert table.selectedItems()[0].row() == 0
-    title = window.result_plot.whole.getPlotItem().titleLabel.text
+    title = window.results_tab.plot.whole.getPlotItem().titleLabel.text
     assert "settling none (simulated none)" in title and "— s" not in title
     assert "cannot be accessed" in (Path(window.options.log_path)).read_text()
-    recordings = sorted(window.report_path.parent.glob("*.h5"))
+    recordings = sorted(window.results_tab.report_path.parent.glob("*.h5"))
     assert len(recordings) == 3  # the runner goes on with the next repetition after a fault
     assert all(validate_recording(p).verdict.startswith("failed") for p in recordings)
-    assert window.start_button.isEnabled()  # the bench reconnected: ready again
+    assert window.run_controls.start_button.isEnabled()  # the bench reconnected: ready again
     # the run's last line says what failed and what to do, not only "not all passed"
     assert "run failed: 3 of 3 repetitions ended in an error (first: device" in messages(window)
     assert "check the bench, then Start again" in window.statusBar().currentMessage()
@@ -270,7 +277,7 @@ def test_reopening_the_file_of_a_killed_run(qtbot, make_window, tmp_path, monkey
                           capture_output=True, check=False)
     assert done.returncode == -9, done.stderr.decode()
     window = make_window(None)  # review only: no backend
-    assert not window.connect_button.isEnabled()
+    assert not window.bench.connect_button.isEnabled()
     monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
                         lambda *a, **k: (str(path), ""))
     window.tabs.setCurrentIndex(3)
@@ -300,12 +307,14 @@ def test_reopening_the_file_of_a_killed_run(qtbot, make_window, tmp_path, monkey
 
 def test_a_backend_that_will_not_connect_is_a_message(qtbot, make_window):
     window = make_window(BenchChoice("ni", ni_grpc="127.0.0.1:1"))  # nothing listens there
-    click(qtbot, window.connect_button)
-    qtbot.waitUntil(lambda: window.state is RunState.IDLE and window.monitor is None,
+    click(qtbot, window.bench.connect_button)
+    qtbot.waitUntil(lambda: window.presenter.state is RunState.IDLE
+                    and window.bench.monitor is None,
                     timeout=15000)
     assert "does not answer" in messages(window)
     assert "then press Connect again" in messages(window)  # what to do next
-    assert window.connect_button.isEnabled() and not window.start_button.isEnabled()
+    assert window.bench.connect_button.isEnabled()
+    assert not window.run_controls.start_button.isEnabled()
 
 
 def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_path,
@@ -327,7 +336,8 @@ def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_pa
         no = QtWidgets.QMessageBox.StandardButton.No
         monkeypatch.setattr(QtWidgets.QMessageBox, "warning",
                             lambda *a, **k: warned.append(a[2]) or no)
-        click(qtbot, window.start_button)  # an old calibration: asked, declined, not started
+        # an old calibration: asked, declined, not started
+        click(qtbot, window.run_controls.start_button)
         assert warned and "never calibrated" in warned[0] and window.worker is None
         assert window.calibration_panel.shunt_button.isEnabled()
         click(qtbot, window.calibration_panel.shunt_button)
@@ -350,7 +360,7 @@ def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_pa
             window.calibration_panel.label.text())
         zero = load_channel_map(bench_file)["tension_1"].bridge.zero_mv_per_v
         assert zero == pytest.approx(0.05, abs=0.005)  # the server's zero balance
-        qtbot.waitUntil(lambda: window.monitor is not None and window.monitor.running)
+        qtbot.waitUntil(lambda: window.bench.monitor is not None and window.bench.monitor.running)
         window.shutdown()
 
 
@@ -377,7 +387,7 @@ def test_paths_inside_the_working_folder_are_shown_short(qtbot, make_window, mon
     monkeypatch.chdir(ROOT)
     window = make_window()
     assert f"<span style='color:#666'>{Path('protocols', 'tmd.toml')}</span>" in (
-        window.protocol_info.text())
+        window.protocol_panel.info.text())
     bench = window.findChildren(QtWidgets.QLabel)
     assert any(lab.text().endswith(f"channel map {Path('daq', 'bench.toml')}") for lab in bench)
     assert not any(str(ROOT) in lab.text() for lab in bench if "channel map" in lab.text())
@@ -385,21 +395,23 @@ def test_paths_inside_the_working_folder_are_shown_short(qtbot, make_window, mon
 
 def test_abort_while_holding_before_the_release(qtbot, make_window):
     window = make_window(BenchChoice(speed=20.0))
-    window.manual_release.setFocus()
-    qtbot.keyClick(window.manual_release, QtCore.Qt.Key.Key_Space)
+    window.run_controls.manual_release.setFocus()
+    qtbot.keyClick(window.run_controls.manual_release, QtCore.Qt.Key.Key_Space)
     connect(qtbot, window)
-    click(qtbot, window.start_button)
-    qtbot.waitUntil(window.release_button.isEnabled, timeout=20000)
-    click(qtbot, window.abort_button)
-    qtbot.waitUntil(lambda: window.state is RunState.ABORTED, timeout=20000)
-    assert [window.table2.item(k, 0).text() for k in (1, 2, 3)] == ["aborted", "not run",
-                                                                     "not run"]
-    table = window.rep_table
+    click(qtbot, window.run_controls.start_button)
+    qtbot.waitUntil(window.run_controls.release_button.isEnabled, timeout=20000)
+    click(qtbot, window.run_controls.abort_button)
+    qtbot.waitUntil(lambda: window.presenter.state is RunState.ABORTED, timeout=20000)
+    table2 = window.results_tab.table2
+    assert [table2.item(k, 0).text() for k in (1, 2, 3)] == ["aborted", "not run", "not run"]
+    table = window.results_tab.rep_table
     table.clearSelection()
     qtbot.mouseClick(table.viewport(), LEFT, pos=table.visualItemRect(table.item(0, 1)).center())
     # no decay was recorded: the empty plot says so rather than a generic title
-    assert "aborted, no decay recorded" in window.result_plot.whole.getPlotItem().titleLabel.text
-    assert window.start_button.isEnabled() and not window.release_button.isEnabled()
+    title = window.results_tab.plot.whole.getPlotItem().titleLabel.text
+    assert "aborted, no decay recorded" in title
+    assert window.run_controls.start_button.isEnabled()
+    assert not window.run_controls.release_button.isEnabled()
 
 
 def test_a_reading_at_zero_is_never_shown_as_minus_zero(qtbot):

@@ -2,7 +2,7 @@
 
 import pytest
 
-from app.gui.state import RunState, controls
+from app.gui.presenter import RunState, controls
 
 S = RunState
 # state: (choose work, connect, disconnect, zero, start, release when holding, abort)
@@ -20,14 +20,18 @@ TABLE = {
 
 @pytest.mark.parametrize("state", list(RunState))
 def test_controls_of_each_state(state):
-    c = controls(state, manual_release=True, holding=True, protocol_ok=True)
+    c = controls(state, manual_release=True, holding=True, protocol_ok=True, backend=True,
+                 calibrating=False, aborting=False)
     got = (c.choose_work, c.connect, c.disconnect, c.zero, c.start, c.release, c.abort)
     assert got == tuple(bool(v) for v in TABLE[state])
     assert c.open_recording == c.choose_work and c.calibrate == c.zero
 
 
 def test_release_only_while_held_by_hand_and_start_only_with_a_valid_protocol():
-    assert not controls(S.ARMED, manual_release=False, holding=True, protocol_ok=True).release
-    assert not controls(S.ARMED, manual_release=True, holding=False, protocol_ok=True).release
-    assert not controls(S.CONNECTED, manual_release=True, holding=False,
-                        protocol_ok=False).start
+    free = {"backend": True, "calibrating": False, "aborting": False}
+    assert not controls(S.ARMED, manual_release=False, holding=True, protocol_ok=True,
+                        **free).release
+    assert not controls(S.ARMED, manual_release=True, holding=False, protocol_ok=True,
+                        **free).release
+    assert not controls(S.CONNECTED, manual_release=True, holding=False, protocol_ok=False,
+                        **free).start

@@ -15,7 +15,7 @@ pytest.importorskip("pyqtgraph")
 
 from app.cli.main import main as cli_main
 from app.gui.main import gui_logger
-from app.gui.state import RunState
+from app.gui.presenter import RunState
 from app.gui.window import GuiOptions, MainWindow
 from app.run_setup import BenchChoice, RunRequest, RunSetupError, prepare_run
 from daq.channels import load_channel_map
@@ -87,13 +87,13 @@ def window(qtbot, tmp_path):
 
 
 def start_in_window(qtbot, w: MainWindow, protocol: Path, k_a: str) -> None:
-    assert w.load_protocol_file(protocol)
-    w.adjust_edits["k_a"].setText(k_a)
-    w.adjust_edits["k_a"].editingFinished.emit()
-    w.operator_edit.setText("A. Operator")
-    w.note_edit.setText("same as the window")
+    assert w.protocol_panel.load_file(protocol)
+    w.protocol_panel.adjust_edits["k_a"].setText(k_a)
+    w.protocol_panel.adjust_edits["k_a"].editingFinished.emit()
+    w.operator_panel.operator_edit.setText("A. Operator")
+    w.operator_panel.note_edit.setText("same as the window")
     w.connect_bench()
-    qtbot.waitUntil(lambda: w.monitor is not None and w.monitor.device is not None,
+    qtbot.waitUntil(lambda: w.bench.monitor is not None and w.bench.monitor.device is not None,
                     timeout=15000)
     w.start_run()
 
@@ -118,8 +118,8 @@ def test_run_and_the_window_write_the_same(qtbot, window, protocol, tmp_path):
     assert run_headless(protocol, headless, "--set", "k_a=10") == 0
     w = window()
     start_in_window(qtbot, w, protocol, "10")
-    qtbot.waitUntil(lambda: w.state is RunState.DONE, timeout=120000)
-    shown = w.report_path.parent
+    qtbot.waitUntil(lambda: w.presenter.state is RunState.DONE, timeout=120000)
+    shown = w.results_tab.report_path.parent
 
     for k in (1, 2):
         name = f"tmd_scatter_rep{k}.h5"
@@ -154,7 +154,7 @@ def test_run_and_the_window_refuse_the_same(qtbot, window, protocol, tmp_path, c
 
     w = window(bench_variability=str(wide))
     start_in_window(qtbot, w, protocol, "12")
-    assert w.worker is None and w.state is RunState.CONNECTED
+    assert w.worker is None and w.presenter.state is RunState.CONNECTED
     assert f"not started: {reason}" in w.messages.toPlainText()
     assert not (tmp_path / "gui").exists() or not any((tmp_path / "gui").iterdir())
 
@@ -163,13 +163,13 @@ def test_a_change_beyond_its_limits_is_refused_alike(qtbot, window, protocol, tm
     assert run_headless(protocol, tmp_path / "run", "--set", "k_a=50") == 2
     said = capsys.readouterr().err
     w = window()
-    assert w.load_protocol_file(protocol)
-    w.adjust_edits["k_a"].setText("50")
-    w.adjust_edits["k_a"].editingFinished.emit()
-    shown = w.adjust_error.text()
+    assert w.protocol_panel.load_file(protocol)
+    w.protocol_panel.adjust_edits["k_a"].setText("50")
+    w.protocol_panel.adjust_edits["k_a"].editingFinished.emit()
+    shown = w.protocol_panel.adjust_error.text()
     reason = shown.partition("refused: ")[2]
     assert reason and reason in said
-    assert w.protocol.parameters.k_a == 12.0
+    assert w.protocol_panel.protocol.parameters.k_a == 12.0
 
 
 @pytest.mark.parametrize("command", ["run", "gui"])
@@ -184,12 +184,13 @@ def test_a_missing_variability_file_is_refused_at_start(command, protocol, tmp_p
 
 def test_a_protocol_changed_on_disk_is_read_again_not_run(qtbot, window, protocol):
     w = window()
-    assert w.load_protocol_file(protocol)
+    assert w.protocol_panel.load_file(protocol)
     w.connect_bench()
-    qtbot.waitUntil(lambda: w.monitor is not None and w.monitor.device is not None,
+    qtbot.waitUntil(lambda: w.bench.monitor is not None and w.bench.monitor.device is not None,
                     timeout=15000)
     protocol.write_text(PROTOCOL.replace("repetitions = 2", "repetitions = 3"))
     w.start_run()
     assert w.worker is None
     assert "changed since it was chosen" in w.messages.toPlainText()
-    assert w.protocol.repetitions == 3  # what Start would now run is what the form shows
+    # what Start would now run is what the form shows
+    assert w.protocol_panel.protocol.repetitions == 3

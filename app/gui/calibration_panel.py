@@ -11,12 +11,13 @@ from pathlib import Path
 
 from PySide6 import QtCore, QtWidgets
 
+from app.gui.builders import button
+from app.gui.formats import MM
 from app.run_setup import BenchChoice, ni_backend_for
 from daq import calibration
 from daq.channels import ChannelKind, ChannelMap, load_channel_map
 from daq.errors import DaqError
 
-MM = 1e3
 STALE = "#a05a00"
 
 
@@ -50,9 +51,9 @@ class CalibrationPanel(QtWidgets.QGroupBox):
         self.warning.setStyleSheet(f"color: {STALE};")
         layout.addWidget(self.warning)
         row = QtWidgets.QHBoxLayout()
-        self.tare_button = self._button("Tare…", "tare", self.tare)
-        self.laser_button = self._button("Laser two-point…", "laser_calibration", self.laser)
-        self.shunt_button = self._button("Shunt check", "shunt_check", self.shunt)
+        self.tare_button = button("Tare…", "tare", self.tare)
+        self.laser_button = button("Laser two-point…", "laser_calibration", self.laser)
+        self.shunt_button = button("Shunt check", "shunt_check", self.shunt)
         self.buttons = (self.tare_button, self.laser_button, self.shunt_button)
         for b in self.buttons:
             b.setToolTip(self.unavailable or "measures through the NI backend and writes the "
@@ -60,12 +61,6 @@ class CalibrationPanel(QtWidgets.QGroupBox):
             row.addWidget(b)
         layout.addLayout(row)
         self.show_status()
-
-    def _button(self, text: str, name: str, slot) -> QtWidgets.QPushButton:
-        button = QtWidgets.QPushButton(text)
-        button.setObjectName(name)
-        button.clicked.connect(slot)
-        return button
 
     @property
     def real(self) -> bool:

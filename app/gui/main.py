@@ -69,17 +69,19 @@ def screenshot(options: GuiOptions, path: Path,
     window.resize(1600, 1000)
     window.show()
     try:
-        window.note_edit.setText("screenshot run (cdpr-bench gui --screenshot), aborted")
-        window.note_edit.home(False)  # the note's start in view, not its end
+        note = window.operator_panel.note_edit
+        note.setText("screenshot run (cdpr-bench gui --screenshot), aborted")
+        note.home(False)  # the note's start in view, not its end
         window.connect_bench()
-        _wait(app, lambda: window.monitor is not None and window.monitor.device is not None,
+        bench = window.bench
+        _wait(app, lambda: bench.monitor is not None and bench.monitor.device is not None,
               "connecting", 30.0)
-        _wait(app, lambda: window.monitor.live.samples_written > 300, "reading", 30.0)
-        window.zero_lasers()
+        _wait(app, lambda: bench.monitor.live.samples_written > 300, "reading", 30.0)
+        bench.zero()
         window.start_run()
 
         def decaying() -> bool:
-            acq = window._acq
+            acq = window.acquisition
             if acq is None or acq.release_index is None:
                 return window.worker is None
             since = (acq.live.samples_written - acq.release_index) / acq.channels.rate_hz
@@ -88,7 +90,7 @@ def screenshot(options: GuiOptions, path: Path,
         _wait(app, decaying, "the decay", SCREENSHOT_TIMEOUT_S)
         if window.worker is None:
             raise RuntimeError("screenshot: the run ended before the decay (see the log)")
-        window.decay_view.draw_overview()
+        window.run_tab.decay_view.draw_overview()
         for _ in range(5):
             app.processEvents()
         if not window.grab().save(str(path)):

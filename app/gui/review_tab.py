@@ -9,8 +9,9 @@ from pathlib import Path
 
 from PySide6 import QtCore, QtWidgets
 
+from app.gui.formats import MM, fmt
 from app.gui.review import Review, load_review
-from app.gui.views import MM, OverlayPlot, fmt
+from app.gui.views import OverlayPlot
 from daq.reader import RecordingFormatError
 
 

@@ -6,16 +6,14 @@ as a min/max envelope. Lengths are shown in mm, forces in N; SI inside.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtWidgets
 
 from app.gui.envelope import MinMaxEnvelope
+from app.gui.formats import MM, signed
 from daq.channels import ChannelKind, ChannelMap
 
-MM = 1e3
 PENS = {"z1": pg.mkPen("#1f5fbf", width=1), "z2": pg.mkPen("#d07a00", width=1),
         "sim": pg.mkPen((20, 20, 20, 170), width=1, style=QtCore.Qt.PenStyle.DashLine),
         "band": pg.mkPen("#2a9d3a", width=1, style=QtCore.Qt.PenStyle.DotLine),
@@ -24,24 +22,6 @@ TENSION_COLOURS = ("#7b2d8b", "#b03060", "#2f7f7f", "#5a6b1f")
 GOOD, WARN, BAD = "#c8f0c8", "#ffe4a8", "#ffb3b3"
 
 pg.setConfigOptions(antialias=False, background="w", foreground="k")
-
-
-def fmt(value: float | None, digits: int = 2) -> str:
-    """A number for a table cell; an em dash for none."""
-    return "—" if value is None else f"{value:.{digits}f}"
-
-
-def signed(value: float, digits: int) -> str:
-    """A signed number rounded to ``digits``, never "-0.00"."""
-    return f"{float(np.round(value, digits)) + 0.0:+.{digits}f}"
-
-
-def shown_path(path: str | Path) -> str:
-    """A path as the operator reads it: relative to the working folder when inside it."""
-    try:
-        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
-    except ValueError:
-        return str(path)
 
 
 def display_unit(kind: ChannelKind) -> tuple[str, float]:

@@ -1,0 +1,463 @@
+"""The window's decisions, without Qt: the run state and its transitions, which controls each
+state enables, and the texts the operator reads (guidance, the run's figures, a run's outcome,
+the bench, the protocol, the results). The widgets show what this module says."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from analysis import Parameters, cables
+from app.gui.formats import MM, fmt, shown_path
+from app.protocol import Adjustable, Protocol, Release
+from app.run_setup import BenchChoice
+from app.runner import RepetitionResult, RunnerStage, RunSummary, Verdict
+from daq.acquisition import Phase
+from daq.backend import DeviceInfo
+from daq.errors import DaqError
+
+HOLD_TOLERANCE = 0.1
+"""The z1 gauge is green within this fraction of the release displacement."""
+
+# -- the run state ----------------------------------------------------------------------------
+
+
+class RunState(enum.Enum):
+    IDLE = "idle"
+    """No backend connected."""
+    CONNECTED = "connected"
+    """The idle monitor reads the bench; nothing is recorded."""
+    ARMED = "armed"
+    """A run started: zeroing, waiting for the displacement, holding before the release."""
+    RECORDING = "recording"
+    """Released: the free decay is being recorded."""
+    ANALYSING = "analysing"
+    DONE = "done"
+    ABORTED = "aborted"
+    FAILED = "failed"
+
+    @property
+    def running(self) -> bool:
+        return self in (RunState.ARMED, RunState.RECORDING, RunState.ANALYSING)
+
+    @property
+    def connected(self) -> bool:
+        return self is not RunState.IDLE
+
+
+@dataclass(frozen=True)
+class Controls:
+    """Which controls are enabled."""
+
+    choose_work: bool
+    """The protocol, its fields, the operator, the note, the manual-release box."""
+    connect: bool
+    disconnect: bool
+    zero: bool
+    calibrate: bool
+    start: bool
+    release: bool
+    abort: bool
+    open_recording: bool
+
+
+def controls(state: RunState, *, manual_release: bool, holding: bool, protocol_ok: bool,
+             backend: bool, calibrating: bool, aborting: bool) -> Controls:
+    """The enabled controls in ``state``. ``holding``: the end effector is displaced and held
+    (the Release button's moment); ``protocol_ok``: the chosen work is valid; ``backend``: the
+    window has a bench to connect to; ``calibrating``: a calibration measurement has the
+    hardware; ``aborting``: an abort was asked and the run is closing its files."""
+    idle_connected = state.connected and not state.running
+    free = not calibrating
+    return Controls(
+        choose_work=not state.running and free,
+        connect=state is RunState.IDLE and protocol_ok and backend,
+        disconnect=idle_connected and free,
+        zero=idle_connected and free,
+        calibrate=idle_connected,
+        start=idle_connected and protocol_ok and free,
+        release=state is RunState.ARMED and manual_release and holding,
+        abort=state.running and not aborting,
+        open_recording=not state.running,
+    )
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """How a run ended, as the window says it."""
+
+    state: RunState
+    message: str
+    report: Path | None
+    """The run's report; None when the run failed before writing one."""
+
+    @property
+    def error(self) -> bool:
+        return self.state is RunState.FAILED
+
+    @property
+    def guidance(self) -> str:
+        return f"Run {self.state.value}. See Results; Start runs the protocol again."
+
+
+def run_outcome(summary: RunSummary | None, error: BaseException | None,
+                report: Path | None) -> RunOutcome:
+    """The state a finished run leaves and its last message: what failed first and what to do
+    next, not only "not all passed"."""
+    if error is not None or summary is None:
+        return RunOutcome(RunState.FAILED,
+                          f"the run failed: {type(error).__name__}: {error}", None)
+    verdicts = [r.verdict for p in summary.protocols for r in p.repetitions]
+    errors = [r for p in summary.protocols for r in p.repetitions if r.verdict is Verdict.ERROR]
+    if summary.aborted:
+        state, said = RunState.ABORTED, "stopped by the operator; the recordings so far are kept"
+    elif errors:
+        state = RunState.FAILED
+        said = (f"{len(errors)} of {len(verdicts)} repetitions ended in an error (first: "
+                f"{'; '.join(errors[0].reasons)}); check the bench, then Start again")
+    else:
+        state = RunState.DONE
+        said = "all passed" if summary.all_passed else "not all passed"
+    return RunOutcome(state, f"run {state.value}: {said}; report {report}", report)
+
+
+class Presenter:
+    """The run state machine: ``state``, and whether an abort is under way."""
+
+    def __init__(self) -> None:
+        self.state = RunState.IDLE
+        self.aborting = False
+
+    def connected(self) -> None:
+        self.state = RunState.CONNECTED
+
+    def disconnected(self) -> None:
+        """The operator disconnected, or the monitor lost the bench."""
+        self.state = RunState.IDLE
+
+    def run_started(self) -> None:
+        self.state = RunState.ARMED
+        self.aborting = False
+
+    def abort_requested(self) -> None:
+        self.aborting = True
+
+    def run_progressed(self, stage: RunnerStage | None, phase: Phase | None) -> None:
+        """The worker's latest stage and the acquisition's phase (None: none yet); the state
+        stays while neither says more."""
+        if stage is RunnerStage.ANALYSING:
+            self.state = RunState.ANALYSING
+        elif phase is not None and phase is not Phase.DONE:
+            self.state = RunState.RECORDING if phase is Phase.DECAY else RunState.ARMED
+
+    def run_finished(self, summary: RunSummary | None, error: BaseException | None,
+                     report: Path | None) -> RunOutcome:
+        outcome = run_outcome(summary, error, report)
+        self.state = outcome.state
+        self.aborting = False
+        return outcome
+
+    def controls(self, *, phase: Phase | None, manual_release: bool, protocol_ok: bool,
+                 backend: bool, calibrating: bool) -> Controls:
+        """``phase``: the current acquisition's (None: no acquisition); the Release button's
+        moment is its hold (``Phase.ARMED``)."""
+        return controls(self.state, manual_release=manual_release, holding=phase is Phase.ARMED,
+                        protocol_ok=protocol_ok, backend=backend, calibrating=calibrating,
+                        aborting=self.aborting)
+
+
+def status_state(state: RunState) -> str:
+    return f"state: {state.value}"
+
+
+# -- the run, live ----------------------------------------------------------------------------
+
+IDLE_GUIDANCE = "Choose a protocol, connect, then Start."
+NO_DECAY_YET = "decay recorded: 0 s of at most —"
+ABORT_REQUESTED = "abort requested: the current recording is closed as aborted"
+
+
+def guidance(phase: Phase, repetition: int, repetitions: int, displacement_m: float, *,
+             manual_release: bool) -> str:
+    """What the operator does now, in the acquisition's ``phase``."""
+    hold = f"{displacement_m * MM:+.0f} mm"
+    said = {
+        Phase.STARTING: "Starting the acquisition…",
+        Phase.ZEROING: "Zeroing: keep the end effector at rest.",
+        Phase.WAITING: f"Displace the end effector (and the damper mass) to {hold} and hold.",
+        Phase.ARMED: (f"Holding at {hold}: press Release to let go." if manual_release
+                      else f"Holding at {hold}: release when steady."),
+        Phase.DECAY: "Released: recording the free decay. Hands off the bench.",
+        Phase.DONE: "Repetition recorded.",
+    }[phase]
+    return f"Repetition {repetition}/{repetitions}: {said}"
+
+
+def stage_guidance(stage: RunnerStage | None, repetition: int) -> str | None:
+    """What the runner's ``stage`` says over the acquisition's guidance (None: nothing)."""
+    if stage is RunnerStage.ANALYSING:
+        return f"Analysing repetition {repetition}…"
+    return None
+
+
+@dataclass(frozen=True)
+class RunDisplay:
+    """Everything the run tab and the status bar say about the repetition in progress."""
+
+    guidance: str
+    holding: bool
+    """The operator should be at the hold target (the z1 gauge is coloured)."""
+    labels: dict[str, str]
+    """repetition, elapsed, since_release, amplitude, expected."""
+    decay_permille: int
+    """The duration bar: the decay recorded, in thousandths of the longest allowed."""
+    decay_text: str
+    status_time: str
+    status_samples: str
+
+
+def run_display(phase: Phase, repetition: int, repetitions: int, *, written: int,
+                rate_hz: float, release_index: int | None, amplitude_m: float,
+                nominal_s: float | None, release: Release, manual_release: bool) -> RunDisplay:
+    """``written``: samples acquired so far; ``release_index``: the release's sample (None:
+    not yet); ``amplitude_m``: the largest |z1| of the last second; ``nominal_s``: the model's
+    settling time for the protocol (None: unknown)."""
+    since = None if release_index is None else (written - release_index) / rate_hz
+    if nominal_s is None:
+        expected = "expected settling: —"
+    else:
+        left = "" if since is None else f", about {max(0.0, nominal_s - since):.0f} s to go"
+        expected = f"expected settling (model) {nominal_s:.0f} s{left}"
+    labels = {
+        "repetition": f"repetition {repetition}/{repetitions}",
+        "elapsed": f"elapsed {written / rate_hz:.1f} s",
+        "since_release": "since release —" if since is None else f"since release {since:.1f} s",
+        "amplitude": f"amplitude {amplitude_m * MM:.3f} mm (last 1 s)",
+        "expected": expected,
+    }
+    decayed = since or 0.0
+    remaining = release.max_duration_s - decayed
+    return RunDisplay(
+        guidance=guidance(phase, repetition, repetitions, release.displacement_m,
+                          manual_release=manual_release),
+        holding=phase in (Phase.WAITING, Phase.ARMED),
+        labels=labels,
+        decay_permille=int(min(1.0, decayed / release.max_duration_s) * 1000),
+        decay_text=(f"decay recorded: {decayed:.0f} s of at most "
+                    f"{release.max_duration_s:g} s"),
+        status_time=f"elapsed {written / rate_hz:.0f} s, remaining ≤ {remaining:.0f} s",
+        status_samples=f"recorded: {written} samples",
+    )
+
+
+NO_LOST_SAMPLES = "lost samples: 0"
+
+
+def lost_samples(error: DaqError | None) -> str | None:
+    """The status bar's alarm when an acquisition ended on a gap or an overflow (it stops
+    there: the samples after the fault are not recorded); None for any other ending."""
+    if error is not None and error.kind in ("gap", "overflow"):
+        return f"lost samples: from sample {error.sample_index} ({error.kind})"
+    return None
+
+
+def run_started_message(protocol: Protocol, out: Path) -> str:
+    return f"run started: {protocol.name}, {protocol.repetitions} repetitions -> {out}"
+
+
+def zeroing_message(repetition: int, repetitions: int) -> str:
+    return f"repetition {repetition}/{repetitions}: zeroing"
+
+
+def release_message(repetition: int, repetitions: int, at_s: float) -> str:
+    return (f"repetition {repetition}/{repetitions}: release detected at {at_s:.2f} s "
+            "(the decay is recorded)")
+
+
+def changed_on_disk(protocol: Protocol) -> str:
+    return (f"not started: {shown_path(protocol.path)} changed since it was chosen and is read "
+            "again: check it, then Start")
+
+
+def out_root_line(out_root: Path) -> str:
+    return f"recordings go to a new folder in {out_root}"
+
+
+def out_folder_line(out: Path) -> str:
+    return f"recordings: {out}"
+
+
+# -- the bench --------------------------------------------------------------------------------
+
+NOT_CONNECTED = "not connected"
+CONNECTING = "connecting…"
+IN_USE = "in use by the run (read again when it ends)"
+
+
+def bench_line(choice: BenchChoice | None, channel_map: str | Path) -> str:
+    """Which backend the window drives, and the channel map."""
+    if choice is None:
+        what = "none, review only (start with --simulated-hardware or --backend ni to run tests)"
+    elif choice.simulated:
+        speed = "max" if math.isinf(choice.speed) else f"x{choice.speed:g}"
+        what = f"simulated bench (decay at speed {speed}; seed {choice.seed})"
+    else:
+        what = "NI-DAQmx" + (f" via gRPC {choice.ni_grpc}" if choice.ni_grpc
+                             else " (local driver)")
+    return f"backend: {what}; channel map {shown_path(channel_map)}"
+
+
+def _devices(device: DeviceInfo) -> str:
+    return ", ".join(f"{name}: {product}" for name, product in device.devices.items())
+
+
+def devices_line(device: DeviceInfo) -> str:
+    return f"{device.backend}: {_devices(device)}\n{device.synchronisation}"
+
+
+def connected_message(device: DeviceInfo) -> str:
+    return f"connected: {_devices(device)}"
+
+
+def monitor_lost(error: DaqError | None) -> tuple[str, str]:
+    """The message (with what to do next) and the devices line when the monitor stopped."""
+    why = error or "the monitor stopped"
+    return (f"bench: {why}. Check the bench and its connection, then press Connect again.",
+            f"not connected: {why}")
+
+
+def monitor_samples(samples: int) -> str:
+    return f"monitor: {samples} samples"
+
+
+def zeroed_message(offsets: dict[str, float]) -> str:
+    lasers = ", ".join(f"{name} {value * MM:+.3f} mm" for name, value in offsets.items()
+                       if name in ("z1", "z2"))
+    return f"lasers zeroed (offsets {lasers}); each repetition zeroes again at rest"
+
+
+def pretension_targets(parameters: Parameters) -> tuple[np.ndarray, str]:
+    """The four corner tensions at rest, and how they follow from the parameters."""
+    p = parameters
+    targets = cables.corner_tensions(0.0, 0.0, p.k_c, p.b_c, p.T_w, p.l_o, p.f_pt)
+    return targets, (
+        f"targets at rest from the protocol's parameters: upper corners 2 (f_pt + T_w) = "
+        f"{targets[0]:.2f} N, lower 2 f_pt = {targets[2]:.2f} N (each load cell carries two "
+        "of the eight cable segments)")
+
+
+def gauge_target(release: Release) -> tuple[float, float]:
+    """The z1 gauge's hold target and tolerance (m)."""
+    return release.displacement_m, HOLD_TOLERANCE * release.displacement_m
+
+
+# -- the protocol -----------------------------------------------------------------------------
+
+
+def protocol_html(p: Protocol) -> str:
+    r = p.release
+    return (f"<b>{p.title}</b><br>{p.description}<br>model <b>{p.model.value}</b>; "
+            f"{p.repetitions} repetitions; release from {r.displacement_m * MM:+.1f} mm, "
+            f"band {r.band:.0%}, at most {r.max_duration_s:g} s, stop {r.settle_margin_s:g} s "
+            f"after settling<br>acceptance: {p.acceptance.describe()}<br>"
+            f"<span style='color:#666'>{shown_path(p.path)}</span>")
+
+
+def fixed_parameters(p: Protocol) -> str:
+    adjustable = {a.name for a in p.adjustable}
+    values = ", ".join(f"{name} = {value:g} {Parameters.unit(name)}"
+                       for name, value in p.parameters.as_dict().items()
+                       if name not in adjustable)
+    return f"fixed parameters: {values}"
+
+
+def invalid_protocol_html(error: str) -> str:
+    return f"<b>invalid protocol</b>: {error}"
+
+
+def invalid_protocol_message(path: Path, error: str) -> str:
+    return f"protocol {path.name} is invalid: {error}"
+
+
+def refused_protocol_html(error: Exception) -> str:
+    return f"<b>refused</b>: {error}"
+
+
+def adjustable_label(adj: Adjustable) -> str:
+    return f"{adj.name} ({Parameters.unit(adj.name)}), [{adj.minimum:g}, {adj.maximum:g}]"
+
+
+def adjustable_tooltip(adj: Adjustable) -> str:
+    return (f"{Parameters.description(adj.name)}; allowed [{adj.minimum:g}, {adj.maximum:g}] "
+            f"{Parameters.unit(adj.name)}")
+
+
+def adjustment_refused(name: str, text: str, reason: str) -> str:
+    return f"{name} = {text!r} refused: {reason}"
+
+
+def adjustment_set(name: str, value: float) -> str:
+    return f"{name} set to {value:g} {Parameters.unit(name)}"
+
+
+# -- the results ------------------------------------------------------------------------------
+
+REPETITION_COLUMNS = ("test", "settling (s)", "simulated (s)", "RMS residual (mm)", "verdict",
+                      "why", "recording")
+
+
+def repetition_cells(rep: RepetitionResult) -> list[str]:
+    """One row of the repetitions table, in the order of ``REPETITION_COLUMNS``."""
+    rms = None if rep.rms_residual_m is None else rep.rms_residual_m * MM
+    return [str(rep.index), fmt(rep.settling_time_s), fmt(rep.simulated_settling_time_s),
+            fmt(rms, 3), rep.verdict.value, "; ".join(rep.reasons), Path(rep.path).name]
+
+
+def verdict_colour(verdict: Verdict) -> str | None:
+    """A verdict's cell background: none for a pass, red for an error, amber otherwise."""
+    if verdict is Verdict.PASS:
+        return None
+    return "#ffb3b3" if verdict is Verdict.ERROR else "#ffe4a8"
+
+
+def repetition_message(rep: RepetitionResult) -> str:
+    return f"repetition {rep.index}: {rep.verdict.value}: {'; '.join(rep.reasons)} -> {rep.path}"
+
+
+def table2_rows(repetitions: int) -> list[str]:
+    return ["Simulated", *[f"Test {k}" for k in range(1, repetitions + 1)]]
+
+
+def table2_column(simulated_s: float | None, repetitions: int,
+                  results: list[RepetitionResult], *, final: bool) -> list[str]:
+    """The Table 2-like column: simulated, then each test (blank until it finishes;
+    ``final``: the ones not run say so); a test without a settling time shows its verdict."""
+    cells = [fmt(simulated_s)]
+    for k in range(1, repetitions + 1):
+        rep = next((r for r in results if r.index == k), None)
+        cells.append(("not run" if final else "") if rep is None else (
+            rep.verdict.value if rep.settling_time_s is None else fmt(rep.settling_time_s)))
+    return cells
+
+
+def decay_title(rep: RepetitionResult) -> str:
+    """The overlay plot's title for one repetition."""
+    if rep.decay is None:
+        return f"test {rep.index}: {rep.verdict.value}, no decay recorded"
+
+    def seconds(value: float | None) -> str:
+        return "none" if value is None else f"{fmt(value)} s"
+
+    return (f"test {rep.index}: {rep.verdict.value}, settling {seconds(rep.settling_time_s)} "
+            f"(simulated {seconds(rep.simulated_settling_time_s)})")
+
+
+def settling_band_m(rep: RepetitionResult, band: float) -> float | None:
+    """The settling band (m) about the equilibrium: ``band`` of the measured release."""
+    if rep.release_displacement_m is None:
+        return None
+    return band * abs(rep.release_displacement_m)

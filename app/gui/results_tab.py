@@ -1,0 +1,125 @@
+"""The Results tab: the protocol's Table 2-like column, the repetitions (select one to see its
+decay over the simulation), and the run's report."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from app.gui import presenter as say
+from app.gui.builders import button, group, label
+from app.gui.views import OverlayPlot
+from app.protocol import Protocol
+from app.runner import RepetitionResult, Verdict
+
+PATH_COLUMN = say.REPETITION_COLUMNS.index("recording")
+WHY_COLUMN = say.REPETITION_COLUMNS.index("why")
+VERDICT_COLUMN = say.REPETITION_COLUMNS.index("verdict")
+
+
+class ResultsTab(QtWidgets.QWidget):
+    """``message(text, error=...)`` reports each repetition to the window."""
+
+    def __init__(self, message: Callable[..., None], parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent)
+        self._message = message
+        self.results: list[RepetitionResult] = []
+        self.report_path: Path | None = None
+        self._band = 0.0
+        layout = QtWidgets.QGridLayout(self)
+        self.table2 = QtWidgets.QTableWidget(0, 1)
+        self.table2.setObjectName("table2")
+        self.table2.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.table2.setMaximumWidth(260)
+        t2_box, t2_layout = group("Settling times (s), like Table 2")
+        t2_box.setMaximumWidth(300)
+        t2_layout.addWidget(self.table2)
+        layout.addWidget(t2_box, 0, 0)
+        self.rep_table = QtWidgets.QTableWidget(0, len(say.REPETITION_COLUMNS))
+        self.rep_table.setObjectName("repetitions")
+        self.rep_table.setHorizontalHeaderLabels(list(say.REPETITION_COLUMNS))
+        self.rep_table.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.rep_table.setSelectionBehavior(QtWidgets.QAbstractItemView.SelectionBehavior.SelectRows)
+        # "why" takes the room left (elided, whole in its tooltip): the recording stays in view
+        self.rep_table.horizontalHeader().setSectionResizeMode(
+            WHY_COLUMN, QtWidgets.QHeaderView.ResizeMode.Stretch)
+        self.rep_table.itemSelectionChanged.connect(self._show_selected)
+        rep_box, rep_layout = group("Repetitions (select one to see its decay)")
+        rep_layout.addWidget(self.rep_table)
+        report_row = QtWidgets.QHBoxLayout()
+        self.report_label = label("report: none yet", name="report_label")
+        self.open_report_button = button("Open report", "open_report", self.open_report)
+        self.open_report_button.setEnabled(False)
+        report_row.addWidget(self.report_label, 1)
+        report_row.addWidget(self.open_report_button)
+        rep_layout.addLayout(report_row)
+        layout.addWidget(rep_box, 0, 1)
+        self.plot = OverlayPlot("measured decay over the simulation from its release")
+        layout.addWidget(self.plot, 1, 0, 1, 2)
+        layout.setRowStretch(1, 2)
+        layout.setColumnStretch(1, 1)
+
+    def reset(self, band: float) -> None:
+        """No results: the next ones are of a protocol with the settling ``band``."""
+        self._band = band
+        self.results = []
+        self.rep_table.setRowCount(0)
+        self.table2.setRowCount(0)
+        self.plot.clear_decay()
+
+    def add(self, rep: RepetitionResult) -> None:
+        """A finished repetition: its row, selected (its decay shown), and its message."""
+        self.results.append(rep)
+        row = self.rep_table.rowCount()
+        self.rep_table.insertRow(row)
+        colour = say.verdict_colour(rep.verdict)
+        for col, text in enumerate(say.repetition_cells(rep)):
+            item = QtWidgets.QTableWidgetItem(text)
+            item.setToolTip(rep.path if col == PATH_COLUMN else text)
+            if col == VERDICT_COLUMN and colour is not None:
+                item.setBackground(QtGui.QColor(colour))
+            self.rep_table.setItem(row, col, item)
+        for col in range(self.rep_table.columnCount()):
+            if col != WHY_COLUMN:
+                self.rep_table.resizeColumnToContents(col)
+        self._message(say.repetition_message(rep), error=rep.verdict is Verdict.ERROR)
+        self.rep_table.selectRow(row)
+
+    def fill_table2(self, protocol: Protocol, simulated_s: float | None,
+                    repetitions: list[RepetitionResult], *, final: bool) -> None:
+        """The Table 2-like column of ``protocol`` (``final``: the run is over)."""
+        self.table2.setColumnCount(1)
+        self.table2.setHorizontalHeaderLabels([protocol.name])
+        rows = say.table2_rows(protocol.repetitions)
+        self.table2.setRowCount(len(rows))
+        self.table2.setVerticalHeaderLabels(rows)
+        cells = say.table2_column(simulated_s, protocol.repetitions, repetitions, final=final)
+        for row, text in enumerate(cells):
+            self.table2.setItem(row, 0, QtWidgets.QTableWidgetItem(text))
+
+    def set_report(self, path: Path) -> None:
+        self.report_path = path
+        self.report_label.setText(f"report: {path}")
+        self.open_report_button.setEnabled(True)
+
+    @QtCore.Slot()
+    def open_report(self) -> None:
+        if self.report_path is not None:
+            QtGui.QDesktopServices.openUrl(QtCore.QUrl.fromLocalFile(str(self.report_path)))
+
+    @QtCore.Slot()
+    def _show_selected(self) -> None:
+        rows = {i.row() for i in self.rep_table.selectedItems()}
+        if len(rows) != 1 or min(rows) >= len(self.results):
+            return
+        rep = self.results[min(rows)]
+        d = rep.decay
+        if d is None:
+            self.plot.clear_decay()
+        else:
+            self.plot.show_decay(d.t, d.z1 - d.z_eq, None if d.z2 is None else d.z2 - d.z_eq,
+                                 rep.simulated_z1, say.settling_band_m(rep, self._band),
+                                 rep.settling_time_s)
+        self.plot.set_title(say.decay_title(rep))
