@@ -25,6 +25,7 @@ from app.gui.review_tab import ReviewTab
 from app.gui.run_controls import RunControls
 from app.gui.run_tab import RunTab
 from app.gui.setup_tab import SetupTab
+from app.gui.status_line import StatusLine
 from app.gui.worker import RunWorker
 from app.outputs import claim_default_folder
 from app.protocol import Protocol
@@ -156,15 +157,7 @@ class MainWindow(QtWidgets.QMainWindow):
         splitter.setStretchFactor(1, 1)
         self.setCentralWidget(splitter)
 
-        bar = self.statusBar()
-        self.status_state = QtWidgets.QLabel()
-        self.status_time = QtWidgets.QLabel()
-        self.status_samples = QtWidgets.QLabel()
-        self.status_lost = QtWidgets.QLabel(say.NO_LOST_SAMPLES)
-        for w in (self.status_state, self.status_time, self.status_samples, self.status_lost):
-            w.setMinimumWidth(150)
-            bar.addPermanentWidget(w)
-        bar.addPermanentWidget(QtWidgets.QLabel(f"log: {o.log_path}"))
+        self.status = StatusLine(self.statusBar(), o.log_path)
 
     # -- messages -----------------------------------------------------------------------------
 
@@ -204,7 +197,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.run_controls.abort_button.setEnabled(c.abort)
         self.review_tab.open_button.setEnabled(c.open_recording)
         self.open_recording_action.setEnabled(c.open_recording)
-        self.status_state.setText(say.status_state(p.state))
+        self.status.state.setText(say.status_state(p.state))
 
     # -- the protocol -------------------------------------------------------------------------
 
@@ -264,7 +257,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self._refresh_controls()
             return
         self.setup_tab.show_values(reading.values, reading.channels)
-        self.status_samples.setText(say.monitor_samples(reading.samples))
+        self.status.samples.setText(say.monitor_samples(reading.samples))
         if reading.values is not None:
             self.run_tab.gauge.show_z1(float(reading.values[reading.channels.index("z1")]))
 
@@ -338,8 +331,7 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         self.worker = RunWorker(prepared, out)
         self.results_tab.reset(protocol.release.band)
-        self.status_lost.setText(say.NO_LOST_SAMPLES)
-        self.status_lost.setStyleSheet("")
+        self.status.reset_lost()
         self.run_controls.out_label.setText(say.out_folder_line(out))
         self.acquisition = None
         self.bench.show_devices(say.IN_USE)
@@ -384,10 +376,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if acq is not None:
             self._draw_acquisition(acq, protocol, nominal, snap.repetition, snap.repetitions)
         result = None if self.acquisition is None else self.acquisition.result
-        lost = say.lost_samples(None if result is None else result.error)
-        if lost is not None and lost != self.status_lost.text():
-            self.status_lost.setText(lost)
-            self.status_lost.setStyleSheet("color: #b00000;")
+        self.status.show_lost(say.lost_samples(None if result is None else result.error))
         stage_guidance = say.stage_guidance(snap.stage, snap.repetition)
         if stage_guidance is not None:
             self.run_tab.guidance.setText(stage_guidance)
@@ -409,8 +398,8 @@ class MainWindow(QtWidgets.QMainWindow):
                                   nominal_s=nominal, release=protocol.release,
                                   manual_release=self.run_controls.by_hand)
         self.run_tab.show(display, figures.z1_m)
-        self.status_time.setText(display.status_time)
-        self.status_samples.setText(display.status_samples)
+        self.status.time.setText(display.status_time)
+        self.status.samples.setText(display.status_samples)
 
     def _finish_run(self, worker: RunWorker) -> None:
         self.worker = None
@@ -425,7 +414,7 @@ class MainWindow(QtWidgets.QMainWindow):
                                              list(p.repetitions), final=True)
         self.run_tab.finish(outcome.guidance)
         self.tabs.setCurrentIndex(RESULTS_TAB)
-        self.status_time.setText("")
+        self.status.time.setText("")
         self.bench.stop()
         self._start_monitor()
         self._refresh_controls()
