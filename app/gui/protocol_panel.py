@@ -63,7 +63,7 @@ class ProtocolPanel(QtWidgets.QGroupBox):
         if not paths:
             self._message(f"no protocol files in {self._dir}", error=True)
         for path in paths:
-            self._offer(path)
+            self._add_item(self.choice.add(path))
         if chosen is not None and self.load_file(chosen):
             return
         if self.choice.entries:
@@ -79,9 +79,9 @@ class ProtocolPanel(QtWidgets.QGroupBox):
             self._message(f"protocol refused: {err}", error=True)
             self.info.setText(say.refused_protocol_html(err))
             return False
-        known = len(self.choice.entries)
+        offered = len(self.choice.entries)
         index = self.choice.index_of(path)
-        if index == known:
+        if len(self.choice.entries) > offered:  # a new file: into the list too
             self._add_item(index)
         self._show_index(index)
         return True
@@ -97,9 +97,6 @@ class ProtocolPanel(QtWidgets.QGroupBox):
         """Read the chosen protocol's file again (it changed on disk) and show it."""
         self.choice.reload()
         self._show(self.choice.index)
-
-    def _offer(self, path: Path) -> None:
-        self._add_item(self.choice.add(path))
 
     def _add_item(self, index: int) -> None:
         entry = self.choice.entries[index]
