@@ -13,6 +13,8 @@ import pytest
 pytest.importorskip("PySide6")
 pytest.importorskip("pyqtgraph")
 
+from PySide6 import QtCore
+
 from app.cli.main import main as cli_main
 from app.gui.main import gui_logger
 from app.gui.presenter import RunState
@@ -83,7 +85,9 @@ def window(qtbot, tmp_path):
         w.show()
         return w
 
-    return make
+    yield make
+    # the closed windows go now, not when the garbage collector meets them in a later test
+    QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
 
 
 def start_in_window(qtbot, w: MainWindow, protocol: Path, k_a: str) -> None:
