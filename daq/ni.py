@@ -578,6 +578,39 @@ class NiBackend:
         ), configuring=True)
 
 
+
+@dataclass(frozen=True)
+class DeviceCheck:
+    """The devices the driver knows, and each one a channel map needs with its problems."""
+
+    present: dict[str, str]
+    """Device name -> product type of every device the driver knows."""
+    needed: dict[str, DeviceReport]
+    error: str | None
+    """Why the driver could not be asked (no driver, a server that does not answer), or None."""
+
+    @property
+    def ok(self) -> bool:
+        """The driver answered and every device the map needs is there and matches."""
+        return self.error is None and all(not r.problems for r in self.needed.values())
+
+
+def check_devices(channels: ChannelMap, *, grpc_address: str | None = None,
+                  allow_simulated_devices: bool = False, self_test: bool = False
+                  ) -> DeviceCheck:
+    """Ask the local driver (or the NI gRPC Device Server at ``grpc_address``) for its devices
+    and compare those ``channels`` needs with the bench file (``NiBackend.device_reports``);
+    a DAQmx error is the check's ``error``, not raised."""
+    backend = NiBackend(grpc_address=grpc_address,
+                        allow_simulated_devices=allow_simulated_devices)
+    try:
+        return DeviceCheck(backend.device_products(),
+                           backend.device_reports(channels, self_test=self_test), None)
+    except DaqError as err:
+        return DeviceCheck({}, {}, str(err))
+    finally:
+        backend.close()
+
 def _first_line(text: str) -> str:
     return text.strip().splitlines()[0] if text.strip() else ""
 

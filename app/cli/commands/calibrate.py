@@ -14,12 +14,15 @@ import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
 from daq import calibration
 from daq.channels import ChannelKind, ChannelMap, load_channel_map
 from daq.errors import ConfigurationError, DaqError
-from daq.ni import NiBackend
+
+if TYPE_CHECKING:
+    from daq.ni import NiBackend
 
 MAX_POSITION_MM = 1000.0
 
@@ -127,6 +130,8 @@ def run(args: argparse.Namespace, prompt: Callable[[str], str] | None = None) ->
 
 
 def _backend(args: argparse.Namespace) -> NiBackend:
+    from daq.ni import NiBackend
+
     return NiBackend(grpc_address=args.ni_grpc,
                      allow_simulated_devices=args.allow_simulated_devices)
 

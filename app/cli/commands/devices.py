@@ -7,9 +7,6 @@ import json
 from pathlib import Path
 
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
-from daq.channels import load_channel_map
-from daq.errors import ConfigurationError, DaqError
-from daq.ni import NiBackend
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -35,39 +32,35 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from daq.channels import load_channel_map
+    from daq.errors import ConfigurationError
+    from daq.ni import check_devices
+
     try:
         channels = load_channel_map(args.bench)
     except ConfigurationError as err:
         raise UsageError(str(err)) from err
-    backend = NiBackend(grpc_address=args.ni_grpc,
-                        allow_simulated_devices=args.allow_simulated_devices)
-    try:
-        present = backend.device_products()
-        reports = backend.device_reports(channels, self_test=args.self_test)
-        problem = None
-    except DaqError as err:
-        present, reports, problem = {}, {}, str(err)
-    finally:
-        backend.close()
+    found = check_devices(channels, grpc_address=args.ni_grpc,
+                          allow_simulated_devices=args.allow_simulated_devices,
+                          self_test=args.self_test)
     uses: dict[str, list[str]] = {}
     for spec in channels.channels:
         uses.setdefault(spec.device, []).append(f"{spec.name} {spec.physical_channel}")
-    ok = problem is None and all(not r.problems for r in reports.values())
     if args.json:
         needed = {name: {**r.as_dict(), "ok": not r.problems, "channels": uses[name]}
-                  for name, r in reports.items()}
-        print(json.dumps({"ok": ok, "error": problem, "devices": present, "needed": needed},
-                         indent=2))
-        return EXIT_OK if ok else EXIT_FAILED
-    if problem is not None:
-        print(f"cdpr-bench devices: {problem}")
+                  for name, r in found.needed.items()}
+        print(json.dumps({"ok": found.ok, "error": found.error, "devices": found.present,
+                          "needed": needed}, indent=2))
+        return EXIT_OK if found.ok else EXIT_FAILED
+    if found.error is not None:
+        print(f"cdpr-bench devices: {found.error}")
         return EXIT_FAILED
-    if not present:
+    if not found.present:
         print("no NI devices found")
-    for name, product in sorted(present.items()):
+    for name, product in sorted(found.present.items()):
         print(f"{name:12s} {product}")
     print(f"\nthe channel map {channels.source} needs:")
-    for name, r in sorted(reports.items()):
+    for name, r in sorted(found.needed.items()):
         state = "ok" if not r.problems else "PROBLEM: " + "; ".join(r.problems)
         if r.product:
             test = "FAILED" if r.self_test.startswith("failed") else r.self_test
@@ -77,4 +70,4 @@ def run(args: argparse.Namespace) -> int:
         else:
             print(f"  {name:12s} {r.expected_product:10s} {state}")
         print(f"  {'':12s} {', '.join(uses[name])}")
-    return EXIT_OK if ok else EXIT_FAILED
+    return EXIT_OK if found.ok else EXIT_FAILED

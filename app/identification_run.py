@@ -1,0 +1,175 @@
+"""Identification from recordings: each run's decay with its known settings, one joint fit of the
+shared parameters (``analysis.identification``), optionally each run alone, and a figure of the
+runs beside the fitted model. What ``cdpr-bench identify`` computes, callable from a script."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from analysis import ParameterError, Parameters, simulate
+from analysis.identification import (
+    DecayRecord,
+    Identification,
+    TensionCheck,
+    identify,
+    tension_check,
+    unidentifiable,
+)
+from app.decay import recorded_decay
+from app.errors import UsageError
+from app.plots import RepetitionCurves, plot_repetitions
+from app.recording_files import collect_recordings, unique_labels
+from daq.reader import open_recording, validate_recording
+from daq.variability import BenchTruth
+
+
+@dataclass(frozen=True)
+class RecordedDecays:
+    """The runs of some recordings, ready for identification, by run name (a unique label of
+    the file's path)."""
+
+    records: list[DecayRecord]
+    load_cells: dict[str, TensionCheck]
+    """k_c and f_pt from tension against displacement, for runs with the lower load cells."""
+    bench_truth: dict[str, BenchTruth]
+    """What a simulated bench really used, for runs it recorded."""
+
+
+@dataclass(frozen=True)
+class IdentificationRun:
+    """One identification over recordings: the joint fit, and each run alone if asked."""
+
+    decays: RecordedDecays
+    fit: tuple[str, ...]
+    """The parameters fitted (the default fit less those no recording can show)."""
+    joint: Identification
+    per_run: list[tuple[DecayRecord, Identification]]
+    not_fitted: dict[str, str]
+    """Parameters of the default fit left out because no recording can show them, and why."""
+
+    @property
+    def between_runs(self) -> dict[str, dict[str, float]] | None:
+        """The scatter of the separate fits (:func:`between_runs`); None for fewer than two."""
+        return between_runs(self.per_run, self.fit) if len(self.per_run) > 1 else None
+
+    @property
+    def converged(self) -> bool:
+        """The joint fit and every separate fit converged."""
+        return self.joint.success and all(one.success for _, one in self.per_run)
+
+
+def load_decays(paths: Iterable[Path], fit: Sequence[str], fixes: Sequence[str] = (), *,
+                f_pt_from_load_cells: bool = False) -> RecordedDecays:
+    """Decay records for identification from the recordings in ``paths`` (files or folders):
+    known settings from each file, the fitted ones from Table 1, ``fixes`` (``NAME=VALUE``)
+    for all; with ``f_pt_from_load_cells`` each run's f_pt from its own tension check. Every
+    file that cannot be used is named at once (UsageError), before any fitting."""
+    files = collect_recordings(paths)
+    if not files:
+        raise UsageError("no recordings found")
+    verdicts = [validate_recording(path) for path in files]
+    bad = [f"{v.path} ({v.verdict})" for v in verdicts if not v.ok]
+    if bad:
+        raise UsageError(f"{len(bad)} of {len(files)} recordings cannot be used: "
+                         + "; ".join(bad))
+    table1 = Parameters()
+    names = unique_labels(files)
+    records, checks, truths, no_release = [], {}, {}, []
+    for path in files:
+        name = names[path]
+        with open_recording(path) as rec:
+            decay = recorded_decay(rec)
+            if decay is None:
+                no_release.append(str(path))
+                continue
+            try:
+                settings = rec.parameters.replace(
+                    **{n: getattr(table1, n) for n in fit}).with_assignments(list(fixes))
+            except ParameterError as err:
+                raise UsageError(str(err)) from err
+            lower = [n for n in ("tension_3", "tension_4") if n in rec.channel_names]
+            if lower:
+                tension = np.mean([rec.signal(n)[rec.release_index:] for n in lower], axis=0)
+                checks[name] = tension_check(decay.t, decay.z1 - decay.z_eq, tension,
+                                             settings.l_o)
+            if f_pt_from_load_cells:
+                if name not in checks:
+                    raise UsageError(f"{path}: --f-pt-from-load-cells needs the lower load "
+                                     "cells (tension_3, tension_4), and this run has none")
+                try:
+                    settings = settings.replace(f_pt=checks[name].f_pt)
+                except ParameterError as err:
+                    raise UsageError(f"{path}: the load cells' f_pt: {err}") from err
+            truth = rec.bench_truth
+            if truth is not None:
+                truths[name] = truth
+            records.append(DecayRecord(rec.model, settings, decay.t, decay.z1, decay.z2, name))
+    if no_release:
+        raise UsageError(f"no release in {len(no_release)} recordings: {', '.join(no_release)}")
+    return RecordedDecays(records, checks, truths)
+
+
+def identify_recordings(paths: Iterable[Path], fit: Sequence[str], fixes: Sequence[str] = (),
+                        *, f_pt_from_load_cells: bool = False, per_run: bool = False,
+                        drop_unidentifiable: bool = False, plot: Path | None = None,
+                        note: Callable[[str], None] | None = None) -> IdentificationRun:
+    """Fit ``fit`` jointly to the recordings in ``paths`` (see :func:`load_decays` for the
+    settings of each run); with ``per_run`` also each run alone.
+
+    ``drop_unidentifiable`` leaves out, and tells ``note`` about, the parameters of ``fit``
+    that no recording can show; otherwise fitting one is a UsageError, as it is when one run
+    alone cannot show it (``per_run``). With ``plot`` (a new file) each run is drawn beside
+    the model with the fitted values."""
+    fit = tuple(fit)
+    decays = load_decays(paths, fit, fixes, f_pt_from_load_cells=f_pt_from_load_cells)
+    hidden = unidentifiable(decays.records, fit) if drop_unidentifiable else {}
+    for name, why in hidden.items():
+        if note is not None:
+            note(f"not fitting {name} ({why})")
+    fit = tuple(n for n in fit if n not in hidden)
+    _refuse_unidentifiable(decays.records, fit, "these recordings")
+    if per_run:
+        for rec in decays.records:
+            _refuse_unidentifiable([rec], fit, f"{rec.name} alone (--per-run)")
+    joint = identify(decays.records, fit)
+    alone = [(rec, identify([rec], fit)) for rec in decays.records] if per_run else []
+    if plot is not None:
+        _plot_fit(plot, decays.records, joint)
+    return IdentificationRun(decays, fit, joint, alone, hidden)
+
+
+def between_runs(fits: list[tuple[DecayRecord, Identification]],
+                 fit: Sequence[str]) -> dict[str, dict[str, float]]:
+    """Each parameter's mean over separate fits of the runs, the sample SD between them and the
+    standard error of that mean (SD / sqrt(n)): the uncertainty that includes the parameters'
+    drift from run to run, which one joint fit cannot show."""
+    out = {}
+    for n in fit:
+        values = np.array([one.values[n] for _, one in fits])
+        sd = float(np.std(values, ddof=1))
+        out[n] = {"mean": float(values.mean()), "sd": sd, "sem": sd / np.sqrt(values.size)}
+    return out
+
+
+def _refuse_unidentifiable(records: list[DecayRecord], fit: tuple[str, ...], which: str) -> None:
+    """UsageError naming every fitted parameter no record can show, and why."""
+    hidden = unidentifiable(records, fit)
+    if hidden:
+        raise UsageError("; ".join(f"--fit {n}: not identifiable from {which} ({why})"
+                                   for n, why in hidden.items()))
+
+
+def _plot_fit(path: Path, records: list[DecayRecord], fitted: Identification) -> None:
+    rows = []
+    for rec in records:
+        p = rec.parameters.replace(**fitted.values)
+        model = simulate(rec.model, p, z1_0=float(rec.z1[0]),
+                         z2_0=None if rec.z2 is None else float(rec.z2[0]),
+                         duration=rec.t[-1], rate=1 / (rec.t[1] - rec.t[0]))
+        rows.append(RepetitionCurves(rec.name, rec.t, rec.z1, rec.z2, model.z1,
+                                     0.05 * abs(float(rec.z1[0]))))
+    plot_repetitions(path, "measured and identified model", rows)
