@@ -8,9 +8,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
-from analysis import Model, Parameters, backbone, envelope, simulate
+from analysis import Model, Parameters, backbone, envelope, simulate, simulated_settling_time
+from app.batch_analysis import COLUMNS, analyse_recordings, settling_table
+from app.errors import UsageError
+from app.executors import ExecutorChoice
+from app.recording_files import collect_recordings, unique_labels
 from daq.acquisition import Acquisition, AcquisitionSettings
 from daq.channels import load_channel_map
 from daq.recording import RecordingWriter, RunMetadata
@@ -113,3 +118,60 @@ def test_files_of_the_same_name_in_two_folders_keep_both_results(tmp_path):
     summary = json.loads(fit.stdout)
     assert sorted(summary["rms_residual_m"]) == ["a__run", "b__run"]
     assert sorted(r["name"] for r in summary["runs"]) == ["a__run", "b__run"]
+
+
+# -- the same, from a script ------------------------------------------------------------------
+
+
+def test_a_script_analyses_files_in_their_order_with_progress(folder, tmp_path):
+    files = [folder / "notes.h5", folder / "tmd.h5", folder / "free.h5"]
+    seen = []
+    plots = tmp_path / "figures"
+    plots.mkdir()
+    rows = analyse_recordings(files, 0.05, plots, ExecutorChoice(workers=1),
+                              lambda done, total: seen.append((done, total)))
+    assert list(rows.columns) == COLUMNS and list(rows["file"]) == [str(f) for f in files]
+    assert seen == [(1, 3), (2, 3), (3, 3)]
+    assert list(rows["ok"]) == [False, True, True]
+    assert rows.loc[0, "reason"] == "not an HDF5 file"
+    for i, model in ((1, Model.TMD), (2, Model.FREE)):  # the bench is Table 1, released at 30 mm
+        nominal = simulated_settling_time(model, Parameters())
+        assert abs(rows.loc[i, "settling_time_s"] - nominal.time_s) < 0.05 * nominal.time_s
+        assert rows.loc[i, "release_mm"] == pytest.approx(30.0, abs=1.0)
+        assert rows.loc[i, "samples"] > 0
+    assert sorted(p.name for p in plots.iterdir()) == ["free.png", "tmd.png"]
+
+
+def test_the_settling_table_has_a_simulated_row_and_one_row_per_test():
+    rows = pd.DataFrame([
+        {"ok": True, "model": "tmd", "settling_time_s": 40.0, "simulated_settling_time_s": 38.0},
+        {"ok": True, "model": "free", "settling_time_s": 300.0,
+         "simulated_settling_time_s": 310.0},
+        {"ok": True, "model": "tmd", "settling_time_s": 44.0, "simulated_settling_time_s": 42.0},
+        {"ok": False, "model": "etmd", "settling_time_s": 1.0, "simulated_settling_time_s": 1.0},
+    ])
+    table = settling_table(rows)
+    assert list(table.columns) == ["", "tmd", "free"]
+    assert list(table[""]) == ["Simulated", "Test 1", "Test 2"]
+    assert list(table["tmd"]) == [40.0, 40.0, 44.0]  # simulated: the mean of 38 and 42
+    assert table["free"].iloc[:2].tolist() == [310.0, 300.0] and math.isnan(table["free"][2])
+    assert settling_table(rows[rows["model"] == "tmd"]) is None  # one model: no table
+
+
+def test_recordings_are_collected_once_in_the_order_given(tmp_path):
+    (tmp_path / "runs" / "deep").mkdir(parents=True)
+    for name in ("runs/b.h5", "runs/a.nxs", "runs/deep/c.hdf5", "runs/notes.txt", "x.h5"):
+        (tmp_path / name).write_bytes(b"")
+    found = collect_recordings([tmp_path / "x.h5", tmp_path / "runs", tmp_path / "runs" / "b.h5"])
+    assert [f.relative_to(tmp_path).as_posix() for f in found] == [
+        "x.h5", "runs/a.nxs", "runs/b.h5", "runs/deep/c.hdf5"]
+    with pytest.raises(UsageError, match=r"nothing\.h5: no such file or folder"):
+        collect_recordings([tmp_path / "nothing.h5"])
+
+
+def test_labels_are_stems_unless_stems_repeat(tmp_path):
+    files = [tmp_path / "a" / "run.h5", tmp_path / "b" / "c" / "run.h5", tmp_path / "a" / "x.h5"]
+    for f in files:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_bytes(b"")
+    assert unique_labels(files) == {files[0]: "a__run", files[1]: "b__c__run", files[2]: "x"}

@@ -5,6 +5,7 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -12,6 +13,10 @@ import pytest
 
 from analysis import Model, Parameters, cables, identify, simulate, tension_check
 from analysis.identification import FITTABLE, DecayRecord, unidentifiable
+from app.errors import UsageError
+from app.identification_run import between_runs, identify_recordings
+from app.import_record import import_record
+from daq.channels import load_channel_map
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 
@@ -163,3 +168,52 @@ def test_the_default_fit_leaves_out_what_the_recordings_cannot_show_and_what_is_
     assert done.returncode == 0, done.stderr
     assert "note: not fitting C_em" in done.stderr
     assert set(json.loads(done.stdout)["parameters"]) == {"k_c", "b_c", "b_a"}
+
+
+# -- the same, from a script ------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    """A free and a TMD decay of TRUTH (120 s, no noise) as recording files, as a bench
+    that is not this program's would leave them."""
+    folder = tmp_path_factory.mktemp("recordings")
+    for model in (Model.FREE, Model.TMD):
+        run = simulate(model, TRUTH, duration=120.0)
+        frame = {"time_s": run.t, "z1_m": run.z1}
+        if run.z2 is not None:
+            frame["z2_m"] = run.z2
+        source = folder / f"{model.value}.csv"
+        pd.DataFrame(frame).to_csv(source, index=False)
+        import_record(source, folder / f"{model.value}.h5", model, Parameters(),
+                      load_channel_map())
+    return folder
+
+
+def test_a_script_identifies_from_recording_files(recordings, tmp_path):
+    notes = []
+    found = identify_recordings([recordings], FITTABLE, drop_unidentifiable=True,
+                                note=notes.append, plot=tmp_path / "fit.png")
+    assert found.fit == ("k_c", "b_c", "mu", "b_a") and set(found.not_fitted) == {"C_em"}
+    assert len(notes) == 1 and notes[0].startswith("not fitting C_em (")
+    assert [r.name for r in found.decays.records] == ["free", "tmd"]
+    assert found.converged and found.per_run == [] and found.between_runs is None
+    for name in found.fit:
+        assert found.joint.values[name] == pytest.approx(getattr(TRUTH, name), rel=1e-3), name
+    assert found.decays.load_cells == {} and found.decays.bench_truth == {}  # lasers only
+    assert (tmp_path / "fit.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_parameter_one_run_alone_cannot_show_is_refused_before_fitting(recordings):
+    with pytest.raises(UsageError, match=r"--fit mu: not identifiable from free alone"):
+        identify_recordings([recordings], ("k_c", "mu"), per_run=True)
+    with pytest.raises(UsageError, match=r"--fit C_em: not identifiable from these recordings"):
+        identify_recordings([recordings], ("k_c", "C_em"))
+
+
+def test_the_scatter_between_runs_is_the_sample_sd_and_its_standard_error():
+    fits = [(None, SimpleNamespace(values={"k_c": 1.0, "mu": 0.1})),
+            (None, SimpleNamespace(values={"k_c": 3.0, "mu": 0.1}))]
+    spread = between_runs(fits, ("k_c", "mu"))
+    assert spread["k_c"] == pytest.approx({"mean": 2.0, "sd": math.sqrt(2.0), "sem": 1.0})
+    assert spread["mu"] == pytest.approx({"mean": 0.1, "sd": 0.0, "sem": 0.0})

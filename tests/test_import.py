@@ -11,6 +11,9 @@ from nptdms import ChannelObject, TdmsWriter
 
 from analysis import Model, Parameters, simulate, simulated_settling_time
 from app.decay import measured_settling, recorded_decay
+from app.errors import UsageError
+from app.import_record import import_record
+from daq.channels import load_channel_map
 from daq.reader import open_recording, validate_recording
 
 CLI = [sys.executable, "-m", "app.cli", "import"]
@@ -94,3 +97,26 @@ def test_existing_output_and_free_model_with_z2(tmp_path, decay):
     assert taken.read_bytes() == b"x"
     free = cli(str(csv), "--model", "free", "--out", str(tmp_path / "f.h5"))
     assert free.returncode == 2 and "needs a damper" in free.stderr
+
+
+def test_a_script_imports_a_record_in_mm_and_ms(tmp_path, decay):
+    """Source time in ms from 5 s on, z in mm, the release named at 5.004 s: sample 2."""
+    run, noisy = decay
+    csv = tmp_path / "mm.csv"
+    pd.DataFrame({"time_s": 5000.0 + run.t * 1e3, "z1_m": noisy * 1e3,
+                  "z2_m": run.z2 * 1e3}).to_csv(csv, index=False)
+    out = tmp_path / "mm.h5"
+    done = import_record(csv, out, Model.TMD, Parameters(k_a=10.0), load_channel_map(),
+                         length_scale=1e-3, time_scale=1e-3, release_time=5004.0)
+    assert (done.path, done.samples, done.release_index) == (out, run.t.size, 2)
+    assert done.rate_hz == pytest.approx(500.0) and done.channels == ["z1", "z2"]
+    assert validate_recording(out).ok
+    with open_recording(out) as rec:
+        assert rec.release_index == 2 and rec.model is Model.TMD and rec.parameters.k_a == 10.0
+        assert np.allclose(rec.signal("z1"), noisy, rtol=1e-12, atol=0)
+        assert np.allclose(rec.signal("z2"), run.z2, rtol=1e-12, atol=1e-18)
+        assert rec.settings["source_time_of_first_sample_s"] == pytest.approx(5.0)
+    with pytest.raises(UsageError, match="in mm"):  # the same file taken as metres
+        import_record(csv, tmp_path / "m.h5", Model.TMD, Parameters(k_a=10.0),
+                      load_channel_map(), time_scale=1e-3, release_time=5004.0)
+    assert not (tmp_path / "m.h5").exists()

@@ -29,7 +29,14 @@ from daq import ni_sim_server
 from daq.acquisition import Acquisition, AcquisitionSettings
 from daq.channels import ChannelKind, load_channel_map
 from daq.errors import BufferOverflowError, ConfigurationError, DaqTimeoutError
-from daq.ni import BRIDGE_TASK, LASER_TASK, NiBackend, SyncMode, map_daqmx_error
+from daq.ni import (
+    BRIDGE_TASK,
+    LASER_TASK,
+    NiBackend,
+    SyncMode,
+    check_devices,
+    map_daqmx_error,
+)
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
 from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
@@ -264,6 +271,23 @@ def test_devices_command_reports_the_hardware(serve):
     assert report["product"] == "PXIe-6363" and report["self_test"] == "passed"
     assert report["channels"] == ["z1 PXI1Slot3/ai0", "z2 PXI1Slot3/ai1"]
 
+
+
+def test_a_script_checks_the_devices_against_the_bench_file(serve):
+    server = serve(simulated_devices=True)
+    refused = check_devices(CHANNELS, grpc_address=server.address)
+    assert refused.error is None and not refused.ok
+    assert set(refused.needed) == {c.device for c in CHANNELS.channels}
+    assert set(refused.present) >= set(refused.needed)
+    for report in refused.needed.values():
+        assert "is simulated in NI MAX (use --allow-simulated-devices to accept)" in (
+            report.problems) and report.self_test == "not run"
+    accepted = check_devices(CHANNELS, grpc_address=server.address,
+                             allow_simulated_devices=True, self_test=True)
+    assert accepted.ok and {r.self_test for r in accepted.needed.values()} == {"passed"}
+    server.stop()
+    gone = check_devices(CHANNELS, grpc_address=server.address)
+    assert not gone.ok and gone.error and gone.present == {} and gone.needed == {}
 
 # -- stale tasks of a client that died --------------------------------------------------------
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from analysis import Model, Parameters
+from app.recording_checks import calibration_line, check_recordings
 from daq import recording
 from daq.backend import Block, DeviceInfo
 from daq.channels import load_channel_map
@@ -219,6 +220,31 @@ def test_validate_command_exit_codes(tmp_path):
                            capture_output=True, text=True, check=False)
     assert mixed.returncode == 1
     assert [r["ok"] for r in json.loads(mixed.stdout)] == [True, False]
+
+
+def test_a_script_gets_each_verdict_and_the_calibration_grouped_by_method_and_day(tmp_path):
+    """Channels calibrated the same way on the same day share a line part, aged by the
+    oldest of them; a channel never calibrated says so; a file that does not read has none."""
+    good = tmp_path / "good.h5"
+    with RecordingWriter.create(good, CHANNELS, metadata()) as w:
+        w.append(block(0, 10))
+    when = {"tension_1": ("2026-03-01T08:00:00Z", 10.2), "tension_2": ("2026-03-01T09:00:00Z",
+                                                                        12.4),
+            "tension_3": ("2026-02-01T08:00:00Z", 40.0), "tension_4": ("2026-02-01T08:00:00Z",
+                                                                        39.0)}
+    with h5py.File(good, "r+") as f:
+        for name, (date, age) in when.items():
+            f["entry/calibration"][name].attrs.update(method="tare", date=date, age_days=age)
+    bad = tmp_path / "bad.h5"
+    bad.write_text("x")
+    checks = check_recordings([good, bad])
+    assert [c.validation.path for c in checks] == [good, bad]
+    assert [c.validation.ok for c in checks] == [True, False]
+    assert checks[0].calibration == calibration_line(good) == (
+        "tension_1, tension_2 tare of 2026-03-01 (12 days old at the run); "
+        "tension_3, tension_4 tare of 2026-02-01 (40 days old at the run); "
+        "z1, z2 never calibrated (nominal values)")
+    assert checks[1].calibration == "" and calibration_line(bad) == ""
 
 
 @pytest.fixture
