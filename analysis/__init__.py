@@ -1,7 +1,8 @@
 """Pure science of cdpr-bench: parameters, the three models, simulation and settling time.
 
-No hardware, no Qt, no file formats. Everything in SI units. The identification names (which
-need scipy) are imported on first use, so that a simulation alone starts fast.
+No hardware, no Qt, no file formats. Everything in SI units. The simulation names (which need
+numba, and with it scipy) and the identification names (scipy) are imported on first use, so
+that a command that only needs the parameters or the models starts fast.
 """
 
 from __future__ import annotations
@@ -13,13 +14,6 @@ from analysis.decay_analysis import Backbone, Envelope, backbone, envelope
 from analysis.models import Friction, Model
 from analysis.parameters import ParameterError, Parameters
 from analysis.settling import DEFAULT_BAND, Settling, estimate_equilibrium, settling_time
-from analysis.simulation import (
-    SimulationError,
-    SimulationStatus,
-    Trajectory,
-    simulate,
-    simulated_settling_time,
-)
 
 if TYPE_CHECKING:
     from analysis.identification import (
@@ -29,13 +23,26 @@ if TYPE_CHECKING:
         identify,
         tension_check,
     )
+    from analysis.simulation import (
+        SimulationError,
+        SimulationStatus,
+        Trajectory,
+        simulate,
+        simulated_settling_time,
+    )
 
-_LAZY = {"DecayRecord", "Identification", "TensionCheck", "identify", "tension_check"}
+_LAZY = {
+    **dict.fromkeys(("DecayRecord", "Identification", "TensionCheck", "identify",
+                     "tension_check"), "analysis.identification"),
+    **dict.fromkeys(("SimulationError", "SimulationStatus", "Trajectory", "simulate",
+                     "simulated_settling_time"), "analysis.simulation"),
+}
+"""Name -> the module that defines it, imported on first use."""
 
 
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
-        return getattr(importlib.import_module("analysis.identification"), name)
+        return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'analysis' has no attribute {name!r}")
 
 

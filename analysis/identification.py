@@ -22,10 +22,9 @@ from scipy.sparse import lil_matrix
 
 from analysis import integrator
 from analysis.models import Friction, Model
-from analysis.parameters import Parameters
+from analysis.parameters import FITTABLE, Parameters
 from analysis.simulation import coefficients, initial_mode, sub_steps
 
-FITTABLE = ("k_c", "b_c", "mu", "b_a", "C_em")
 # Parameters that act only in some configurations: what a run must be for the data to show them.
 SHOWN_BY = {
     "mu": ((Model.TMD, Model.ETMD), "the damper's dry friction acts only with a damper"),

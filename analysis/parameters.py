@@ -37,6 +37,9 @@ class Limit:
 POSITIVE = Limit(0.0, inclusive=False)
 NON_NEGATIVE = Limit(0.0, inclusive=True)
 
+FITTABLE = ("k_c", "b_c", "mu", "b_a", "C_em")
+"""The parameters the identification (``analysis.identification``) can fit."""
+
 
 def _param(default: float, unit: str, description: str, limit: Limit) -> Any:
     return field(

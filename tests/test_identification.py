@@ -12,7 +12,8 @@ import pandas as pd
 import pytest
 
 from analysis import Model, Parameters, cables, identify, simulate, tension_check
-from analysis.identification import FITTABLE, DecayRecord, unidentifiable
+from analysis.identification import DecayRecord, unidentifiable
+from analysis.parameters import FITTABLE
 from app.errors import UsageError
 from app.identification_run import between_runs, identify_recordings
 from app.import_record import import_record

@@ -33,6 +33,12 @@ def test_help_and_version_import_nothing_heavy():
     assert imported_after(["--version"]) == []
 
 
+@pytest.mark.parametrize("command", ["analyze", "identify", "import", "validate", "calibrate",
+                                     "devices"])
+def test_the_help_of_a_command_that_reads_files_or_hardware_imports_nothing_heavy(command):
+    assert imported_after([command, "--help"]) == []
+
+
 def test_simulate_imports_only_what_it_needs():
     loaded = imported_after(["simulate", "tmd", "--duration", "1", "--json"])
     assert not {"pandas", "matplotlib", "nidaqmx", "h5py"} & set(loaded)

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from analysis.identification import FITTABLE
+from analysis.parameters import FITTABLE
 from app.cli.option_types import output_path
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
 from app.outputs import PLOT_FORMATS, check_new_file
