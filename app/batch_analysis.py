@@ -84,15 +84,16 @@ def analyse_recordings(files: list[Path], band: float = 0.05, plot_dir: Path | N
     by :func:`unique_labels`."""
     where = where if where is not None else ExecutorChoice()
     names = unique_labels(files)
-    rows = []
-    with open_executor(replace(where, workers=min(where.workers, max(1, len(files))))) as pool:
-        futures = [pool.executor.submit(analyse_recording, f, band, plot_dir, names[f])
-                   for f in files]
-        for done, future in enumerate(futures, start=1):
-            rows.append(future.result())
+    table_rows: list[dict[str, object]] = []
+    n = len(files)
+    with open_executor(replace(where, workers=min(where.workers, max(1, n)))) as workers:
+        rows = workers.map(analyse_recording, files, [band] * n, [plot_dir] * n,
+                           [names[f] for f in files])
+        for done, row in enumerate(rows, start=1):
+            table_rows.append(row)
             if progress is not None:
-                progress(done, len(files))
-    table = pd.DataFrame(rows, columns=COLUMNS)
+                progress(done, n)
+    table = pd.DataFrame(table_rows, columns=COLUMNS)
     table["samples"] = table["samples"].astype("Int64")
     return table
 

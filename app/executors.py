@@ -8,14 +8,16 @@ written once. ``ExecutorChoice(scheduler="tcp://host:8786")`` uses a running clu
 from __future__ import annotations
 
 import signal
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import TypeVar
 
 from app.errors import UsageError
 
 MAX_WORKERS = 256
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -41,8 +43,18 @@ class ExecutorChoice:
 class Workers:
     """An executor and how many tasks it runs at once (to size chunks)."""
 
-    executor: Executor
+    executor: Executor | None
+    """None: the work runs in this process, one task at a time."""
     count: int
+
+    def map(self, fn: Callable[..., T], *iterables: Iterable) -> Iterator[T]:
+        """``fn`` over the items, results in their order (all submitted at once to a pool)."""
+        if self.executor is None:
+            yield from map(fn, *iterables)
+            return
+        futures = [self.executor.submit(fn, *args) for args in zip(*iterables, strict=True)]
+        for future in futures:
+            yield future.result()
 
 
 def _ignore_interrupts() -> None:
@@ -52,8 +64,11 @@ def _ignore_interrupts() -> None:
 
 @contextmanager
 def open_executor(choice: ExecutorChoice) -> Iterator[Workers]:
-    """The executor of ``choice``, shut down on leaving. UsageError when Dask is missing or
-    the scheduler cannot be reached."""
+    """The executor of ``choice`` (none for ``choice.in_process``), shut down on leaving.
+    UsageError when Dask is missing or the scheduler cannot be reached."""
+    if choice.in_process:
+        yield Workers(None, 1)
+        return
     if choice.scheduler is None and not choice.local_dask:
         with ProcessPoolExecutor(max_workers=choice.workers,
                                  initializer=_ignore_interrupts) as pool:

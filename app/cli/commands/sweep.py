@@ -144,13 +144,9 @@ def run(args: argparse.Namespace) -> int:
     interrupted = False
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
-        if where.in_process:
-            result = run_sweep(spec, None, result=partial, progress=bar,
-                               points_per_task=args.points_per_task)
-        else:
-            with open_executor(where) as workers:
-                result = run_sweep(spec, workers.executor, result=partial, workers=workers.count,
-                                   points_per_task=args.points_per_task, progress=bar)
+        with open_executor(where) as workers:
+            result = run_sweep(spec, workers.executor, result=partial, workers=workers.count,
+                               points_per_task=args.points_per_task, progress=bar)
     except KeyboardInterrupt:
         interrupted, result = True, partial
     finally:

@@ -104,15 +104,12 @@ def run(args: argparse.Namespace) -> int:
     from app.cli.terminal import CountProgress
 
     bar = CountProgress("evaluations", force=args.progress)
-    inputs = {"progress": bar, "identified": identified, "samples": args.samples,
-                     "reference": "Table 1" if args.parameters is None else "identified bench"}
+    reference = "Table 1" if args.parameters is None else "identified bench"
     try:
-        if where.in_process:
-            study = tuning_study(spec, **inputs)
-        else:
-            with open_executor(where) as workers:
-                study = tuning_study(spec, workers.executor, workers=workers.count,
-                                     **inputs)
+        with open_executor(where) as workers:
+            study = tuning_study(spec, workers.executor, workers=workers.count, progress=bar,
+                                 identified=identified, samples=args.samples,
+                                 reference=reference)
     finally:
         bar.finish()
     if args.json:
