@@ -1,8 +1,8 @@
 """Bounds on every count, size and duration a command line or a protocol file sets.
 
 Plain constants (no imports), so that any command can check its input before loading anything
-heavy. README and docs/protocols.md state the same numbers. The bench's own longest record is
-``daq.acquisition.MAX_DURATION_S``.
+heavy. docs/cli.md and docs/protocols.md state the same numbers. The bench's own longest
+record is ``daq.limits.MAX_DURATION_S``.
 """
 
 from __future__ import annotations
@@ -28,5 +28,9 @@ MAX_SAMPLES = 20_000_000
 """Samples of one simulated record (duration x rate): 160 MB per channel."""
 NYQUIST_FACTOR = 2.0
 """A sample rate must exceed this many times the system's highest natural frequency."""
+MAX_OPERATOR_CHARS = 80
+"""The operator's name (one line)."""
+MAX_NOTE_CHARS = 1000
+"""The note on a run."""
 MIN_SPEED_FACTOR = 0.01
 """Slowest pace of the simulated bench, as a factor of real time."""

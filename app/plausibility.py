@@ -13,8 +13,8 @@ from analysis import Model, Parameters
 from analysis.simulation import highest_frequency
 from app.errors import UsageError
 from app.limits import MAX_RELEASE_M, MAX_SAMPLES, MIN_RELEASE_M, NYQUIST_FACTOR
-from daq.acquisition import MAX_DURATION_S
 from daq.channels import ChannelMap
+from daq.limits import MAX_DURATION_S
 
 MAX_RATE_HZ = 100_000.0
 """Fastest sample rate accepted for an imported record."""

@@ -22,9 +22,9 @@ from app.limits import (
     MAX_TITLE_CHARS,
     MIN_RELEASE_M,
 )
-from daq.acquisition import MAX_DURATION_S
 from daq.channels import KNOWN_CHANNELS
 from daq.config_file import ConfigFileError, Table, load_toml
+from daq.limits import MAX_DURATION_S
 from daq.simulated import Operator
 from daq.variability import BenchVariability, VariabilityError
 

@@ -20,9 +20,8 @@ from app.decay import measured_settling, recorded_decay
 from app.run_setup import BenchChoice, ni_backend_for, shunt_check
 from daq import calibration
 from daq.acquisition import Acquisition, AcquisitionResult, AcquisitionSettings, Progress
-from daq.backend import Backend
+from daq.backend import Backend, SyncMode
 from daq.channels import ChannelMap
-from daq.ni import SyncMode
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata
 from daq.simulated import Operator, SimulatedBench

@@ -28,10 +28,10 @@ from app.runner import (
     check_operator,
 )
 from daq import calibration
-from daq.backend import Backend
+from daq.backend import Backend, SyncMode
 from daq.channels import ChannelMap, load_channel_map
 from daq.errors import ConfigurationError, DaqError
-from daq.ni import NiBackend, SyncMode
+from daq.ni import NiBackend
 from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, Operator, SimulatedBench
 from daq.variability import BenchVariability, VariabilityError, parse_variability
 

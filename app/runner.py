@@ -21,6 +21,7 @@ import numpy as np
 from analysis import Settling, simulated_settling_time
 from app import __version__
 from app.decay import Decay, compare_with_model, measured_settling, recorded_decay
+from app.limits import MAX_NOTE_CHARS, MAX_OPERATOR_CHARS
 from app.protocol import Protocol
 from daq.acquisition import Acquisition, AcquisitionSettings, Progress, StopReason
 from daq.backend import Backend
@@ -28,9 +29,6 @@ from daq.channels import ChannelMap
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
 from daq.variability import BenchTruth
-
-MAX_OPERATOR_CHARS = 80
-MAX_NOTE_CHARS = 1000
 
 BackendFactory = Callable[[Protocol, int], Backend]
 """(protocol, repetition number from 1) -> a fresh backend for that repetition."""

@@ -38,11 +38,11 @@ from daq.errors import (
     SampleGapError,
     SensorRangeError,
 )
+from daq.limits import MAX_DURATION_S
 from daq.live import LiveBuffer
 from daq.recording import Event, RecordingWriter, RunStatus
 
 HOLD_WINDOW_S = 0.1
-MAX_DURATION_S = 7200.0  # the bench records up to 20 minutes; two hours is the hard limit
 RELEASE_CONFIRM_S = 0.02
 log = logging.getLogger(__name__)
 

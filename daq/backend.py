@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -9,6 +10,13 @@ import numpy as np
 
 from daq.channels import ChannelMap
 from daq.variability import BenchTruth
+
+
+class SyncMode(enum.Enum):
+    SAMPLE_CLOCK = "sample_clock"
+    """The 6363 runs on the 4330's exported sample clock."""
+    START_TRIGGER = "start_trigger"
+    """Both on their own clocks at the same rate, the 6363 started by the 4330's start trigger."""
 
 
 @dataclass(frozen=True)

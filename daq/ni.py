@@ -23,7 +23,6 @@ a client that died left on that server (same names) are cleared first.
 from __future__ import annotations
 
 import contextlib
-import enum
 import logging
 import math
 import re
@@ -44,7 +43,7 @@ try:  # the NI extra: pip install 'cdpr-bench[ni]'
 except ImportError:  # pragma: no cover - exercised only where the extra is missing
     nidaqmx = None
 
-from daq.backend import Block, DeviceInfo
+from daq.backend import Block, DeviceInfo, SyncMode
 from daq.channels import EXPECTED_PRODUCTS, ChannelKind, ChannelMap, ChannelSpec
 from daq.errors import (
     BufferOverflowError,
@@ -73,13 +72,6 @@ TASK_NAMES = (BRIDGE_TASK, LASER_TASK, *CALIBRATION_TASKS)
 """The fixed names of this program's tasks (a stale one is recognised by its name)."""
 _PXI_NAME = re.compile(r"PXI(\d+)Slot(\d+)$", re.IGNORECASE)
 log = logging.getLogger(__name__)
-
-
-class SyncMode(enum.Enum):
-    SAMPLE_CLOCK = "sample_clock"
-    """The 6363 runs on the 4330's exported sample clock."""
-    START_TRIGGER = "start_trigger"
-    """Both on their own clocks at the same rate, the 6363 started by the 4330's start trigger."""
 
 
 def map_daqmx_error(err: Exception, *, sample_index: int | None = None) -> DaqError:

@@ -39,3 +39,14 @@ def test_bad_arguments_are_refused_before_any_window(tmp_path, capsys):
     assert "bad.toml" in capsys.readouterr().err
     assert main(["gui", "--backend", "ni", "--fault", "device_lost@3"]) == 2
     assert "simulated bench" in capsys.readouterr().err
+
+
+def test_started_outside_the_checkout_the_window_lists_the_checkouts_protocols(tmp_path,
+                                                                              monkeypatch):
+    import argparse
+
+    from app.cli.commands.gui import _protocols_dir
+
+    monkeypatch.chdir(tmp_path)
+    folder = _protocols_dir(argparse.Namespace(protocols=None))
+    assert (folder / "tmd.toml").is_file() and (folder / "free.toml").is_file()

@@ -10,9 +10,10 @@ import pytest
 
 from analysis import Model
 from daq.acquisition import Acquisition, AcquisitionSettings
+from daq.backend import SyncMode
 from daq.channels import load_channel_map
 from daq.errors import BufferOverflowError, ConfigurationError, DeviceLostError
-from daq.ni import DRIVER_MISSING, NiBackend, SyncMode
+from daq.ni import DRIVER_MISSING, NiBackend
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
 from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, FaultKind, SimulatedBench

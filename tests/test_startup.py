@@ -34,9 +34,9 @@ def test_help_and_version_import_nothing_heavy():
     assert imported_after(["--version"]) == []
 
 
-@pytest.mark.parametrize("command", ["analyze", "identify", "import", "validate", "calibrate",
-                                     "devices"])
-def test_the_help_of_a_command_that_reads_files_or_hardware_imports_nothing_heavy(command):
+@pytest.mark.parametrize("command", sorted(set(cli.COMMANDS) - {"simulate"}))
+def test_the_help_of_a_command_imports_nothing_heavy(command):
+    """simulate's help names the integrator's defaults: it loads numba, which it needs anyway."""
     assert imported_after([command, "--help"]) == []
 
 

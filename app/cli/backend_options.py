@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import TYPE_CHECKING
 
 from app.errors import UsageError
 from app.limits import MIN_SPEED_FACTOR
-from app.run_setup import BenchChoice
-from daq.simulated import Fault, parse_speed
+
+if TYPE_CHECKING:
+    from app.run_setup import BenchChoice
+    from daq.simulated import Fault
 
 
 def add_backend_arguments(p: argparse.ArgumentParser, *, required: bool = True) -> None:
@@ -35,6 +38,8 @@ def bench_choice(args: argparse.Namespace, *, speed: float = math.inf, seed: int
                  faults: tuple[Fault, ...] = ()) -> BenchChoice:
     """The backend the options ask for (``--backend``/``--simulated-hardware``, ``--ni-grpc``,
     ``--allow-simulated-devices``, ``--self-test``)."""
+    from app.run_setup import BenchChoice
+
     return BenchChoice(args.backend, args.ni_grpc, speed, seed, faults=faults,
                        allow_simulated_devices=args.allow_simulated_devices,
                        self_test=args.self_test)
@@ -42,6 +47,8 @@ def bench_choice(args: argparse.Namespace, *, speed: float = math.inf, seed: int
 
 def speed_flag(text: str) -> float:
     """``--speed``: realtime (1), max (inf) or a factor of at least MIN_SPEED_FACTOR."""
+    from daq.simulated import parse_speed
+
     try:
         speed = parse_speed(text)
     except ValueError as err:

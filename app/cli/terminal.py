@@ -8,9 +8,10 @@ import sys
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import TextIO, TypeVar
+from typing import TYPE_CHECKING, TextIO, TypeVar
 
-from daq.acquisition import Progress
+if TYPE_CHECKING:
+    from daq.acquisition import Progress
 
 T = TypeVar("T")
 

@@ -11,8 +11,8 @@ from PySide6 import QtCore, QtWidgets
 from app.gui import presenter as say
 from app.gui.builders import button, label
 from app.gui.protocol_choice import ProtocolChoice
+from app.limits import MAX_NOTE_CHARS, MAX_OPERATOR_CHARS
 from app.protocol import Protocol, ProtocolError, load_protocol
-from app.runner import MAX_NOTE_CHARS, MAX_OPERATOR_CHARS
 
 
 class ProtocolPanel(QtWidgets.QGroupBox):

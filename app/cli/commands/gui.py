@@ -13,12 +13,9 @@ from app.cli.backend_options import add_backend_arguments, bench_choice, speed_f
 from app.cli.option_types import non_negative_int
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
 from app.outputs import check_new_file
-from app.protocol import ProtocolError, load_protocol
-from app.run_setup import check_choice
-from daq.channels import load_channel_map
-from daq.errors import ConfigurationError
-from daq.simulated import Fault
-from daq.variability import parse_variability
+
+REPOSITORY = Path(__file__).resolve().parents[3]
+"""The checkout this module belongs to (its protocols/ folder is the default list)."""
 
 INSTALL = "pip install -e '.[gui]'"
 
@@ -66,10 +63,17 @@ def _protocols_dir(args: argparse.Namespace) -> Path:
     if args.protocols is not None:
         return args.protocols
     here = Path("protocols")
-    return here if here.is_dir() else Path(__file__).resolve().parent.parent / "protocols"
+    return here if here.is_dir() else REPOSITORY / "protocols"
 
 
 def run(args: argparse.Namespace) -> int:
+    from app.protocol import ProtocolError, load_protocol
+    from app.run_setup import check_choice
+    from daq.channels import load_channel_map
+    from daq.errors import ConfigurationError
+    from daq.simulated import Fault
+    from daq.variability import parse_variability
+
     for module in ("PySide6", "pyqtgraph"):
         if importlib.util.find_spec(module) is None:
             raise UsageError(f"the window needs PySide6 and pyqtgraph ({module} is missing): "

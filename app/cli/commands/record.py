@@ -8,25 +8,25 @@ import math
 import secrets
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from analysis import Model, ParameterError, Parameters
 from app.cli.backend_options import add_backend_arguments, bench_choice, speed_flag
 from app.cli.option_types import non_negative_int, output_path
 from app.cli.terminal import ProgressLine, run_with_signals, warn
-from app.decay import MIN_TAIL_S
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
 from app.limits import MAX_RELEASE_TIMEOUT_S
 from app.outputs import RECORDING_FORMATS, check_new_file
-from app.release_record import RecordRequest, ReleaseRecording
-from app.run_setup import ShuntCheckError
-from daq.acquisition import MAX_DURATION_S, AcquisitionSettings
-from daq.channels import load_channel_map
-from daq.errors import ConfigurationError, DaqError
-from daq.ni import SyncMode
-from daq.recording import RunStatus
-from daq.run_log import RunLog
-from daq.simulated import Fault, FaultKind, Operator
-from daq.variability import MAX_REPETITION, BenchTruth, parse_variability
+from daq.backend import SyncMode
+from daq.limits import MAX_DURATION_S
+from daq.variability import MAX_REPETITION
+
+if TYPE_CHECKING:
+    from app.release_record import ReleaseRecording
+    from daq.acquisition import AcquisitionSettings
+    from daq.run_log import RunLog
+    from daq.simulated import Fault
+    from daq.variability import BenchTruth
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -88,6 +88,9 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 def _check_times(args: argparse.Namespace, faults: list[Fault]) -> float:
     """Every duration flag checked and named; returns the release timeout (s)."""
+    from app.decay import MIN_TAIL_S
+    from daq.simulated import FaultKind, Operator
+
     timeout = args.release_timeout
     if not (math.isfinite(timeout) and 0 < timeout <= MAX_RELEASE_TIMEOUT_S):
         raise UsageError(f"--release-timeout {timeout:g}: must be in (0, "
@@ -124,6 +127,8 @@ def _check_times(args: argparse.Namespace, faults: list[Fault]) -> float:
 
 
 def _settings(args: argparse.Namespace, timeout: float) -> AcquisitionSettings:
+    from daq.acquisition import AcquisitionSettings
+
     return AcquisitionSettings(
         max_duration_s=args.duration,
         release_timeout_s=timeout,
@@ -136,6 +141,9 @@ def _settings(args: argparse.Namespace, timeout: float) -> AcquisitionSettings:
 def _truth(args: argparse.Namespace, params: Parameters) -> BenchTruth | None:
     """This run's draw of --bench-variability (None for none), seeded by --seed or a fresh,
     recorded seed."""
+    from daq.simulated import Operator
+    from daq.variability import parse_variability
+
     if not 1 <= args.repetition <= MAX_REPETITION:
         raise UsageError(f"--repetition {args.repetition}: must be in [1, {MAX_REPETITION}]")
     if args.bench_variability is None:
@@ -149,6 +157,12 @@ def _truth(args: argparse.Namespace, params: Parameters) -> BenchTruth | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from app.release_record import RecordRequest, ReleaseRecording
+    from daq.channels import load_channel_map
+    from daq.errors import ConfigurationError
+    from daq.run_log import RunLog
+    from daq.simulated import Fault
+
     model = Model(args.model)
     try:
         params = Parameters().with_assignments(args.assignments)
@@ -191,6 +205,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _record(args: argparse.Namespace, recording: ReleaseRecording, progress: ProgressLine,
             run_log: RunLog) -> int:
+    from app.run_setup import ShuntCheckError
+    from daq.errors import DaqError
+    from daq.recording import RunStatus
+
     if recording.calibration_warning:  # said, and kept in the run's log
         warn(recording.calibration_warning)
     try:

@@ -7,23 +7,19 @@ import contextlib
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from app.cli.backend_options import add_backend_arguments, bench_choice, speed_flag
 from app.cli.option_types import non_negative_int, output_path
 from app.cli.terminal import ProgressLine, run_with_signals, warn
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
+from app.limits import MAX_NOTE_CHARS
 from app.outputs import ClaimedFolder, check_new_folder, claim_default_folder, claim_folder
-from app.report import summary_dict
-from app.run_setup import (
-    BenchUnavailableError,
-    PreparedRun,
-    RunRequest,
-    RunSetupError,
-    ShuntCheckError,
-    prepare_run,
-)
-from app.runner import MAX_NOTE_CHARS, RunnerProgress, RunnerStage, Verdict
-from daq.run_log import RunLog
+
+if TYPE_CHECKING:
+    from app.run_setup import PreparedRun
+    from app.runner import RunnerProgress
+    from daq.run_log import RunLog
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -70,6 +66,9 @@ def _claim_out(args: argparse.Namespace) -> ClaimedFolder:
 
 
 def run(args: argparse.Namespace) -> int:
+    from app.run_setup import BenchUnavailableError, RunRequest, RunSetupError, prepare_run
+    from daq.run_log import RunLog
+
     request = RunRequest(
         protocols=args.protocols, choice=bench_choice(args, speed=speed_flag(args.speed),
                                                       seed=args.seed),
@@ -95,6 +94,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_claimed(args: argparse.Namespace, prepared: PreparedRun, run_log: RunLog) -> int:
+    from app.report import summary_dict
+    from app.run_setup import ShuntCheckError
+    from app.runner import RunnerStage, Verdict
+
     if prepared.calibration_warning:  # said, and kept in the run's log
         warn(prepared.calibration_warning)
     line = ProgressLine()
