@@ -7,6 +7,8 @@ Every mistake in a file raises ProtocolError with the file, the key and what was
 from __future__ import annotations
 
 import hashlib
+import re
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -22,6 +24,7 @@ from app.limits import (
     MAX_TITLE_CHARS,
     MIN_RELEASE_M,
 )
+from daq.adjustment import Adjustment, quantity
 from daq.channels import KNOWN_CHANNELS
 from daq.config_file import ConfigFileError, Table, load_toml
 from daq.limits import MAX_DURATION_S
@@ -96,10 +99,27 @@ class Protocol:
     description: str = ""
     path: str = ""
     text: str = field(default="", repr=False)
+    changes: tuple[Adjustment, ...] = ()
+    """The operator's changes from the file's values (``with_adjustments``), in the order of
+    ``Parameters.names()``; empty: the protocol as its file says."""
 
     @property
     def sha256(self) -> str:
+        """Of the protocol file's text (the changes are not in it: see ``changes``)."""
         return hashlib.sha256(self.text.encode()).hexdigest()
+
+    @property
+    def heading(self) -> str:
+        """The title with the values used of the adjustable parameters, each change marked:
+        ``TMD, Table 1 (m_a = 0.067 kg, k_a = 20 N/m (protocol: 12 N/m))``. Every title,
+        heading and report names the protocol so."""
+        if not self.adjustable:
+            return self.title
+        changed = {c.name: c.describe() for c in self.changes}
+        parts = [changed.get(name) or
+                 f"{name} = {quantity(getattr(self.parameters, name), Parameters.unit(name))}"
+                 for name in _in_parameter_order(a.name for a in self.adjustable)]
+        return f"{self.title} ({', '.join(parts)})"
 
     def with_adjustments(self, assignments: list[str]) -> Protocol:
         """The protocol with operator changes (``NAME=VALUE``), each within its limits."""
@@ -133,7 +153,29 @@ class Protocol:
                              "--set " + " ".join(assignments))
         except ConfigFileError as err:
             raise ProtocolError(str(err)) from None
-        return replace(self, parameters=parameters)
+        return replace(self, parameters=parameters, changes=self._changes_to(parameters))
+
+    def _changes_to(self, parameters: Parameters) -> tuple[Adjustment, ...]:
+        """How ``parameters`` differ from the file's values (adjustable ones only)."""
+        in_file = {c.name: c.protocol_value for c in self.changes}
+        changes = []
+        for name in _in_parameter_order(a.name for a in self.adjustable):
+            protocol_value = in_file.get(name, getattr(self.parameters, name))
+            value = getattr(parameters, name)
+            if value != protocol_value:
+                changes.append(Adjustment(name, protocol_value, value, Parameters.unit(name)))
+        return tuple(changes)
+
+
+def _in_parameter_order(names: Iterable[str]) -> list[str]:
+    chosen = set(names)
+    return [name for name in Parameters.names() if name in chosen]
+
+
+def _states_value(title: str, name: str) -> bool:
+    """Whether ``title`` gives parameter ``name`` a number (``k_a = 12``, ``k_a: 12``)."""
+    return re.search(rf"(?<![A-Za-z0-9_]){re.escape(name)}\s*[=:]?\s*[-+]?\.?\d",
+                     title) is not None
 
 
 def _line(table: Table, key: str, text: str, limit: int) -> str:
@@ -225,6 +267,11 @@ def load_protocol(path: Path | str) -> Protocol:
                              f"{getattr(parameters, key):g} is outside [{low:g}, {high:g}]")
                 adjustable.append(Adjustable(key, low, high))
             adj.finish()
+        for a in adjustable:
+            if _states_value(protocol["title"], a.name):
+                head.fail(f"key 'protocol.title': gives the adjustable parameter {a.name} a "
+                          "value, which an operator's change would make wrong; remove it (the "
+                          "report and the recordings add the values used to the title)")
 
         rel = root.table("release")
         release = Release(

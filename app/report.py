@@ -7,7 +7,7 @@ from pathlib import Path
 
 from app.outputs import create
 from app.plots import RepetitionCurves, plot_repetitions, plot_settling_comparison
-from app.protocol import SETTLING_CHART
+from app.protocol import SETTLING_CHART, Protocol
 from app.runner import ProtocolResult, RunSummary, SettlingSpread
 
 MM = 1e3
@@ -40,11 +40,12 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
         "protocols": [
             {
                 "name": p.protocol.name,
-                "title": p.protocol.title,
+                "title": p.protocol.heading,
                 "file": p.protocol.path,
                 "sha256": p.protocol.sha256,
                 "model": p.protocol.model.value,
                 "parameters": p.protocol.parameters.as_dict(),
+                "adjustments": [a.as_json() for a in p.protocol.changes],
                 "acceptance": p.protocol.acceptance.describe(),
                 "simulated_settling_time_s": p.simulated_settling_time_s,
                 "verdict": p.verdict.value,
@@ -94,6 +95,14 @@ def _truth_table(p: ProtocolResult) -> list[str]:
             f"{measured} | {t.hold_s:.2f} | {t.mu:.4f} | {t.f_pt:.3f} | "
             f"{t.laser_drift_m_per_s[0] * UM_PER_H:+.1f} |")
     return lines
+
+
+def _adjustments(protocol: Protocol) -> str:
+    """The operator's changes to the protocol file, or that there were none."""
+    if not protocol.changes:
+        return "adjustments: none (the parameters are the protocol file's)"
+    return ("adjusted for this run (the parameters used differ from the protocol file's): "
+            + ", ".join(a.describe() for a in protocol.changes))
 
 
 def _inline(text: str) -> str:
@@ -157,8 +166,9 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
     for p in summary.protocols:
         proto = p.protocol
         lines += [
-            f"## {proto.name}: {_inline(proto.title)}", "",
+            f"## {proto.name}: {_inline(proto.heading)}", "",
             f"- protocol file `{proto.path}`, sha256 `{proto.sha256}`",
+            f"- {_adjustments(proto)}",
             f"- model `{proto.model.value}`; acceptance: {proto.acceptance.describe()}",
             f"- simulated bench variability: {_variability_name(p)}",
             f"- verdict: **{p.verdict.value.upper()}**", "",
@@ -186,7 +196,7 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
             lines += ["", f"{proto.repetitions - len(p.repetitions)} of {proto.repetitions} "
                       "repetitions not run."]
         if rows:
-            figure = plot_repetitions(out_dir / f"{proto.name}.png", proto.title, rows)
+            figure = plot_repetitions(out_dir / f"{proto.name}.png", proto.heading, rows)
             lines += ["", f"![{proto.name}]({figure.name})"]
         lines.append("")
     with create(report, text=True) as f:

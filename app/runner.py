@@ -258,7 +258,8 @@ class ProtocolRunner:
         def writer(device):
             meta = RunMetadata(
                 software_version=__version__, device=device, model=protocol.model,
-                parameters=protocol.parameters, title=f"{protocol.title}, repetition {k}/{n}",
+                parameters=protocol.parameters, adjustments=protocol.changes,
+                title=f"{protocol.heading}, repetition {k}/{n}",
                 protocol_name=name, protocol_text=protocol.text,
                 settings={**settings.as_dict(), "repetition": k, "repetitions": n},
                 operator=self.operator, note=self.note,

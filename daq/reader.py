@@ -17,8 +17,9 @@ import h5py
 import numpy as np
 
 from analysis import Model, ParameterError, Parameters
+from daq.adjustment import Adjustment
 from daq.hdf5_file import HDF5FileError, first_line, open_for_reading
-from daq.recording import FORMAT_NAME, FORMAT_VERSION, Event, RunStatus
+from daq.recording import ADJUSTMENT_DTYPE, FORMAT_NAME, FORMAT_VERSION, Event, RunStatus
 from daq.variability import BOUNDS, BenchTruth, BenchVariability, VariabilityError
 
 
@@ -213,6 +214,12 @@ class Recording:
     # -- metadata -----------------------------------------------------------------------------
 
     @property
+    def title(self) -> str:
+        """``/entry/title``: for a run from a protocol, its heading (the parameters used, each
+        change marked) and the repetition."""
+        return self._string(self._entry["title"]) if "title" in self._entry else ""
+
+    @property
     def model(self) -> Model | None:
         """The configuration recorded; RecordingFormatError for a name this program lacks."""
         name = self._string(self._entry["sample/model"])
@@ -234,6 +241,32 @@ class Recording:
             return Parameters.from_mapping(values)
         except (ParameterError, TypeError, ValueError) as err:
             raise RecordingFormatError(f"{self.path}: {err}", VerdictKind.INVALID) from err
+
+    @property
+    def adjustments(self) -> tuple[Adjustment, ...]:
+        """The operator's changes from the protocol file's values (``/entry/sample/adjustments``;
+        ``parameters`` are the values used); none for a file without the list (written before
+        it existed, or not from a protocol). RecordingFormatError when the list is malformed."""
+        if "sample/adjustments" not in self._entry:
+            return ()
+        dataset = self._entry["sample/adjustments"]
+        if dataset.ndim != 1 or dataset.dtype.names != ADJUSTMENT_DTYPE.names:
+            raise RecordingFormatError(
+                f"{self.path}: /entry/sample/adjustments is not a list of (name, "
+                "protocol_value, value, unit)", VerdictKind.INVALID)
+        adjustments = tuple(Adjustment(_text(row["name"]), float(row["protocol_value"]),
+                                       float(row["value"]), _text(row["unit"]))
+                            for row in dataset[()])
+        for a in adjustments:
+            problem = _adjustment_problem(a)
+            if problem:
+                raise RecordingFormatError(f"{self.path}: adjustment of {a.name!r}: {problem}",
+                                           VerdictKind.INVALID)
+        names = [a.name for a in adjustments]
+        if len(set(names)) < len(names):
+            raise RecordingFormatError(f"{self.path}: a parameter is adjusted twice "
+                                       f"({', '.join(names)})", VerdictKind.INVALID)
+        return adjustments
 
     @property
     def software_version(self) -> str:
@@ -380,7 +413,8 @@ def _judge(rec: Recording) -> Validation:
 
 def metadata_problems(rec: Recording) -> list[str]:
     """What makes a recording's description unusable for analysis (an unknown model, a
-    parameter set the models refuse, no z1): the one judgement validate and analyze share."""
+    parameter set the models refuse, a malformed list of adjustments or one that disagrees with
+    the parameters, no z1): the one judgement validate and analyze share."""
     problems = []
     try:
         if rec.model is None:
@@ -388,12 +422,38 @@ def metadata_problems(rec: Recording) -> list[str]:
     except RecordingFormatError as err:
         problems.append(_invalid(err, rec.path))
     try:
-        rec.parameters  # noqa: B018 (reading them is the check)
+        parameters = rec.parameters
     except RecordingFormatError as err:
         problems.append(_invalid(err, rec.path))
+        parameters = None
+    try:
+        adjustments = rec.adjustments
+    except RecordingFormatError as err:
+        problems.append(_invalid(err, rec.path))
+        adjustments = ()
+    if parameters is not None:
+        problems += [f"adjustment of {a.name!r} says {a.value:g} was used, the parameters "
+                     f"{getattr(parameters, a.name):g}" for a in adjustments
+                     if getattr(parameters, a.name) != a.value]
     if "z1" not in rec.channel_names:
         problems.append("no z1 channel")
     return problems
+
+
+def _adjustment_problem(a: Adjustment) -> str:
+    """Why one recorded adjustment is not a change of a known parameter ("" when it is)."""
+    if a.name not in Parameters.names():
+        return "not a parameter"
+    if a.unit != Parameters.unit(a.name):
+        return f"unit {a.unit!r}, expected {Parameters.unit(a.name)!r}"
+    if a.value == a.protocol_value:
+        return f"the value used {a.value!r} is the protocol's: not a change"
+    for value in (a.protocol_value, a.value):
+        try:
+            Parameters().replace(**{a.name: value})
+        except ParameterError as err:
+            return str(err)
+    return ""
 
 
 def _invalid(err: RecordingFormatError, path: Path) -> str:

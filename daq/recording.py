@@ -28,6 +28,7 @@ import h5py
 import numpy as np
 
 from analysis import Model, Parameters
+from daq.adjustment import Adjustment
 from daq.backend import Block, DeviceInfo
 from daq.channels import ChannelMap, parse_date
 from daq.errors import RecordingError
@@ -44,6 +45,9 @@ MAX_PENDING = 4 * CHUNK_SAMPLES
 RESERVE_BYTES = 512 * 1024
 EVENT_DTYPE = np.dtype(
     [("sample_index", "<i8"), ("time_s", "<f8"), ("kind", "S32"), ("message", "S256")]
+)
+ADJUSTMENT_DTYPE = np.dtype(
+    [("name", "S32"), ("protocol_value", "<f8"), ("value", "<f8"), ("unit", "S16")]
 )
 STATUS_DTYPE = "S16"
 MESSAGE_DTYPE = "S256"
@@ -74,6 +78,9 @@ class RunMetadata:
     device: DeviceInfo
     model: Model | None = None
     parameters: Parameters | None = None
+    adjustments: tuple[Adjustment, ...] = ()
+    """The operator's changes from the protocol file's values (``parameters`` holds the values
+    used)."""
     title: str = "release test"
     protocol_name: str = ""
     protocol_text: str = ""
@@ -472,6 +479,11 @@ def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None
             d = params.create_dataset(name, data=value)
             d.attrs["units"] = Parameters.unit(name)
             d.attrs["description"] = Parameters.description(name)
+    adjustments = sample.create_dataset("adjustments", data=np.array(
+        [(_fixed(a.name, "S32"), a.protocol_value, a.value, _fixed(a.unit, "S16"))
+         for a in meta.adjustments], dtype=ADJUSTMENT_DTYPE))
+    adjustments.attrs["description"] = ("the operator's changes from the protocol file's "
+                                        "values: name, protocol_value, value (used), unit")
 
     if meta.device.truth is not None:
         _write_truth(entry, meta.device.truth)

@@ -1,12 +1,18 @@
 """`cdpr-bench run` from the outside: exit codes, report, signals."""
 
+import hashlib
 import json
+import re
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
-from daq.reader import validate_recording
+import h5py
+import numpy as np
+
+from daq.adjustment import Adjustment
+from daq.reader import open_recording, validate_recording
 from tests.test_recording import wait_for_samples
 
 ROOT = Path(__file__).parent.parent
@@ -102,3 +108,67 @@ def test_sigterm_during_the_second_repetition(tmp_path):
     assert "1 of 3 repetitions not run" in report
     assert summary["protocols"][0]["repetitions_not_run"] == 1
     assert "stopped (SIGTERM)" in stderr
+
+
+PROTOCOL_VALUE = re.compile(r"k_a\W{1,6}12(?:\.0+)?(?![\d.])|(?<![\d.])12(?:\.0+)? ?N/m")
+"""k_a's protocol value stated as a value: ``k_a = 12``, ``"k_a": 12.0``, ``12 N/m``."""
+MARKED = "k_a = 20 N/m (protocol: 12 N/m)"
+
+
+def recorded_strings(path: Path) -> list[str]:
+    """Every string of a recording (datasets and attributes) but the protocol file's text,
+    which /entry/protocol keeps as the file says, with its sha256."""
+    strings = []
+
+    def text(value) -> None:
+        if isinstance(value, bytes | np.bytes_):
+            strings.append(bytes(value).decode())
+        elif isinstance(value, str):
+            strings.append(value)
+        elif isinstance(value, np.ndarray) and value.dtype.kind in "OSU":
+            strings.extend(str(v) for v in value.ravel())
+
+    def visit(name, item) -> None:
+        for value in item.attrs.values():
+            text(value)
+        if isinstance(item, h5py.Dataset) and name != "entry/protocol" and (
+                item.dtype.kind in "OS"):
+            text(item[()])
+
+    with h5py.File(path, "r") as f:
+        visit("", f)
+        f.visititems(visit)
+    return strings
+
+
+def test_a_change_is_named_everywhere_and_the_protocol_value_only_marked(tmp_path):
+    """run --set k_a=20: report.md, summary.json and every recording name k_a = 20, and the
+    protocol's 12 appears only marked as the protocol's."""
+    out = tmp_path / "out"
+    done = run("protocols/tmd.toml", "--simulated-hardware", "--speed", "max", "--set",
+               "k_a=20", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    report = (out / "report.md").read_text()
+    summary_text = (out / "summary.json").read_text()
+    tmd = json.loads(summary_text)["protocols"][0]
+    heading = f"TMD, Table 1 (m_a = 0.067 kg, {MARKED})"
+    assert f"## tmd: {heading}" in report
+    sha256 = hashlib.sha256((ROOT / "protocols/tmd.toml").read_bytes()).hexdigest()
+    assert f"sha256 `{sha256}`" in report and tmd["sha256"] == sha256
+    assert ("- adjusted for this run (the parameters used differ from the protocol file's): "
+            f"{MARKED}\n") in report
+    assert tmd["title"] == heading and tmd["parameters"]["k_a"] == 20.0
+    assert tmd["adjustments"] == [{"name": "k_a", "protocol_value": 12.0, "value": 20.0,
+                                   "unit": "N/m"}]
+    texts = {"report.md": report, "summary.json": summary_text}
+    for k, rep in enumerate(tmd["repetitions"], 1):
+        with open_recording(rep["path"]) as rec:
+            assert rec.title == f"{heading}, repetition {k}/3"
+            assert rec.parameters.k_a == 20.0
+            assert rec.adjustments == (Adjustment("k_a", 12.0, 20.0, "N/m"),)
+        texts[rep["path"]] = "\n".join(recorded_strings(Path(rep["path"])))
+    assert len(texts) == 5
+    for where, text in texts.items():
+        assert MARKED in text, where
+        stated = PROTOCOL_VALUE.search(text.replace(MARKED, ""))
+        assert stated is None, f"{where}: {stated.group()!r} unmarked"

@@ -458,7 +458,8 @@ def test_a_file_changed_on_disk_is_read_again(folder):
 def test_the_protocols_texts(folder):
     p = load_protocol(folder / "tmd.toml")
     html = say.protocol_html(p)
-    assert html.startswith("<b>A TMD test</b><br>For the presenter.<br>model <b>tmd</b>; "
+    assert html.startswith("<b>A TMD test (m_a = 0.067 kg, k_a = 12 N/m)</b><br>For the "
+                           "presenter.<br>model <b>tmd</b>; "
                            "2 repetitions; release from +30.0 mm, band 5%, at most 600 s, "
                            "stop 10 s after settling<br>acceptance: settling time < 500 s<br>")
     fixed = say.fixed_parameters(p)

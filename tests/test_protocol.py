@@ -10,6 +10,7 @@ from app.cli.main import main
 from app.protocol import ProtocolError, load_protocol
 from app.report import write_report
 from app.runner import ProtocolResult, RunSummary
+from daq.adjustment import Adjustment
 
 DAMPER_PARAMETERS = ("m_a", "k_a", "b_a", "mu", "C_em", "R_e", "R_l")
 PROTOCOLS = sorted((Path(__file__).parent.parent / "protocols").glob("*.toml"))
@@ -109,6 +110,53 @@ def test_adjustments_within_limits_only(tmp_path):
         p.with_adjustments(["mu=0.2"])
 
 
+def test_a_protocol_knows_its_changes_and_names_the_values_used(tmp_path):
+    p = load_protocol(write(tmp_path, BASE.replace('name = "t"', 'name = "t"\ntitle = "soft"')))
+    assert p.changes == () and p.heading == "soft (k_a = 10 N/m)"
+    soft = p.with_adjustments(["k_a=15"])
+    assert soft.changes == (Adjustment("k_a", 10.0, 15.0, "N/m"),)
+    assert soft.heading == "soft (k_a = 15 N/m (protocol: 10 N/m))"
+    assert soft.title == "soft" and soft.sha256 == p.sha256  # the file's, with its changes
+    again = soft.with_adjustments(["k_a=12"])  # changed twice: still against the file's value
+    assert again.changes == (Adjustment("k_a", 10.0, 12.0, "N/m"),)
+    assert soft.with_adjustments(["k_a=10"]).changes == ()  # back to the file's: no change
+    assert p.with_adjustments(["k_a=10"]).heading == "soft (k_a = 10 N/m)"
+
+
+def test_the_heading_lists_the_adjustable_parameters_in_one_order():
+    tmd = load_protocol(Path(__file__).parent.parent / "protocols/tmd.toml")
+    assert tmd.heading == "TMD, Table 1 (m_a = 0.067 kg, k_a = 12 N/m)"
+    both = tmd.with_adjustments(["k_a=20", "m_a=0.1"])
+    assert both.heading == ("TMD, Table 1 (m_a = 0.1 kg (protocol: 0.067 kg), "
+                            "k_a = 20 N/m (protocol: 12 N/m))")
+    assert [c.name for c in both.changes] == ["m_a", "k_a"]
+    etmd = load_protocol(Path(__file__).parent.parent / "protocols/etmd_R_l_5.toml")
+    assert etmd.heading == "ETMD, load-resistance series (C_em = 2.65 V s/m, R_l = 5 ohm)"
+
+
+def test_a_protocol_without_adjustable_parameters_is_headed_by_its_title(tmp_path):
+    fixed = BASE.replace("[adjustable]\nk_a = { min = 5.0, max = 20.0 }\n", "")
+    p = load_protocol(write(tmp_path, fixed.replace('name = "t"', 'name = "t"\ntitle = "x"')))
+    assert p.adjustable == () and p.heading == "x"
+
+
+@pytest.mark.parametrize("title", ["TMD (k_a = 10 N/m)", "k_a: 10", "soft k_a 9", "k_a=.5"])
+def test_a_title_giving_an_adjustable_parameter_a_value_is_refused(tmp_path, title):
+    path = write(tmp_path, BASE.replace('name = "t"', f'name = "t"\ntitle = "{title}"'))
+    with pytest.raises(ProtocolError) as err:
+        load_protocol(path)
+    message = str(err.value)
+    assert message.startswith(f"{path}: key 'protocol.title': gives the adjustable parameter "
+                              "k_a a value")
+
+
+@pytest.mark.parametrize("title", ["TMD with a softer k_a", "mu = 0.1 (fixed)", "m_a = 0.067",
+                                   "a k_a_2 spring"])
+def test_a_title_may_name_an_adjustable_parameter_or_give_a_fixed_one_a_value(tmp_path, title):
+    path = write(tmp_path, BASE.replace('name = "t"', f'name = "t"\ntitle = "{title}"'))
+    assert load_protocol(path).title == title
+
+
 def test_protocols_are_data(tmp_path):
     """Nothing in a protocol is executed: a string that looks like code stays a string."""
     path = write(tmp_path, BASE.replace('name = "t"', 'name = "t"\ntitle = "__import__(\'os\')"'))
@@ -188,5 +236,6 @@ def test_a_title_cannot_inject_markdown_into_the_report(tmp_path):
     summary = RunSummary((ProtocolResult(p, None, ()),), "s", "f", aborted=True)
     text = write_report(summary, out).read_text()
     headings = [line for line in text.splitlines() if line.startswith("#")]
-    assert headings == ["# Release tests", "## Settling times (s)", "## t: a \\| b ## c"]
+    assert headings == ["# Release tests", "## Settling times (s)",
+                        "## t: a \\| b ## c (k_a = 10 N/m)"]
     assert "| Test 1 |" not in text and "2 repetitions not run" in text

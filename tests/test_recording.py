@@ -16,10 +16,11 @@ import pytest
 from analysis import Model, Parameters
 from app.recording_checks import calibration_line, check_recordings
 from daq import recording
+from daq.adjustment import Adjustment
 from daq.backend import Block, DeviceInfo
 from daq.channels import load_channel_map
 from daq.errors import RecordingError
-from daq.reader import RecordingFormatError, open_recording, validate_recording
+from daq.reader import RecordingFormatError, VerdictKind, open_recording, validate_recording
 from daq.recording import FORMAT_VERSION, Event, RecordingWriter, RunMetadata, RunStatus
 from tests.needs import environment_fact
 
@@ -341,6 +342,58 @@ def test_complete_runs_must_be_consistent(tmp_path):
         f["entry/acquisition/release_index"][()] = 40
         f["entry/acquisition/samples_written"][()] = 90
     assert "counter says 90" in validate_recording(path).verdict
+
+
+def test_the_adjustments_are_written_beside_the_parameters(tmp_path):
+    path = tmp_path / "r.h5"
+    change = Adjustment("R_l", 20.0, 7.5, "ohm")
+    meta = metadata(adjustments=(change,), title="ETMD (R_l = 7.5 ohm (protocol: 20 ohm))")
+    with RecordingWriter.create(path, CHANNELS, meta) as w:
+        w.append(block(0, 10))
+    with h5py.File(path, "r") as f:
+        rows = f["entry/sample/adjustments"][()]
+        assert rows.dtype.names == ("name", "protocol_value", "value", "unit")
+        assert rows.tolist() == [(b"R_l", 20.0, 7.5, b"ohm")]
+    with open_recording(path) as rec:
+        assert rec.adjustments == (change,) and rec.parameters.R_l == 7.5
+        assert rec.title == "ETMD (R_l = 7.5 ohm (protocol: 20 ohm))"
+    assert validate_recording(path).ok
+
+
+def test_a_recording_without_adjustments_reads_as_none(tmp_path):
+    path = tmp_path / "r.h5"
+    with RecordingWriter.create(path, CHANNELS, metadata()) as w:
+        w.append(block(0, 10))
+    with open_recording(path) as rec:
+        assert rec.adjustments == ()
+    with h5py.File(path, "r+") as f:  # as a file written before the list existed
+        del f["entry/sample/adjustments"]
+    with open_recording(path) as rec:
+        assert rec.adjustments == ()
+    assert validate_recording(path).ok
+
+
+@pytest.mark.parametrize(("rows", "words"), [
+    ([(b"R_x", 20.0, 7.5, b"ohm")], "adjustment of 'R_x': not a parameter"),
+    ([(b"R_l", 20.0, 7.5, b"m")], "adjustment of 'R_l': unit 'm', expected 'ohm'"),
+    ([(b"R_l", 20.0, -1.0, b"ohm")], "adjustment of 'R_l': parameter 'R_l' = -1.0 is out of"),
+    ([(b"R_l", 20.0, np.nan, b"ohm")], "must be finite"),
+    ([(b"R_l", 7.5, 7.5, b"ohm")], "the value used 7.5 is the protocol's: not a change"),
+    ([(b"R_l", 20.0, 7.5, b"ohm")] * 2, "a parameter is adjusted twice (R_l, R_l)"),
+    ([(b"R_l", 20.0, 9.0, b"ohm")], "adjustment of 'R_l' says 9 was used, the parameters 7.5"),
+    (np.array([1.0, 2.0]), "/entry/sample/adjustments is not a list of (name, protocol_value"),
+])
+def test_malformed_adjustments_are_invalid_metadata(tmp_path, rows, words):
+    path = tmp_path / "r.h5"
+    with RecordingWriter.create(path, CHANNELS, metadata()) as w:
+        w.append(block(0, 10))
+    with h5py.File(path, "r+") as f:
+        del f["entry/sample/adjustments"]
+        f["entry/sample/adjustments"] = (rows if isinstance(rows, np.ndarray)
+                                         else np.array(rows, dtype=recording.ADJUSTMENT_DTYPE))
+    verdict = validate_recording(path)
+    assert verdict.kind is VerdictKind.INVALID and words in verdict.verdict, verdict.verdict
+    assert verdict.verdict.startswith("invalid metadata: ")
 
 
 def test_creation_never_leaves_a_half_made_file_under_the_name(tmp_path, monkeypatch):

@@ -360,7 +360,7 @@ def gauge_target(release: Release) -> tuple[float, float]:
 
 def protocol_html(p: Protocol) -> str:
     r = p.release
-    return (f"<b>{p.title}</b><br>{p.description}<br>model <b>{p.model.value}</b>; "
+    return (f"<b>{p.heading}</b><br>{p.description}<br>model <b>{p.model.value}</b>; "
             f"{p.repetitions} repetitions; release from {r.displacement_m * MM:+.1f} mm, "
             f"band {r.band:.0%}, at most {r.max_duration_s:g} s, stop {r.settle_margin_s:g} s "
             f"after settling<br>acceptance: {p.acceptance.describe()}<br>"
