@@ -462,6 +462,8 @@ def test_the_protocols_texts(folder):
                            "presenter.<br>model <b>tmd</b>; "
                            "2 repetitions; release from +30.0 mm, band 5%, at most 600 s, "
                            "stop 10 s after settling<br>acceptance: settling time < 500 s<br>")
+    assert say.protocol_html(p.with_adjustments(["k_a=20"])).startswith(
+        "<b>A TMD test (m_a = 0.067 kg, k_a = 20 N/m (protocol: 12 N/m))</b><br>")
     fixed = say.fixed_parameters(p)
     assert fixed.startswith("fixed parameters: m_e = ")
     assert "k_a" not in fixed and "m_a" not in fixed and "mu = " in fixed

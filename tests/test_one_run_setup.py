@@ -22,6 +22,7 @@ from app.gui.main import gui_logger
 from app.gui.presenter import RunState
 from app.gui.window import GuiOptions, MainWindow
 from app.run_setup import BenchChoice, RunRequest, RunSetupError, prepare_run
+from daq.adjustment import Adjustment
 from daq.channels import load_channel_map
 from daq.reader import open_recording
 
@@ -133,6 +134,9 @@ def test_run_and_the_window_write_the_same(qtbot, window, protocol, tmp_path):
             assert a.bench_truth is not None  # the protocol's [variability] table scattered it
             assert a.bench_truth == b.bench_truth
             assert a.parameters == b.parameters and a.parameters.k_a == 10.0
+            assert a.adjustments == b.adjustments == (Adjustment("k_a", 12.0, 10.0, "N/m"),)
+            assert a.title == b.title == ("TMD with the bench's scatter (k_a = 10 N/m "
+                                          f"(protocol: 12 N/m)), repetition {k}/2")
             assert (a.operator, a.note) == (b.operator, b.note) == ("A. Operator",
                                                                     "same as the window")
             assert np.array_equal(a.signal("z1"), b.signal("z1"))

@@ -9,6 +9,7 @@ import pytest
 from app.protocol import Acceptance, load_protocol
 from app.report import write_report
 from app.runner import ProtocolRunner, RunnerStage, Verdict
+from daq.adjustment import Adjustment
 from daq.channels import load_channel_map
 from daq.errors import ConfigurationError
 from daq.reader import open_recording, validate_recording
@@ -133,3 +134,35 @@ def test_a_backend_that_cannot_open_lists_no_recording(tmp_path):
     text = write_report(summary, tmp_path).read_text()
     assert ".h5" not in text and text.count("| none |") == 2
     assert not list(tmp_path.glob("*.h5"))
+
+
+def test_every_recording_and_the_report_name_the_parameters_used(tmp_path):
+    free = replace(load_protocol(ROOT / "protocols/free.toml"), repetitions=1)
+    tense = free.with_adjustments(["f_pt=12"])
+    summary = ProtocolRunner([tense], simulated, CHANNELS.without("z2"), tmp_path).run()
+    heading = "Free vibration, no damper, 30 mm (l_o = 1.06 m, f_pt = 12 N (protocol: 10 N))"
+    with open_recording(summary.protocols[0].repetitions[0].path) as rec:
+        assert rec.title == f"{heading}, repetition 1/1"
+        assert rec.adjustments == (Adjustment("f_pt", 10.0, 12.0, "N"),)
+        assert rec.parameters == tense.parameters and rec.parameters.f_pt == 12.0
+    text = write_report(summary, tmp_path).read_text()
+    assert f"## free: {heading}\n" in text and f"sha256 `{free.sha256}`" in text
+    assert ("adjusted for this run (the parameters used differ from the protocol file's): "
+            "f_pt = 12 N (protocol: 10 N)") in text
+    data = json.loads((tmp_path / "summary.json").read_text())["protocols"][0]
+    assert data["title"] == heading and data["sha256"] == free.sha256
+    assert data["adjustments"] == [{"name": "f_pt", "protocol_value": 10.0, "value": 12.0,
+                                    "unit": "N"}]
+
+
+def test_a_protocol_run_as_written_says_so(tmp_path):
+    free = replace(load_protocol(ROOT / "protocols/free.toml"), repetitions=1)
+    summary = ProtocolRunner([free], simulated, CHANNELS.without("z2"), tmp_path).run()
+    with open_recording(summary.protocols[0].repetitions[0].path) as rec:
+        assert rec.adjustments == ()
+        assert rec.title == ("Free vibration, no damper, 30 mm (l_o = 1.06 m, f_pt = 10 N), "
+                             "repetition 1/1")
+    text = write_report(summary, tmp_path).read_text()
+    assert "- adjustments: none (the parameters are the protocol file's)\n" in text
+    assert json.loads((tmp_path / "summary.json").read_text())["protocols"][0][
+        "adjustments"] == []
