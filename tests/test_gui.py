@@ -248,7 +248,7 @@ def test_a_lost_device_fails_the_run_with_a_message_and_the_window_goes_on(qtbot
     assert window.run_controls.start_button.isEnabled()  # the bench reconnected: ready again
     # the run's last line says what failed and what to do, not only "not all passed"
     assert "run failed: 3 of 3 repetitions ended in an error (first: device" in messages(window)
-    assert "check the bench, then Start again" in window.statusBar().currentMessage()
+    assert "check the bench, then Start again" in window.status_message.full_text
 
 
 KILLED_RUN = textwrap.dedent("""

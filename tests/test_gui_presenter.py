@@ -460,7 +460,8 @@ def test_the_protocols_texts(folder):
     html = say.protocol_html(p)
     assert html.startswith("<b>A TMD test</b><br>For the presenter.<br>model <b>tmd</b>; "
                            "2 repetitions; release from +30.0 mm, band 5%, at most 600 s, "
-                           "stop 10 s after settling<br>acceptance: settling time < 500 s<br>")
+                           "stop 10 s after settling<br>a repetition passes when: settling "
+                           "time &lt; 500 s<br>")
     fixed = say.fixed_parameters(p)
     assert fixed.startswith("fixed parameters: m_e = ")
     assert "k_a" not in fixed and "m_a" not in fixed and "mu = " in fixed

@@ -89,7 +89,7 @@ class BenchPanel(QtWidgets.QGroupBox):
         except ValueError as err:
             self._message(f"zero refused: {err}", error=True)
             return
-        self._message(say.zeroed_message(offsets))
+        self._message(say.zeroed_message(offsets), success=True)
 
     def poll(self) -> Reading | None:
         """The newest values; None when the monitor stopped (the bench is lost: said so, with

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import concurrent.futures
 from collections.abc import Callable
+from html import escape
 from pathlib import Path
 
 from PySide6 import QtCore, QtWidgets
@@ -16,7 +17,7 @@ from app.gui.formats import MM
 from app.run_setup import BenchChoice, ni_backend_for
 from daq import calibration
 from daq.channels import ChannelKind, ChannelMap, load_channel_map
-from daq.errors import DaqError
+from daq.errors import ConfigurationError, DaqError
 
 STALE = "#a05a00"
 
@@ -47,6 +48,7 @@ class CalibrationPanel(QtWidgets.QGroupBox):
         layout.addWidget(self.label)
         self.warning = QtWidgets.QLabel()
         self.warning.setObjectName("calibration_warning")
+        self.warning.setTextFormat(QtCore.Qt.TextFormat.PlainText)
         self.warning.setWordWrap(True)
         self.warning.setStyleSheet(f"color: {STALE};")
         layout.addWidget(self.warning)
@@ -64,12 +66,16 @@ class CalibrationPanel(QtWidgets.QGroupBox):
 
     @property
     def real(self) -> bool:
+        """The NI backend (not the simulated bench, not review only)."""
         return self._choice is not None and not self._choice.simulated
 
     @property
     def unavailable(self) -> str:
         """Why the actions cannot run here ('' when they can)."""
-        if not self.real:
+        if self._choice is None:
+            return ("review only, no backend: nothing to measure (start with --backend ni "
+                    "--bench FILE.toml to calibrate)")
+        if self._choice.simulated:
             return "the simulated bench reads in SI: nothing to calibrate (the NI backend can)"
         if self._bench_path is None:
             return "start with --bench FILE.toml: the calibration is written into that file"
@@ -97,15 +103,41 @@ class CalibrationPanel(QtWidgets.QGroupBox):
             groups.setdefault((when, c.channel in stale), []).append(c.channel)
         lines = []
         for (when, old), names in groups.items():
-            line = f"{', '.join(names)}: {when}"
+            line = escape(f"{', '.join(names)}: {when}")
             lines.append(f"<span style='color:{STALE}'>{line}</span>" if old and self.real
                          else line)
-        source = self.channels.source
-        head = f"in use ({Path(source).name if source else 'bench'}):"
-        if not self.real:
-            head = "simulated bench, its sensors read in SI; the bench file's calibration:"
-        self.label.setText(head + "<br>" + "<br>".join(lines))
+        shunt, passed = self._last_shunt_check()
+        if shunt:
+            lines.append(escape(shunt) if passed
+                         else f"<span style='color:{STALE}'>{escape(shunt)}</span>")
+        self.label.setText(escape(self._head()) + "<br>" + "<br>".join(lines))
         self.warning.setText(status.warning() if self.real else "")
+
+    def _head(self) -> str:
+        source = self.channels.source
+        if self._choice is None:
+            return "review only (no backend); the bench file's calibration:"
+        if self._choice.simulated:
+            return "simulated bench, its sensors read in SI; the bench file's calibration:"
+        return f"in use ({Path(source).name if source else 'bench'}):"
+
+    def _last_shunt_check(self) -> tuple[str, bool]:
+        """The bench file's newest shunt check and whether it passed ('' when there is none,
+        or no bench file)."""
+        if self._bench_path is None:
+            return "", True
+        try:
+            entries = calibration.history(self._bench_path)
+        except (ConfigurationError, OSError):
+            return "", True  # the channel map read it: a later edit is the next load's to refuse
+        checks = [e for e in entries if e.method == "shunt check"]
+        if not checks:
+            return "", True
+        date = checks[-1].date
+        failed = [e.channel for e in checks
+                  if e.date == date and not e.values.get("passed", False)]
+        said = f"FAILED ({', '.join(failed)})" if failed else "passed"
+        return f"last shunt check: {date[:10]} {date[11:16]} UTC, {said}", not failed
 
     # -- measuring ----------------------------------------------------------------------------
 
@@ -149,7 +181,7 @@ class CalibrationPanel(QtWidgets.QGroupBox):
         self._on_saved(self.channels)
         self.show_status()
         backup = f" (previous file kept as {saved.backup.name})" if saved.backup else ""
-        self._message(f"calibration written into {saved.path}{backup}")
+        self._message(f"calibration written into {saved.path}{backup}", success=True)
 
     @QtCore.Slot()
     def tare(self) -> None:

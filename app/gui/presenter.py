@@ -7,6 +7,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from html import escape
 from pathlib import Path
 
 import numpy as np
@@ -359,12 +360,23 @@ def gauge_target(release: Release) -> tuple[float, float]:
 
 
 def protocol_html(p: Protocol) -> str:
+    """The chosen protocol for a rich-text label: every text from the file escaped."""
     r = p.release
-    return (f"<b>{p.title}</b><br>{p.description}<br>model <b>{p.model.value}</b>; "
-            f"{p.repetitions} repetitions; release from {r.displacement_m * MM:+.1f} mm, "
-            f"band {r.band:.0%}, at most {r.max_duration_s:g} s, stop {r.settle_margin_s:g} s "
-            f"after settling<br>acceptance: {p.acceptance.describe()}<br>"
-            f"<span style='color:#666'>{shown_path(p.path)}</span>")
+    return (f"<b>{escape(p.title)}</b><br>{escape(p.description)}<br>"
+            f"model <b>{escape(p.model.value)}</b>; {p.repetitions} repetitions; release from "
+            f"{r.displacement_m * MM:+.1f} mm, band {r.band:.0%}, at most "
+            f"{r.max_duration_s:g} s, stop {r.settle_margin_s:g} s after settling<br>"
+            f"{escape(acceptance_line(p))}<br>"
+            f"<span style='color:#666'>{escape(shown_path(p.path))}</span>")
+
+
+def acceptance_line(p: Protocol) -> str:
+    """The pass criterion in plain words."""
+    return f"a repetition passes when: {p.acceptance.describe()}"
+
+
+def protocol_chosen(p: Protocol) -> str:
+    return f"protocol {p.name}: {shown_path(p.path)}"
 
 
 def fixed_parameters(p: Protocol) -> str:
@@ -376,15 +388,19 @@ def fixed_parameters(p: Protocol) -> str:
 
 
 def invalid_protocol_html(error: str) -> str:
-    return f"<b>invalid protocol</b>: {error}"
+    return f"<b>invalid protocol</b>: {escape(error)}"
 
 
 def invalid_protocol_message(path: Path, error: str) -> str:
     return f"protocol {path.name} is invalid: {error}"
 
 
+def refused_protocol(error: Exception) -> str:
+    return f"refused: {error}"
+
+
 def refused_protocol_html(error: Exception) -> str:
-    return f"<b>refused</b>: {error}"
+    return f"<b>refused</b>: {escape(str(error))}"
 
 
 def adjustable_label(adj: Adjustable) -> str:

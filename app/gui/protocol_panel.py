@@ -16,8 +16,8 @@ from app.protocol import Protocol, ProtocolError, load_protocol
 
 
 class ProtocolPanel(QtWidgets.QGroupBox):
-    """``message(text, error=...)`` reports; ``on_chosen()`` follows the choice of another
-    protocol (valid or not), ``on_adjusted()`` an accepted change of a field."""
+    """``message(text, error=..., success=...)`` reports; ``on_chosen()`` follows the choice
+    of another protocol (valid or not), ``on_adjusted()`` an accepted change of a field."""
 
     def __init__(self, protocols_dir: Path, *, message: Callable[..., None],
                  on_chosen: Callable[[], None], on_adjusted: Callable[[], None],
@@ -35,7 +35,7 @@ class ProtocolPanel(QtWidgets.QGroupBox):
         self.open_button = button("Open…", "open_protocol", self.ask)
         row.addWidget(self.open_button)
         layout.addLayout(row)
-        self.info = label(name="protocol_info")
+        self.info = label(name="protocol_info", rich=True)
         layout.addWidget(self.info)
         self.parameters = label(name="parameters")
         self.parameters.setStyleSheet("color: #444;")
@@ -64,27 +64,32 @@ class ProtocolPanel(QtWidgets.QGroupBox):
             self._message(f"no protocol files in {self._dir}", error=True)
         for path in paths:
             self._add_item(self.choice.add(path))
-        if chosen is not None and self.load_file(chosen):
+        refused = None if chosen is None else _refusal(chosen)
+        if chosen is not None and refused is None:
+            self._choose(chosen)
             return
         if self.choice.entries:
-            refused = self.info.text() if chosen is not None else ""
             self._show_index(self.choice.default_index())
-            self.adjust_error.setText(refused)
+        if refused is not None:  # named after the default is shown: the error stays in view
+            self._message(f"protocol refused: {refused}", error=True)
+            self.adjust_error.setText(say.refused_protocol(refused))
 
     def load_file(self, path: Path) -> bool:
         """Offer and choose a protocol file; a bad one is refused with its reason."""
-        try:
-            load_protocol(path)
-        except ProtocolError as err:
-            self._message(f"protocol refused: {err}", error=True)
-            self.info.setText(say.refused_protocol_html(err))
+        refused = _refusal(path)
+        if refused is not None:
+            self._message(f"protocol refused: {refused}", error=True)
+            self.info.setText(say.refused_protocol_html(refused))
             return False
+        self._choose(path)
+        return True
+
+    def _choose(self, path: Path) -> None:
         offered = len(self.choice.entries)
         index = self.choice.index_of(path)
         if len(self.choice.entries) > offered:  # a new file: into the list too
             self._add_item(index)
         self._show_index(index)
-        return True
 
     @QtCore.Slot()
     def ask(self) -> None:
@@ -132,6 +137,7 @@ class ProtocolPanel(QtWidgets.QGroupBox):
             self.parameters.setText("")
             self._message(say.invalid_protocol_message(entry.path, entry.error), error=True)
         else:
+            self._message(say.protocol_chosen(p), success=True)
             self.info.setText(say.protocol_html(p))
             self.parameters.setText(say.fixed_parameters(p))
             for adj in p.adjustable:
@@ -163,9 +169,19 @@ class ProtocolPanel(QtWidgets.QGroupBox):
                 continue
             if changed:
                 self.adjust_error.setText("")
-                self._message(say.adjustment_set(name, getattr(self.protocol.parameters, name)))
+                self._message(say.adjustment_set(name, getattr(self.protocol.parameters, name)),
+                              success=True)
                 self._on_adjusted()
         return accepted
+
+
+def _refusal(path: Path) -> ProtocolError | None:
+    """Why ``path`` is not a protocol (None: it is one)."""
+    try:
+        load_protocol(path)
+    except ProtocolError as err:
+        return err
+    return None
 
 
 class OperatorPanel(QtWidgets.QGroupBox):

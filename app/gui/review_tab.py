@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import concurrent.futures
 from collections.abc import Callable
+from html import escape
 from pathlib import Path
 
 from PySide6 import QtCore, QtWidgets
@@ -44,6 +45,7 @@ class ReviewTab(QtWidgets.QWidget):
         layout.addLayout(row, 0, 0, 1, 2)
         self.info = QtWidgets.QLabel("No recording open. File > Open recording (Ctrl+O).")
         self.info.setObjectName("review_info")
+        self.info.setTextFormat(QtCore.Qt.TextFormat.RichText)
         self.info.setWordWrap(True)
         self.info.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
         self.info.setMinimumWidth(520)
@@ -71,7 +73,7 @@ class ReviewTab(QtWidgets.QWidget):
         if self._job is not None:
             self._message("a recording is still loading", error=True)
             return
-        self.info.setText(f"loading {path}…")
+        self.info.setText(escape(f"loading {path}…"))
         self._path = path
         self._job = self._pool.submit(load_review, path)
 
@@ -90,19 +92,19 @@ class ReviewTab(QtWidgets.QWidget):
             review = job.result()
         except RecordingFormatError as err:
             self._clear()
-            self.info.setText(f"<b>cannot open</b>: {err}")
+            self.info.setText(f"<b>cannot open</b>: {escape(str(err))}")
             self._message(f"cannot open the recording: {err}", error=True)
             return
         except Exception as err:  # a damaged file must not take the window down
             self._clear()
-            self.info.setText(f"<b>cannot analyse</b>: {type(err).__name__}: {err}")
+            self.info.setText(f"<b>cannot analyse</b>: {escape(f'{type(err).__name__}: {err}')}")
             self._message(f"cannot analyse {self._path}: {type(err).__name__}: {err}",
                           error=True)
             return
         self.review = review
         self.reload_button.setEnabled(True)
         self.show_review(review)
-        self._message(f"opened {review.path}: {review.verdict}")
+        self._message(f"opened {review.path}: {review.verdict}", success=True)
 
     def _clear(self) -> None:
         """Nothing of the previous recording stays in view beside a file that failed."""
@@ -113,10 +115,10 @@ class ReviewTab(QtWidgets.QWidget):
 
     def show_review(self, r: Review) -> None:
         m, c = r.measured, r.comparison
-        lines = [f"<b>{r.path.name}</b>: {r.verdict}",
-                 f"model {r.model.value if r.model else 'not named'}; "
-                 f"{r.t.size} samples at {r.rate_hz:g} Hz ({r.t.size / r.rate_hz:.1f} s); "
-                 f"operator {r.operator or 'not given'}; note {r.note or 'none'}"]
+        lines = [f"<b>{escape(r.path.name)}</b>: {escape(r.verdict)}",
+                 escape(f"model {r.model.value if r.model else 'not named'}; "
+                        f"{r.t.size} samples at {r.rate_hz:g} Hz ({r.t.size / r.rate_hz:.1f} s); "
+                        f"operator {r.operator or 'not given'}; note {r.note or 'none'}")]
         if m is not None:
             lines.append(f"settling ({r.band:.0%} band): "
                          + (f"{m.time_s:.2f} s" if m.settled else "not settled in the record"))
@@ -126,7 +128,7 @@ class ReviewTab(QtWidgets.QWidget):
                          f" mm): settling {fmt(sim.time_s if sim.settled else None)} s; RMS "
                          f"residual {c.rms_residual_m * MM:.3f} mm")
         if r.analysis_note:
-            lines.append(r.analysis_note)
+            lines.append(escape(r.analysis_note))
         self.info.setText("<br>".join(lines))
         self.events.setRowCount(len(r.events))
         for row, e in enumerate(r.events):

@@ -17,13 +17,15 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from app.errors import UsageError
 from app.gui import presenter as say
 from app.gui.bench_panel import BenchPanel
+from app.gui.builders import ElidedLabel
 from app.gui.calibration_panel import CalibrationPanel
-from app.gui.presenter import Presenter
+from app.gui.presenter import Presenter, RunState
 from app.gui.protocol_panel import OperatorPanel, ProtocolPanel
 from app.gui.results_tab import ResultsTab
 from app.gui.review_tab import ReviewTab
 from app.gui.run_controls import RunControls
 from app.gui.run_tab import RunTab
+from app.gui.settings import WindowSettings
 from app.gui.setup_tab import SetupTab
 from app.gui.status_line import StatusLine
 from app.gui.worker import RunWorker
@@ -45,6 +47,9 @@ TICK_MS = 40
 ABORT_WAIT_S = 30.0
 RUN_TAB, RESULTS_TAB, REVIEW_TAB = 1, 2, 3
 """The tabs after Set-up, in their order."""
+DEFAULT_SIZE = QtCore.QSize(1500, 940)
+"""The first window's size (at most the screen's): later ones are remembered."""
+ERROR_STYLE = "color: #b00000;"
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,9 @@ class GuiOptions:
     """NI backend: check the bridges with their shunt before each run (as ``run --shunt-check``)."""
     bench_variability: str | None = None
     """Simulated bench: ``--bench-variability`` (None: each protocol's own table)."""
+    settings_file: Path | None = None
+    """Where the window remembers the operator, the last protocol, its geometry and the output
+    folder (``app.gui.settings``); None: nothing is remembered (tests, screenshots)."""
 
 
 class MainWindow(QtWidgets.QMainWindow):
@@ -73,6 +81,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.options = options
         self.log = log
         self.presenter = Presenter()
+        self.settings = WindowSettings(options.settings_file)
         self._logged_state = self.presenter.state
         self.worker: RunWorker | None = None
         self.acquisition: Acquisition | None = None
@@ -84,7 +93,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="window-job")
         self.setWindowTitle("cdpr-bench: release tests")
         self._build()
-        self.protocol_panel.load(options.protocol)
+        self.protocol_panel.load(options.protocol or self.settings.protocol)
+        self.operator_panel.operator_edit.setText(self.settings.operator or "")
         self._timer = QtCore.QTimer(self)
         self._timer.setInterval(TICK_MS)
         self._timer.timeout.connect(self._tick)
@@ -96,7 +106,7 @@ class MainWindow(QtWidgets.QMainWindow):
     # -- layout -------------------------------------------------------------------------------
 
     def _build(self) -> None:
-        self.resize(1500, 940)
+        self._place()
         menu = self.menuBar().addMenu("&File")
         self.open_protocol_action = menu.addAction("Open &protocol…", self._ask_protocol)
         self.open_protocol_action.setShortcut(QtGui.QKeySequence("Ctrl+P"))
@@ -120,17 +130,23 @@ class MainWindow(QtWidgets.QMainWindow):
         self.run_controls = RunControls(o.choice is not None and o.choice.simulated, o.out_root,
                                         start=self.start_run, release=self.release,
                                         abort=self.abort_run)
-        left = QtWidgets.QWidget()
-        column = QtWidgets.QVBoxLayout(left)
+        panels = QtWidgets.QWidget()
+        column = QtWidgets.QVBoxLayout(panels)
         for panel in (self.protocol_panel, self.operator_panel, self.bench,
-                      self.calibration_panel, self.run_controls):
+                      self.calibration_panel):
             column.addWidget(panel)
         column.addStretch(1)
-        scroll = QtWidgets.QScrollArea()
-        scroll.setWidget(left)
-        scroll.setWidgetResizable(True)
-        scroll.setMinimumWidth(400)
-        scroll.setMaximumWidth(460)
+        self.left_scroll = QtWidgets.QScrollArea()
+        self.left_scroll.setWidget(panels)
+        self.left_scroll.setWidgetResizable(True)
+        left = QtWidgets.QWidget()
+        left_column = QtWidgets.QVBoxLayout(left)
+        left_column.setContentsMargins(0, 0, 0, 0)
+        left_column.setSpacing(2)
+        left_column.addWidget(self.left_scroll, 1)
+        left_column.addWidget(self.run_controls)  # Start, Release, Abort: always in view
+        left.setMinimumWidth(400)
+        left.setMaximumWidth(460)
 
         self.setup_tab = SetupTab()
         self.run_tab = RunTab()
@@ -152,22 +168,39 @@ class MainWindow(QtWidgets.QMainWindow):
         right.setSizes([800, 120])
 
         splitter = QtWidgets.QSplitter()
-        splitter.addWidget(scroll)
+        splitter.addWidget(left)
         splitter.addWidget(right)
         splitter.setStretchFactor(1, 1)
         self.setCentralWidget(splitter)
 
+        self.status_message = ElidedLabel("status_message")
+        self.status_message.setStyleSheet(ERROR_STYLE)
+        self.statusBar().addWidget(self.status_message, 1)
         self.status = StatusLine(self.statusBar(), o.log_path)
+
+    def _place(self) -> None:
+        """The remembered geometry, else the default size within the screen."""
+        geometry = self.settings.geometry
+        if geometry is not None and self.restoreGeometry(geometry):
+            return
+        screen = QtGui.QGuiApplication.primaryScreen()
+        placeholder = QtGui.QGuiApplication.platformName() == "offscreen"  # an 800x600 stand-in
+        self.resize(DEFAULT_SIZE if screen is None or placeholder
+                    else DEFAULT_SIZE.boundedTo(screen.availableSize()))
 
     # -- messages -----------------------------------------------------------------------------
 
-    def message(self, text: str, *, error: bool = False) -> None:
-        """One line in the window's message list, the status bar and the log file."""
+    def message(self, text: str, *, error: bool = False, success: bool = False) -> None:
+        """One line in the window's message list and the log file. An error also stays in the
+        status bar (cut to its width, whole in its tooltip) until something succeeds:
+        ``success`` (a recording opened, a protocol chosen, ...), or see ``_clears_errors``."""
         stamp = dt.datetime.now().strftime("%H:%M:%S")
         line = f"{stamp}  {'ERROR: ' if error else ''}{text}"
         self.messages.appendPlainText(line)
-        if error:  # the status bar keeps the last error in view a while; the list keeps all
-            self.statusBar().showMessage(f"error: {text}", 30000)
+        if error:
+            self.status_message.set_full_text(f"error: {text}")
+        elif success:
+            self.status_message.set_full_text("")
         (self.log.error if error else self.log.info)(text)
 
     # -- the controls -------------------------------------------------------------------------
@@ -177,6 +210,8 @@ class MainWindow(QtWidgets.QMainWindow):
         p = self.presenter
         if p.state is not self._logged_state:
             self.log.info("state %s -> %s", self._logged_state.value, p.state.value)
+            if _clears_errors(self._logged_state, p.state):
+                self.status_message.set_full_text("")
             self._logged_state = p.state
         acq = self.acquisition
         c = p.controls(phase=None if acq is None else acq.phase,
@@ -451,6 +486,7 @@ class MainWindow(QtWidgets.QMainWindow):
     # -- closing ------------------------------------------------------------------------------
 
     def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 (Qt)
+        """Ask before aborting a run; remember the settings; shut down."""
         if self.worker is not None:
             answer = QtWidgets.QMessageBox.question(
                 self, "A run is in progress",
@@ -461,6 +497,10 @@ class MainWindow(QtWidgets.QMainWindow):
             if answer != QtWidgets.QMessageBox.StandardButton.Yes:
                 event.ignore()
                 return
+        protocol = self.protocol_panel.protocol
+        self.settings.save(operator=self.operator_panel.operator,
+                           protocol=None if protocol is None else Path(protocol.path),
+                           out_root=self.options.out_root, geometry=self.saveGeometry())
         self.shutdown()
         event.accept()
 
@@ -478,3 +518,11 @@ class MainWindow(QtWidgets.QMainWindow):
             self.worker = None
         self.bench.stop()
         self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _clears_errors(before: RunState, after: RunState) -> bool:
+    """The operator connected, a run started, or a run ended without an error: the status
+    bar's error is stale."""
+    return ((before is RunState.IDLE and after is RunState.CONNECTED)
+            or (after.running and not before.running)
+            or after in (RunState.DONE, RunState.ABORTED))
