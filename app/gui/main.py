@@ -1,4 +1,4 @@
-"""Start the window: the Qt application, the log file, and the screenshot mode."""
+"""Start the window: the Qt application, the log file, and the screenshots of its states."""
 
 from __future__ import annotations
 
@@ -6,16 +6,19 @@ import logging
 import logging.handlers
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
-from PySide6 import QtWidgets
+from PySide6 import QtCore, QtWidgets
 
-from app.gui.window import GuiOptions, MainWindow
+from app.gui.window import RESULTS_TAB, REVIEW_TAB, SETUP_TAB, GuiOptions, MainWindow
 
 LOG_BYTES = 1_000_000
 LOG_FILES = 3
 SCREENSHOT_AFTER_RELEASE_S = 40.0
 SCREENSHOT_TIMEOUT_S = 300.0
+SCREENSHOT_SIZE = QtCore.QSize(1600, 1000)
 
 
 def gui_logger(path: Path) -> logging.Logger:
@@ -51,7 +54,8 @@ def run_window(options: GuiOptions) -> int:
     return int(app.exec())
 
 
-def _wait(app: QtWidgets.QApplication, condition, what: str, timeout: float) -> None:
+def _wait(app: QtWidgets.QApplication, condition: Callable[[], bool], what: str,
+          timeout: float) -> None:
     end = time.monotonic() + timeout
     while not condition():
         if time.monotonic() > end:
@@ -60,37 +64,86 @@ def _wait(app: QtWidgets.QApplication, condition, what: str, timeout: float) -> 
         time.sleep(0.01)
 
 
-def screenshot(options: GuiOptions, path: Path,
-               after_release_s: float = SCREENSHOT_AFTER_RELEASE_S) -> None:
-    """Run the chosen protocol's first repetition with the simulated operator and save a picture
-    of the window ``after_release_s`` into the decay; then abort and close."""
+def _connect(app: QtWidgets.QApplication, window: MainWindow) -> None:
+    """Connect, read a while, zero the lasers."""
+    window.connect_bench()
+    bench = window.bench
+    _wait(app, lambda: bench.monitor is not None and bench.monitor.device is not None,
+          "connecting", 30.0)
+    _wait(app, lambda: bench.monitor.live.samples_written > 300, "reading", 30.0)
+    bench.zero()
+
+
+def _idle(app: QtWidgets.QApplication, window: MainWindow) -> None:
+    window.tabs.setCurrentIndex(SETUP_TAB)
+
+
+def _setup(app: QtWidgets.QApplication, window: MainWindow) -> None:
+    window.tabs.setCurrentIndex(SETUP_TAB)
+    _connect(app, window)
+    values = window.setup_tab.live_values
+    _wait(app, lambda: values.value_text("z1") not in ("—", "") and abs(
+        float(values.value_text("z1"))) < 0.01, "the zeroed live values", 30.0)
+
+
+def _run(app: QtWidgets.QApplication, window: MainWindow) -> None:
+    _connect(app, window)
+    window.start_run()
+
+    def decaying() -> bool:
+        acq = window.acquisition
+        if acq is None or acq.release_index is None:
+            return window.worker is None
+        since = (acq.live.samples_written - acq.release_index) / acq.channels.rate_hz
+        return since >= SCREENSHOT_AFTER_RELEASE_S
+
+    _wait(app, decaying, "the decay", SCREENSHOT_TIMEOUT_S)
+    if window.worker is None:
+        raise RuntimeError("screenshot: the run ended before the decay (see the log)")
+    window.run_tab.decay_view.draw_overview()
+
+
+def _results(app: QtWidgets.QApplication, window: MainWindow) -> None:
+    _connect(app, window)
+    window.start_run()
+    if window.worker is None:
+        raise RuntimeError("screenshot: the run did not start (see the log)")
+    _wait(app, lambda: window.worker is None, "the protocol's end", SCREENSHOT_TIMEOUT_S)
+    window.tabs.setCurrentIndex(RESULTS_TAB)
+    if window.results_tab.rep_table.rowCount():
+        window.results_tab.rep_table.selectRow(0)
+
+
+def _review(app: QtWidgets.QApplication, window: MainWindow) -> None:
+    """``--open``'s file, reviewed (or refused: an error in the status bar)."""
+    window.tabs.setCurrentIndex(REVIEW_TAB)
+    _wait(app, lambda: window.review_tab.review is not None
+          or bool(window.status_message.full_text), "the review", SCREENSHOT_TIMEOUT_S)
+
+
+PICTURES = {"idle": _idle, "setup": _setup, "run": _run, "results": _results,
+            "review": _review}
+"""What ``screenshot`` can picture, and how it gets there: the window just opened; connected
+with the live values; a run ``SCREENSHOT_AFTER_RELEASE_S`` into its decay; the results of a
+whole protocol; the review of ``--open``'s file."""
+
+
+def screenshot(options: GuiOptions, path: Path, state: str) -> None:
+    """Bring a window to ``state`` (a key of ``PICTURES``, with the simulated operator),
+    save a picture of it, then abort what runs and close. Nothing is remembered: the picture is
+    the same for every user."""
     app = application()
+    options = replace(options, settings_file=None)
     window = MainWindow(options, gui_logger(options.log_path))
-    window.resize(1600, 1000)
+    window.resize(SCREENSHOT_SIZE)
     window.show()
     try:
-        note = window.operator_panel.note_edit
-        note.setText("screenshot run (cdpr-bench gui --screenshot), aborted")
-        note.home(False)  # the note's start in view, not its end
-        window.connect_bench()
-        bench = window.bench
-        _wait(app, lambda: bench.monitor is not None and bench.monitor.device is not None,
-              "connecting", 30.0)
-        _wait(app, lambda: bench.monitor.live.samples_written > 300, "reading", 30.0)
-        bench.zero()
-        window.start_run()
-
-        def decaying() -> bool:
-            acq = window.acquisition
-            if acq is None or acq.release_index is None:
-                return window.worker is None
-            since = (acq.live.samples_written - acq.release_index) / acq.channels.rate_hz
-            return since >= after_release_s
-
-        _wait(app, decaying, "the decay", SCREENSHOT_TIMEOUT_S)
-        if window.worker is None:
-            raise RuntimeError("screenshot: the run ended before the decay (see the log)")
-        window.run_tab.decay_view.draw_overview()
+        if options.choice is not None:  # who and why, as an operator would say it
+            window.operator_panel.operator_edit.setText("A. Operator")
+            note = window.operator_panel.note_edit
+            note.setText(f"screenshot of the {state} state (cdpr-bench gui --screenshot)")
+            note.home(False)  # the note's start in view, not its end
+        PICTURES[state](app, window)
         for _ in range(5):
             app.processEvents()
         if not window.grab().save(str(path)):
@@ -98,3 +151,5 @@ def screenshot(options: GuiOptions, path: Path,
     finally:
         window.shutdown()
         window.close()
+        window.deleteLater()  # now, not when the garbage collector meets it in a later window
+        QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)

@@ -288,6 +288,9 @@ def out_root_line(out_root: Path) -> str:
     return f"recordings go to a new folder in {out_root}"
 
 
+NOTHING_RECORDED = "review only: nothing is recorded"
+
+
 def out_folder_line(out: Path) -> str:
     return f"recordings: {out}"
 

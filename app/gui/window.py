@@ -45,8 +45,8 @@ from daq.simulated import SimulatedBench
 TICK_MS = 40
 """Display refresh (25 Hz)."""
 ABORT_WAIT_S = 30.0
-RUN_TAB, RESULTS_TAB, REVIEW_TAB = 1, 2, 3
-"""The tabs after Set-up, in their order."""
+SETUP_TAB, RUN_TAB, RESULTS_TAB, REVIEW_TAB = range(4)
+"""The tabs, in their order."""
 DEFAULT_SIZE = QtCore.QSize(1500, 940)
 """The first window's size (at most the screen's): later ones are remembered."""
 ERROR_STYLE = "color: #b00000;"
@@ -130,6 +130,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.run_controls = RunControls(o.choice is not None and o.choice.simulated, o.out_root,
                                         start=self.start_run, release=self.release,
                                         abort=self.abort_run)
+        if o.choice is None:
+            self.run_controls.out_label.setText(say.NOTHING_RECORDED)
         panels = QtWidgets.QWidget()
         column = QtWidgets.QVBoxLayout(panels)
         for panel in (self.protocol_panel, self.operator_panel, self.bench,
@@ -139,12 +141,14 @@ class MainWindow(QtWidgets.QMainWindow):
         self.left_scroll = QtWidgets.QScrollArea()
         self.left_scroll.setWidget(panels)
         self.left_scroll.setWidgetResizable(True)
+        pinned = QtWidgets.QWidget()  # Start, Release, Abort: always in view, not scrolled
+        QtWidgets.QVBoxLayout(pinned).addWidget(self.run_controls)
         left = QtWidgets.QWidget()
         left_column = QtWidgets.QVBoxLayout(left)
         left_column.setContentsMargins(0, 0, 0, 0)
-        left_column.setSpacing(2)
+        left_column.setSpacing(0)
         left_column.addWidget(self.left_scroll, 1)
-        left_column.addWidget(self.run_controls)  # Start, Release, Abort: always in view
+        left_column.addWidget(pinned)
         left.setMinimumWidth(400)
         left.setMaximumWidth(460)
 

@@ -18,6 +18,9 @@ REPOSITORY = Path(__file__).resolve().parents[3]
 """The checkout this module belongs to (its protocols/ folder is the default list)."""
 
 INSTALL = "pip install -e '.[gui]'"
+DEFAULT_OUT = Path("out/gui")
+SCREENSHOT_STATES = ("idle", "setup", "run", "results", "review")
+"""The states ``--screenshot`` pictures (``app.gui.main.PICTURES``)."""
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -49,13 +52,19 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--bench", type=Path, default=None, metavar="FILE.toml",
                    help="channel map (default: the repository's daq/bench.toml); the "
                         "calibration panel writes its results into this file")
-    p.add_argument("--out", type=Path, default=Path("out/gui"), metavar="DIR",
-                   help="each run writes a new folder in DIR (default out/gui)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="each run writes a new folder in DIR (default: the folder of the last "
+                        "session, else out/gui)")
     p.add_argument("--log", type=Path, default=None, metavar="FILE",
                    help="log file of the window (default DIR/gui.log, rotated at 1 MB)")
     p.add_argument("--screenshot", type=Path, default=None, metavar="FILE.png",
-                   help="run one simulated repetition, save a picture of the window in the "
-                        "middle of the decay, then exit")
+                   help="save a picture of the window in one state (--screenshot-state), then "
+                        "exit; remembers nothing")
+    p.add_argument("--screenshot-state", choices=SCREENSHOT_STATES, default=None,
+                   help="idle: just opened; setup: connected, live values; run: a simulated "
+                        "repetition in the middle of its decay; results: after a whole "
+                        "simulated protocol; review: the --open file (default: review with "
+                        "--open, else run)")
     p.set_defaults(run=run)
 
 
@@ -78,14 +87,10 @@ def run(args: argparse.Namespace) -> int:
         if importlib.util.find_spec(module) is None:
             raise UsageError(f"the window needs PySide6 and pyqtgraph ({module} is missing): "
                              f"{INSTALL}")
-    if args.screenshot is not None:
-        if args.backend == "ni":
-            raise UsageError("--screenshot runs the simulated bench: use --simulated-hardware")
-        args.backend = "simulated"
-        check_new_file(args.screenshot, "--screenshot", ("png",))
+    state = _screenshot_state(args)
     if args.open is not None and not args.open.is_file():
         raise UsageError(f"--open {args.open}: no such file")
-    speed = speed_flag(args.speed or ("10" if args.screenshot else "realtime"))
+    speed = speed_flag(args.speed or {"run": "10", "results": "max"}.get(state, "realtime"))
     try:
         faults = tuple(Fault.parse(text) for text in args.fault)
         channels = load_channel_map(args.bench)
@@ -97,8 +102,8 @@ def run(args: argparse.Namespace) -> int:
         check_choice(requested, shunt_check=args.shunt_check)  # also with no backend (review)
     except (ValueError, ProtocolError, ConfigurationError) as err:  # RunSetupError too
         raise UsageError(str(err)) from err
-    if math.isinf(speed) and args.screenshot:
-        raise UsageError("--screenshot needs a finite --speed (a factor such as 10)")
+    if math.isinf(speed) and state == "run":
+        raise UsageError("--screenshot-state run needs a finite --speed (a factor such as 10)")
     headless = sys.platform.startswith("linux") and not (
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     if headless and not os.environ.get("QT_QPA_PLATFORM"):
@@ -106,26 +111,53 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError("no display: run it on the bench PC's desktop, or set "
                              "QT_QPA_PLATFORM=offscreen (or use --screenshot)")
         os.environ["QT_QPA_PLATFORM"] = "offscreen"
-    try:
-        args.out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UsageError(f"--out {args.out}: cannot create it: {err}") from err
 
     from app.gui.main import run_window, screenshot
+    from app.gui.settings import WindowSettings, user_settings_file
     from app.gui.window import GuiOptions
 
+    settings_file = None if state else user_settings_file()
+    out = args.out or WindowSettings(settings_file).out_root or DEFAULT_OUT
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out {out}: cannot create it: {err}") from err
     options = GuiOptions(choice=None if args.backend is None else requested, channels=channels,
-                         protocols_dir=_protocols_dir(args), out_root=args.out,
-                         log_path=args.log or args.out / "gui.log",
+                         protocols_dir=_protocols_dir(args), out_root=out,
+                         log_path=args.log or out / "gui.log",
                          protocol=args.protocol, open_file=args.open, bench_path=args.bench,
                          shunt_check=args.shunt_check,
-                         bench_variability=args.bench_variability)
-    if args.screenshot is not None:
+                         bench_variability=args.bench_variability,
+                         settings_file=settings_file)
+    if state:
         try:
-            screenshot(options, args.screenshot)
+            screenshot(options, args.screenshot, state)
         except (TimeoutError, RuntimeError, OSError) as err:
             print(f"cdpr-bench gui: {err} (log: {options.log_path})", file=sys.stderr)
             return EXIT_FAILED
-        print(f"screenshot: {args.screenshot}")
+        print(f"screenshot ({state}): {args.screenshot}")
         return EXIT_OK
     return run_window(options)
+
+
+def _screenshot_state(args: argparse.Namespace) -> str:
+    """The state ``--screenshot`` pictures ('' without --screenshot); the backend it needs
+    (simulated, or none to review) is set on ``args``."""
+    if args.screenshot is None:
+        if args.screenshot_state is not None:
+            raise UsageError("--screenshot-state names what --screenshot pictures: give "
+                             "--screenshot FILE.png too")
+        return ""
+    if args.backend == "ni":
+        raise UsageError("--screenshot runs the simulated bench: use --simulated-hardware")
+    check_new_file(args.screenshot, "--screenshot", ("png",))
+    state = args.screenshot_state or ("review" if args.open is not None else "run")
+    if state == "review" and args.open is None:
+        raise UsageError("--screenshot-state review pictures the review of a file: give "
+                         "--open FILE.h5")
+    if state != "review" and args.open is not None:
+        raise UsageError(f"--open pictures the review of its file, not the {state} state: "
+                         "drop --open or --screenshot-state")
+    if state != "review":
+        args.backend = "simulated"
+    return state
