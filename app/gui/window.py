@@ -188,7 +188,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if geometry is not None and self.restoreGeometry(geometry):
             return
         screen = QtGui.QGuiApplication.primaryScreen()
-        placeholder = QtGui.QGuiApplication.platformName() == "offscreen"  # an 800x600 stand-in
+        placeholder = QtGui.QGuiApplication.platformName() == "offscreen"  # a stand-in screen
         self.resize(DEFAULT_SIZE if screen is None or placeholder
                     else DEFAULT_SIZE.boundedTo(screen.availableSize()))
 
