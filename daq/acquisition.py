@@ -4,7 +4,15 @@ The engine runs the backend in a plain worker thread (no Qt). Each block is chec
 sample indices, channel ranges), appended to the recording and to the live buffer, and drives the
 run's phases::
 
-    zeroing -> waiting for displacement -> armed (held) -> released -> decay -> stopped
+    waiting for the bench to come to rest -> zeroing -> waiting for displacement -> armed (held)
+    -> released -> decay -> stopped
+
+Before the zero the bench must be at rest (``daq.at_rest``: the lasers' spread and drift and the
+load cells' spread over a window within the settings' ``at_rest`` limits); the progress says
+why it is not (``Progress.rest``), and a bench still not at rest after ``at_rest.max_wait_s``
+fails the run (``NotAtRestError``) with nothing zeroed. The samples of the zero must be at rest
+too: the window ending with them is judged again, and if the bench moved the engine waits for
+rest again. The release timeout counts from the zero.
 
 A gap, an overflow, a device error or a sensor out of range becomes an event in the file, the
 status ``failed`` and an error for the caller; nothing is lost silently: the events a block
@@ -24,17 +32,19 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from daq.at_rest import AtRestLimits, RestCheck, RestJudge
 from daq.backend import Backend, Block, DeviceInfo
 from daq.channels import ChannelMap
 from daq.errors import (
     DaqError,
-    DaqTimeoutError,
+    NotAtRestError,
     RecordingError,
+    ReleaseTimeoutError,
     SampleGapError,
     SensorRangeError,
 )
@@ -49,6 +59,8 @@ log = logging.getLogger(__name__)
 
 class Phase(enum.Enum):
     STARTING = "starting"
+    WAITING_FOR_REST = "waiting for the bench to come to rest"
+    """Before the zero: ``Progress.rest`` says what moves, by how much, and how long so far."""
     ZEROING = "zeroing"
     WAITING = "waiting for displacement"
     ARMED = "armed"
@@ -74,8 +86,10 @@ class AcquisitionSettings:
     """Expected hold displacement; arming needs half of it."""
     zero_s: float = 0.5
     """Time at rest averaged for the zero of the channels marked ``zero``."""
+    at_rest: AtRestLimits = field(default_factory=AtRestLimits)
+    """When the bench counts as at rest before the zero, and how long to wait for it."""
     release_timeout_s: float = 120.0
-    """Time allowed from the start for the operator to displace and release."""
+    """Time allowed from the zero for the operator to displace and release."""
     release_drop_m: float = 0.002
     """Fall from the hold level that detects the release."""
     stop_when_settled: bool = False
@@ -91,6 +105,9 @@ class AcquisitionSettings:
                 raise ValueError(f"acquisition setting {f.name} = {value!r}: must be finite > 0")
         if not self.settle_band < 1.0:
             raise ValueError(f"settle_band = {self.settle_band!r}: must be in (0, 1)")
+        if self.at_rest.window_s < self.zero_s:
+            raise ValueError(f"at_rest.window_s = {self.at_rest.window_s!r}: shorter than "
+                             f"zero_s = {self.zero_s!r}, the zero's samples would not be judged")
         if self.max_duration_s > MAX_DURATION_S:
             raise ValueError(
                 f"max_duration_s = {self.max_duration_s!r}: at most {MAX_DURATION_S:g} s"
@@ -111,6 +128,9 @@ class Progress:
     since_release_s: float | None
     amplitude_m: float
     """Largest |z1| (zeroed) over the last second."""
+    rest: RestCheck | None = None
+    """While ``phase`` is WAITING_FOR_REST: the latest judgement (what moves, by how much,
+    the time waited and its bound); None in every other phase."""
 
 
 @dataclass(frozen=True)
@@ -236,11 +256,15 @@ class Acquisition:
                     state.next_index = block.end_index
                     raise bad
                 self.phase = state.phase
+                if state.rest_overdue:
+                    raise NotAtRestError(
+                        f"bench not at rest within {s.at_rest.max_wait_s:g} s: "
+                        f"{state.rest_reason()}; nothing zeroed", sample_index=state.next_index)
                 if state.release_overdue():
-                    raise DaqTimeoutError(  # checked once per block: say when it was seen
-                        f"no release within {s.release_timeout_s:g} s of the start (checked at "
-                        f"the end of each block of samples: seen at "
-                        f"{state.next_index / state.rate:g} s)",
+                    raise ReleaseTimeoutError(  # checked once per block: say when it was seen
+                        f"no release within {s.release_timeout_s:g} s of the zero (taken at "
+                        f"{state.zero_index / state.rate:g} s; checked at the end of each block "
+                        f"of samples: seen at {state.next_index / state.rate:g} s)",
                         sample_index=state.next_index,
                     )
                 now = time.monotonic()
@@ -356,13 +380,25 @@ class _RunState:
         self.rate = rate
         self.s = settings
         self.channels = channels
-        self.phase = Phase.ZEROING
+        self.phase = Phase.WAITING_FOR_REST
         self.next_index = 0
         self.zero_offsets: dict[str, float] = {}
+        self.zero_index: int | None = None
+        """The sample that ends the zero (None before)."""
         self.release_index: int | None = None
         self.stop_reason: StopReason | None = None
-        self._zero_rows: list[np.ndarray] = []
-        self._zero_target = math.ceil(settings.zero_s * rate)
+        self.rest_overdue = False
+        """The bench was not at rest within ``at_rest.max_wait_s`` (``next_index`` is then that
+        moment: the samples after it are not kept)."""
+        self._judge = RestJudge(channels, settings.at_rest)
+        wait = settings.at_rest.max_wait_s
+        self._wait_limit = None if wait is None else math.ceil(wait * rate)
+        self._rest_search = 0
+        """The first window end that may count as at rest (after a zero the bench spoiled)."""
+        self._zero_from = 0
+        self._zero_n = math.ceil(settings.zero_s * rate)
+        self._tail = np.zeros((len(channels.channels), 0))
+        """The raw samples of the zero so far (at most ``_zero_n`` before the current block)."""
         self._sign = 1.0
         self._search_from = 0
         self._recent = np.zeros(0)
@@ -379,19 +415,13 @@ class _RunState:
         # the current block and the second before it
         self._recent = np.concatenate([self._recent, z1])[-(z1.size + int(self.rate)):]
         begin = 0  # first sample of this block that belongs to the current phase
-        if self.phase is Phase.ZEROING:
-            self._zero_rows.append(block.data)
-            if sum(b.shape[1] for b in self._zero_rows) >= self._zero_target:
-                rest = np.concatenate(self._zero_rows, axis=1)[:, : self._zero_target]
-                self.zero_offsets = self.channels.zero_offsets(rest)
-                self._zero_rows = []
+        if self.phase in (Phase.WAITING_FOR_REST, Phase.ZEROING):
+            events += self._watch_rest(block)
+            if self.phase is Phase.WAITING:
                 offset = self.zero_offsets["z1"]
                 self._recent = self._recent - offset
                 z1 = raw - offset
-                self.phase = Phase.WAITING
-                begin = max(0, self._zero_target - first)
-                events.append(Event(self._zero_target, "zeroed",
-                                    f"zero from {self._zero_target} samples at rest"))
+                begin = self.zero_index - first
         if self.phase is Phase.WAITING:
             hold = np.flatnonzero(np.abs(z1[begin:]) >= 0.5 * self.s.release_displacement_m)
             if hold.size:
@@ -412,7 +442,59 @@ class _RunState:
         return min(self.s.release_drop_m, 0.1 * self.s.release_displacement_m)
 
     def release_overdue(self) -> bool:
-        return self.release_index is None and self.next_index / self.rate > self.s.release_timeout_s
+        return (self.release_index is None and self.zero_index is not None
+                and (self.next_index - self.zero_index) / self.rate > self.s.release_timeout_s)
+
+    def rest_reason(self) -> str:
+        """What was not at rest in the window ending at ``next_index``."""
+        check = self._judge.check(waited_s=self.next_index / self.rate, at=self.next_index)
+        return check.reasons() or check.describe()
+
+    def _watch_rest(self, block: Block) -> list[Event]:
+        """Wait for rest, then zero over the next ``zero_s``, whose window is judged again:
+        a bench that moved sends the engine back to waiting. Several steps may pass within one
+        (large) block; at ``at_rest.max_wait_s`` without rest, ``rest_overdue``."""
+        events: list[Event] = []
+        first, end = block.first_index, block.end_index
+        ends, calm = self._judge.feed(first, block.data)
+        tail_from = first - self._tail.shape[1]
+        self._tail = np.concatenate([self._tail, block.data], axis=1)
+        while True:
+            if self.phase is Phase.WAITING_FOR_REST:
+                allowed = ends >= self._rest_search
+                if self._wait_limit is not None:
+                    allowed &= ends <= self._wait_limit
+                hits = np.flatnonzero(calm & allowed)
+                if not hits.size:
+                    if self._wait_limit is not None and end >= self._wait_limit:
+                        self.rest_overdue = True
+                        self.next_index = min(end, max(self._wait_limit, self._rest_search))
+                    break
+                self._zero_from = int(ends[hits[0]])
+                self.phase = Phase.ZEROING
+                waited = self._zero_from / self.rate
+                events.append(Event(self._zero_from, "at_rest",
+                                    f"at rest after {waited:.2f} s: "
+                                    f"{self._judge.summary(at=self._zero_from)}"))
+            zero_end = self._zero_from + self._zero_n
+            if zero_end > end:
+                break
+            if calm[zero_end - int(ends[0])]:
+                rest = self._tail[:, self._zero_from - tail_from:zero_end - tail_from]
+                self.zero_offsets = self.channels.zero_offsets(rest)
+                self.zero_index = zero_end
+                self.phase = Phase.WAITING
+                events.append(Event(zero_end, "zeroed", f"zero from {self._zero_n} samples at "
+                                                        "rest"))
+                break
+            check = self._judge.check(waited_s=zero_end / self.rate, at=zero_end)
+            events.append(Event(zero_end, "not_at_rest",
+                                f"moved during the zero: {check.reasons()}; waiting again"))
+            self.phase = Phase.WAITING_FOR_REST
+            self._rest_search = zero_end + 1
+        keep = end - self._zero_from if self.phase is Phase.ZEROING else 0
+        self._tail = self._tail[:, self._tail.shape[1] - keep:]
+        return events
 
     def _watch_release(self, first: int, z1: np.ndarray) -> list[Event]:
         """Release: the first fall of more than ``drop`` below the highest position of the
@@ -478,4 +560,8 @@ class _RunState:
         if self.release_index is not None:
             since = (self.next_index - self.release_index) / self.rate
         amplitude = float(np.max(np.abs(self._recent))) if self._recent.size else 0.0
-        return Progress(self.phase, self.next_index, self.next_index / self.rate, since, amplitude)
+        rest = None
+        if self.phase is Phase.WAITING_FOR_REST:
+            rest = self._judge.check(waited_s=self.next_index / self.rate)
+        return Progress(self.phase, self.next_index, self.next_index / self.rate, since, amplitude,
+                        rest)

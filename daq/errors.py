@@ -20,6 +20,13 @@ class DaqError(Exception):
     kind = "error"
     """Short name used for events in recordings (``device_lost``, ``overflow``, ...)."""
 
+    device_error = True
+    """A failure of the hardware or the acquisition chain (device lost, overflow, gap, no
+    samples in time, a sensor out of range, the recording not written, the backend not opened):
+    the next repetition would meet it again until someone checks the bench, so a protocol stops
+    after it. False for what the bench or the operator did (``ReleaseTimeoutError``,
+    ``NotAtRestError``): the hardware works and the protocol goes on."""
+
     def __str__(self) -> str:
         return self.message if self.code is None else f"{self.message} (code {self.code})"
 
@@ -52,6 +59,19 @@ class DaqTimeoutError(DaqError):
     """Nothing arrived in time: no samples, or no release by the operator."""
 
     kind = "timeout"
+
+
+class ReleaseTimeoutError(DaqTimeoutError):
+    """The operator did not displace and release the end effector in time after the zero."""
+
+    device_error = False
+
+
+class NotAtRestError(DaqError):
+    """The bench did not come to rest within the wait allowed before zeroing."""
+
+    kind = "not_at_rest"
+    device_error = False
 
 
 class SampleGapError(DaqError):

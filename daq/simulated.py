@@ -7,6 +7,13 @@ model's corner tensions plus noise. Blocks are paced in real time, at any speed 
 as possible; faults happen on request. Reproducible with a seed. With a ``BenchTruth``
 (``daq.variability``) one repetition's operator, friction, pretension and sensor drifts differ
 from the nominal ones as drawn, and the device info carries that truth into the recording.
+
+One bench per run: the repetitions of a run share a ``BenchMotion``, so what one repetition
+leaves (an end effector swinging after a fault or an abort mid-decay, or still held after a
+release timeout, which the operator lets go when the recording ends) is what the next one finds;
+between them the decay goes on at the bench's speed (no time passes at ``max``). The operator
+calms a moving bench by hand at the start of a repetition (``Operator.calm_s``), or, hands off,
+leaves it to come to rest by itself (tens of minutes after a 30 mm release).
 """
 
 from __future__ import annotations
@@ -90,7 +97,8 @@ class Fault:
 
 @dataclass(frozen=True)
 class Operator:
-    """What the simulated operator does: rest, displace (smooth ramp), hold with tremor, release.
+    """What the simulated operator does: calm a moving bench, rest, displace (smooth ramp), hold
+    with tremor, release; when the recording ends before the release, let go.
 
     With ``release_after_hold`` false the operator holds until ``SimulatedBench.release()`` (a
     person at the bench, or a GUI's Release button); until then the bench runs in real time
@@ -98,16 +106,102 @@ class Operator:
     """
 
     displacement_m: float = 0.03
-    rest_s: float = 1.0
+    rest_s: float = 3.0
+    """Time the bench stays still before the operator displaces it: the acquisition first judges
+    it at rest and zeroes (``operator_rest_s``: the default 2 s window, 0.5 s zero, 0.5 s)."""
     ramp_s: float = 1.0
     hold_s: float = 2.0
     tremor_m: float = 2e-5
     release_after_hold: bool = True
+    calm_s: float | None = 4.0
+    """A bench found moving at the start is brought to rest by hand over this time (the motion
+    fades smoothly to nothing, with the hand's tremor on it); None: hands off, the operator
+    waits for it to come to rest by itself and does not displace it while it moves."""
 
     @property
     def release_s(self) -> float:
-        """When the operator lets go, s from the start (rest, ramp, hold)."""
+        """When the operator lets go, s from the start of a still bench (rest, ramp, hold)."""
         return self.rest_s + self.ramp_s + self.hold_s
+
+
+def operator_rest_s(at_rest_window_s: float) -> float:
+    """The simulated operator's rest for an at-rest window: the window, the 0.5 s zero after it
+    and 0.5 s to read the display's instruction to displace."""
+    return at_rest_window_s + 1.0
+
+
+STILL_M = 1e-6
+"""A bench whose true motion stays within this over a second is still (half the lasers'
+resolution); any larger motion the operator calms (or, hands off, waits out)."""
+EXTEND_S = 600.0
+"""A swing that outlasts its simulation is simulated on by this much at a time."""
+
+
+class _Swing:
+    """The free motion of the bench from some state on (the model's decay), sampled at the
+    acquisition rate and simulated further on demand."""
+
+    def __init__(self, model: Model, parameters: Parameters, rate: float, z1: np.ndarray,
+                 v1: np.ndarray, z2: np.ndarray, v2: np.ndarray):
+        self.model, self.parameters, self.rate = model, parameters, rate
+        self._z1, self._v1, self._z2, self._v2 = z1, v1, z2, v2
+
+    @classmethod
+    def of(cls, trajectory: Trajectory) -> _Swing:
+        z2 = trajectory.z2 if trajectory.z2 is not None else trajectory.z1
+        v2 = trajectory.v2 if trajectory.v2 is not None else trajectory.v1
+        return cls(trajectory.model, trajectory.parameters, trajectory.rate, trajectory.z1,
+                   trajectory.v1, z2, v2)
+
+    @classmethod
+    def from_state(cls, model: Model, parameters: Parameters, rate: float,
+                   state: tuple[float, float, float, float]) -> _Swing:
+        z1, v1, z2, v2 = state
+        return cls.of(simulate(model, parameters, z1_0=z1, z2_0=z2, v1_0=v1, v2_0=v2,
+                               duration=EXTEND_S, rate=rate))
+
+    def sample(self, index: np.ndarray) -> tuple[np.ndarray, ...]:
+        """z1, v1, z2, v2 at the swing's samples ``index``."""
+        while index.size and int(index.max()) >= self._z1.size:
+            more = _Swing.from_state(self.model, self.parameters, self.rate, self.state(-1))
+            self._z1, self._v1, self._z2, self._v2 = (
+                np.concatenate([a, b[1:]]) for a, b in zip(
+                    (self._z1, self._v1, self._z2, self._v2),
+                    (more._z1, more._v1, more._z2, more._v2), strict=True))
+        return self._z1[index], self._v1[index], self._z2[index], self._v2[index]
+
+    def state(self, i: int) -> tuple[float, float, float, float]:
+        if i >= 0:
+            self.sample(np.array([i]))
+        return (float(self._z1[i]), float(self._v1[i]), float(self._z2[i]), float(self._v2[i]))
+
+    def still(self, first: int, n: int) -> bool:
+        z1, _, z2, _ = self.sample(np.arange(first, first + n))
+        return bool(max(np.max(np.abs(z1)), np.max(np.abs(z2))) < STILL_M)
+
+
+class BenchMotion:
+    """What the end effector (and the damper mass) do between the acquisitions of one run:
+    each repetition's ``SimulatedBench`` takes it when it opens and leaves it when it closes."""
+
+    def __init__(self) -> None:
+        self.swing: _Swing | None = None
+        """None: at rest."""
+        self.offset = 0
+        """The swing's sample at the end of the last acquisition."""
+        self.left_at = 0.0
+        """The bench's clock then (s)."""
+
+    def take(self, rate: float, speed: float, now: float) -> tuple[_Swing | None, int]:
+        """The swing (None: at rest) and its sample at ``now``: the decay went on at ``speed``
+        since the last acquisition ended (no time passes at AS_FAST_AS_POSSIBLE)."""
+        if self.swing is None:
+            return None, 0
+        elapsed = 0.0 if math.isinf(speed) else (now - self.left_at) * speed
+        return self.swing, self.offset + math.floor(elapsed * rate)
+
+    def leave(self, swing: _Swing | None, offset: int, now: float) -> None:
+        self.swing, self.offset, self.left_at = swing, offset, now
 
 
 @dataclass(frozen=True)
@@ -139,6 +233,7 @@ class SimulatedBench:
         decay_s: float = 1800.0,
         seed: int | None = None,
         truth: BenchTruth | None = None,
+        motion: BenchMotion | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ):
@@ -175,6 +270,16 @@ class SimulatedBench:
         self._release_index: int | None = None
         self._trajectory: Trajectory | None = None
         self._stalled = False
+        self.motion = motion if motion is not None else BenchMotion()
+        """Shared by the repetitions of one run (a fresh one: the bench starts at rest)."""
+        self._swing: _Swing | None = None
+        self._swing_from = 0
+        """The swing's sample at this acquisition's sample 0."""
+        self._still: int | None = 0
+        """The sample from which the bench is still (after the operator's calming); None: it
+        moves on, the operator keeps his hands off."""
+        self._calm_end = 0
+        self._started = False
 
     # -- Backend interface ----------------------------------------------------------------------
 
@@ -189,7 +294,8 @@ class SimulatedBench:
         pace = 1.0 if math.isinf(self.speed) else self.speed
         self._capacity = int(self.buffer_s * self.rate * pace)
         simulate(self.model, self.parameters, duration=0.01)  # compile / load the kernel now
-        if self.truth is not None and self.operator.release_after_hold:
+        self._find_the_bench()
+        if self.truth is not None and self.operator.release_after_hold and not self._moves_on:
             r = self._scripted_release_index()
             z = float(self._held_position(np.array([r / self.rate]))[0])
             self.truth = self.truth.with_release(r, z, z if self.model.has_damper else math.nan)
@@ -215,6 +321,7 @@ class SimulatedBench:
         if self._channels is None:
             raise ConfigurationError("start() before open()")
         self._next = 0
+        self._started = True
         if self.operator.release_after_hold:  # the decay is known in advance: compute it now
             self._release_if_due(self._scripted_release_index() + 1)
         self._started_at = self._clock()
@@ -254,7 +361,11 @@ class SimulatedBench:
         self._started_at = None
 
     def close(self) -> None:
+        """Close, leaving the bench's motion to the next repetition (``BenchMotion``)."""
         self._started_at = None
+        if self._started:
+            self._started = False
+            self._leave_the_bench()
         self._channels = None
 
     # -- the operator -----------------------------------------------------------------------
@@ -276,19 +387,73 @@ class SimulatedBench:
 
     @property
     def _never_releases(self) -> bool:
-        return any(f.kind is FaultKind.NO_RELEASE for f in self.faults)
+        return self._moves_on or any(f.kind is FaultKind.NO_RELEASE for f in self.faults)
+
+    @property
+    def _moves_on(self) -> bool:
+        """The bench moves and the operator keeps his hands off: he never displaces it."""
+        return self._still is None
+
+    def _find_the_bench(self) -> None:
+        """Take the motion the previous repetition left: a swing the operator calms (or waits
+        out, hands off), or a bench at rest."""
+        swing, at = self.motion.take(self.rate, self.speed, self._clock())
+        self._swing, self._swing_from, self._still, self._calm_end = None, 0, 0, 0
+        if swing is None or swing.rate != self.rate or swing.still(at, round(self.rate)):
+            return
+        self._swing, self._swing_from = swing, at
+        calm = self.operator.calm_s
+        self._still = None if calm is None else math.ceil(calm * self.rate)
+        self._calm_end = 0 if calm is None else self._still
+
+    def _leave_the_bench(self) -> None:
+        """Hand the motion at the last sample read to the next repetition: the free decay goes
+        on; an end effector held (or being calmed) is let go where it is."""
+        end = self._next
+        r = self._release_index
+        if r is not None and r < end and self._trajectory is not None:
+            swing, offset = _Swing.of(self._trajectory), end - r
+        elif self._moves_on:
+            swing, offset = self._swing, self._swing_from + end
+        else:
+            state = self._true_state(end)
+            still = max(abs(state[0]), abs(state[2])) < STILL_M
+            swing = None if still else _Swing.from_state(self.model, self.parameters,
+                                                          self.rate, state)
+            offset = 0
+        self.motion.leave(swing, offset, self._clock())
+
+    def _true_state(self, i: int) -> tuple[float, float, float, float]:
+        """z1, v1, z2, v2 at sample ``i`` before any release: the hand's position (at rest in
+        the hand), or the swing as the calming hand has damped it so far."""
+        if self._swing is not None and (self._moves_on or i < self._calm_end):
+            z1, v1, z2, v2 = self._swing.state(self._swing_from + i)
+            fade = 1.0 if self._moves_on else float(self._fade(np.array([i]))[0])
+            return z1 * fade, v1 * fade, z2 * fade, v2 * fade
+        z = float(self._held_position(np.array([i / self.rate]))[0])
+        return z, 0.0, z, 0.0
+
+    def _fade(self, index: np.ndarray) -> np.ndarray:
+        """What is left of the swing under the calming hand: 1 down to 0 over ``calm_s``."""
+        if self._moves_on:
+            return np.ones(index.shape)
+        x = np.clip(index / max(self._calm_end, 1), 0.0, 1.0)
+        return 0.5 * (1.0 + np.cos(np.pi * x))
 
     def _fault_index(self, kind: FaultKind) -> int | None:
         times = [f.at_s for f in self.faults if f.kind is kind]
         return math.ceil(min(times) * self.rate) if times else None
 
+    @property
+    def _still_s(self) -> float:
+        return (self._still or 0) / self.rate
+
     def _earliest_release_index(self) -> int:
         o = self.operator
-        return math.ceil((o.rest_s + o.ramp_s) * self.rate)
+        return math.ceil((self._still_s + o.rest_s + o.ramp_s) * self.rate)
 
     def _scripted_release_index(self) -> int:
-        o = self.operator
-        return math.ceil(o.release_s * self.rate)
+        return math.ceil((self._still_s + self.operator.release_s) * self.rate)
 
     @property
     def _pace(self) -> float:
@@ -319,13 +484,18 @@ class SimulatedBench:
         self._sleep(wait)
 
     def _held_position(self, t: np.ndarray) -> np.ndarray:
+        """The hand's part of the position: the ramp and the hold from a still bench on, and
+        the tremor while it holds or calms a swing (nothing while hands off)."""
         o = self.operator
-        ramp = np.clip((t - o.rest_s) / o.ramp_s, 0.0, 1.0)
+        if self._moves_on:
+            return np.zeros_like(t)
+        still = self._still_s
+        ramp = np.clip((t - still - o.rest_s) / o.ramp_s, 0.0, 1.0)
         position = o.displacement_m * 0.5 * (1.0 - np.cos(np.pi * ramp))
         phases = zip(TREMOR_HZ, self._tremor_phases, strict=True)
         tremor = sum(np.sin(2 * np.pi * f * t + p) for f, p in phases)
-        holding = t >= o.rest_s + o.ramp_s
-        return position + np.where(holding, o.tremor_m / math.sqrt(len(TREMOR_HZ)) * tremor, 0.0)
+        hand = (t >= still + o.rest_s + o.ramp_s) | (t < self._calm_end / self.rate)
+        return position + np.where(hand, o.tremor_m / math.sqrt(len(TREMOR_HZ)) * tremor, 0.0)
 
     def _release_if_due(self, end: int) -> None:
         with self._release_lock:
@@ -348,6 +518,15 @@ class SimulatedBench:
         z1 = self._held_position(index / self.rate)
         v1 = np.zeros_like(z1)
         z2 = z1.copy()
+        if self._swing is not None:  # what is left of the previous repetition's motion
+            moving = index if self._moves_on else index[index < self._calm_end]
+            if moving.size:
+                sz1, sv1, sz2, _ = self._swing.sample(self._swing_from + moving)
+                fade = self._fade(moving)
+                n = moving.size
+                z1[:n] += sz1 * fade
+                v1[:n] += sv1 * fade
+                z2[:n] += sz2 * fade
         r = self._release_index
         if r is not None and end > r:
             traj = self._trajectory
