@@ -22,6 +22,8 @@ from app.limits import (
     MAX_TITLE_CHARS,
     MIN_RELEASE_M,
 )
+from daq.at_rest import BOUNDS as AT_REST_BOUNDS
+from daq.at_rest import AtRestLimits
 from daq.channels import KNOWN_CHANNELS
 from daq.config_file import ConfigFileError, Table, load_toml
 from daq.limits import MAX_DURATION_S
@@ -93,6 +95,8 @@ class Protocol:
     adjustable: tuple[Adjustable, ...] = ()
     variability: BenchVariability | None = None
     """How the simulated bench scatters between repetitions (``[variability]``); None: not."""
+    at_rest: AtRestLimits = field(default_factory=AtRestLimits)
+    """When the bench counts as at rest before each zero (``[at_rest]``)."""
     description: str = ""
     path: str = ""
     text: str = field(default="", repr=False)
@@ -155,6 +159,21 @@ def _check_simulable(path: Path | str, model: Model, parameters: Parameters, rel
                     DEFAULT_RATE_HZ)
     except SimulationError as err:
         raise ConfigFileError(f"{path}: {where}: cannot be simulated: {err}") from None
+
+
+def _at_rest(root: Table) -> AtRestLimits:
+    """The ``[at_rest]`` table (every key optional, each within ``daq.at_rest.BOUNDS``)."""
+    if not root.has("at_rest"):
+        return AtRestLimits()
+    table = root.table("at_rest")
+    defaults = AtRestLimits()
+    values = {key: table.number(key, getattr(defaults, key), minimum=low, maximum=high)
+              for key, (low, high) in AT_REST_BOUNDS.items()}
+    table.finish()
+    if values["max_wait_s"] < values["window_s"]:
+        table.fail(f"[at_rest]: max_wait_s = {values['max_wait_s']:g} is shorter than window_s "
+                   f"= {values['window_s']:g}: no window could ever be judged")
+    return AtRestLimits(**{k: float(v) for k, v in values.items()})
 
 
 def load_protocol(path: Path | str) -> Protocol:
@@ -266,6 +285,8 @@ def load_protocol(path: Path | str) -> Protocol:
             except VariabilityError as err:
                 root.fail(f"[variability]: {err}")
 
+        at_rest = _at_rest(root)
+
         sensors = root.table("sensors")
         required = sensors.raw("required", expected="a list of channel names")
         if not isinstance(required, list) or not required or not all(
@@ -302,6 +323,6 @@ def load_protocol(path: Path | str) -> Protocol:
     return Protocol(
         parameters=parameters, release=release, acceptance=acceptance,
         required_sensors=tuple(required), adjustable=tuple(adjustable), variability=variability,
-        path=str(path),
+        at_rest=at_rest, path=str(path),
         text=text, **protocol,
     )

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import os
+import secrets
+from collections.abc import Callable
 from pathlib import Path
 
 from app.outputs import create
 from app.plots import RepetitionCurves, plot_repetitions, plot_settling_comparison
 from app.protocol import SETTLING_CHART
-from app.runner import ProtocolResult, RunSummary, SettlingSpread
+from app.runner import COUNTING_RULE, ProtocolResult, RepetitionResult, RunSummary, SettlingSpread
 
 MM = 1e3
 UM_PER_H = 1e6 * 3600.0
@@ -27,9 +30,21 @@ def _variability_name(p: ProtocolResult) -> str:
     return ", ".join(sorted(names)) or "none"
 
 
+def _attempt_dict(r: RepetitionResult, counts: bool) -> dict[str, object]:
+    return {"attempt": r.attempt, "counts": counts, "path": r.path, "status": r.status.value,
+            "verdict": r.verdict.value, "reasons": list(r.reasons),
+            "device_error": r.device_error, "settling_time_s": r.settling_time_s}
+
+
+def _not_run_reason(p: ProtocolResult) -> str | None:
+    return (p.not_run_reason or None) if p.not_run else None
+
+
 def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[str, object]:
     return {
-        "status": "aborted" if summary.aborted else "complete",
+        "status": summary.status,
+        "stopped_by": summary.stopped_by or None,
+        "counting_rule": COUNTING_RULE,
         "all_passed": summary.all_passed,
         "software_version": summary.software_version,
         "operator": summary.operator,
@@ -50,10 +65,14 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
                 "verdict": p.verdict.value,
                 "settling_spread": _spread_dict(p.spread),
                 "bench_variability": _variability_name(p),
-                "repetitions_not_run": p.protocol.repetitions - len(p.repetitions),
+                "repetitions_not_run": len(p.not_run),
+                "not_run": list(p.not_run),
+                "not_run_reason": _not_run_reason(p),
                 "repetitions": [
                     {
                         "index": r.index,
+                        "attempt": r.attempt,
+                        "attempts": [_attempt_dict(a, a is r) for a in p.attempts_of(r.index)],
                         "path": r.path,
                         "status": r.status.value,
                         "verdict": r.verdict.value,
@@ -102,19 +121,63 @@ def _inline(text: str) -> str:
 
 
 def _skipped(summary: RunSummary) -> int:
-    return sum(p.protocol.repetitions - len(p.repetitions) for p in summary.protocols)
+    return sum(len(p.not_run) for p in summary.protocols)
 
 
-def write_report(summary: RunSummary, out_dir: Path) -> Path:
-    """Write summary.json, report.md and its PNGs into ``out_dir``; returns the report's path."""
+def _attempt_cell(p: ProtocolResult, r: RepetitionResult) -> str:
+    """The attempt's number, and whether it counts when its repetition has several."""
+    if len(p.attempts_of(r.index)) == 1:
+        return str(r.attempt)
+    return f"{r.attempt} ({'counts' if p.counting(r.index) is r else 'does not count'})"
+
+
+def _not_run_line(p: ProtocolResult) -> str:
+    which = ", ".join(str(k) for k in p.not_run)
+    return (f"{len(p.not_run)} of {p.protocol.repetitions} repetitions not run (repetition"
+            f"{'s' if len(p.not_run) > 1 else ''} {which}): "
+            f"{_inline(p.not_run_reason or 'the run was stopped')}.")
+
+
+def _written(path: Path, replace: bool, write: Callable[[Path], object]) -> Path:
+    """``write(target)`` a new file ``path``; with ``replace``, into a temporary beside it that
+    then replaces ``path`` atomically (``os.replace``): a reader sees the old file or the new
+    one, never half of one."""
+    if not replace:
+        write(path)
+        return path
+    temporary = path.with_name(f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}"
+                               f"{path.suffix}")
+    try:
+        write(temporary)
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+    return path
+
+
+def _write_text(text: str) -> Callable[[Path], None]:
+    def write(path: Path) -> None:
+        with create(path, text=True) as f:
+            f.write(text)
+    return write
+
+
+def write_report(summary: RunSummary, out_dir: Path, *, replace: bool = False) -> Path:
+    """Write summary.json, report.md and its PNGs into ``out_dir``; returns the report's path.
+
+    They must be new, unless ``replace`` (after a repeated repetition): then each replaces its
+    old version atomically. This is the one place where a file is replaced: these are the
+    run's own index of its recordings, which themselves are never overwritten."""
     out_dir = Path(out_dir)
     report = out_dir / "report.md"
     names = [p.protocol.name for p in summary.protocols]
-    most = max((len(p.repetitions) for p in summary.protocols), default=0)
+    most = max((max((r.index for r in p.repetitions), default=0) for p in summary.protocols),
+               default=0)
+    state = {"aborted": "ABORTED", "stopped": "STOPPED"}.get(summary.status, "complete")
     lines = [
         "# Release tests", "",
         f"cdpr-bench {summary.software_version}; started {summary.started}, finished "
-        f"{summary.finished}; **{'ABORTED' if summary.aborted else 'complete'}**, "
+        f"{summary.finished}; **{state}**, "
         f"{'all passed' if summary.all_passed else 'not all passed'}.", "",
         f"Operator: {summary.operator or 'not given'}. Note: {summary.note or 'none'}.", "",
         "## Settling times (s)", "",
@@ -142,17 +205,17 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
         "—" if s is None else f"{s.min_s:.2f} to {s.max_s:.2f} ({s.range_s:.2f})"
         for s in spreads) + " |")
     if _skipped(summary):
-        lines += ["", f"{_skipped(summary)} repetitions not run (the run was stopped)."]
+        why = summary.stopped_by or "the run was stopped"
+        lines += ["", f"{_skipped(summary)} repetitions not run ({_inline(why)})."]
     lines += ["", "Settling: last time |z1 - z_eq| exceeds the band (a fraction of the release "
               "displacement), z_eq from the settled tail. Simulated: the protocol's parameters "
               "from the nominal release. Std: sample standard deviation of the tests that "
-              "settled.", ""]
+              f"settled. A repetition run again lists every attempt: {COUNTING_RULE}.", ""]
     if summary.protocols:
-        chart = plot_settling_comparison(
-            out_dir / f"{SETTLING_CHART}.png", names,
-            [p.simulated_settling_time_s for p in summary.protocols],
-            [[r.settling_time_s for r in p.repetitions] for p in summary.protocols],
-        )
+        chart = _written(out_dir / f"{SETTLING_CHART}.png", replace, lambda path: (
+            plot_settling_comparison(
+                path, names, [p.simulated_settling_time_s for p in summary.protocols],
+                [[r.settling_time_s for r in p.repetitions] for p in summary.protocols])))
         lines += [f"![settling times]({chart.name})", ""]
     for p in summary.protocols:
         proto = p.protocol
@@ -162,35 +225,37 @@ def write_report(summary: RunSummary, out_dir: Path) -> Path:
             f"- model `{proto.model.value}`; acceptance: {proto.acceptance.describe()}",
             f"- simulated bench variability: {_variability_name(p)}",
             f"- verdict: **{p.verdict.value.upper()}**", "",
-            "| test | recording | status | settling (s) | simulated (s) | RMS residual (mm) "
-            "| verdict | why |",
-            "|---|---|---|---|---|---|---|---|",
+            "| test | attempt | recording | status | settling (s) | simulated (s) "
+            "| RMS residual (mm) | verdict | why |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         rows = []
-        for r in p.repetitions:
+        for r in sorted(p.attempts, key=lambda a: (a.index, a.attempt)):
             rms = "—" if r.rms_residual_m is None else f"{r.rms_residual_m * MM:.3f}"
             recording = f"`{Path(r.path).name}`" if r.path else "none"
             lines.append(
-                f"| {r.index} | {recording} | {r.status.value} | "
+                f"| {r.index} | {_attempt_cell(p, r)} | {recording} | {r.status.value} | "
                 f"{_cell(r.settling_time_s)} | {_cell(r.simulated_settling_time_s)} | {rms} | "
                 f"{r.verdict.value} | {_inline('; '.join(r.reasons))} |"
             )
             if r.decay is not None:
+                attempt = "" if len(p.attempts_of(r.index)) == 1 else f" attempt {r.attempt}"
                 rows.append(RepetitionCurves(
-                    f"test {r.index}: {r.verdict.value}", r.decay.t, r.decay.z1 - r.decay.z_eq,
+                    f"test {r.index}{attempt}: {r.verdict.value}", r.decay.t,
+                    r.decay.z1 - r.decay.z_eq,
                     None if r.decay.z2 is None else r.decay.z2 - r.decay.z_eq, r.simulated_z1,
                     proto.release.band * (r.release_displacement_m or proto.release.displacement_m),
                 ))
         lines += _truth_table(p)
-        if len(p.repetitions) < proto.repetitions:
-            lines += ["", f"{proto.repetitions - len(p.repetitions)} of {proto.repetitions} "
-                      "repetitions not run."]
+        if p.not_run:
+            lines += ["", _not_run_line(p)]
         if rows:
-            figure = plot_repetitions(out_dir / f"{proto.name}.png", proto.title, rows)
+            figure = _written(out_dir / f"{proto.name}.png", replace,
+                              lambda path, rows=rows, proto=proto: plot_repetitions(
+                                  path, proto.title, rows))
             lines += ["", f"![{proto.name}]({figure.name})"]
         lines.append("")
-    with create(report, text=True) as f:
-        f.write("\n".join(lines))
-    with create(out_dir / "summary.json", text=True) as f:
-        f.write(json.dumps(summary_dict(summary, report), indent=2))
+    _written(report, replace, _write_text("\n".join(lines)))
+    _written(out_dir / "summary.json", replace,
+             _write_text(json.dumps(summary_dict(summary, report), indent=2)))
     return report

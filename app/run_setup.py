@@ -5,7 +5,8 @@ resolves each protocol's bench variability, checks every bound and every flag ag
 backend, reads the calibration's age and probes the hardware; a ``RunSetupError`` says what is
 wrong with the request, ``BenchUnavailableError`` that the hardware cannot be opened. Either way
 nothing has been written. The ``PreparedRun`` it returns builds the runner and runs it: the NI
-shunt check first (a failed check records nothing), then every repetition, then the report.
+shunt check first (a failed check records nothing), then every repetition, then the report;
+``repeat_and_report`` runs one repetition again afterwards and writes the report anew.
 """
 
 from __future__ import annotations
@@ -22,17 +23,27 @@ from app.protocol import Protocol, ProtocolError, load_protocol
 from app.report import write_report
 from app.runner import (
     BackendFactory,
+    Decision,
     ProtocolRunner,
+    RepetitionResult,
     RunnerProgress,
     RunSummary,
     check_operator,
+    stop_after_device_error,
 )
 from daq import calibration
 from daq.backend import Backend, SyncMode
 from daq.channels import ChannelMap, load_channel_map
 from daq.errors import ConfigurationError, DaqError
 from daq.ni import NiBackend
-from daq.simulated import AS_FAST_AS_POSSIBLE, Fault, Operator, SimulatedBench
+from daq.simulated import (
+    AS_FAST_AS_POSSIBLE,
+    BenchMotion,
+    Fault,
+    Operator,
+    SimulatedBench,
+    operator_rest_s,
+)
 from daq.variability import BenchVariability, VariabilityError, parse_variability
 
 log = logging.getLogger(__name__)
@@ -64,6 +75,9 @@ class BenchChoice:
     """Simulated bench: the operator holds until ``SimulatedBench.release()`` (a Release
     button) instead of letting go after the protocol's hold time."""
     faults: tuple[Fault, ...] = ()
+    """Simulated bench: faults of the run's first acquisition only (a device lost, a stall, a
+    target lost, an operator who does not let go: after it, a repeat or the next repetition
+    runs clean)."""
     variability: Mapping[str, BenchVariability | None] = field(default_factory=dict)
     """Simulated bench: per protocol name, the scatter drawn per repetition (none if absent);
     ``prepare_run`` fills it."""
@@ -110,11 +124,18 @@ class PreparedRun:
     """NI backend: a stale calibration ('' when none, and always on the simulated bench)."""
 
     def runner(self, out_dir: Path, *, run_id: str = "",
-               on_progress: Callable[[RunnerProgress], None] | None = None) -> ProtocolRunner:
-        """The runner of this run, writing into ``out_dir`` (claimed by the caller)."""
+               on_progress: Callable[[RunnerProgress], None] | None = None,
+               on_device_error: Callable[[RepetitionResult], Decision] = (
+                   stop_after_device_error),
+               bounded_rest_wait: bool = True) -> ProtocolRunner:
+        """The runner of this run, writing into ``out_dir`` (claimed by the caller), with one
+        simulated bench for the whole run (``backend_factory``). ``on_device_error`` and
+        ``bounded_rest_wait``: see ``ProtocolRunner`` (headless: the defaults)."""
         return ProtocolRunner(self.protocols, backend_factory(self.choice), self.channels,
                               out_dir, on_progress=on_progress, run_id=run_id,
-                              operator=self.operator, note=self.note)
+                              operator=self.operator, note=self.note,
+                              on_device_error=on_device_error,
+                              bounded_rest_wait=bounded_rest_wait)
 
     def run_and_report(self, runner: ProtocolRunner) -> tuple[RunSummary, Path]:
         """The shunt check (ShuntCheckError before any recording), every repetition (one
@@ -124,6 +145,16 @@ class PreparedRun:
             runner.shunt_check = shunt_check(ni_backend_for(self.choice), self.channels)
         summary = runner.run()
         return summary, write_report(summary, runner.out_dir)
+
+    def repeat_and_report(self, runner: ProtocolRunner, protocol: str,
+                          repetition: int) -> tuple[RunSummary, Path]:
+        """After ``run_and_report``: repetition ``repetition`` of ``protocol`` again into a new
+        file of ``runner.out_dir`` (``ProtocolRunner.repeat``; ValueError for one it cannot
+        repeat), then ``summary.json`` and ``report.md`` written anew, listing every attempt.
+        Returns the summary and the report's path."""
+        runner.repeat(protocol, repetition)
+        summary = runner.summary()
+        return summary, write_report(summary, runner.out_dir, replace=True)
 
 
 def prepare_run(request: RunRequest) -> PreparedRun:
@@ -209,21 +240,32 @@ def probe_ni(choice: BenchChoice, channels: ChannelMap) -> None:
 
 
 def backend_factory(choice: BenchChoice) -> BackendFactory:
-    """(protocol, repetition) -> a fresh backend, for ``ProtocolRunner``."""
+    """(protocol, repetition) -> its backend, for ``ProtocolRunner``: the NI backend, or the
+    simulated bench of this run. Each repetition draws its own noise (seed + k) and variability
+    (``bench_truth``) as before, but the motion is one per protocol of the run
+    (``BenchMotion``): what a repetition leaves, the next one (or a repeat) finds. A new
+    protocol re-rigs the bench, which starts at rest. The simulated operator rests for the
+    protocol's at-rest window and zero before displacing (``operator_rest_s``)."""
+    motions: dict[str, BenchMotion] = {}
+    made = 0
 
     def make(protocol: Protocol, k: int) -> Backend:
+        nonlocal made
+        made += 1
         if not choice.simulated:
             return ni_backend_for(choice)
         release = protocol.release
         operator = Operator(displacement_m=release.displacement_m, hold_s=release.hold_s,
-                            release_after_hold=not choice.manual_release)
+                            release_after_hold=not choice.manual_release,
+                            rest_s=operator_rest_s(protocol.at_rest.window_s))
         scatter = choice.variability.get(protocol.name)
         truth = None if scatter is None else scatter.draw(
             protocol.parameters, release.displacement_m, release.hold_s, seed=choice.seed,
             repetition=k)
         return SimulatedBench(protocol.model, protocol.parameters, operator=operator,
-                              speed=choice.speed, seed=choice.seed + k, faults=choice.faults,
-                              truth=truth,
+                              speed=choice.speed, seed=choice.seed + k,
+                              faults=choice.faults if made == 1 else (), truth=truth,
+                              motion=motions.setdefault(protocol.name, BenchMotion()),
                               block_size=(1000 if math.isinf(choice.speed)
                                           and not choice.manual_release else 50),
                               decay_s=protocol.release.max_duration_s + 60.0)

@@ -1,14 +1,26 @@
 """The protocol runner: the one sequence of release tests that the GUI and the command line use.
 
-Per protocol: per repetition, a backend from the factory, one acquisition (zero, wait for the
-release, record until settled plus a margin or the maximum duration) into its own recording, then
-the analysis (measured settling time about the equilibrium of the settled tail; the simulation of
-the protocol's parameters from the measured release; RMS residual) and the verdict. Progress goes
-to one callback; ``request_stop`` aborts the current recording and skips the rest.
+Per protocol: per repetition, a backend from the factory, one acquisition (wait for the bench to
+come to rest, zero, wait for the release, record until settled plus a margin or the maximum
+duration) into its own recording, then the analysis (measured settling time about the
+equilibrium of the settled tail; the simulation of the protocol's parameters from the measured
+release; RMS residual) and the verdict. Progress goes to one callback; ``request_stop`` aborts
+the current recording and skips the rest.
+
+Between repetitions the runner is a gate, not a loop. A repetition that failed with a device or
+DAQ error (``daq.errors.DaqError.device_error``: device lost, overflow, gap, no samples in time,
+a sensor out of range, the recording not written, the backend not opened) asks
+``on_device_error`` what to do: STOP (the default: every remaining repetition of the run is
+"not run", with the reason) or REPEAT (the operator reconnected: the same repetition again, as a
+new attempt). A release timeout, a bench not at rest or a failed verdict are not device errors:
+the protocol goes on. After ``run``, ``repeat`` runs one repetition again into a new file
+(``NAME_repK_attemptA.h5``); each repetition counts its last complete attempt (its last attempt
+when none completed), and ``summary()`` lists every attempt.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import enum
 import threading
@@ -26,12 +38,34 @@ from app.protocol import Protocol
 from daq.acquisition import Acquisition, AcquisitionSettings, Progress, StopReason
 from daq.backend import Backend
 from daq.channels import ChannelMap
+from daq.errors import DaqError
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
 from daq.variability import BenchTruth
 
 BackendFactory = Callable[[Protocol, int], Backend]
-"""(protocol, repetition number from 1) -> a fresh backend for that repetition."""
+"""(protocol, repetition number from 1) -> the backend for that repetition (called again for
+each attempt of it)."""
+
+MAX_ATTEMPTS = 20
+"""Attempts of one repetition at most (the first run and its repeats)."""
+
+COUNTING_RULE = ("each repetition counts its last complete attempt (its last attempt when none "
+                 "completed)")
+
+
+class Decision(enum.Enum):
+    """What ``on_device_error`` decides after a repetition failed with a device or DAQ error."""
+
+    STOP = "stop"
+    """Stop: the remaining repetitions (of this protocol and of the later ones) are not run."""
+    REPEAT = "repeat"
+    """Run the same repetition again (a new attempt), then go on."""
+
+
+def stop_after_device_error(_failed: RepetitionResult) -> Decision:
+    """The headless policy: a device or DAQ error stops the run."""
+    return Decision.STOP
 
 
 def check_operator(operator: str, note: str) -> None:
@@ -65,6 +99,11 @@ class RepetitionResult:
     release_displacement_m: float | None = None
     truth: BenchTruth | None = None
     """What the simulated bench did (its drawn variability), when it recorded that."""
+    attempt: int = 1
+    """1 for the repetition's first run, 2... for each repeat of it."""
+    device_error: bool = False
+    """The recording failed with a device or DAQ error (see the module docstring): the run stops
+    after it unless ``on_device_error`` says REPEAT."""
     decay: Decay | None = field(default=None, repr=False, compare=False)
     simulated_z1: np.ndarray | None = field(default=None, repr=False, compare=False)
 
@@ -100,7 +139,31 @@ class ProtocolResult:
     protocol: Protocol
     simulated_settling_time_s: float | None
     """The protocol's nominal release, simulated (the 'Simulated' row of Table 2)."""
-    repetitions: tuple[RepetitionResult, ...]
+    attempts: tuple[RepetitionResult, ...]
+    """Every attempt of every repetition, in the order they ran."""
+    not_run_reason: str = ""
+    """Why the repetitions in ``not_run`` did not run ('' when every one ran)."""
+
+    @property
+    def repetitions(self) -> tuple[RepetitionResult, ...]:
+        """The attempt that counts for each repetition that ran, by index (``counting``)."""
+        indices = sorted({a.index for a in self.attempts})
+        return tuple(self.counting(k) for k in indices)
+
+    def counting(self, index: int) -> RepetitionResult | None:
+        """Repetition ``index``'s last complete attempt, else its last attempt; None: not run."""
+        tried = [a for a in self.attempts if a.index == index]
+        complete = [a for a in tried if a.status is RunStatus.COMPLETE]
+        return (complete or tried or [None])[-1]
+
+    def attempts_of(self, index: int) -> tuple[RepetitionResult, ...]:
+        return tuple(a for a in self.attempts if a.index == index)
+
+    @property
+    def not_run(self) -> tuple[int, ...]:
+        """The repetitions (from 1) with no attempt."""
+        ran = {a.index for a in self.attempts}
+        return tuple(k for k in range(1, self.protocol.repetitions + 1) if k not in ran)
 
     @property
     def spread(self) -> SettlingSpread | None:
@@ -122,16 +185,27 @@ class ProtocolResult:
 @dataclass(frozen=True)
 class RunSummary:
     protocols: tuple[ProtocolResult, ...]
+    """Every protocol of the run, also those that never started (no attempt)."""
     started: str
     finished: str
     aborted: bool
+    """The operator stopped the run (``request_stop``) before its end."""
     software_version: str = __version__
     operator: str = ""
     note: str = ""
+    stopped_by: str = ""
+    """The device or DAQ error that stopped the run ('' when none did)."""
 
     @property
     def all_passed(self) -> bool:
-        return not self.aborted and all(p.verdict is Verdict.PASS for p in self.protocols)
+        return (not self.aborted and not self.stopped_by
+                and all(p.verdict is Verdict.PASS for p in self.protocols))
+
+    @property
+    def status(self) -> str:
+        """``aborted`` (by the operator), ``stopped`` (by a device or DAQ error) or
+        ``complete``."""
+        return "aborted" if self.aborted else "stopped" if self.stopped_by else "complete"
 
 
 class RunnerStage(enum.Enum):
@@ -149,11 +223,22 @@ class RunnerProgress:
     repetition: int
     repetitions: int
     acquisition: Progress | None = None
+    """While ACQUIRING: the acquisition's progress (its ``rest`` says why it waits for the
+    bench to come to rest)."""
     result: RepetitionResult | None = None
+    attempt: int = 1
 
 
 class ProtocolRunner:
-    """Runs protocols one after the other; safe to drive from a GUI thread via callbacks."""
+    """Runs protocols one after the other; safe to drive from a GUI thread via callbacks.
+
+    ``on_progress`` and ``on_device_error`` run in the runner's thread. ``on_device_error``
+    (default: ``stop_after_device_error``) may block, e.g. until the operator answered
+    "reconnect and repeat repetition k, or stop"; ``request_stop`` does not interrupt it, so a
+    window's hook returns STOP when its operator stops. ``bounded_rest_wait`` False (a window,
+    whose operator sees why and can abort) waits for the bench to come to rest without the
+    protocol's ``at_rest.max_wait_s`` (the recordings then say ``max_wait_s: null``).
+    """
 
     def __init__(
         self,
@@ -163,17 +248,20 @@ class ProtocolRunner:
         out_dir: Path,
         *,
         on_progress: Callable[[RunnerProgress], None] | None = None,
+        on_device_error: Callable[[RepetitionResult], Decision] = stop_after_device_error,
         progress_interval_s: float = 0.25,
         operator: str = "",
         note: str = "",
         run_id: str = "",
         shunt_check: dict[str, object] | None = None,
+        bounded_rest_wait: bool = True,
     ):
         self.protocols = tuple(protocols)
         self.backend_factory = backend_factory
         self.channels = channels
         self.out_dir = Path(out_dir)
         self._on_progress = on_progress or (lambda _p: None)
+        self._on_device_error = on_device_error
         self._progress_interval = progress_interval_s
         check_operator(operator, note)
         self.operator = operator
@@ -184,9 +272,17 @@ class ProtocolRunner:
         """Written into every recording (and the run log's lines)."""
         self.shunt_check = shunt_check
         """The shunt check made before the run, written into every recording."""
+        self.bounded_rest_wait = bounded_rest_wait
         self._stop = threading.Event()
         self._current: Acquisition | None = None
         self._lock = threading.Lock()
+        self._attempts: dict[str, list[RepetitionResult]] = {p.name: [] for p in self.protocols}
+        self._not_run_reason: dict[str, str] = {}
+        self._stopped_by = ""
+        self._stop_seen = False
+        """The operator stopped the run, or a repeat, at least once."""
+        self._started = ""
+        self._finished = ""
 
     def request_stop(self) -> None:
         """Abort the current recording (saved as aborted) and skip what remains."""
@@ -200,52 +296,119 @@ class ProtocolRunner:
         """The running acquisition, for displays that poll its live buffer."""
         return self._current
 
-    def recording_path(self, protocol: Protocol, repetition: int) -> Path:
-        return self.out_dir / f"{protocol.name}_rep{repetition}.h5"
+    def recording_path(self, protocol: Protocol, repetition: int, attempt: int = 1) -> Path:
+        """``NAME_repK.h5`` for the first attempt, ``NAME_repK_attemptA.h5`` for the others."""
+        tail = "" if attempt == 1 else f"_attempt{attempt}"
+        return self.out_dir / f"{protocol.name}_rep{repetition}{tail}.h5"
 
     def run(self) -> RunSummary:
+        """Every repetition of every protocol, stopping after a device or DAQ error unless
+        ``on_device_error`` says REPEAT; the summary of the run."""
         self._stop.clear()
-        started = _now()
-        results = []
+        self._started = _now()
         for protocol in self.protocols:
-            if self._stop.is_set():
-                break
-            results.append(self._run_protocol(protocol))
-        incomplete = len(results) < len(self.protocols) or any(
-            len(r.repetitions) < r.protocol.repetitions
-            or any(rep.verdict is Verdict.ABORTED for rep in r.repetitions) for r in results)
-        summary = RunSummary(tuple(results), started, _now(),
-                             aborted=self._stop.is_set() and incomplete,
-                             operator=self.operator, note=self.note)
+            if self._stop.is_set() or self._stopped_by:
+                self._not_run_reason.setdefault(protocol.name, self._why_not_run())
+                continue
+            self._run_protocol(protocol)
+        self._stop_seen |= self._stop.is_set()
+        self._finished = _now()
         self._on_progress(RunnerProgress(RunnerStage.FINISHED, "", 0, 0))
-        return summary
+        return self.summary()
+
+    def repeat(self, protocol: str, k: int) -> RepetitionResult:
+        """Run repetition ``k`` of the protocol named ``protocol`` again, after ``run`` (an
+        abort, a release timeout, a failed verdict, a device error the operator fixed), into a
+        new file; ``summary()`` then lists it as the repetition's next attempt. ValueError for
+        an unknown protocol or repetition, or beyond MAX_ATTEMPTS."""
+        chosen = next((p for p in self.protocols if p.name == protocol), None)
+        if chosen is None:
+            raise ValueError(f"no protocol {protocol!r} in this run")
+        if not 1 <= k <= chosen.repetitions:
+            raise ValueError(f"{protocol} has repetitions 1 to {chosen.repetitions}, not {k}")
+        if len([a for a in self._attempts[protocol] if a.index == k]) >= MAX_ATTEMPTS:
+            raise ValueError(f"{protocol} repetition {k}: {MAX_ATTEMPTS} attempts already")
+        self._stop.clear()
+        if protocol not in self.nominal_settling_time_s:
+            self._simulate_nominal(chosen)
+        rep = self._attempt(chosen, k)
+        self._stop_seen |= self._stop.is_set()
+        self._finished = _now()
+        return rep
+
+    def summary(self) -> RunSummary:
+        """The run so far: every protocol with every attempt and what was not run. It is
+        aborted while a repetition the operator stopped is not run or counts an aborted
+        attempt, stopped (``stopped_by``) while one a device error stopped is not run."""
+        results = self._results()
+        missing = any(p.not_run for p in results)
+        aborted = self._stop_seen and (missing or any(
+            r.verdict is Verdict.ABORTED for p in results for r in p.repetitions))
+        return RunSummary(results, self._started, self._finished, aborted=aborted,
+                          operator=self.operator, note=self.note,
+                          stopped_by=self._stopped_by if missing else "")
+
+    def _results(self) -> tuple[ProtocolResult, ...]:
+        out = []
+        for p in self.protocols:
+            result = ProtocolResult(p, self.nominal_settling_time_s.get(p.name),
+                                    tuple(self._attempts[p.name]))
+            reason = self._not_run_reason.get(p.name, "") if result.not_run else ""
+            out.append(dataclasses.replace(result, not_run_reason=reason))
+        return tuple(out)
+
+    def _why_not_run(self) -> str:
+        return self._stopped_by or "the run was stopped"
 
     # -- one protocol -------------------------------------------------------------------------
 
-    def _run_protocol(self, protocol: Protocol) -> ProtocolResult:
+    def _simulate_nominal(self, protocol: Protocol) -> None:
         nominal = simulated_settling_time(
             protocol.model, protocol.parameters, z1_0=protocol.release.displacement_m,
             band=protocol.release.band, duration=protocol.release.max_duration_s,
         )
         self.nominal_settling_time_s[protocol.name] = nominal.time_s if nominal.settled else None
-        reps = []
-        for k in range(1, protocol.repetitions + 1):
-            if self._stop.is_set():
-                break
-            reps.append(self._run_repetition(protocol, k))
-        return ProtocolResult(protocol, nominal.time_s if nominal.settled else None, tuple(reps))
 
-    def _run_repetition(self, protocol: Protocol, k: int) -> RepetitionResult:
+    def _run_protocol(self, protocol: Protocol) -> None:
+        self._simulate_nominal(protocol)
+        for k in range(1, protocol.repetitions + 1):
+            if self._stop.is_set() or self._stopped_by:
+                self._not_run_reason[protocol.name] = self._why_not_run()
+                return
+            rep = self._attempt(protocol, k)
+            while rep.device_error:
+                decision = self._on_device_error(rep)
+                if (decision is not Decision.REPEAT or self._stop.is_set()
+                        or rep.attempt >= MAX_ATTEMPTS):
+                    self._stopped_by = (f"stopped after a device or DAQ error in {protocol.name} "
+                                        f"repetition {k}: {'; '.join(rep.reasons)}")
+                    break
+                rep = self._attempt(protocol, k)
+
+    def _attempt(self, protocol: Protocol, k: int) -> RepetitionResult:
+        """One attempt of repetition ``k`` into a new file; recorded in ``_attempts``."""
+        attempt = 1 + len([a for a in self._attempts[protocol.name] if a.index == k])
+        while self.recording_path(protocol, k, attempt).exists():  # never overwrite
+            attempt += 1
+        rep = self._run_repetition(protocol, k, attempt)
+        self._attempts[protocol.name].append(rep)
+        return rep
+
+    def _run_repetition(self, protocol: Protocol, k: int, attempt: int) -> RepetitionResult:
         n = protocol.repetitions
         name = protocol.name
-        self._on_progress(RunnerProgress(RunnerStage.REPETITION_STARTED, name, k, n))
+        self._on_progress(RunnerProgress(RunnerStage.REPETITION_STARTED, name, k, n,
+                                         attempt=attempt))
         channels = self.channels.without(
             *[c for c in self.channels.names if c not in protocol.required_sensors]
         )
         missing = [s for s in protocol.required_sensors if s not in channels]
-        path = self.recording_path(protocol, k)
+        path = self.recording_path(protocol, k, attempt)
         if missing:
-            return self._error(protocol, k, f"bench has no channel {', '.join(missing)}")
+            return self._error(protocol, k, attempt,
+                               f"bench has no channel {', '.join(missing)}")
+        at_rest = (protocol.at_rest if self.bounded_rest_wait
+                   else dataclasses.replace(protocol.at_rest, max_wait_s=None))
         settings = AcquisitionSettings(
             max_duration_s=protocol.release.max_duration_s,
             release_displacement_m=protocol.release.displacement_m,
@@ -253,21 +416,26 @@ class ProtocolRunner:
             stop_when_settled=True,
             settle_band=protocol.release.band,
             settle_margin_s=protocol.release.settle_margin_s,
+            at_rest=at_rest,
         )
+        title = f"{protocol.title}, repetition {k}/{n}" + (
+            "" if attempt == 1 else f", attempt {attempt}")
 
         def writer(device):
             meta = RunMetadata(
                 software_version=__version__, device=device, model=protocol.model,
-                parameters=protocol.parameters, title=f"{protocol.title}, repetition {k}/{n}",
+                parameters=protocol.parameters, title=title,
                 protocol_name=name, protocol_text=protocol.text,
-                settings={**settings.as_dict(), "repetition": k, "repetitions": n},
+                settings={**settings.as_dict(), "repetition": k, "repetitions": n,
+                          "attempt": attempt},
                 operator=self.operator, note=self.note,
                 run_id=self.run_id, shunt_check=self.shunt_check,
             )
             return RecordingWriter.create(path, channels, meta)
 
         def forward(progress: Progress) -> None:
-            self._on_progress(RunnerProgress(RunnerStage.ACQUIRING, name, k, n, progress))
+            self._on_progress(RunnerProgress(RunnerStage.ACQUIRING, name, k, n, progress,
+                                             attempt=attempt))
 
         acquisition = Acquisition(self.backend_factory(protocol, k), channels, writer, settings,
                                   on_progress=forward,
@@ -280,28 +448,34 @@ class ProtocolRunner:
         with self._lock:
             self._current = None
         if not result.path:  # the backend did not open: no recording was made
-            return self._error(protocol, k, str(result.error))
-        self._on_progress(RunnerProgress(RunnerStage.ANALYSING, name, k, n))
-        rep = self._analyse(protocol, k, Path(result.path), result.status,
-                            str(result.error) if result.error else "")
-        self._on_progress(RunnerProgress(RunnerStage.REPETITION_DONE, name, k, n, result=rep))
+            return self._error(protocol, k, attempt, str(result.error))
+        self._on_progress(RunnerProgress(RunnerStage.ANALYSING, name, k, n, attempt=attempt))
+        rep = self._analyse(protocol, k, attempt, Path(result.path), result.status, result.error)
+        self._on_progress(RunnerProgress(RunnerStage.REPETITION_DONE, name, k, n, result=rep,
+                                         attempt=attempt))
         return rep
 
-    def _error(self, protocol: Protocol, k: int, why: str) -> RepetitionResult:
-        """A repetition that made no recording (its path is empty)."""
-        rep = RepetitionResult(protocol.name, k, "", RunStatus.FAILED, Verdict.ERROR, (why,))
+    def _error(self, protocol: Protocol, k: int, attempt: int, why: str) -> RepetitionResult:
+        """A repetition that made no recording (its path is empty): the backend did not open
+        or lacks a channel, a device or DAQ error."""
+        rep = RepetitionResult(protocol.name, k, "", RunStatus.FAILED, Verdict.ERROR, (why,),
+                               attempt=attempt, device_error=True)
         self._on_progress(RunnerProgress(RunnerStage.REPETITION_DONE, protocol.name, k,
-                                         protocol.repetitions, result=rep))
+                                         protocol.repetitions, result=rep, attempt=attempt))
         return rep
 
     # -- analysis -----------------------------------------------------------------------------
 
-    def _analyse(self, protocol: Protocol, k: int, path: Path, status: RunStatus,
-                 error: str) -> RepetitionResult:
+    def _analyse(self, protocol: Protocol, k: int, attempt: int, path: Path, status: RunStatus,
+                 failure: DaqError | None) -> RepetitionResult:
         with open_recording(path) as rec:
             decay = recorded_decay(rec)
             truth = rec.bench_truth
-        base = dict(protocol=protocol.name, index=k, path=str(path), status=status, truth=truth)
+        error = str(failure) if failure is not None else ""
+        base = dict(protocol=protocol.name, index=k, path=str(path), status=status, truth=truth,
+                    attempt=attempt,
+                    device_error=status is RunStatus.FAILED and failure is not None
+                    and failure.device_error)
         if status is RunStatus.ABORTED:
             return RepetitionResult(**base, verdict=Verdict.ABORTED,
                                     reasons=(error or StopReason.ABORTED.value,),

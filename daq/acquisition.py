@@ -499,9 +499,12 @@ class _RunState:
     def _watch_release(self, first: int, z1: np.ndarray) -> list[Event]:
         """Release: the first fall of more than ``drop`` below the highest position of the
         preceding 0.1 s (a slowly moving hand is followed) that RELEASE_CONFIRM_S later has
-        doubled. The release sample is the vertex of the parabola fitted to the start of the fall
-        (the samples fallen by 10 % to 100 % of ``drop``): the end effector leaves the hand at
-        rest and falls with a nearly constant acceleration over those few milliseconds."""
+        doubled. The release sample is the first sample of the free decay: the first at or after
+        the vertex of the parabola fitted to the start of the fall (the samples fallen by 10 % to
+        100 % of ``drop``): the end effector leaves the hand at rest and falls with a nearly
+        constant acceleration over those few milliseconds. (The fall slows a little as the
+        spring force drops, which puts the vertex about half a sample early: the nearest sample
+        to it was one sample early for a third of the simulated releases.)"""
         y = self._sign * self._recent
         window = max(1, int(HOLD_WINDOW_S * self.rate))
         confirm = max(1, round(RELEASE_CONFIRM_S * self.rate))
@@ -532,7 +535,7 @@ class _RunState:
             curvature, slope, _ = np.polyfit(fall - begin, y[fall], 2)
             if curvature < 0:
                 vertex = begin - slope / (2 * curvature)
-                local = int(np.clip(round(vertex), begin - window, begin))
+                local = int(np.clip(math.ceil(vertex), begin - window, begin))
         self.release_index = origin + local
         self._release_threshold = self.s.settle_band * abs(float(self._recent[local]))
         self._last_outside = self.release_index

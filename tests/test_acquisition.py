@@ -48,7 +48,9 @@ def test_a_short_run_end_to_end(writer_factory):
     with open_recording(factory.path) as rec:
         assert rec.n_samples == result.samples
         kinds = [e.kind for e in rec.events]
-        assert kinds == ["zeroed", "armed", "release", "stop"]
+        assert kinds == ["at_rest", "zeroed", "armed", "release", "stop"]
+        # at rest from the start: judged over the first 2 s window, then zeroed over 0.5 s
+        assert [e.sample_index for e in rec.events[:2]] == [1000, 1250]
         offsets = rec.zero_offsets
         assert offsets["z1"] == pytest.approx(Sensors().laser_zero_offsets_m[0], abs=1e-6)
         assert offsets["tension_1"] == 0.0  # load cells keep absolute tension
@@ -227,20 +229,22 @@ class ScriptedBackend:
 @pytest.mark.parametrize("disturbance", ["glitch", "dip", "drift"])
 def test_short_disturbances_during_the_hold_are_not_releases(writer_factory, disturbance):
     rate = 500.0
+    rest = 1250  # at rest while the engine judges (2 s) and zeroes (0.5 s)
     t = np.arange(20_000) / rate
-    decay = simulate(Model.TMD, z1_0=0.03, duration=t[-1] - 4.0 + 1 / rate)
-    z1 = np.where(t < 0.5, 0.0, 0.03)
-    z1[2000:] = decay.z1[: z1.size - 2000]  # released at sample 2000
+    release = rest + 2000
+    decay = simulate(Model.TMD, z1_0=0.03, duration=(t.size - release + 1) / rate)
+    z1 = np.where(t < rest / rate + 0.5, 0.0, 0.03)
+    z1[release:] = decay.z1[: z1.size - release]
     if disturbance == "glitch":
-        z1[1500] -= 0.003
+        z1[rest + 1500] -= 0.003
     elif disturbance == "dip":
-        z1[1500:1530] -= 0.0025
+        z1[rest + 1500:rest + 1530] -= 0.0025
     else:  # the hand drifts down at 25 mm/s for 0.2 s
-        z1[1300:1400] -= 0.025 * np.arange(100) / rate
-        z1[1400:2000] -= 0.025 * 100 / rate
+        z1[rest + 1300:rest + 1400] -= 0.025 * np.arange(100) / rate
+        z1[rest + 1400:release] -= 0.025 * 100 / rate
     _, result = run(ScriptedBackend(z1), writer_factory(f"{disturbance}.h5", CHANNELS),
                     max_duration_s=10.0)
-    assert abs(result.release_index - 2000) <= 1
+    assert abs(result.release_index - release) <= 1
 
 
 def test_an_unexpected_error_still_closes_the_file_as_failed(writer_factory):

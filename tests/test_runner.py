@@ -90,8 +90,10 @@ def test_a_fault_gives_an_error_verdict_not_a_physics_one(tmp_path):
 
     summary = ProtocolRunner([free], faulty, CHANNELS, tmp_path).run()
     verdicts = [r.verdict for r in summary.protocols[0].repetitions]
-    assert verdicts == [Verdict.PASS, Verdict.ERROR, Verdict.PASS]
+    # a device error stops the protocol: repetition 3 is not run (it ran before issue #17)
+    assert verdicts == [Verdict.PASS, Verdict.ERROR]
     assert "cannot be accessed" in summary.protocols[0].repetitions[1].reasons[0]
+    assert summary.protocols[0].not_run == (3,) and not (tmp_path / "free_rep3.h5").exists()
 
 
 def test_operator_and_note_reach_every_recording_and_the_report(tmp_path):
@@ -128,8 +130,11 @@ def test_a_backend_that_cannot_open_lists_no_recording(tmp_path):
     summary = ProtocolRunner([free], lambda p, k: Unplugged(p.model, p.parameters), CHANNELS,
                              tmp_path).run()
     reps = summary.protocols[0].repetitions
-    assert [r.verdict for r in reps] == [Verdict.ERROR] * 2
+    # a backend that cannot open is a device error: the second repetition is not run
+    assert [r.verdict for r in reps] == [Verdict.ERROR]
     assert all(r.path == "" and "not installed" in r.reasons[0] for r in reps)
+    assert summary.protocols[0].not_run == (2,)
     text = write_report(summary, tmp_path).read_text()
-    assert ".h5" not in text and text.count("| none |") == 2
+    assert ".h5" not in text and text.count("| none |") == 1
+    assert "1 of 2 repetitions not run (repetition 2): stopped after a device or DAQ error" in text
     assert not list(tmp_path.glob("*.h5"))

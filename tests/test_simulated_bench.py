@@ -217,7 +217,8 @@ def test_no_release_fault():
     data = np.concatenate([b.data for b in read_all(bench, 10.0)], axis=1)
     bench.release()
     assert bench.release_index is None
-    assert np.all(np.abs(data[0, 1500:] - 0.03) < 1e-4)
+    held = round((Operator().rest_s + Operator().ramp_s) * 500)  # displaced, then held
+    assert np.all(np.abs(data[0, held:] - 0.03) < 1e-4)
 
 
 @pytest.mark.parametrize(

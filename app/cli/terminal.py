@@ -39,8 +39,9 @@ class ProgressLine:
         since = f"{p.since_release_s:7.1f} s after release" if p.since_release_s is not None else (
             f"{p.elapsed_s:7.1f} s"
         )
+        rest = f"  {p.rest.describe()}" if p.rest is not None else ""
         self._show(f"{self.prefix}{p.phase.value:<24} {since}  {p.samples:>8} samples  "
-                   f"amplitude {p.amplitude_m * 1e3:7.3f} mm")
+                   f"amplitude {p.amplitude_m * 1e3:7.3f} mm{rest}")
 
     def _show(self, text: str) -> None:
         self.stream.write("\r" + text.ljust(self._width))

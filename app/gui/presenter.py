@@ -187,6 +187,7 @@ def guidance(phase: Phase, repetition: int, repetitions: int, displacement_m: fl
     hold = f"{displacement_m * MM:+.0f} mm"
     said = {
         Phase.STARTING: "Starting the acquisition…",
+        Phase.WAITING_FOR_REST: "Waiting for the bench to come to rest: hands off.",
         Phase.ZEROING: "Zeroing: keep the end effector at rest.",
         Phase.WAITING: f"Displace the end effector (and the damper mass) to {hold} and hold.",
         Phase.ARMED: (f"Holding at {hold}: press Release to let go." if manual_release

@@ -142,7 +142,10 @@ def _run_claimed(args: argparse.Namespace, prepared: PreparedRun, run_log: RunLo
               f"recording is saved as aborted, the report says so: {report} (log: "
               f"{run_log.path})", file=sys.stderr)
         return EXIT_ABORTED
-    if any(r.verdict is Verdict.ERROR for p in summary.protocols for r in p.repetitions):
+    if summary.stopped_by:
+        print(f"cdpr-bench run: {summary.stopped_by}; the repetitions after it were not run, "
+              f"see {report} (log: {run_log.path})", file=sys.stderr)
+    elif any(r.verdict is Verdict.ERROR for p in summary.protocols for r in p.repetitions):
         print(f"cdpr-bench run: a recording failed, see {report} (log: {run_log.path})",
               file=sys.stderr)
     return EXIT_OK if summary.all_passed else EXIT_FAILED
