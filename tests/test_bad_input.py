@@ -223,6 +223,8 @@ def test_a_release_timeout_says_when_it_was_seen(capsys, tmp_path):
                  "--out", str(out)]) == 1
     err = capsys.readouterr().err
     seen = float(re.search(r"seen at ([0-9.]+) s", err).group(1))
-    assert "no release within 3 s of the start" in err and seen >= 3.0
+    zero = float(re.search(r"taken at ([0-9.]+) s", err).group(1))
+    # the timeout counts from the zero (the wait for the bench to come to rest is not counted)
+    assert "no release within 3 s of the zero" in err and seen >= zero + 3.0
     with open_recording(out) as rec:
         assert rec.n_samples / rec.rate_hz == pytest.approx(seen)

@@ -184,8 +184,9 @@ def test_the_recorded_truth_is_what_the_bench_did(tmp_path):
     assert recorded.variability == STRONG and recorded.variability.name == "strong"
     # the engine finds the release where the bench let go, within one sample
     assert abs(t0 - recorded.release_index) <= 1
-    # the operator rested 1 s, displaced in 1 s and held for the drawn time
-    assert recorded.release_index == math.ceil((2.0 + truth.hold_s) * rate)
+    # the operator rested 3 s (the at-rest window and the zero), displaced in 1 s and held for
+    # the drawn time
+    assert recorded.release_index == math.ceil((4.0 + truth.hold_s) * rate)
     # the measured release displacement is the true one within the lasers' noise and resolution
     # (and the fall of one sample at the release: |a| dt^2 / 2 < 0.02 mm at 30 mm)
     noise, res = Sensors().laser_noise_m, CHANNELS["z1"].resolution
@@ -224,7 +225,7 @@ def test_the_drawn_parameters_reproduce_the_recorded_decay(tmp_path):
     residual = z1[:n] - drawn.z1[:n]
     slope, intercept = np.polyfit(t[:n], residual, 1)
     noise = Sensors().laser_noise_m
-    # zeroed at rest near t = 0.25 s: the laser's drift since then is in the data
+    # zeroed at rest near t = 2.25 s: the laser's drift since then is in the data
     assert abs(truth.laser_drift_m_per_s[0]) > 0.3 * STRONG.laser_drift_sd_m_per_s
     assert slope == pytest.approx(truth.laser_drift_m_per_s[0],
                                   abs=0.02 * STRONG.laser_drift_sd_m_per_s)
