@@ -41,8 +41,8 @@ def at_rest(n, seed=0, offset=0.01):
     return data
 
 
-def first_at_rest(data, block, limits=AtRestLimits()):
-    judge = RestJudge(CHANNELS, limits)
+def first_at_rest(data, block):
+    judge = RestJudge(CHANNELS, AtRestLimits())
     for first in range(0, data.shape[1], block):
         ends, calm = judge.feed(first, data[:, first:first + block])
         if calm.any():
@@ -165,7 +165,7 @@ def test_the_zero_waits_for_the_bench_to_come_to_rest(writer_factory):
     still = moving.shape[1]
     seen = []
     path, result = record(writer_factory, moving, "wait.h5",
-                          progress=lambda p: seen.append(p), release_timeout_s=2.0)
+                          progress=seen.append, release_timeout_s=2.0)
     with open_recording(path) as rec:
         events = {e.kind: e.sample_index for e in rec.events}
         offsets = rec.zero_offsets

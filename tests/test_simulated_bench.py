@@ -14,6 +14,7 @@ from daq.errors import (
 )
 from daq.simulated import (
     AS_FAST_AS_POSSIBLE,
+    BenchMotion,
     Fault,
     FaultKind,
     Operator,
@@ -243,3 +244,69 @@ def test_speed_parse():
     for bad in ("0", "-2", "fast", "nan"):
         with pytest.raises(ValueError, match="speed"):
             parse_speed(bad)
+
+
+# -- one bench per run: what a repetition leaves, the next one finds ----------------------------
+
+HANDS_OFF = Operator(calm_s=None)
+OFFSET = Sensors().laser_zero_offsets_m[0]
+
+
+def z1_of(blocks):
+    return np.concatenate([b.data for b in blocks], axis=1)[0] - OFFSET
+
+
+def decay_left(speed=AS_FAST_AS_POSSIBLE, fake=None):
+    """A repetition stopped 4 s into its decay (released at 6 s, 10 s read): its motion, the
+    release sample and the measured position there."""
+    motion = BenchMotion()
+    clocks = {} if fake is None else {"clock": fake.clock, "sleep": fake.sleep}
+    first = SimulatedBench(Model.TMD, speed=speed, seed=2, motion=motion, **clocks)
+    z1 = z1_of(read_all(first, 10.0))
+    return motion, first.release_index, z1
+
+
+@pytest.mark.parametrize("speed", [AS_FAST_AS_POSSIBLE, 20.0])
+def test_the_next_repetition_finds_the_decay_going_on(speed):
+    """Stopped mid-decay, the end effector swings on: the next repetition (hands off) reads the
+    model's decay from the first one's release, continued; at a finite speed the time between
+    the two (here 1.5 s of the clock) passes at that speed too, at ``max`` none does."""
+    fake = FakeTime()
+    motion, r, z1 = decay_left(speed, fake)
+    assert r == round((Operator().release_s) * RATE) and z1.size == 5000
+    fake.now += 1.5
+    between = 0 if speed == AS_FAST_AS_POSSIBLE else round(1.5 * speed * RATE)
+    second = SimulatedBench(Model.TMD, operator=HANDS_OFF, speed=speed, seed=3, motion=motion,
+                            clock=fake.clock, sleep=fake.sleep)
+    later = z1_of(read_all(second, 5.0))
+    model = simulate(Model.TMD, z1_0=z1[r], z2_0=z1[r], duration=60.0)
+    k = z1.size - r + between + np.arange(later.size)
+    assert np.max(np.abs(later - model.z1[k])) < 2e-5  # noise + quantisation + tremor at r
+    assert second.release_index is None  # hands off: never displaced while it moves
+
+
+def test_a_held_end_effector_is_let_go_when_the_recording_ends():
+    motion = BenchMotion()
+    held = SimulatedBench(Model.TMD, faults=[Fault(FaultKind.NO_RELEASE, 5.0)],
+                          speed=AS_FAST_AS_POSSIBLE, seed=2, motion=motion)
+    z1 = z1_of(read_all(held, 8.0))
+    assert abs(z1[-1] - 0.03) < 5e-5  # still held when the recording ended
+    second = SimulatedBench(Model.TMD, operator=HANDS_OFF, speed=AS_FAST_AS_POSSIBLE, seed=3,
+                            motion=motion)
+    later = z1_of(read_all(second, 5.0))
+    model = simulate(Model.TMD, z1_0=z1[-1], z2_0=z1[-1], duration=5.0)
+    n = min(later.size, model.z1.size)
+    assert np.max(np.abs(later[:n] - model.z1[:n])) < 3e-5  # falls freely from the hold
+
+
+def test_the_operator_calms_a_swinging_bench_then_goes_on_as_usual():
+    motion, _, _ = decay_left()
+    second = SimulatedBench(Model.TMD, speed=AS_FAST_AS_POSSIBLE, seed=3, motion=motion)
+    later = z1_of(read_all(second, 12.0))
+    calm = round(Operator().calm_s * RATE)
+    assert np.ptp(later[:500]) > 0.01  # still swinging by centimetres at the start
+    rest = later[calm:calm + round(Operator().rest_s * RATE)]
+    assert np.max(np.abs(rest)) < 5 * 2e-6 + 2e-6  # then at rest: only the lasers' noise
+    assert second.release_index == calm + round(Operator().release_s * RATE)
+    third = SimulatedBench(Model.TMD, speed=AS_FAST_AS_POSSIBLE, seed=4)  # a new motion: at rest
+    assert np.max(np.abs(z1_of(read_all(third, 2.0)))) < 5 * 2e-6 + 2e-6
