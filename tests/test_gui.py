@@ -228,7 +228,8 @@ def test_a_bad_protocol_file_is_refused_in_the_window(qtbot, make_window, tmp_pa
 
 
 def test_a_lost_device_fails_the_run_with_a_message_and_the_window_goes_on(qtbot, make_window):
-    choice = BenchChoice(speed=20.0, faults=(Fault(FaultKind.DEVICE_LOST, 6.0),))
+    # lost 2 s into the decay (the operator lets go at 6 s: 3 s at rest, 1 s ramp, 2 s hold)
+    choice = BenchChoice(speed=20.0, faults=(Fault(FaultKind.DEVICE_LOST, 8.0),))
     window = make_window(choice)
     connect(qtbot, window)
     click(qtbot, window.run_controls.start_button)
@@ -243,11 +244,13 @@ def test_a_lost_device_fails_the_run_with_a_message_and_the_window_goes_on(qtbot
     assert "settling none (simulated none)" in title and "— s" not in title
     assert "cannot be accessed" in (Path(window.options.log_path)).read_text()
     recordings = sorted(window.results_tab.report_path.parent.glob("*.h5"))
-    assert len(recordings) == 3  # the runner goes on with the next repetition after a fault
+    # a device error stops the run: repetitions 2 and 3 are not run (issue #17; before, the
+    # runner went on and wrote three failed recordings)
+    assert len(recordings) == 1
     assert all(validate_recording(p).verdict.startswith("failed") for p in recordings)
     assert window.run_controls.start_button.isEnabled()  # the bench reconnected: ready again
     # the run's last line says what failed and what to do, not only "not all passed"
-    assert "run failed: 3 of 3 repetitions ended in an error (first: device" in messages(window)
+    assert "run failed: 1 of 1 repetitions ended in an error (first: device" in messages(window)
     assert "check the bench, then Start again" in window.statusBar().currentMessage()
 
 
@@ -291,7 +294,7 @@ def test_reopening_the_file_of_a_killed_run(qtbot, make_window, tmp_path, monkey
     assert "interrupted at sample" in window.review_tab.info.text()
     events = window.review_tab.events
     kinds = [events.item(r, 1).text() for r in range(events.rowCount())]
-    assert kinds[:3] == ["zeroed", "armed", "release"]
+    assert kinds[:4] == ["at_rest", "zeroed", "armed", "release"]
     review = window.review_tab.review
     assert review.decay.t[-1] > 39.0  # at least the 40 s flushed before the kill
     assert review.comparison is not None

@@ -110,7 +110,8 @@ def comparable_summary(folder: Path) -> dict:
         summary.pop(key)
     for protocol in summary["protocols"]:
         for rep in protocol["repetitions"]:
-            rep["path"] = Path(rep["path"]).name
+            for entry in (rep, *rep["attempts"]):
+                entry["path"] = Path(entry["path"]).name
     return summary
 
 

@@ -13,6 +13,7 @@ import pytest
 from analysis import Model
 from app.cli.main import main as cli_main
 from app.protocol import load_protocol
+from app.report import write_report
 from app.run_setup import BenchChoice, RunRequest, backend_factory, prepare_run
 from app.runner import MAX_ATTEMPTS, Decision, ProtocolRunner, RunnerStage, Verdict
 from daq.acquisition import Phase
@@ -143,7 +144,6 @@ def test_a_device_error_stops_the_run_and_the_report_says_what_was_not_run(tmp_p
     assert first.not_run_reason == second.not_run_reason == summary.stopped_by
     assert summary.status == "stopped" and not summary.aborted and not summary.all_passed
     assert sorted(p.name for p in tmp_path.glob("*.h5")) == ["free_rep1.h5", "free_rep2.h5"]
-    from app.report import write_report
     report = write_report(summary, tmp_path).read_text()
     assert "**STOPPED**" in report
     assert ("1 of 3 repetitions not run (repetition 3): stopped after a device or DAQ error in "
@@ -178,7 +178,6 @@ def test_the_hook_can_repeat_the_repetition_after_the_operator_reconnected(tmp_p
     assert result.counting(2).attempt == 2 and summary.all_passed
     assert validate_recording(tmp_path / "free_rep2.h5").verdict.startswith("failed")
     assert validate_recording(tmp_path / "free_rep2_attempt2.h5").ok
-    from app.report import write_report
     report = write_report(summary, tmp_path).read_text()
     assert "| 2 | 1 (does not count) | `free_rep2.h5` | failed |" in report
     assert "| 2 | 2 (counts) | `free_rep2_attempt2.h5` | complete |" in report
