@@ -202,14 +202,15 @@ def test_repeat_after_the_run_writes_a_new_file_and_the_report_anew(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     runner = None
-    stopped = []
+    stop_in = [2]  # the repetitions to stop, in turn, once their decay is recorded
 
-    def stop_in_the_second(p):
-        if p.repetition == 2 and p.acquisition and p.acquisition.since_release_s and not stopped:
-            stopped.append(p)
+    def stop_in_the_decay(p):
+        if stop_in and p.repetition == stop_in[0] and p.acquisition and (
+                p.acquisition.since_release_s):
+            stop_in.pop(0)
             runner.request_stop()
 
-    runner = prepared.runner(out, on_progress=stop_in_the_second)
+    runner = prepared.runner(out, on_progress=stop_in_the_decay)
     summary, report = prepared.run_and_report(runner)
     assert summary.aborted and "**ABORTED**" in report.read_text()
     kept = {p.name: digest(p) for p in out.glob("*.h5")}
@@ -237,6 +238,13 @@ def test_repeat_after_the_run_writes_a_new_file_and_the_report_anew(tmp_path):
     with h5py.File(out / "free_rep2_attempt3.h5", "r") as f:
         assert f["entry/title"][()].decode().endswith("repetition 2/2, attempt 3")
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary left
+
+    stop_in.append(1)  # a repeat of a complete repetition, aborted: the complete one counts
+    summary, report = prepared.repeat_and_report(runner, "free", 1)
+    first = summary.protocols[0]
+    assert [a.status for a in first.attempts_of(1)] == [RunStatus.COMPLETE, RunStatus.ABORTED]
+    assert first.counting(1).attempt == 1 and not summary.aborted and summary.all_passed
+    assert "| 1 | 2 (does not count) | `free_rep1_attempt2.h5` | aborted |" in report.read_text()
     for bad in (("tmd", 1), ("free", 3)):
         with pytest.raises(ValueError):
             runner.repeat(*bad)
