@@ -279,7 +279,7 @@ def test_the_next_repetition_finds_the_decay_going_on(speed):
     second = SimulatedBench(Model.TMD, operator=HANDS_OFF, speed=speed, seed=3, motion=motion,
                             clock=fake.clock, sleep=fake.sleep)
     later = z1_of(read_all(second, 5.0))
-    model = simulate(Model.TMD, z1_0=z1[r], z2_0=z1[r], duration=60.0)
+    model = simulate(Model.TMD, z1_0=z1[r], z2_0=z1[r], duration=100.0)
     k = z1.size - r + between + np.arange(later.size)
     assert np.max(np.abs(later - model.z1[k])) < 2e-5  # noise + quantisation + tremor at r
     assert second.release_index is None  # hands off: never displaced while it moves
