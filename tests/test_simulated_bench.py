@@ -283,6 +283,7 @@ def test_the_next_repetition_finds_the_decay_going_on(speed):
     k = z1.size - r + between + np.arange(later.size)
     assert np.max(np.abs(later - model.z1[k])) < 2e-5  # noise + quantisation + tremor at r
     assert second.release_index is None  # hands off: never displaced while it moves
+    fake.now += 1.5
     third = SimulatedBench(Model.TMD, operator=HANDS_OFF, speed=speed, seed=4, motion=motion,
                            clock=fake.clock, sleep=fake.sleep)
     last = z1_of(read_all(third, 2.0))  # and on: where the second one left it
