@@ -135,16 +135,22 @@ STILL_M = 1e-6
 resolution); any larger motion the operator calms (or, hands off, waits out)."""
 EXTEND_S = 600.0
 """A swing that outlasts its simulation is simulated on by this much at a time."""
+MAX_SWING_S = 3600.0
+"""A swing this old is taken as rest: from 30 mm the free decay is then within a few µm, and
+simulating it on for a bench left alone for hours would cost more than it shows."""
 
 
 class _Swing:
     """The free motion of the bench from some state on (the model's decay), sampled at the
-    acquisition rate and simulated further on demand."""
+    acquisition rate, simulated further on demand; samples before the earliest one asked for
+    are dropped (time only goes forward)."""
 
     def __init__(self, model: Model, parameters: Parameters, rate: float, z1: np.ndarray,
                  v1: np.ndarray, z2: np.ndarray, v2: np.ndarray):
         self.model, self.parameters, self.rate = model, parameters, rate
         self._z1, self._v1, self._z2, self._v2 = z1, v1, z2, v2
+        self._base = 0
+        """The swing's sample held at ``_z1[0]``."""
 
     @classmethod
     def of(cls, trajectory: Trajectory) -> _Swing:
@@ -161,19 +167,30 @@ class _Swing:
                                duration=EXTEND_S, rate=rate))
 
     def sample(self, index: np.ndarray) -> tuple[np.ndarray, ...]:
-        """z1, v1, z2, v2 at the swing's samples ``index``."""
-        while index.size and int(index.max()) >= self._z1.size:
-            more = _Swing.from_state(self.model, self.parameters, self.rate, self.state(-1))
+        """z1, v1, z2, v2 at the swing's samples ``index`` (none before an earlier call's)."""
+        if not index.size:
+            return tuple(np.zeros(0) for _ in range(4))
+        drop = int(index.min()) - self._base
+        if drop > 0:
+            self._z1, self._v1, self._z2, self._v2 = (
+                a[drop:] for a in (self._z1, self._v1, self._z2, self._v2))
+            self._base += drop
+        while int(index.max()) - self._base >= self._z1.size:
+            more = _Swing.from_state(self.model, self.parameters, self.rate, self._last())
             self._z1, self._v1, self._z2, self._v2 = (
                 np.concatenate([a, b[1:]]) for a, b in zip(
                     (self._z1, self._v1, self._z2, self._v2),
                     (more._z1, more._v1, more._z2, more._v2), strict=True))
-        return self._z1[index], self._v1[index], self._z2[index], self._v2[index]
+        i = index - self._base
+        return self._z1[i], self._v1[i], self._z2[i], self._v2[i]
 
     def state(self, i: int) -> tuple[float, float, float, float]:
-        if i >= 0:
-            self.sample(np.array([i]))
-        return (float(self._z1[i]), float(self._v1[i]), float(self._z2[i]), float(self._v2[i]))
+        """z1, v1, z2, v2 at the swing's sample ``i``."""
+        return tuple(float(a[0]) for a in self.sample(np.array([i])))
+
+    def _last(self) -> tuple[float, float, float, float]:
+        return (float(self._z1[-1]), float(self._v1[-1]), float(self._z2[-1]),
+                float(self._v2[-1]))
 
     def still(self, first: int, n: int) -> bool:
         z1, _, z2, _ = self.sample(np.arange(first, first + n))
@@ -198,7 +215,10 @@ class BenchMotion:
         if self.swing is None:
             return None, 0
         elapsed = 0.0 if math.isinf(speed) else (now - self.left_at) * speed
-        return self.swing, self.offset + math.floor(elapsed * rate)
+        at = self.offset + math.floor(elapsed * rate)
+        if at >= MAX_SWING_S * rate:
+            return None, 0
+        return self.swing, at
 
     def leave(self, swing: _Swing | None, offset: int, now: float) -> None:
         self.swing, self.offset, self.left_at = swing, offset, now

@@ -7,6 +7,7 @@ import sys
 
 import pytest
 
+from daq.at_rest import AtRestLimits
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
 from tests.test_recording import wait_for_samples
@@ -26,11 +27,13 @@ def test_json_run_at_max_speed(tmp_path):
     assert run.returncode == 0, run.stderr
     summary = json.loads(run.stdout)
     assert summary["status"] == "complete" and summary["decay_samples"] == 30_000
-    assert summary["error"] is None and abs(summary["release_index"] - 2000) <= 1
+    # the operator rests 3 s (the at-rest window and the zero), displaces for 1 s, holds 2 s
+    assert summary["error"] is None and abs(summary["release_index"] - 3000) <= 1
     assert validate_recording(out).ok
     with open_recording(out) as rec:
         assert rec.parameters.R_l == 10.0 and rec.backend == "simulated"
         assert rec.settings["max_duration_s"] == 60.0
+        assert rec.settings["at_rest"] == AtRestLimits().as_dict()  # the limits it judged by
 
 
 @pytest.mark.parametrize(
