@@ -61,6 +61,7 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
                 "model": p.protocol.model.value,
                 "parameters": p.protocol.parameters.as_dict(),
                 "acceptance": p.protocol.acceptance.describe(),
+                "at_rest": p.protocol.at_rest.as_dict(),
                 "simulated_settling_time_s": p.simulated_settling_time_s,
                 "verdict": p.verdict.value,
                 "settling_spread": _spread_dict(p.spread),

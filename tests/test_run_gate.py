@@ -154,6 +154,7 @@ def test_a_device_error_stops_the_run_and_the_report_says_what_was_not_run(tmp_p
     assert [(p["not_run"], p["repetitions_not_run"]) for p in data["protocols"]] == [
         ([3], 1), ([1, 2], 2)]
     assert data["protocols"][0]["not_run_reason"] == summary.stopped_by
+    assert data["protocols"][0]["at_rest"] == free.at_rest.as_dict()
     assert data["protocols"][0]["repetitions"][1]["attempts"][0]["device_error"] is True
 
 
