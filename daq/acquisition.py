@@ -237,12 +237,7 @@ class Acquisition:
                     raise bad
                 self.phase = state.phase
                 if state.release_overdue():
-                    raise DaqTimeoutError(  # checked once per block: say when it was seen
-                        f"no release within {s.release_timeout_s:g} s of the start (checked at "
-                        f"the end of each block of samples: seen at "
-                        f"{state.next_index / state.rate:g} s)",
-                        sample_index=state.next_index,
-                    )
+                    raise DaqTimeoutError(state.overdue_message(), sample_index=state.next_index)
                 now = time.monotonic()
                 if now - last_progress >= self._progress_interval:
                     last_progress = now
@@ -413,6 +408,18 @@ class _RunState:
 
     def release_overdue(self) -> bool:
         return self.release_index is None and self.next_index / self.rate > self.s.release_timeout_s
+
+    def overdue_message(self) -> str:
+        """Why no release came in time, for the operator (the timeout is noticed at the end of a
+        block of samples: the recording ends there)."""
+        if self.phase is Phase.ARMED:
+            what = "the end effector was displaced and held but not let go"
+        else:
+            what = (f"the end effector was never displaced to "
+                    f"{0.5 * self.s.release_displacement_m * 1e3:g} mm (half the release)")
+        return (f"no release within {self.s.release_timeout_s:g} s of the start: {what}; "
+                f"recorded up to {self.next_index / self.rate:g} s. Release sooner, or allow "
+                "more time with release_timeout_s in the protocol")
 
     def _watch_release(self, first: int, z1: np.ndarray) -> list[Event]:
         """Release: the first fall of more than ``drop`` below the highest position of the

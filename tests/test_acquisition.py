@@ -134,8 +134,21 @@ def test_no_release_times_out(writer_factory):
     _, result = run(bench(faults=[Fault(FaultKind.NO_RELEASE, 8.0)]), factory,
                     release_timeout_s=8.0)
     assert result.status is RunStatus.FAILED and result.error.kind == "timeout"
-    assert "no release within 8 s" in str(result.error)
+    assert str(result.error).startswith(
+        "no release within 8 s of the start: the end effector was displaced and held but not "
+        "let go; recorded up to 8.")
+    assert str(result.error).endswith("allow more time with release_timeout_s in the protocol")
     assert validate_recording(factory.path).verdict.startswith("failed")
+
+
+def test_no_displacement_times_out_saying_so(writer_factory):
+    factory = writer_factory("still.h5", CHANNELS)
+    _, result = run(ScriptedBackend(np.zeros(10_000)), factory, release_timeout_s=2.0)
+    assert result.error.kind == "timeout"
+    # blocks of 50 samples at 500 Hz: noticed in the block after 2.0 s, which ends at 2.1 s
+    assert str(result.error).startswith(
+        "no release within 2 s of the start: the end effector was never displaced to 15 mm "
+        "(half the release); recorded up to 2.1 s.")
 
 
 class GappyBackend:

@@ -222,7 +222,7 @@ def test_a_release_timeout_says_when_it_was_seen(capsys, tmp_path):
     assert main(["record", "--simulated-hardware", "--speed", "max", "--fault", "no_release@3",
                  "--out", str(out)]) == 1
     err = capsys.readouterr().err
-    seen = float(re.search(r"seen at ([0-9.]+) s", err).group(1))
+    seen = float(re.search(r"recorded up to ([0-9.]+) s", err).group(1))
     assert "no release within 3 s of the start" in err and seen >= 3.0
     with open_recording(out) as rec:
         assert rec.n_samples / rec.rate_hz == pytest.approx(seen)
