@@ -4,22 +4,35 @@ condition, and the texts the operator reads, against hand-written expectations."
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from analysis import Parameters
+from analysis import Model, Parameters
+from app.decay import Decay
 from app.gui import presenter as say
 from app.gui.formats import fmt, signed
 from app.gui.presenter import Presenter, RunState, controls
 from app.gui.protocol_choice import ProtocolChoice
 from app.protocol import Adjustable, ProtocolError, Release, load_protocol
 from app.run_setup import BenchChoice
-from app.runner import ProtocolResult, RepetitionResult, RunnerStage, RunSummary, Verdict
-from daq.acquisition import Phase
+from app.runner import (
+    ProtocolResult,
+    RepetitionResult,
+    RunnerStage,
+    RunSummary,
+    SettlingSpread,
+    Verdict,
+)
+from daq.acquisition import Acquisition, AcquisitionSettings, Phase, StopReason
 from daq.backend import DeviceInfo
+from daq.channels import load_channel_map
 from daq.errors import BufferOverflowError, DeviceLostError, SampleGapError
-from daq.recording import RunStatus
+from daq.reader import open_recording
+from daq.recording import RecordingWriter, RunMetadata, RunStatus
+from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
 
 ROOT = Path(__file__).parent.parent
 S = RunState
@@ -156,13 +169,14 @@ def test_the_runners_stage_overrides_the_guidance_only_while_analysing():
         assert say.stage_guidance(stage, 2) is None
 
 
-RELEASE = Release(displacement_m=0.03, max_duration_s=1200.0)
+SETTINGS = AcquisitionSettings(release_displacement_m=0.03, max_duration_s=1200.0)
+"""The release timeout 120 s, the band 5 %, the margin 30 s."""
 
 
-def display(**kw):
+def display(phase=Phase.DECAY, **kw):
     args = {"written": 22400, "rate_hz": 500.0, "release_index": 2000, "amplitude_m": 0.004828,
-            "nominal_s": 356.0, "release": RELEASE, "manual_release": False}
-    return say.run_display(Phase.DECAY, 1, 3, **{**args, **kw})
+            "nominal_s": 356.0, "settings": SETTINGS, "band": None, "manual_release": False}
+    return say.run_display(phase, 1, 3, **{**args, **kw})
 
 
 def test_the_run_figures_during_the_decay():
@@ -182,20 +196,21 @@ def test_the_run_figures_during_the_decay():
 
 
 def test_the_run_figures_before_the_release_and_past_the_end():
-    before = say.run_display(Phase.WAITING, 1, 3, written=1000, rate_hz=500.0,
-                             release_index=None, amplitude_m=0.0, nominal_s=None,
-                             release=RELEASE, manual_release=False)
+    before = display(Phase.WAITING, written=1000, release_index=None, amplitude_m=0.0,
+                     nominal_s=None)
     assert before.holding
     assert before.labels["since_release"] == "since release —"
     assert before.labels["expected"] == "expected settling: —"
     assert (before.decay_permille, before.decay_text) == (0, "decay recorded: 0 s of at most "
                                                              "1200 s")
-    assert before.status_time == "elapsed 2 s, remaining ≤ 1200 s"
+    # before the release the release timeout applies, not the decay's longest record
+    assert before.status_time == "elapsed 2 s, release within 118 s"
     assert display(release_index=2000 - 500 * 10).labels["expected"] == (
         "expected settling (model) 356 s, about 305 s to go")
     late = display(written=2000 + 500 * 400)  # 400 s after the release, past the model's 356 s
     assert late.labels["expected"] == "expected settling (model) 356 s, about 0 s to go"
-    beyond = display(written=2000 + 500 * 1300, release=Release(max_duration_s=1200.0))
+    beyond = display(written=2000 + 500 * 1300,
+                     settings=AcquisitionSettings(max_duration_s=1200.0))
     assert beyond.decay_permille == 1000
 
 
@@ -206,6 +221,166 @@ def test_lost_samples_only_for_a_gap_or_an_overflow():
         "lost samples: from sample 7 (overflow)")
     assert say.lost_samples(DeviceLostError("gone", sample_index=7)) is None
     assert say.lost_samples(None) is None
+
+
+# -- the status panel -------------------------------------------------------------------------
+
+
+def test_the_release_countdown_counts_whole_seconds_up_to_the_timeout():
+    assert say.release_countdown(2.5, 8.0) == "release within 6 s (limit 8 s from the start)"
+    assert say.release_countdown(7.01, 8.0) == "release within 1 s (limit 8 s from the start)"
+    assert say.release_countdown(0.0, 120.0) == "release within 120 s (limit 120 s from the start)"
+    assert say.release_countdown(8.0, 8.0) == "no release within 8 s: the repetition fails"
+
+
+EIGHT_S = AcquisitionSettings(release_displacement_m=0.03, release_timeout_s=8.0)
+
+
+def test_before_the_release_the_panel_counts_down_to_the_release_timeout():
+    # 1000 samples at 500 Hz: 2 s of the 8 s allowed
+    waiting = display(Phase.WAITING, written=1000, release_index=None, settings=EIGHT_S)
+    assert (waiting.phase, waiting.holding) == ("Displace", True)
+    assert waiting.countdown == "release within 6 s (limit 8 s from the start)"
+    assert waiting.status_time == "elapsed 2 s, release within 6 s"
+    assert not waiting.urgent
+    holding = display(Phase.ARMED, written=1750, release_index=None, settings=EIGHT_S)
+    assert holding.phase == "Holding" and holding.countdown.startswith("release within 5 s")
+    assert holding.urgent  # 4.5 s left: red
+    zeroing = display(Phase.ZEROING, written=100, release_index=None, settings=EIGHT_S)
+    assert zeroing.phase == "Zeroing" and zeroing.countdown.startswith("release within 8 s")
+
+
+def test_during_the_decay_the_panel_says_the_time_in_the_band_and_to_the_stop():
+    band = say.BandState(0.0015, since_release_s=40.8, in_band_s=12.4)
+    d = display(band=band)
+    assert d.phase == "Free decay" and not d.urgent and not d.holding
+    assert d.countdown == "in band (±1.50 mm) for 12 s, stops in 18 s"  # 30 s margin
+    assert display(band=None).countdown == ""  # the display has not read the release yet
+
+
+def test_the_decay_countdown_outside_inside_and_at_the_longest_record():
+    outside = say.BandState(0.0015, since_release_s=40.8, in_band_s=None)
+    assert say.decay_countdown(outside, 30.0, 1200.0) == (
+        "outside the band (±1.50 mm): stops 30 s after z1 stays inside, at the latest in 1160 s")
+    inside = say.BandState(0.0015, since_release_s=40.8, in_band_s=12.4)
+    assert say.decay_countdown(inside, 30.0, 1200.0) == "in band (±1.50 mm) for 12 s, stops in 18 s"
+    # 4.8 s before the longest record ends, earlier than 30 s in the band
+    late = say.BandState(0.001, since_release_s=1195.2, in_band_s=20.0)
+    assert say.decay_countdown(late, 30.0, 1200.0) == "in band (±1.00 mm) for 20 s, stops in 5 s"
+    over = say.BandState(0.001, since_release_s=100.0, in_band_s=31.0)
+    assert say.decay_countdown(over, 30.0, 1200.0).endswith("for 31 s, stops in 0 s")
+
+
+BAND_SETTINGS = AcquisitionSettings(release_displacement_m=0.03, settle_band=0.05,
+                                    settle_margin_s=30.0)
+
+
+def held_then_decaying() -> np.ndarray:
+    """At 100 Hz: held at 30 mm up to sample 150 (the release), then 10 mm (outside a band of
+    0.05 x 30 = 1.5 mm) up to sample 499, then 1 mm (inside) from sample 500 on."""
+    z1 = np.full(3000, 0.001)
+    z1[:151] = 0.03
+    z1[151:500] = -0.01
+    return z1
+
+
+def test_the_band_watch_follows_the_stop_rule_block_by_block():
+    z1 = held_then_decaying()
+    watch = say.BandWatch(BAND_SETTINGS, 100.0)
+    watch.add(0, z1[:100], None)
+    assert watch.state is None
+    watch.add(100, z1[100:140], 150)  # the release named before its sample was read
+    assert watch.state is None
+    watch.add(140, z1[140:400], 150)
+    state = watch.state
+    assert state.band_m == pytest.approx(0.0015)  # 5 % of z1 at the release sample
+    assert state.since_release_s == pytest.approx(2.5) and state.in_band_s is None
+    watch.add(400, z1[400:1700], 150)
+    state = watch.state  # last outside: sample 499; newest 1699: 1200 samples inside
+    assert state.in_band_s == pytest.approx(12.0) and state.since_release_s == pytest.approx(15.5)
+    watch.add(1800, z1[1800:1900], 150)  # samples 1700..1799 were not read: not known inside
+    assert watch.state.in_band_s == pytest.approx(1.0)
+    watch.add(1900, np.array([0.002]), 150)  # out again
+    assert watch.state.in_band_s is None
+
+
+def test_the_band_watch_without_the_release_sample_takes_the_protocols_displacement():
+    z1 = held_then_decaying()
+    watch = say.BandWatch(replace(BAND_SETTINGS, release_displacement_m=0.02), 100.0)
+    watch.add(0, z1[:1000], None)  # 2 s kept: samples 800..999, the release at 150 is gone
+    watch.add(1000, z1[1000:1100], 150)
+    assert watch.state.band_m == pytest.approx(0.001)  # 5 % of 20 mm
+    # inside from sample 800 (the oldest kept: the ones before count as outside) to 1099
+    assert watch.state.in_band_s == pytest.approx(3.0)
+
+
+def test_the_band_watch_agrees_with_the_acquisitions_stop(tmp_path):
+    """Fed the recording block by block, the watch says the decay stayed in the band for the
+    settle margin (within one block) when the acquisition stopped as settled."""
+    settings = AcquisitionSettings(max_duration_s=600.0, stop_when_settled=True,
+                                   settle_margin_s=10.0)
+    channels = load_channel_map().without("z2", "tension_1", "tension_2", "tension_3",
+                                          "tension_4")
+
+    def writer(device):
+        meta = RunMetadata(software_version="test", device=device, model=Model.TMD)
+        return RecordingWriter.create(tmp_path / "settled.h5", channels, meta)
+
+    bench = SimulatedBench(Model.TMD, speed=AS_FAST_AS_POSSIBLE, seed=5, block_size=50)
+    result = Acquisition(bench, channels, writer, settings).run()
+    assert result.stop_reason is StopReason.SETTLED
+    with open_recording(tmp_path / "settled.h5") as rec:
+        z1 = rec.signal("z1")  # zeroed as the acquisition judged it
+    watch = say.BandWatch(settings, 500.0)
+    for first in range(0, z1.size, 50):
+        watch.add(first, z1[first:first + 50], result.release_index)
+    state = watch.state
+    assert state.in_band_s == pytest.approx(10.0, abs=50 / 500.0)
+    assert say.decay_countdown(state, 10.0, 600.0).endswith("stops in 0 s")
+
+
+def rep_done(index, verdict, settling=None, simulated=None, reasons=("ok",)):
+    return RepetitionResult("tmd", index, f"/out/tmd_rep{index}.h5", RunStatus.COMPLETE,
+                            verdict, tuple(reasons), settling, simulated)
+
+
+def test_a_tile_per_test_says_its_verdict_and_settling():
+    passed = rep_done(1, Verdict.PASS, 356.314, 355.8, ("settling 356.31 s < 400 s",))
+    assert say.verdict_tile(1, passed, running=False, final=False) == say.Tile(
+        "Test 1\nPASS\nsettling 356.31 s\n(model 355.80 s)", say.PASS_COLOUR,
+        "settling 356.31 s < 400 s")
+    late = rep_done(2, Verdict.FAIL, 450.0, None, ("settling 450.00 s >= 400 s",))
+    assert say.verdict_tile(2, late, running=False, final=False).text == (
+        "Test 2\nFAIL\nsettling 450.00 s")
+    timeout = rep_done(3, Verdict.ERROR, reasons=(
+        "no release within 8 s of the start: the end effector was displaced and held but not "
+        "let go; recorded up to 8.1 s. Release sooner",))
+    tile = say.verdict_tile(3, timeout, running=False, final=False)
+    assert tile.text == "Test 3\nERROR\nno release within 8 s of the start"
+    assert tile.colour == say.ERROR_COLOUR and tile.tooltip.startswith("no release within 8 s")
+    tiles = say.verdict_tiles(3, [passed], 2, final=False)
+    assert [t.text for t in tiles[1:]] == ["Test 2\nrunning…", "Test 3\nto come"]
+    assert tiles[1].colour == say.RUNNING_COLOUR and tiles[2].colour is None
+    assert [t.text for t in say.verdict_tiles(3, [passed], 2, final=True)[1:]] == [
+        "Test 2\nnot run", "Test 3\nnot run"]
+
+
+def test_the_overall_verdict_counts_how_the_tests_ended():
+    p = Verdict.PASS
+    assert say.overall_tile(summary(rep(1, p), rep(2, p), rep(3, p)), None) == say.Tile(
+        "PASS\n3 passed (of 3 tests)", say.PASS_COLOUR)
+    failed = say.overall_tile(summary(rep(1, p), rep(2, Verdict.FAIL), rep(3, p)), None)
+    assert failed == say.Tile("FAIL\n2 passed, 1 failed (of 3 tests)", say.ERROR_COLOUR)
+    errors = say.overall_tile(summary(rep(1, p), rep(2, Verdict.ERROR), rep(3, Verdict.ERROR)),
+                              None)
+    assert errors.text == "FAIL\n1 passed, 2 errors (of 3 tests)"
+    aborted = say.overall_tile(summary(rep(1, p), rep(2, Verdict.ABORTED), aborted=True), None)
+    assert aborted == say.Tile("ABORTED\n1 passed, 1 aborted, 1 not run (of 3 tests)",
+                               say.WARN_COLOUR)
+    crashed = say.overall_tile(None, RuntimeError("disk full"))
+    assert crashed == say.Tile("FAIL\nthe run failed (see the messages)", say.ERROR_COLOUR,
+                               "disk full")
+    assert say.run_outcome(summary(rep(1, p)), None, REPORT).title == "Run done"
 
 
 # -- the end of a run -------------------------------------------------------------------------
@@ -347,10 +522,24 @@ def test_a_repetitions_row_and_its_colour():
 
 
 def test_the_table2_column_fills_as_the_repetitions_finish():
-    assert say.table2_rows(3) == ["Simulated", "Test 1", "Test 2", "Test 3"]
+    assert say.table2_rows(3) == ["Simulated", "Test 1", "Test 2", "Test 3", "Tests: mean ± SD",
+                                  "Tests: min to max (range)"]
     done = [rep(1, Verdict.PASS, settling=356.314), rep(2, Verdict.ABORTED, settling=None)]
-    assert say.table2_column(356.0, 3, done, final=False) == ["356.00", "356.31", "aborted", ""]
-    assert say.table2_column(None, 3, done, final=True) == ["—", "356.31", "aborted", "not run"]
+    one = SettlingSpread.of([356.314])
+    assert say.table2_column(356.0, 3, done, one, final=False) == [
+        "356.00", "356.31", "aborted", "", "356.31 ± — (n = 1)", "356.31 to 356.31 (0.00)"]
+    assert say.table2_column(None, 3, done, None, final=True) == [
+        "—", "356.31", "aborted", "not run", "—", "—"]
+
+
+def test_the_mean_and_sd_row_as_the_report_writes_it():
+    # 300, 310, 320: mean 310, sample SD sqrt((100 + 0 + 100) / 2) = 10, range 20
+    assert say.spread_cells(SettlingSpread.of([300.0, 320.0, 310.0])) == [
+        "310.00 ± 10.00 (n = 3)", "300.00 to 320.00 (20.00)"]
+    # 95.1, 95.5: mean 95.3, SD sqrt(2 * 0.2**2 / 1) = 0.283
+    assert say.spread_cells(SettlingSpread.of([95.1, 95.5])) == [
+        "95.30 ± 0.28 (n = 2)", "95.10 to 95.50 (0.40)"]
+    assert say.spread_cells(None) == ["—", "—"]
 
 
 def test_the_decay_plots_title():
@@ -367,6 +556,28 @@ def test_the_settling_band_is_a_fraction_of_the_measured_release():
     assert say.settling_band_m(rep(1, Verdict.PASS, release_displacement_m=-0.03), 0.05) == (
         pytest.approx(0.0015))
     assert say.settling_band_m(rep(1, Verdict.PASS), 0.05) is None
+
+
+def test_the_overlays_curves_and_envelope_of_a_test():
+    # a decay about z_eq = 1 mm: 20 mm e^(-t / 10 s) cos(2 pi 2 Hz t), 20 s at 500 Hz; its
+    # peaks every half period (0.25 s) at 20 mm e^(-t / 10 s)
+    t = np.arange(10_000) / 500.0
+    about = 0.02 * np.exp(-t / 10.0) * np.cos(2 * np.pi * 2.0 * t)
+    decay = Decay(t, 0.001 + about, 0.001 + 0.5 * about, 0.001)
+    model = 0.9 * about[:9_000]  # the model a little lower, and shorter than the record
+    r = rep(2, Verdict.PASS, settling=15.0, decay=decay, simulated_z1=model,
+            release_displacement_m=0.02)
+    c = say.decay_curves(r, 0.05)
+    assert c.index == 2 and c.band_m == pytest.approx(0.001) and c.settling_s == 15.0
+    assert np.allclose(c.z1, about) and np.allclose(c.z2, 0.5 * about)
+    assert c.peaks.t[:3] == pytest.approx([0.0, 0.25, 0.5])
+    assert c.peaks.amplitude == pytest.approx(0.02 * np.exp(-c.peaks.t / 10.0), rel=1e-3)
+    assert c.simulated_peaks.t[-1] < 18.0
+    assert c.simulated_peaks.amplitude == pytest.approx(
+        0.9 * 0.02 * np.exp(-c.simulated_peaks.t / 10.0), rel=1e-3)
+    assert say.decay_curves(rep(1, Verdict.ERROR, settling=None), 0.05) is None
+    assert say.model_name(3) == "model (from test 3's release)"
+    assert say.band_name(0.0015) == "band ±1.50 mm"
 
 
 # -- the protocol -----------------------------------------------------------------------------

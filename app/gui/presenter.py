@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis import Parameters, cables
+from analysis import Envelope, Parameters, cables, envelope
 from app.gui.formats import MM, fmt, shown_path
 from app.protocol import Adjustable, Protocol, Release
 from app.run_setup import BenchChoice
-from app.runner import RepetitionResult, RunnerStage, RunSummary, Verdict
-from daq.acquisition import Phase
+from app.runner import RepetitionResult, RunnerStage, RunSummary, SettlingSpread, Verdict
+from daq.acquisition import AcquisitionSettings, Phase
 from daq.backend import DeviceInfo
 from daq.errors import DaqError
 
@@ -100,8 +100,13 @@ class RunOutcome:
         return self.state is RunState.FAILED
 
     @property
+    def title(self) -> str:
+        """The status panel's title once the run is over."""
+        return f"Run {self.state.value}"
+
+    @property
     def guidance(self) -> str:
-        return f"Run {self.state.value}. See Results; Start runs the protocol again."
+        return f"{self.title}. See Results; Start runs the protocol again."
 
 
 def run_outcome(summary: RunSummary | None, error: BaseException | None,
@@ -177,6 +182,7 @@ def status_state(state: RunState) -> str:
 # -- the run, live ----------------------------------------------------------------------------
 
 IDLE_GUIDANCE = "Choose a protocol, connect, then Start."
+NO_RUN_TITLE = "No run yet"
 NO_DECAY_YET = "decay recorded: 0 s of at most —"
 ABORT_REQUESTED = "abort requested: the current recording is closed as aborted"
 
@@ -204,13 +210,190 @@ def stage_guidance(stage: RunnerStage | None, repetition: int) -> str | None:
     return None
 
 
+# -- the status panel: the phase, the countdowns, the verdicts ---------------------------------
+
+PHASE_TITLES = {Phase.STARTING: "Starting", Phase.ZEROING: "Zeroing", Phase.WAITING: "Displace",
+                Phase.ARMED: "Holding", Phase.DECAY: "Free decay", Phase.DONE: "Recorded"}
+ANALYSING_TITLE = "Analysing"
+URGENT_S = 5.0
+"""The release countdown turns red with this little time left."""
+
+
+def release_countdown(elapsed_s: float, timeout_s: float) -> str:
+    """The time left to release (the acquisition fails the repetition ``timeout_s`` after its
+    start when no release came), in whole seconds rounded up."""
+    left = timeout_s - elapsed_s
+    if left <= 0:
+        return f"no release within {timeout_s:g} s: the repetition fails"
+    return f"release within {math.ceil(left)} s (limit {timeout_s:g} s from the start)"
+
+
+@dataclass(frozen=True)
+class BandState:
+    """The decay against the acquisition's stop rule, as far as the display has read it."""
+
+    band_m: float
+    """The band's half-width about zero: the settling band of z1 at the release."""
+    since_release_s: float
+    in_band_s: float | None
+    """How long z1 has stayed inside the band up to the newest sample; None: outside."""
+
+
+class BandWatch:
+    """Follows the acquisition's stop rule from the zeroed z1 a display reads: after the
+    release, z1 inside ±settle_band × |z1 at the release|; the acquisition stops once z1 stayed
+    inside for settle_margin_s, or max_duration_s after the release. Samples the display did not
+    read (it fell behind the live buffer) count as outside."""
+
+    KEEP_S = 2.0
+    """z1 kept while the release is not known yet (the acquisition names it a little later)."""
+
+    def __init__(self, settings: AcquisitionSettings, rate_hz: float):
+        self._s = settings
+        self._rate = rate_hz
+        self._kept = np.zeros(0)
+        self._kept_first = 0
+        self._end = 0
+        self._release: int | None = None
+        self._band_m = 0.0
+        self._last_outside = 0
+
+    def add(self, first: int, z1: np.ndarray, release_index: int | None) -> None:
+        """Samples ``first ..`` of z1 (zeroed, in order); ``release_index``: the acquisition's
+        release sample (None: not yet)."""
+        end = first + z1.size
+        if self._release is None:
+            if first != self._kept_first + self._kept.size:
+                self._kept, self._kept_first = np.zeros(0), first
+            kept, kept_first = np.concatenate([self._kept, z1]), self._kept_first
+            self._end = end
+            if release_index is None or release_index >= end:
+                keep = int(self.KEEP_S * self._rate)
+                self._kept_first += max(0, kept.size - keep)
+                self._kept = kept[-keep:]
+                return
+            at = release_index - kept_first
+            level = abs(float(kept[at])) if at >= 0 else self._s.release_displacement_m
+            self._release, self._band_m = release_index, self._s.settle_band * level
+            self._last_outside = max(release_index, kept_first - 1)  # older: not kept
+            first = max(release_index, kept_first)
+            z1 = kept[first - kept_first:]
+            self._kept = np.zeros(0)
+        elif first > self._end:  # not read: not known to be inside
+            self._last_outside = first - 1
+        outside = np.flatnonzero(np.abs(z1) > self._band_m)
+        if outside.size:
+            self._last_outside = max(self._last_outside, first + int(outside[-1]))
+        self._end = max(self._end, end)
+
+    @property
+    def state(self) -> BandState | None:
+        """None before the release."""
+        if self._release is None:
+            return None
+        inside = self._end - 1 - self._last_outside
+        return BandState(self._band_m, (self._end - self._release) / self._rate,
+                         inside / self._rate if inside > 0 else None)
+
+
+def decay_countdown(band: BandState, settle_margin_s: float, max_duration_s: float) -> str:
+    """How long z1 stayed in the band and when the recording stops (whole seconds: the time in
+    the band rounded down, the time to the stop rounded up)."""
+    edge = f"±{band.band_m * MM:.2f} mm"
+    latest = max(0.0, max_duration_s - band.since_release_s)
+    if band.in_band_s is None:
+        return (f"outside the band ({edge}): stops {settle_margin_s:g} s after z1 stays inside, "
+                f"at the latest in {math.ceil(latest)} s")
+    stops = max(0.0, min(settle_margin_s - band.in_band_s, latest))
+    return f"in band ({edge}) for {math.floor(band.in_band_s)} s, stops in {math.ceil(stops)} s"
+
+
+@dataclass(frozen=True)
+class Tile:
+    """A verdict tile: its text, its background (None: the window's), its tooltip."""
+
+    text: str
+    colour: str | None
+    tooltip: str = ""
+
+
+PASS_COLOUR, WARN_COLOUR, ERROR_COLOUR, RUNNING_COLOUR = "#c8f0c8", "#ffe4a8", "#ffb3b3", "#dce9f7"
+OVERALL_PENDING = Tile("overall verdict\nafter the last test", None)
+
+
+def verdict_colour(verdict: Verdict) -> str | None:
+    """A verdict's cell background: none for a pass, red for an error, amber otherwise."""
+    if verdict is Verdict.PASS:
+        return None
+    return ERROR_COLOUR if verdict is Verdict.ERROR else WARN_COLOUR
+
+
+def verdict_tile(k: int, rep: RepetitionResult | None, *, running: bool, final: bool) -> Tile:
+    """Test ``k``'s tile: its verdict and settling time (or why it has none) once finished;
+    running, waiting or (``final``: the run is over) not run before."""
+    if rep is None:
+        if running:
+            return Tile(f"Test {k}\nrunning…", RUNNING_COLOUR)
+        return Tile(f"Test {k}\n{'not run' if final else 'to come'}", None)
+    if rep.settling_time_s is not None:
+        detail = f"settling {fmt(rep.settling_time_s)} s"
+        if rep.simulated_settling_time_s is not None:
+            detail += f"\n(model {fmt(rep.simulated_settling_time_s)} s)"
+    else:  # the first reason's head: "no release within 8 s of the start"
+        detail = rep.reasons[0].split(":")[0].split(";")[0] if rep.reasons else ""
+    colour = PASS_COLOUR if rep.verdict is Verdict.PASS else verdict_colour(rep.verdict)
+    return Tile(f"Test {k}\n{rep.verdict.value.upper()}\n{detail}", colour,
+                "; ".join(rep.reasons))
+
+
+def verdict_tiles(repetitions: int, results: list[RepetitionResult], current: int | None, *,
+                  final: bool) -> list[Tile]:
+    """One tile per test of the protocol; ``current``: the test in progress (None: none)."""
+    done = {r.index: r for r in results}
+    return [verdict_tile(k, done.get(k), running=k == current and not final, final=final)
+            for k in range(1, repetitions + 1)]
+
+
+COUNTED = ((Verdict.PASS, "passed", "passed"), (Verdict.FAIL, "failed", "failed"),
+           (Verdict.ERROR, "error", "errors"), (Verdict.ABORTED, "aborted", "aborted"))
+
+
+def overall_tile(summary: RunSummary | None, error: BaseException | None) -> Tile:
+    """The run's overall verdict: PASS when every test of every protocol passed, ABORTED when
+    the operator stopped it, FAIL otherwise; and how many tests ended how."""
+    if error is not None or summary is None:
+        return Tile("FAIL\nthe run failed (see the messages)", ERROR_COLOUR, str(error))
+    reps = [r for p in summary.protocols for r in p.repetitions]
+    planned = sum(p.protocol.repetitions for p in summary.protocols)
+    counts = [f"{n} {one if n == 1 else more}" for verdict, one, more in COUNTED
+              if (n := sum(r.verdict is verdict for r in reps))]
+    if len(reps) < planned:
+        counts.append(f"{planned - len(reps)} not run")
+    said = f"{', '.join(counts)} (of {planned} tests)"
+    if summary.all_passed:
+        return Tile(f"PASS\n{said}", PASS_COLOUR)
+    if summary.aborted:
+        return Tile(f"ABORTED\n{said}", WARN_COLOUR)
+    return Tile(f"FAIL\n{said}", ERROR_COLOUR)
+
+
+# -- the run's figures ------------------------------------------------------------------------
+
+
 @dataclass(frozen=True)
 class RunDisplay:
     """Everything the run tab and the status bar say about the repetition in progress."""
 
+    phase: str
+    """The status panel's title: the acquisition's phase."""
+    countdown: str
+    """Before the release the time left to release, during the decay the time in the band and
+    to the stop."""
+    urgent: bool
+    """The countdown is about to run out (shown red)."""
     guidance: str
     holding: bool
-    """The operator should be at the hold target (the z1 gauge is coloured)."""
+    """The operator should be at the hold target (the z1 gauge is coloured and labelled)."""
     labels: dict[str, str]
     """repetition, elapsed, since_release, amplitude, expected."""
     decay_permille: int
@@ -222,11 +405,15 @@ class RunDisplay:
 
 def run_display(phase: Phase, repetition: int, repetitions: int, *, written: int,
                 rate_hz: float, release_index: int | None, amplitude_m: float,
-                nominal_s: float | None, release: Release, manual_release: bool) -> RunDisplay:
+                nominal_s: float | None, settings: AcquisitionSettings,
+                band: BandState | None, manual_release: bool) -> RunDisplay:
     """``written``: samples acquired so far; ``release_index``: the release's sample (None:
     not yet); ``amplitude_m``: the largest |z1| of the last second; ``nominal_s``: the model's
-    settling time for the protocol (None: unknown)."""
+    settling time for the protocol (None: unknown); ``settings``: the acquisition's (the
+    timeouts and the stop rule that apply); ``band``: the decay against the band (None: not
+    released, or not read yet)."""
     since = None if release_index is None else (written - release_index) / rate_hz
+    elapsed = written / rate_hz
     if nominal_s is None:
         expected = "expected settling: —"
     else:
@@ -234,22 +421,33 @@ def run_display(phase: Phase, repetition: int, repetitions: int, *, written: int
         expected = f"expected settling (model) {nominal_s:.0f} s{left}"
     labels = {
         "repetition": f"repetition {repetition}/{repetitions}",
-        "elapsed": f"elapsed {written / rate_hz:.1f} s",
+        "elapsed": f"elapsed {elapsed:.1f} s",
         "since_release": "since release —" if since is None else f"since release {since:.1f} s",
         "amplitude": f"amplitude {amplitude_m * MM:.3f} mm (last 1 s)",
         "expected": expected,
     }
     decayed = since or 0.0
-    remaining = release.max_duration_s - decayed
+    longest = settings.max_duration_s
+    before_release = release_index is None and phase is not Phase.DONE
+    if before_release:
+        countdown = release_countdown(elapsed, settings.release_timeout_s)
+        status_time = (f"elapsed {elapsed:.0f} s, release within "
+                       f"{max(0, math.ceil(settings.release_timeout_s - elapsed))} s")
+    else:
+        countdown = "" if band is None else decay_countdown(band, settings.settle_margin_s,
+                                                            longest)
+        status_time = f"elapsed {elapsed:.0f} s, remaining ≤ {longest - decayed:.0f} s"
     return RunDisplay(
-        guidance=guidance(phase, repetition, repetitions, release.displacement_m,
+        phase=PHASE_TITLES[phase],
+        countdown=countdown,
+        urgent=before_release and settings.release_timeout_s - elapsed <= URGENT_S,
+        guidance=guidance(phase, repetition, repetitions, settings.release_displacement_m,
                           manual_release=manual_release),
         holding=phase in (Phase.WAITING, Phase.ARMED),
         labels=labels,
-        decay_permille=int(min(1.0, decayed / release.max_duration_s) * 1000),
-        decay_text=(f"decay recorded: {decayed:.0f} s of at most "
-                    f"{release.max_duration_s:g} s"),
-        status_time=f"elapsed {written / rate_hz:.0f} s, remaining ≤ {remaining:.0f} s",
+        decay_permille=int(min(1.0, decayed / longest) * 1000),
+        decay_text=f"decay recorded: {decayed:.0f} s of at most {longest:g} s",
+        status_time=status_time,
         status_samples=f"recorded: {written} samples",
     )
 
@@ -417,31 +615,39 @@ def repetition_cells(rep: RepetitionResult) -> list[str]:
             fmt(rms, 3), rep.verdict.value, "; ".join(rep.reasons), Path(rep.path).name]
 
 
-def verdict_colour(verdict: Verdict) -> str | None:
-    """A verdict's cell background: none for a pass, red for an error, amber otherwise."""
-    if verdict is Verdict.PASS:
-        return None
-    return "#ffb3b3" if verdict is Verdict.ERROR else "#ffe4a8"
-
-
 def repetition_message(rep: RepetitionResult) -> str:
     return f"repetition {rep.index}: {rep.verdict.value}: {'; '.join(rep.reasons)} -> {rep.path}"
 
 
+SPREAD_ROWS = ("Tests: mean ± SD", "Tests: min to max (range)")
+
+
 def table2_rows(repetitions: int) -> list[str]:
-    return ["Simulated", *[f"Test {k}" for k in range(1, repetitions + 1)]]
+    return ["Simulated", *[f"Test {k}" for k in range(1, repetitions + 1)], *SPREAD_ROWS]
+
+
+def spread_cells(spread: SettlingSpread | None) -> list[str]:
+    """The mean ± SD and the min to max of the tests that settled, as report.md writes them
+    (no SD of a single test)."""
+    if spread is None:
+        return ["—", "—"]
+    sd = fmt(spread.std_s if spread.n > 1 else None)
+    return [f"{spread.mean_s:.2f} ± {sd} (n = {spread.n})",
+            f"{spread.min_s:.2f} to {spread.max_s:.2f} ({spread.range_s:.2f})"]
 
 
 def table2_column(simulated_s: float | None, repetitions: int,
-                  results: list[RepetitionResult], *, final: bool) -> list[str]:
+                  results: list[RepetitionResult], spread: SettlingSpread | None, *,
+                  final: bool) -> list[str]:
     """The Table 2-like column: simulated, then each test (blank until it finishes;
-    ``final``: the ones not run say so); a test without a settling time shows its verdict."""
+    ``final``: the ones not run say so); a test without a settling time shows its verdict;
+    then the ``spread`` of the tests that settled."""
     cells = [fmt(simulated_s)]
     for k in range(1, repetitions + 1):
         rep = next((r for r in results if r.index == k), None)
         cells.append(("not run" if final else "") if rep is None else (
             rep.verdict.value if rep.settling_time_s is None else fmt(rep.settling_time_s)))
-    return cells
+    return [*cells, *spread_cells(spread)]
 
 
 def decay_title(rep: RepetitionResult) -> str:
@@ -461,3 +667,45 @@ def settling_band_m(rep: RepetitionResult, band: float) -> float | None:
     if rep.release_displacement_m is None:
         return None
     return band * abs(rep.release_displacement_m)
+
+
+def model_name(index: int) -> str:
+    """The overlay's model: the simulation from test ``index``'s measured release."""
+    return f"model (from test {index}'s release)"
+
+
+def band_name(band_m: float) -> str:
+    return f"band ±{band_m * MM:.2f} mm"
+
+
+@dataclass(frozen=True)
+class DecayCurves:
+    """What the Results plots draw of one test (SI, about the equilibrium, ``t`` from the
+    release): z1, z2, the model from its release, and the amplitude envelopes (one point per
+    half cycle) where the band crossing shows."""
+
+    index: int
+    t: np.ndarray
+    z1: np.ndarray
+    z2: np.ndarray | None
+    simulated: np.ndarray | None
+    """The model's z1 at ``t[:simulated.size]``."""
+    peaks: Envelope
+    simulated_peaks: Envelope | None
+    band_m: float | None
+    settling_s: float | None
+
+
+def decay_curves(rep: RepetitionResult, band: float) -> DecayCurves | None:
+    """None when the test recorded no decay."""
+    d = rep.decay
+    if d is None:
+        return None
+    z1 = d.z1 - d.z_eq
+    sim = rep.simulated_z1
+    if sim is not None:
+        sim = sim[:d.t.size]
+    return DecayCurves(
+        rep.index, d.t, z1, None if d.z2 is None else d.z2 - d.z_eq, sim, envelope(d.t, z1),
+        None if sim is None else envelope(d.t[:sim.size], sim),
+        settling_band_m(rep, band), rep.settling_time_s)

@@ -1,5 +1,6 @@
-"""The Results tab: the protocol's Table 2-like column, the repetitions (select one to see its
-decay over the simulation), and the run's report."""
+"""The Results tab: the protocol's Table 2-like column with the tests' mean ± SD, the
+repetitions, every test overlaid with the model (select one to bring it and its model to the
+front), and the run's report."""
 
 from __future__ import annotations
 
@@ -10,9 +11,9 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from app.gui import presenter as say
 from app.gui.builders import button, group, label
-from app.gui.views import OverlayPlot
+from app.gui.views import TestsOverlay
 from app.protocol import Protocol
-from app.runner import RepetitionResult, Verdict
+from app.runner import ProtocolResult, RepetitionResult, Verdict
 
 PATH_COLUMN = say.REPETITION_COLUMNS.index("recording")
 WHY_COLUMN = say.REPETITION_COLUMNS.index("why")
@@ -26,15 +27,17 @@ class ResultsTab(QtWidgets.QWidget):
         super().__init__(parent)
         self._message = message
         self.results: list[RepetitionResult] = []
+        self.curves: list[say.DecayCurves | None] = []
+        """What the overlay draws of each result (None: it recorded no decay)."""
         self.report_path: Path | None = None
         self._band = 0.0
         layout = QtWidgets.QGridLayout(self)
         self.table2 = QtWidgets.QTableWidget(0, 1)
         self.table2.setObjectName("table2")
         self.table2.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
-        self.table2.setMaximumWidth(260)
+        self.table2.setMaximumWidth(380)
         t2_box, t2_layout = group("Settling times (s), like Table 2")
-        t2_box.setMaximumWidth(300)
+        t2_box.setMaximumWidth(420)
         t2_layout.addWidget(self.table2)
         layout.addWidget(t2_box, 0, 0)
         self.rep_table = QtWidgets.QTableWidget(0, len(say.REPETITION_COLUMNS))
@@ -46,7 +49,7 @@ class ResultsTab(QtWidgets.QWidget):
         self.rep_table.horizontalHeader().setSectionResizeMode(
             WHY_COLUMN, QtWidgets.QHeaderView.ResizeMode.Stretch)
         self.rep_table.itemSelectionChanged.connect(self._show_selected)
-        rep_box, rep_layout = group("Repetitions (select one to see its decay)")
+        rep_box, rep_layout = group("Repetitions (select one to bring it to the front)")
         rep_layout.addWidget(self.rep_table)
         report_row = QtWidgets.QHBoxLayout()
         self.report_label = label("report: none yet", name="report_label")
@@ -56,7 +59,7 @@ class ResultsTab(QtWidgets.QWidget):
         report_row.addWidget(self.open_report_button)
         rep_layout.addLayout(report_row)
         layout.addWidget(rep_box, 0, 1)
-        self.plot = OverlayPlot("measured decay over the simulation from its release")
+        self.plot = TestsOverlay()
         layout.addWidget(self.plot, 1, 0, 1, 2)
         layout.setRowStretch(1, 2)
         layout.setColumnStretch(1, 1)
@@ -65,13 +68,15 @@ class ResultsTab(QtWidgets.QWidget):
         """No results: the next ones are of a protocol with the settling ``band``."""
         self._band = band
         self.results = []
+        self.curves = []
         self.rep_table.setRowCount(0)
         self.table2.setRowCount(0)
-        self.plot.clear_decay()
+        self.plot.clear()
 
     def add(self, rep: RepetitionResult) -> None:
         """A finished repetition: its row, selected (its decay shown), and its message."""
         self.results.append(rep)
+        self.curves.append(say.decay_curves(rep, self._band))
         row = self.rep_table.rowCount()
         self.rep_table.insertRow(row)
         colour = say.verdict_colour(rep.verdict)
@@ -95,9 +100,12 @@ class ResultsTab(QtWidgets.QWidget):
         rows = say.table2_rows(protocol.repetitions)
         self.table2.setRowCount(len(rows))
         self.table2.setVerticalHeaderLabels(rows)
-        cells = say.table2_column(simulated_s, protocol.repetitions, repetitions, final=final)
+        spread = ProtocolResult(protocol, simulated_s, tuple(repetitions)).spread
+        cells = say.table2_column(simulated_s, protocol.repetitions, repetitions, spread,
+                                  final=final)
         for row, text in enumerate(cells):
             self.table2.setItem(row, 0, QtWidgets.QTableWidgetItem(text))
+        self.table2.resizeColumnToContents(0)
 
     def set_report(self, path: Path) -> None:
         self.report_path = path
@@ -114,12 +122,6 @@ class ResultsTab(QtWidgets.QWidget):
         rows = {i.row() for i in self.rep_table.selectedItems()}
         if len(rows) != 1 or min(rows) >= len(self.results):
             return
-        rep = self.results[min(rows)]
-        d = rep.decay
-        if d is None:
-            self.plot.clear_decay()
-        else:
-            self.plot.show_decay(d.t, d.z1 - d.z_eq, None if d.z2 is None else d.z2 - d.z_eq,
-                                 rep.simulated_z1, say.settling_band_m(rep, self._band),
-                                 rep.settling_time_s)
-        self.plot.set_title(say.decay_title(rep))
+        row = min(rows)
+        self.plot.show_tests([c for c in self.curves if c is not None], self.curves[row])
+        self.plot.set_title(say.decay_title(self.results[row]))

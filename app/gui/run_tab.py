@@ -1,18 +1,20 @@
-"""The Run tab: what to do now, z1 against the hold target, the repetition's figures, the decay
-recorded against the longest allowed, and the decay live."""
+"""The Run tab: a status panel (the phase, the release countdown or the time in the band, what to
+do now, a verdict tile per test and the overall verdict), z1 against the hold target, the
+repetition's figures, the decay recorded against the longest allowed, and the decay live."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from PySide6 import QtWidgets
+from PySide6 import QtCore, QtWidgets
 
 from app.gui import presenter as say
 from app.gui.builders import label
 from app.gui.views import DecayView, Z1Gauge
 from app.protocol import Release
-from daq.acquisition import Acquisition
+from app.runner import RepetitionResult
+from daq.acquisition import Acquisition, AcquisitionSettings, Phase
 from daq.channels import ChannelMap
 
 DETAIL_S = 10.0
@@ -20,6 +22,7 @@ DETAIL_S = 10.0
 OVERVIEW_FRAMES = 12
 """The whole-run overview is redrawn every this many frames."""
 LABELS = ("repetition", "elapsed", "since_release", "amplitude", "expected")
+URGENT = "color: #b00000;"
 
 
 @dataclass(frozen=True)
@@ -32,18 +35,83 @@ class LiveFigures:
     """z1 now (zeroed; the mean of the newest 0.05 s), None before any sample."""
     amplitude_m: float
     """The largest |z1| over the last second."""
+    band: say.BandState | None
+    """The decay against the band (None: before the release)."""
+
+
+def bigger(widget: QtWidgets.QWidget, points: int, *, bold: bool = True) -> None:
+    font = widget.font()
+    font.setPointSize(font.pointSize() + points)
+    font.setBold(bold)
+    widget.setFont(font)
+
+
+def show_tile(tile: QtWidgets.QLabel, shown: say.Tile) -> None:
+    tile.setText(shown.text)
+    tile.setToolTip(shown.tooltip)
+    tile.setStyleSheet(f"background: {shown.colour};" if shown.colour else "")
+
+
+def make_tile(name: str, points: int) -> QtWidgets.QLabel:
+    tile = QtWidgets.QLabel("")
+    tile.setObjectName(name)
+    tile.setAlignment(QtCore.Qt.AlignmentFlag.AlignCenter)
+    tile.setFrameShape(QtWidgets.QFrame.Shape.Box)
+    tile.setMinimumSize(120, 64)
+    bigger(tile, points, bold=False)
+    return tile
+
+
+class StatusPanel(QtWidgets.QFrame):
+    """The run at a glance, readable from the bench: the phase and its countdown, what to do,
+    one tile per test (they stay until the next run) and the overall verdict."""
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent)
+        self.setFrameShape(QtWidgets.QFrame.Shape.StyledPanel)
+        layout = QtWidgets.QHBoxLayout(self)
+        words = QtWidgets.QVBoxLayout()
+        self.phase = label(say.NO_RUN_TITLE, wrap=False, name="phase")
+        bigger(self.phase, 10)
+        self.countdown = label("", wrap=False, name="countdown")
+        bigger(self.countdown, 6)
+        self.guidance = label(say.IDLE_GUIDANCE, name="guidance")
+        bigger(self.guidance, 4)
+        for widget in (self.phase, self.countdown, self.guidance):
+            words.addWidget(widget)
+        layout.addLayout(words, 1)
+        self.tiles_row = QtWidgets.QHBoxLayout()
+        layout.addLayout(self.tiles_row)
+        self.tiles: list[QtWidgets.QLabel] = []
+        self.overall = make_tile("overall", 4)
+        self.overall.setMinimumWidth(170)
+        layout.addWidget(self.overall)
+        show_tile(self.overall, say.OVERALL_PENDING)
+
+    def set_tiles(self, tiles: list[say.Tile]) -> None:
+        while len(self.tiles) < len(tiles):
+            tile = make_tile(f"tile_{len(self.tiles) + 1}", 1)
+            self.tiles_row.addWidget(tile)
+            self.tiles.append(tile)
+        while len(self.tiles) > len(tiles):
+            self.tiles.pop().deleteLater()
+        for tile, shown in zip(self.tiles, tiles, strict=True):
+            show_tile(tile, shown)
+
+    def set_countdown(self, text: str, *, urgent: bool) -> None:
+        self.countdown.setText(text)
+        style = URGENT if urgent else ""
+        if self.countdown.styleSheet() != style:  # a style change re-polishes: only on change
+            self.countdown.setStyleSheet(style)
 
 
 class RunTab(QtWidgets.QWidget):
     def __init__(self, parent: QtWidgets.QWidget | None = None):
         super().__init__(parent)
         layout = QtWidgets.QVBoxLayout(self)
-        self.guidance = label(say.IDLE_GUIDANCE, name="guidance")
-        font = self.guidance.font()
-        font.setPointSize(font.pointSize() + 4)
-        font.setBold(True)
-        self.guidance.setFont(font)
-        layout.addWidget(self.guidance)
+        self.panel = StatusPanel()
+        self.guidance = self.panel.guidance
+        layout.addWidget(self.panel)
         self.gauge = Z1Gauge()
         self.gauge.setObjectName("gauge")
         layout.addWidget(self.gauge)
@@ -62,27 +130,59 @@ class RunTab(QtWidgets.QWidget):
         self.decay_view = DecayView(DETAIL_S)
         layout.addWidget(self.decay_view, 1)
         self._cursor = 0
+        self._watch: say.BandWatch | None = None
+        self._band_shown: float | None = None
+        self._repetitions = 0
+        self._current: int | None = None
+        self._results: list[RepetitionResult] = []
 
     def set_target(self, release: Release) -> None:
         self.gauge.set_target(*say.gauge_target(release))
 
-    def begin(self, channels: ChannelMap, release: Release) -> None:
-        """A new repetition's acquisition: empty plots, room for its longest record."""
+    def start(self, repetitions: int) -> None:
+        """A new run of ``repetitions`` tests: fresh tiles, the overall verdict to come."""
+        self._repetitions, self._current, self._results = repetitions, None, []
+        self.panel.phase.setText(say.PHASE_TITLES[Phase.STARTING])
+        self.panel.set_countdown("", urgent=False)
+        self._show_tiles(final=False)
+        show_tile(self.panel.overall, say.OVERALL_PENDING)
+
+    def begin(self, channels: ChannelMap, settings: AcquisitionSettings, repetition: int) -> None:
+        """Test ``repetition``'s acquisition (with its ``settings``): empty plots, room for its
+        longest record, its tile running."""
         self._cursor = 0
-        max_samples = int((release.release_timeout_s + release.max_duration_s + 10)
+        self._watch = say.BandWatch(settings, channels.rate_hz)
+        self._band_shown = None
+        max_samples = int((settings.release_timeout_s + settings.max_duration_s + 10)
                           * channels.rate_hz)
-        self.decay_view.reset(channels, max_samples, release.band * release.displacement_m)
+        self.decay_view.reset(channels, max_samples,
+                              settings.settle_band * settings.release_displacement_m)
+        self._current = repetition
+        self._show_tiles(final=False)
+
+    def add_result(self, rep: RepetitionResult) -> None:
+        """A finished test: its tile says its verdict."""
+        self._results.append(rep)
+        self._show_tiles(final=False)
 
     def draw(self, acq: Acquisition, release_index: int | None, frame: int) -> LiveFigures:
-        """Feed the new samples (zeroed) to the decay view and redraw it; the tensions every
-        other ``frame``, the whole run every ``OVERVIEW_FRAMES``."""
+        """Feed the new samples (zeroed) to the decay view and the band watch and redraw; the
+        tensions every other ``frame``, the whole run every ``OVERVIEW_FRAMES``."""
         rate = acq.channels.rate_hz
         offsets = acq.zero_offsets
         zero = np.array([offsets.get(name, 0.0) for name in acq.channels.names])[:, None]
+        z1_row = acq.channels.index("z1")
         first, data = acq.live.since(self._cursor)
         if data.shape[1]:
-            self.decay_view.add(first, data - zero)
+            zeroed = data - zero
+            self.decay_view.add(first, zeroed)
+            if self._watch is not None:
+                self._watch.add(first, zeroed[z1_row], release_index)
             self._cursor = first + data.shape[1]
+        band = None if self._watch is None else self._watch.state
+        if band is not None and band.band_m != self._band_shown:  # the measured band
+            self._band_shown = band.band_m
+            self.decay_view.set_band(band.band_m)
         self.decay_view.set_release(release_index)
         if frame % OVERVIEW_FRAMES == 0:
             self.decay_view.draw_overview()
@@ -90,12 +190,14 @@ class RunTab(QtWidgets.QWidget):
         recent = recent - zero
         self.decay_view.draw_detail(recent, tensions=frame % 2 == 0)
         if not recent.shape[1]:
-            return LiveFigures(first, None, 0.0)
-        z1 = recent[acq.channels.index("z1")]
+            return LiveFigures(first, None, 0.0, band)
+        z1 = recent[z1_row]
         return LiveFigures(first + recent.shape[1], float(z1[-int(0.05 * rate):].mean()),
-                           float(np.max(np.abs(z1[-int(rate):]))))
+                           float(np.max(np.abs(z1[-int(rate):]))), band)
 
     def show(self, display: say.RunDisplay, z1_m: float | None) -> None:
+        self.panel.phase.setText(display.phase)
+        self.panel.set_countdown(display.countdown, urgent=display.urgent)
         self.guidance.setText(display.guidance)
         self.gauge.show_z1(z1_m, holding=display.holding)
         for key, text in display.labels.items():
@@ -103,7 +205,26 @@ class RunTab(QtWidgets.QWidget):
         self.duration_bar.setValue(display.decay_permille)
         self.duration_bar.setFormat(display.decay_text)
 
-    def finish(self, guidance: str) -> None:
-        """The run is over: what next, and no "about N s to go" left to wait for."""
+    def show_stage(self, guidance: str) -> None:
+        """The runner analyses the recording: no countdown."""
+        self.panel.phase.setText(say.ANALYSING_TITLE)
+        self.panel.set_countdown("", urgent=False)
         self.guidance.setText(guidance)
-        self.labels["expected"].setText("")
+
+    def finish(self, outcome: say.RunOutcome, overall: say.Tile) -> None:
+        """The run is over: its outcome, the tiles final, and none of the last repetition's
+        figures left as if it went on."""
+        self.panel.phase.setText(outcome.title)
+        self.panel.set_countdown("", urgent=False)
+        self.guidance.setText(outcome.guidance)
+        self._current = None
+        self._show_tiles(final=True)
+        show_tile(self.panel.overall, overall)
+        for widget in self.labels.values():
+            widget.setText("")
+        self.duration_bar.setValue(0)
+        self.duration_bar.setFormat(say.NO_DECAY_YET)
+
+    def _show_tiles(self, *, final: bool) -> None:
+        self.panel.set_tiles(say.verdict_tiles(self._repetitions, self._results, self._current,
+                                               final=final))

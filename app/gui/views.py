@@ -1,4 +1,5 @@
-"""The window's displays: live values, pretension, the z1 gauge, the decay live, overlays.
+"""The window's displays: live values, pretension, the z1 gauge, the decay live, overlays of
+a recording and of a run's tests.
 
 Each takes little data per redraw (gui-notes.md): the last seconds as row views, the whole run
 as a min/max envelope. Lengths are shown in mm, forces in N; SI inside.
@@ -6,19 +7,29 @@ as a min/max envelope. Lengths are shown in mm, forces in N; SI inside.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from html import escape
+
 import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtWidgets
 
+from app.gui import presenter as say
 from app.gui.envelope import MinMaxEnvelope
 from app.gui.formats import MM, signed
+from app.gui.presenter import DecayCurves
 from daq.channels import ChannelKind, ChannelMap
 
-PENS = {"z1": pg.mkPen("#1f5fbf", width=1), "z2": pg.mkPen("#d07a00", width=1),
-        "sim": pg.mkPen((20, 20, 20, 170), width=1, style=QtCore.Qt.PenStyle.DashLine),
-        "band": pg.mkPen("#2a9d3a", width=1, style=QtCore.Qt.PenStyle.DotLine),
-        "release": pg.mkPen("#888888", width=1, style=QtCore.Qt.PenStyle.DashLine)}
+COLOURS = {"z1": "#1f5fbf", "z2": "#d07a00", "sim": "#9a9a9a", "band": "#2a9d3a",
+           "release": "#888888"}
+PENS = {"z1": pg.mkPen(COLOURS["z1"], width=1), "z2": pg.mkPen(COLOURS["z2"], width=1),
+        # the model thin and light, drawn under the measured curves: never a dark band over them
+        "sim": pg.mkPen(COLOURS["sim"], width=1),
+        "band": pg.mkPen(COLOURS["band"], width=1, style=QtCore.Qt.PenStyle.DotLine),
+        "release": pg.mkPen(COLOURS["release"], width=1, style=QtCore.Qt.PenStyle.DashLine)}
 TENSION_COLOURS = ("#7b2d8b", "#b03060", "#2f7f7f", "#5a6b1f")
+TEST_COLOURS = ("#1f5fbf", "#c0392b", "#2f8f4f", "#7b2d8b", "#8a6d00", "#2f7f9f")
+"""One colour per test in the Results overlays (cycled beyond six)."""
 GOOD, WARN, BAD = "#c8f0c8", "#ffe4a8", "#ffb3b3"
 
 pg.setConfigOptions(antialias=False, background="w", foreground="k")
@@ -27,6 +38,18 @@ pg.setConfigOptions(antialias=False, background="w", foreground="k")
 def display_unit(kind: ChannelKind) -> tuple[str, float]:
     """(unit shown, factor from SI): mm for lasers, N for load cells."""
     return ("mm", MM) if kind is ChannelKind.LASER else ("N", 1.0)
+
+
+def legend_html(entries: Sequence[tuple[str, str]]) -> str:
+    """A legend as a line of text (a coloured dash before each name) for a title or a label,
+    outside the plot: a legend inside a live plot covers its newest data."""
+    return "&nbsp;&nbsp;".join(f"<span style='color:{colour}'>━━</span>&nbsp;{escape(name)}"
+                               for name, colour in entries)
+
+
+def titled(title: str, entries: Sequence[tuple[str, str]]) -> str:
+    """A plot title followed by its legend."""
+    return f"{escape(title)}&nbsp;&nbsp;&nbsp;{legend_html(entries)}"
 
 
 def make_plot(title: str, left: str, bottom: str = "time (s)") -> pg.PlotWidget:
@@ -151,14 +174,15 @@ class Z1Gauge(QtWidgets.QProgressBar):
     def show_z1(self, z1_m: float | None, *, holding: bool = False) -> None:
         """``holding``: the operator should be at the target (the bar is coloured then)."""
         full = 1.5 * self.target_m
-        head = f"hold target {self.target_m * MM:+.1f} ± {self.tolerance_m * MM:.1f} mm"
+        head = (f"   (hold target {self.target_m * MM:+.1f} ± {self.tolerance_m * MM:.1f} mm)"
+                if holding else "")
         if z1_m is None or not np.isfinite(z1_m):
             self.setValue(0)
-            self.setFormat(f"z1 —   ({head})")
+            self.setFormat(f"z1 —{head}")
             self._set_colour("")
             return
         self.setValue(int(np.clip(z1_m / full, 0.0, 1.0) * 1000))
-        self.setFormat(f"z1 = {signed(z1_m * MM, 2)} mm   ({head})")
+        self.setFormat(f"z1 = {signed(z1_m * MM, 2)} mm{head}")
         inside = abs(z1_m - self.target_m) <= self.tolerance_m
         self._set_colour(("#5cb85c" if inside else "#f0ad4e") if holding else "")
 
@@ -181,24 +205,30 @@ def steady_y_range(plot: pg.PlotWidget, low: float, high: float) -> None:
         plot.setYRange(low - 0.15 * span, high + 0.15 * span, padding=0)
 
 
+SINCE_START, SINCE_RELEASE = "time since the start (s)", "time since the release (s)"
+Z_ENTRIES = (("z1", COLOURS["z1"]), ("z2", COLOURS["z2"]))
+
+
 class DecayView(QtWidgets.QWidget):
-    """The run live: z1 and z2 over the whole run (min/max envelope), the last seconds in detail,
-    the four tensions; the settling band and the release drawn."""
+    """The run live: z1 and z2 over the whole run (min/max envelope; in time since the release
+    once released), the last seconds in detail, the four tensions; the settling band and the
+    release drawn. The legends are in the titles, outside the newest data."""
 
     def __init__(self, detail_s: float = 10.0, parent: QtWidgets.QWidget | None = None):
         super().__init__(parent)
         self.detail_s = detail_s
         layout = QtWidgets.QGridLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
-        self.overview = make_plot("whole run (min/max envelope)", "z (mm)",
-                                  "time since the start (s)")
+        self.overview = make_plot(titled("whole run (min/max envelope)", Z_ENTRIES), "z (mm)",
+                                  SINCE_START)
         # the last seconds against a fixed axis (time before now), so that no axis is redrawn
         # at every frame
-        self.detail = make_plot(f"last {detail_s:g} s", "z (mm)", "time before now (s)")
-        self.tension = make_plot(f"corner tensions, last {detail_s:g} s", "tension (N)",
-                                 "time before now (s)")
-        for plot in (self.overview, self.detail, self.tension):
-            plot.addLegend(offset=(-10, 10), brush=pg.mkBrush(255, 255, 255, 210))
+        self.detail = make_plot(titled(f"last {detail_s:g} s", Z_ENTRIES), "z (mm)",
+                                "time before now (s)")
+        self.tension = make_plot(
+            titled(f"corner tensions, last {detail_s:g} s",
+                   [(f"T{k + 1}", c) for k, c in enumerate(TENSION_COLOURS)]),
+            "tension (N)", "time before now (s)")
         for plot in (self.detail, self.tension):  # the overview is an envelope already
             plot.getPlotItem().setClipToView(True)
             plot.getPlotItem().setDownsampling(auto=True, mode="peak")
@@ -209,14 +239,12 @@ class DecayView(QtWidgets.QWidget):
         layout.setRowStretch(1, 2)
         # through each bin's extremes in time order: the signal at the start, a solid band at
         # 20 minutes; as fast as a plain line (a filled polygon is 20 times slower to draw)
-        self.curves = {name: self.overview.plot([], [], pen=PENS[name], name=name)
+        self.curves = {name: self.overview.plot([], [], pen=PENS[name])
                        for name in ("z2", "z1")}
-        self.detail_curves = {name: self.detail.plot([], [], pen=PENS[name], name=name)
+        self.detail_curves = {name: self.detail.plot([], [], pen=PENS[name])
                               for name in ("z2", "z1")}  # z1 on top
-        self.tension_curves = [
-            self.tension.plot([], [], pen=pg.mkPen(c, width=1), name=f"T{k + 1}")
-            for k, c in enumerate(TENSION_COLOURS)]
-        self.tension.getPlotItem().legend.setColumnCount(4)
+        self.tension_curves = [self.tension.plot([], [], pen=pg.mkPen(c, width=1))
+                               for c in TENSION_COLOURS]
         self.bands = []
         for plot in (self.overview, self.detail):
             for _sign in (1, -1):
@@ -236,6 +264,8 @@ class DecayView(QtWidgets.QWidget):
         self.envelope: MinMaxEnvelope | None = None
         self._rows: dict[str, int] = {}
         self._tension_rows: list[int] = []
+        self.release_s: float | None = None
+        """The release's time from the start (None: not yet): the overview's zero once known."""
 
     def reset(self, channels: ChannelMap, max_samples: int, band_m: float) -> None:
         """A new repetition: empty curves, the band at ±``band_m`` about zero."""
@@ -248,11 +278,18 @@ class DecayView(QtWidgets.QWidget):
             curve.setVisible(name in self._rows)
         for curve in self.tension_curves:
             curve.setData([], [])
-        for k, line in enumerate(self.bands):
-            line.setValue((1 if k % 2 == 0 else -1) * band_m * MM)
+        self.set_band(band_m)
+        for line in self.bands:
             line.setVisible(True)
         self.release_line.setVisible(False)
+        self.release_s = None
+        self.overview.setLabel("bottom", SINCE_START)
         self.overview.setXRange(0, 10.0, padding=0)
+
+    def set_band(self, band_m: float) -> None:
+        """The band's lines at ±``band_m``."""
+        for k, line in enumerate(self.bands):
+            line.setValue((1 if k % 2 == 0 else -1) * band_m * MM)
 
     def add(self, first: int, data: np.ndarray) -> None:
         """New zeroed samples (SI), in order (a gap is left empty)."""
@@ -260,19 +297,23 @@ class DecayView(QtWidgets.QWidget):
             self.envelope.add(first, data)
 
     def set_release(self, index: int | None) -> None:
-        if index is not None:
-            self.release_line.setValue(index / self.rate_hz)
+        """The release sample once known: the overview's time counts from it."""
+        if index is not None and self.release_s is None:
+            self.release_s = index / self.rate_hz
+            self.release_line.setValue(0.0)
             self.release_line.setVisible(True)
+            self.overview.setLabel("bottom", SINCE_RELEASE)
 
     def draw_overview(self) -> None:
         """Redraw the whole run from the envelope (1-2 Hz is enough)."""
         if self.envelope is None:
             return
+        zero = self.release_s or 0.0
         end = self.envelope.samples_covered / self.rate_hz
-        self.overview.setXRange(0, max(end, 10.0), padding=0.01)
+        self.overview.setXRange(-zero, max(end, 10.0) - zero, padding=0.01)
         for name, row in self._rows.items():
             x, y = self.envelope.curve(row)
-            self.curves[name].setData(x, y * MM)
+            self.curves[name].setData(x - zero, y * MM)
 
     def draw_detail(self, data: np.ndarray, *, tensions: bool = True) -> None:
         """The newest seconds (zeroed, SI), shape (channels, n), the last sample now;
@@ -317,9 +358,9 @@ class OverlayPlot(QtWidgets.QWidget):
             item = plot.getPlotItem()
             item.setDownsampling(auto=True, mode="peak")
             item.setClipToView(True)
+            sim = plot.plot([], [], pen=PENS["sim"], name="simulated z1")  # under the data
             z2 = plot.plot([], [], pen=PENS["z2"], name="measured z2")  # under z1
             z1 = plot.plot([], [], pen=PENS["z1"], name="measured z1")
-            sim = plot.plot([], [], pen=PENS["sim"], name="simulated z1")
             self._curves.append((z1, z2, sim))
             for _ in range(2):
                 band = pg.InfiniteLine(angle=0, pen=PENS["band"])
@@ -368,3 +409,107 @@ class OverlayPlot(QtWidgets.QWidget):
                 curve.setData([], [])
         for line in (*self._lines, self.settling):
             line.setVisible(False)
+
+
+class TestsOverlay(QtWidgets.QWidget):
+    """Every test of a run over the model: the whole decays, their first seconds (with z2 of the
+    selected test) and their amplitude envelopes on a log axis, where each test's crossing of
+    the settling band shows. The selected test is drawn on top, and its model (the simulation
+    from its release) thin and light, under the data. One legend above the three plots."""
+
+    START_S = 5.0
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent)
+        layout = QtWidgets.QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self.legend = QtWidgets.QLabel("")
+        self.legend.setObjectName("overlay_legend")
+        self.legend.setTextFormat(QtCore.Qt.TextFormat.RichText)
+        layout.addWidget(self.legend)
+        row = QtWidgets.QHBoxLayout()
+        layout.addLayout(row, 1)
+        self.whole = make_plot("", "z1 - z_eq (mm)", SINCE_RELEASE)
+        self.start = make_plot(f"first {self.START_S:g} s", "z - z_eq (mm)", SINCE_RELEASE)
+        self.envelope = make_plot("amplitude envelope: where each test enters the band",
+                                  "|z1 - z_eq| at each peak (mm, log)", SINCE_RELEASE)
+        self.envelope.setLogMode(y=True)
+        for plot in (self.whole, self.start):
+            item = plot.getPlotItem()
+            item.setDownsampling(auto=True, mode="peak")
+            item.setClipToView(True)
+        row.addWidget(self.whole, 3)
+        row.addWidget(self.envelope, 3)
+        row.addWidget(self.start, 2)
+        self.test_curves: list[pg.PlotDataItem] = []
+        """The whole decays drawn, one per test, in drawing order (the selected one last)."""
+        self.model_curve: pg.PlotDataItem | None = None
+        self.clear()
+
+    def set_title(self, title: str) -> None:
+        self.whole.setTitle(escape(title))
+
+    def clear(self) -> None:
+        for plot in (self.whole, self.start, self.envelope):
+            plot.getPlotItem().clear()
+        self.test_curves = []
+        self.model_curve = None
+        self.legend.setText("")
+
+    def show_tests(self, tests: Sequence[DecayCurves], selected: DecayCurves | None) -> None:
+        """``tests``: every test with a decay; ``selected``: the one on top with its model and
+        z2 (None: no selection, no model)."""
+        self.clear()
+        order = [c for c in tests if c is not selected]
+        if selected is not None:
+            order.append(selected)
+        entries = []
+        model = None if selected is None else selected.simulated
+        if selected is not None and model is not None:
+            t = selected.t[:model.size]
+            n = int(np.searchsorted(t, self.START_S)) + 1
+            self.model_curve = self.whole.plot(t, model * MM, pen=PENS["sim"])
+            self.start.plot(t[:n], model[:n] * MM, pen=PENS["sim"])
+            peaks = selected.simulated_peaks
+            if peaks is not None and peaks.t.size:
+                self.envelope.plot(peaks.t, peaks.amplitude * MM, pen=PENS["sim"])
+            entries.append((say.model_name(selected.index), COLOURS["sim"]))
+        if selected is not None and selected.z2 is not None:
+            n = int(np.searchsorted(selected.t, self.START_S)) + 1
+            self.start.plot(selected.t[:n], selected.z2[:n] * MM, pen=PENS["z2"])
+            entries.append((f"z2 of test {selected.index}", COLOURS["z2"]))
+        end = max((float(c.t[-1]) for c in order if c.t.size), default=1.0)
+        for c in order:
+            colour = TEST_COLOURS[(c.index - 1) % len(TEST_COLOURS)]
+            pen = pg.mkPen(colour, width=1)
+            n = int(np.searchsorted(c.t, self.START_S)) + 1
+            self.test_curves.append(self.whole.plot(c.t, c.z1 * MM, pen=pen))
+            self.start.plot(c.t[:n], c.z1[:n] * MM, pen=pen)
+            if c.peaks.t.size:
+                self.envelope.plot(c.peaks.t, c.peaks.amplitude * MM, pen=pen)
+            if c.settling_s is not None and c.band_m is not None:  # where it entered the band
+                self.envelope.plot([c.settling_s], [c.band_m * MM], pen=None, symbol="o",
+                                   symbolSize=9, symbolBrush=colour, symbolPen="w")
+            entries.append((f"test {c.index}", colour))
+        band = None if selected is None else selected.band_m
+        if band is None and order:
+            band = order[-1].band_m
+        if band is not None:
+            for plot in (self.whole, self.start):
+                for sign in (1, -1):
+                    plot.addItem(pg.InfiniteLine(sign * band * MM, angle=0, pen=PENS["band"]))
+            self.envelope.plot([0.0, end], [band * MM] * 2, pen=PENS["band"])
+            entries.append((say.band_name(band), COLOURS["band"]))
+        if selected is not None and selected.settling_s is not None:
+            for plot in (self.whole, self.envelope):
+                plot.addItem(pg.InfiniteLine(
+                    selected.settling_s, angle=90, pen=PENS["release"],
+                    label=f"test {selected.index} settled",
+                    labelOpts={"position": 0.92, "color": "#555"}))
+        self.legend.setText(legend_html(entries) + (
+            "&nbsp;&nbsp;● where a test entered the band for good" if order else ""))
+        self.whole.setXRange(0, end, padding=0.01)
+        self.envelope.setXRange(0, end, padding=0.01)
+        self.start.setXRange(0, self.START_S, padding=0.01)
+        for plot in (self.whole, self.start, self.envelope):
+            plot.enableAutoRange(pg.ViewBox.YAxis)

@@ -331,6 +331,7 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         self.worker = RunWorker(prepared, out)
         self.results_tab.reset(protocol.release.band)
+        self.run_tab.start(protocol.repetitions)
         self.status.reset_lost()
         self.run_controls.out_label.setText(say.out_folder_line(out))
         self.acquisition = None
@@ -365,13 +366,14 @@ class MainWindow(QtWidgets.QMainWindow):
         nominal = worker.runner.nominal_settling_time_s.get(protocol.name)
         for rep in snap.finished:
             self.results_tab.add(rep)
+            self.run_tab.add_result(rep)
             self.results_tab.fill_table2(protocol, nominal, self.results_tab.results,
                                          final=False)
         acq = snap.acquisition
         if acq is not None and acq is not self.acquisition:
             self.acquisition = acq
             self._release_shown = None
-            self.run_tab.begin(acq.channels, protocol.release)
+            self.run_tab.begin(acq.channels, acq.settings, snap.repetition)
             self.message(say.zeroing_message(snap.repetition, snap.repetitions))
         if acq is not None:
             self._draw_acquisition(acq, protocol, nominal, snap.repetition, snap.repetitions)
@@ -379,7 +381,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.status.show_lost(say.lost_samples(None if result is None else result.error))
         stage_guidance = say.stage_guidance(snap.stage, snap.repetition)
         if stage_guidance is not None:
-            self.run_tab.guidance.setText(stage_guidance)
+            self.run_tab.show_stage(stage_guidance)
         self.presenter.run_progressed(snap.stage, None if acq is None else acq.phase)
         self._refresh_controls()
         if snap.done:
@@ -395,8 +397,8 @@ class MainWindow(QtWidgets.QMainWindow):
         figures = self.run_tab.draw(acq, release, self._ticks)
         display = say.run_display(acq.phase, k, n, written=figures.written, rate_hz=rate,
                                   release_index=release, amplitude_m=figures.amplitude_m,
-                                  nominal_s=nominal, release=protocol.release,
-                                  manual_release=self.run_controls.by_hand)
+                                  nominal_s=nominal, settings=acq.settings,
+                                  band=figures.band, manual_release=self.run_controls.by_hand)
         self.run_tab.show(display, figures.z1_m)
         self.status.time.setText(display.status_time)
         self.status.samples.setText(display.status_samples)
@@ -412,7 +414,7 @@ class MainWindow(QtWidgets.QMainWindow):
             for p in worker.summary.protocols:
                 self.results_tab.fill_table2(p.protocol, p.simulated_settling_time_s,
                                              list(p.repetitions), final=True)
-        self.run_tab.finish(outcome.guidance)
+        self.run_tab.finish(outcome, say.overall_tile(worker.summary, worker.error))
         self.tabs.setCurrentIndex(RESULTS_TAB)
         self.status.time.setText("")
         self.bench.stop()
