@@ -136,7 +136,7 @@ def test_a_whole_tmd_protocol_from_the_window(qtbot, make_window, tmp_path):
     report = (out / "report.md").read_text()
     assert "| Simulated |" in report and "| Test 3 |" in report and "A. Operator" in report
     results = window.results_tab
-    assert results.table2.rowCount() == 4 and results.rep_table.rowCount() == 3
+    assert results.table2.rowCount() == 6 and results.rep_table.rowCount() == 3
     table = results.rep_table  # the recording's name is in view beside a long "why"
     assert table.visualItemRect(table.item(0, 6)).right() <= table.viewport().width()
     assert results.table2.item(1, 0).text() == f"{proto['repetitions'][0]['settling_time_s']:.2f}"
@@ -239,7 +239,7 @@ def test_a_lost_device_fails_the_run_with_a_message_and_the_window_goes_on(qtbot
     table.clearSelection()
     qtbot.mouseClick(table.viewport(), LEFT, pos=table.visualItemRect(table.item(0, 1)).center())
     assert table.selectedItems()[0].row() == 0
-    title = window.results_tab.plot.whole.getPlotItem().titleLabel.text
+    title = window.results_tab.plot.title.text()
     assert "settling none (simulated none)" in title and "— s" not in title
     assert "cannot be accessed" in (Path(window.options.log_path)).read_text()
     recordings = sorted(window.results_tab.report_path.parent.glob("*.h5"))
@@ -413,7 +413,7 @@ def test_abort_while_holding_before_the_release(qtbot, make_window):
     table.clearSelection()
     qtbot.mouseClick(table.viewport(), LEFT, pos=table.visualItemRect(table.item(0, 1)).center())
     # no decay was recorded: the empty plot says so rather than a generic title
-    title = window.results_tab.plot.whole.getPlotItem().titleLabel.text
+    title = window.results_tab.plot.title.text()
     assert "aborted, no decay recorded" in title
     assert window.run_controls.start_button.isEnabled()
     assert not window.run_controls.release_button.isEnabled()

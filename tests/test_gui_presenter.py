@@ -261,7 +261,16 @@ def test_during_the_decay_the_panel_says_the_time_in_the_band_and_to_the_stop():
 def test_the_decay_countdown_outside_inside_and_at_the_longest_record():
     outside = say.BandState(0.0015, since_release_s=40.8, in_band_s=None)
     assert say.decay_countdown(outside, 30.0, 1200.0) == (
-        "outside the band (±1.50 mm): stops 30 s after z1 stays inside, at the latest in 1160 s")
+        "not yet in the band (±1.50 mm): stops 30 s after z1 stays inside")
+    # inside for less than a second: an oscillation at the band's edge, in and out each cycle
+    edge = say.BandState(0.0015, since_release_s=340.0, in_band_s=0.3)
+    assert say.decay_countdown(edge, 30.0, 1200.0) == say.decay_countdown(outside, 30.0, 1200.0)
+    assert say.decay_countdown(replace(edge, in_band_s=1.0), 30.0, 1200.0) == (
+        "in band (±1.50 mm) for 1 s, stops in 29 s")
+    # 1200 - 1180.5 = 19.5 s left of the longest record: it ends before 30 s in the band
+    ending = say.BandState(0.0015, since_release_s=1180.5, in_band_s=None)
+    assert say.decay_countdown(ending, 30.0, 1200.0) == (
+        "not yet in the band (±1.50 mm): stops 30 s after z1 stays inside, at the latest in 20 s")
     inside = say.BandState(0.0015, since_release_s=40.8, in_band_s=12.4)
     assert say.decay_countdown(inside, 30.0, 1200.0) == "in band (±1.50 mm) for 12 s, stops in 18 s"
     # 4.8 s before the longest record ends, earlier than 30 s in the band
@@ -380,7 +389,6 @@ def test_the_overall_verdict_counts_how_the_tests_ended():
     crashed = say.overall_tile(None, RuntimeError("disk full"))
     assert crashed == say.Tile("FAIL\nthe run failed (see the messages)", say.ERROR_COLOUR,
                                "disk full")
-    assert say.run_outcome(summary(rep(1, p)), None, REPORT).title == "Run done"
 
 
 # -- the end of a run -------------------------------------------------------------------------
@@ -404,7 +412,7 @@ def test_a_run_that_passed():
                                 rep(3, Verdict.PASS)), None, REPORT)
     assert o.state is S.DONE and not o.error and o.report == REPORT
     assert o.message == "run done: all passed; report /out/report.md"
-    assert o.guidance == "Run done. See Results; Start runs the protocol again."
+    assert (o.title, o.guidance) == ("Run done", "See Results; Start runs the protocol again.")
 
 
 def test_a_run_that_did_not_all_pass_is_done():
@@ -420,7 +428,8 @@ def test_an_aborted_run_keeps_its_recordings():
     assert o.state is S.ABORTED and not o.error
     assert o.message == ("run aborted: stopped by the operator; the recordings so far are kept; "
                          "report /out/report.md")
-    assert o.guidance == "Run aborted. See Results; Start runs the protocol again."
+    assert (o.title, o.guidance) == ("Run aborted",
+                                     "See Results; Start runs the protocol again.")
 
 
 def test_errors_name_the_first_and_what_to_do():
@@ -430,7 +439,8 @@ def test_errors_name_the_first_and_what_to_do():
     assert o.state is S.FAILED and o.error
     assert o.message == ("run failed: 2 of 3 repetitions ended in an error (first: device lost; "
                          "no decay); check the bench, then Start again; report /out/report.md")
-    assert o.guidance == "Run failed. See Results; Start runs the protocol again."
+    assert (o.title, o.guidance) == ("Run failed",
+                                     "See Results; Start runs the protocol again.")
 
 
 def test_a_run_that_raised_has_no_report():

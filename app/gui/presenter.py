@@ -106,7 +106,8 @@ class RunOutcome:
 
     @property
     def guidance(self) -> str:
-        return f"{self.title}. See Results; Start runs the protocol again."
+        """What next, under the title."""
+        return "See Results; Start runs the protocol again."
 
 
 def run_outcome(summary: RunSummary | None, error: BaseException | None,
@@ -217,6 +218,9 @@ PHASE_TITLES = {Phase.STARTING: "Starting", Phase.ZEROING: "Zeroing", Phase.WAIT
 ANALYSING_TITLE = "Analysing"
 URGENT_S = 5.0
 """The release countdown turns red with this little time left."""
+IN_BAND_SHOWN_S = 1.0
+"""z1 is said in the band once inside this long: at the band's edge an oscillation goes in and
+out every cycle, and "in band for 0 s" would flicker."""
 
 
 def release_countdown(elapsed_s: float, timeout_s: float) -> str:
@@ -298,12 +302,15 @@ class BandWatch:
 
 def decay_countdown(band: BandState, settle_margin_s: float, max_duration_s: float) -> str:
     """How long z1 stayed in the band and when the recording stops (whole seconds: the time in
-    the band rounded down, the time to the stop rounded up)."""
+    the band rounded down, the time to the stop rounded up); the longest record's end only
+    when it comes first."""
     edge = f"±{band.band_m * MM:.2f} mm"
     latest = max(0.0, max_duration_s - band.since_release_s)
-    if band.in_band_s is None:
-        return (f"outside the band ({edge}): stops {settle_margin_s:g} s after z1 stays inside, "
-                f"at the latest in {math.ceil(latest)} s")
+    if band.in_band_s is None or band.in_band_s < IN_BAND_SHOWN_S:
+        said = f"not yet in the band ({edge}): stops {settle_margin_s:g} s after z1 stays inside"
+        if latest < settle_margin_s:  # the longest record ends first
+            said += f", at the latest in {math.ceil(latest)} s"
+        return said
     stops = max(0.0, min(settle_margin_s - band.in_band_s, latest))
     return f"in band ({edge}) for {math.floor(band.in_band_s)} s, stops in {math.ceil(stops)} s"
 

@@ -35,9 +35,11 @@ class ResultsTab(QtWidgets.QWidget):
         self.table2 = QtWidgets.QTableWidget(0, 1)
         self.table2.setObjectName("table2")
         self.table2.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
-        self.table2.setMaximumWidth(380)
+        self.table2.horizontalHeader().setStretchLastSection(True)
+        self.table2.setMinimumWidth(360)  # "Tests: min to max (range)" and its cell in view
+        self.table2.setMaximumWidth(420)
         t2_box, t2_layout = group("Settling times (s), like Table 2")
-        t2_box.setMaximumWidth(420)
+        t2_box.setMaximumWidth(460)
         t2_layout.addWidget(self.table2)
         layout.addWidget(t2_box, 0, 0)
         self.rep_table = QtWidgets.QTableWidget(0, len(say.REPETITION_COLUMNS))
@@ -105,7 +107,6 @@ class ResultsTab(QtWidgets.QWidget):
                                   final=final)
         for row, text in enumerate(cells):
             self.table2.setItem(row, 0, QtWidgets.QTableWidgetItem(text))
-        self.table2.resizeColumnToContents(0)
 
     def set_report(self, path: Path) -> None:
         self.report_path = path

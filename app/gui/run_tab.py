@@ -57,7 +57,7 @@ def make_tile(name: str, points: int) -> QtWidgets.QLabel:
     tile.setObjectName(name)
     tile.setAlignment(QtCore.Qt.AlignmentFlag.AlignCenter)
     tile.setFrameShape(QtWidgets.QFrame.Shape.Box)
-    tile.setMinimumSize(120, 64)
+    tile.setMinimumSize(110, 64)
     bigger(tile, points, bold=False)
     return tile
 
@@ -73,18 +73,21 @@ class StatusPanel(QtWidgets.QFrame):
         words = QtWidgets.QVBoxLayout()
         self.phase = label(say.NO_RUN_TITLE, wrap=False, name="phase")
         bigger(self.phase, 10)
-        self.countdown = label("", wrap=False, name="countdown")
-        bigger(self.countdown, 6)
+        self.countdown = label("", name="countdown")
+        bigger(self.countdown, 5)
         self.guidance = label(say.IDLE_GUIDANCE, name="guidance")
-        bigger(self.guidance, 4)
+        bigger(self.guidance, 3)
         for widget in (self.phase, self.countdown, self.guidance):
+            # wrapped, never widening the window: the tiles keep their room
+            widget.setSizePolicy(QtWidgets.QSizePolicy.Policy.Ignored,
+                                 QtWidgets.QSizePolicy.Policy.Preferred)
             words.addWidget(widget)
         layout.addLayout(words, 1)
         self.tiles_row = QtWidgets.QHBoxLayout()
         layout.addLayout(self.tiles_row)
         self.tiles: list[QtWidgets.QLabel] = []
         self.overall = make_tile("overall", 4)
-        self.overall.setMinimumWidth(170)
+        self.overall.setMinimumWidth(160)
         layout.addWidget(self.overall)
         show_tile(self.overall, say.OVERALL_PENDING)
 
@@ -223,7 +226,7 @@ class RunTab(QtWidgets.QWidget):
         for widget in self.labels.values():
             widget.setText("")
         self.duration_bar.setValue(0)
-        self.duration_bar.setFormat(say.NO_DECAY_YET)
+        self.duration_bar.setFormat("")
 
     def _show_tiles(self, *, final: bool) -> None:
         self.panel.set_tiles(say.verdict_tiles(self._repetitions, self._results, self._current,

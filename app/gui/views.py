@@ -28,7 +28,7 @@ PENS = {"z1": pg.mkPen(COLOURS["z1"], width=1), "z2": pg.mkPen(COLOURS["z2"], wi
         "band": pg.mkPen(COLOURS["band"], width=1, style=QtCore.Qt.PenStyle.DotLine),
         "release": pg.mkPen(COLOURS["release"], width=1, style=QtCore.Qt.PenStyle.DashLine)}
 TENSION_COLOURS = ("#7b2d8b", "#b03060", "#2f7f7f", "#5a6b1f")
-TEST_COLOURS = ("#1f5fbf", "#c0392b", "#2f8f4f", "#7b2d8b", "#8a6d00", "#2f7f9f")
+TEST_COLOURS = ("#1f5fbf", "#c0392b", "#7b2d8b", "#2f7f9f", "#8a6d00", "#b03060")
 """One colour per test in the Results overlays (cycled beyond six)."""
 GOOD, WARN, BAD = "#c8f0c8", "#ffe4a8", "#ffb3b3"
 
@@ -411,6 +411,9 @@ class OverlayPlot(QtWidgets.QWidget):
             line.setVisible(False)
 
 
+LOG_TICKS_MM = tuple(m * 10.0 ** e for e in range(-3, 3) for m in (1, 2, 5))
+
+
 class TestsOverlay(QtWidgets.QWidget):
     """Every test of a run over the model: the whole decays, their first seconds (with z2 of the
     selected test) and their amplitude envelopes on a log axis, where each test's crossing of
@@ -423,17 +426,27 @@ class TestsOverlay(QtWidgets.QWidget):
         super().__init__(parent)
         layout = QtWidgets.QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
+        self.title = QtWidgets.QLabel("")  # the selected test (a plot title would widen it)
+        self.title.setObjectName("overlay_title")
+        font = self.title.font()
+        font.setBold(True)
+        self.title.setFont(font)
         self.legend = QtWidgets.QLabel("")
         self.legend.setObjectName("overlay_legend")
         self.legend.setTextFormat(QtCore.Qt.TextFormat.RichText)
-        layout.addWidget(self.legend)
+        for widget in (self.title, self.legend):
+            widget.setWordWrap(True)
+            layout.addWidget(widget)
         row = QtWidgets.QHBoxLayout()
         layout.addLayout(row, 1)
-        self.whole = make_plot("", "z1 - z_eq (mm)", SINCE_RELEASE)
+        self.whole = make_plot("z1, the whole decay", "z1 - z_eq (mm)", SINCE_RELEASE)
         self.start = make_plot(f"first {self.START_S:g} s", "z - z_eq (mm)", SINCE_RELEASE)
-        self.envelope = make_plot("amplitude envelope: where each test enters the band",
-                                  "|z1 - z_eq| at each peak (mm, log)", SINCE_RELEASE)
+        self.envelope = make_plot("amplitude envelope (log)", "z1 peaks, |z1 - z_eq| (mm)",
+                                  SINCE_RELEASE)
         self.envelope.setLogMode(y=True)
+        # plain numbers in mm at 1-2-5 steps (the log axis otherwise labels "3·10¹")
+        self.envelope.getAxis("left").setTicks([[(float(np.log10(v)), f"{v:g}")
+                                                 for v in LOG_TICKS_MM]])
         for plot in (self.whole, self.start):
             item = plot.getPlotItem()
             item.setDownsampling(auto=True, mode="peak")
@@ -447,13 +460,14 @@ class TestsOverlay(QtWidgets.QWidget):
         self.clear()
 
     def set_title(self, title: str) -> None:
-        self.whole.setTitle(escape(title))
+        self.title.setText(title)
 
     def clear(self) -> None:
         for plot in (self.whole, self.start, self.envelope):
             plot.getPlotItem().clear()
         self.test_curves = []
         self.model_curve = None
+        self.title.setText("")
         self.legend.setText("")
 
     def show_tests(self, tests: Sequence[DecayCurves], selected: DecayCurves | None) -> None:
@@ -463,7 +477,8 @@ class TestsOverlay(QtWidgets.QWidget):
         order = [c for c in tests if c is not selected]
         if selected is not None:
             order.append(selected)
-        entries = []
+        entries = [(f"test {c.index}", TEST_COLOURS[(c.index - 1) % len(TEST_COLOURS)])
+                   for c in sorted(order, key=lambda c: c.index)]
         model = None if selected is None else selected.simulated
         if selected is not None and model is not None:
             t = selected.t[:model.size]
@@ -490,7 +505,6 @@ class TestsOverlay(QtWidgets.QWidget):
             if c.settling_s is not None and c.band_m is not None:  # where it entered the band
                 self.envelope.plot([c.settling_s], [c.band_m * MM], pen=None, symbol="o",
                                    symbolSize=9, symbolBrush=colour, symbolPen="w")
-            entries.append((f"test {c.index}", colour))
         band = None if selected is None else selected.band_m
         if band is None and order:
             band = order[-1].band_m
@@ -505,7 +519,7 @@ class TestsOverlay(QtWidgets.QWidget):
                 plot.addItem(pg.InfiniteLine(
                     selected.settling_s, angle=90, pen=PENS["release"],
                     label=f"test {selected.index} settled",
-                    labelOpts={"position": 0.92, "color": "#555"}))
+                    labelOpts={"position": 0.92, "color": "#555", "anchors": [(1, 0), (1, 0)]}))
         self.legend.setText(legend_html(entries) + (
             "&nbsp;&nbsp;● where a test entered the band for good" if order else ""))
         self.whole.setXRange(0, end, padding=0.01)
