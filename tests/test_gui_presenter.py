@@ -386,6 +386,8 @@ def test_the_overall_verdict_counts_how_the_tests_ended():
     aborted = say.overall_tile(summary(rep(1, p), rep(2, Verdict.ABORTED), aborted=True), None)
     assert aborted == say.Tile("ABORTED\n1 passed, 1 aborted, 1 not run (of 3 tests)",
                                say.WARN_COLOUR)
+    assert say.overall_tile(summary(rep(1, Verdict.FAIL)), None).text == (
+        "FAIL\n1 failed, 2 not run (of 3 tests)")
     crashed = say.overall_tile(None, RuntimeError("disk full"))
     assert crashed == say.Tile("FAIL\nthe run failed (see the messages)", say.ERROR_COLOUR,
                                "disk full")

@@ -376,7 +376,7 @@ def overall_tile(summary: RunSummary | None, error: BaseException | None) -> Til
               if (n := sum(r.verdict is verdict for r in reps))]
     if len(reps) < planned:
         counts.append(f"{planned - len(reps)} not run")
-    said = f"{', '.join(counts)} (of {planned} tests)"
+    said = f"{', '.join(counts)} (of {planned} test{'' if planned == 1 else 's'})"
     if summary.all_passed:
         return Tile(f"PASS\n{said}", PASS_COLOUR)
     if summary.aborted:

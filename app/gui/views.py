@@ -43,13 +43,14 @@ def display_unit(kind: ChannelKind) -> tuple[str, float]:
 def legend_html(entries: Sequence[tuple[str, str]]) -> str:
     """A legend as a line of text (a coloured dash before each name) for a title or a label,
     outside the plot: a legend inside a live plot covers its newest data."""
-    return "&nbsp;&nbsp;".join(f"<span style='color:{colour}'>━━</span>&nbsp;{escape(name)}"
-                               for name, colour in entries)
+    return "&nbsp;&nbsp;".join(
+        f"<span style='color:{colour}'>━━</span>&nbsp;{escape(name, quote=False)}"
+        for name, colour in entries)
 
 
 def titled(title: str, entries: Sequence[tuple[str, str]]) -> str:
     """A plot title followed by its legend."""
-    return f"{escape(title)}&nbsp;&nbsp;&nbsp;{legend_html(entries)}"
+    return f"{escape(title, quote=False)}&nbsp;&nbsp;&nbsp;{legend_html(entries)}"
 
 
 def make_plot(title: str, left: str, bottom: str = "time (s)") -> pg.PlotWidget:
