@@ -261,12 +261,8 @@ class Acquisition:
                         f"bench not at rest within {s.at_rest.max_wait_s:g} s: "
                         f"{state.rest_reason()}; nothing zeroed", sample_index=state.next_index)
                 if state.release_overdue():
-                    raise ReleaseTimeoutError(  # checked once per block: say when it was seen
-                        f"no release within {s.release_timeout_s:g} s of the zero (taken at "
-                        f"{state.zero_index / state.rate:g} s; checked at the end of each block "
-                        f"of samples: seen at {state.next_index / state.rate:g} s)",
-                        sample_index=state.next_index,
-                    )
+                    raise ReleaseTimeoutError(state.overdue_message(),
+                                              sample_index=state.next_index)
                 now = time.monotonic()
                 if now - last_progress >= self._progress_interval:
                     last_progress = now
@@ -495,6 +491,19 @@ class _RunState:
         keep = end - self._zero_from if self.phase is Phase.ZEROING else 0
         self._tail = self._tail[:, self._tail.shape[1] - keep:]
         return events
+
+    def overdue_message(self) -> str:
+        """Why no release came in time, for the operator (the timeout is noticed at the end of a
+        block of samples: the recording ends there)."""
+        if self.phase is Phase.ARMED:
+            what = "the end effector was displaced and held but not let go"
+        else:
+            what = (f"the end effector was never displaced to "
+                    f"{0.5 * self.s.release_displacement_m * 1e3:g} mm (half the release)")
+        zero = (self.zero_index or 0) / self.rate
+        return (f"no release within {self.s.release_timeout_s:g} s of the zero: {what}; zeroed "
+                f"at {zero:g} s, recorded up to {self.next_index / self.rate:g} s. Release "
+                "sooner, or allow more time with release_timeout_s in the protocol")
 
     def _watch_release(self, first: int, z1: np.ndarray) -> list[Event]:
         """Release: the first fall of more than ``drop`` below the highest position of the

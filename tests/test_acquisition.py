@@ -1,5 +1,7 @@
 """The acquisition engine on the simulated bench and on small fake backends."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -136,8 +138,21 @@ def test_no_release_times_out(writer_factory):
     _, result = run(bench(faults=[Fault(FaultKind.NO_RELEASE, 8.0)]), factory,
                     release_timeout_s=8.0)
     assert result.status is RunStatus.FAILED and result.error.kind == "timeout"
-    assert "no release within 8 s" in str(result.error)
+    assert re.match(r"no release within 8 s of the zero: the end effector was displaced and "
+                    r"held but not let go; zeroed at [0-9.]+ s, recorded up to [0-9.]+ s",
+                    str(result.error))
+    assert str(result.error).endswith("allow more time with release_timeout_s in the protocol")
     assert validate_recording(factory.path).verdict.startswith("failed")
+
+
+def test_no_displacement_times_out_saying_so(writer_factory):
+    factory = writer_factory("still.h5", CHANNELS)
+    _, result = run(ScriptedBackend(np.zeros(10_000)), factory, release_timeout_s=2.0)
+    assert result.error.kind == "timeout"
+    # blocks of 50 samples at 500 Hz: noticed in the block after 2.0 s, which ends at 2.1 s
+    assert re.match(r"no release within 2 s of the zero: the end effector was never displaced "
+                    r"to 15 mm \(half the release\); zeroed at [0-9.]+ s, recorded up to "
+                    r"[0-9.]+ s\.", str(result.error))
 
 
 class GappyBackend:
