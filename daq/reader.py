@@ -276,6 +276,18 @@ class Recording:
                 for name in group if isinstance(group[name], h5py.Group)}
 
     @property
+    def title(self) -> str:
+        """The run's title (NeXus ``/entry/title``); empty for a file without one."""
+        return self._string(self._entry["title"]) if "title" in self._entry else ""
+
+    @property
+    def protocol_name(self) -> str:
+        """The name of the protocol the run followed; empty when the file holds no protocol."""
+        if "protocol" not in self._entry:
+            return ""
+        return _text(self._entry["protocol"].attrs.get("name", ""))
+
+    @property
     def protocol_text(self) -> str:
         return self._string(self._entry["protocol"]) if "protocol" in self._entry else ""
 

@@ -213,8 +213,8 @@ def test_a_bad_protocol_file_is_refused_in_the_window(qtbot, make_window, tmp_pa
     window = make_window()
     bad = tmp_path / "bad.toml"
     bad.write_text('[protocol]\nname = "bad"\nmodel = "tmd"\n[release]\ndisplacement_m = 3\n')
-    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
-                        lambda *a, **k: (str(bad), ""))
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileNames",
+                        lambda *a, **k: ([str(bad)], ""))
     click(qtbot, window.protocol_panel.open_button)
     assert "refused" in window.protocol_panel.info.text() and "displacement_m" in messages(window)
     assert window.protocol_panel.protocol.name == "tmd"  # the previous choice stays
@@ -283,8 +283,8 @@ def test_reopening_the_file_of_a_killed_run(qtbot, make_window, tmp_path, monkey
     assert done.returncode == -9, done.stderr.decode()
     window = make_window(None)  # review only: no backend
     assert not window.bench.connect_button.isEnabled()
-    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
-                        lambda *a, **k: (str(path), ""))
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileNames",
+                        lambda *a, **k: ([str(path)], ""))
     window.tabs.setCurrentIndex(3)
     click(qtbot, window.review_tab.open_button)
     qtbot.waitUntil(lambda: window.review_tab.review is not None, timeout=30000)
@@ -298,8 +298,8 @@ def test_reopening_the_file_of_a_killed_run(qtbot, make_window, tmp_path, monkey
     assert window.review_tab.plot.simulated.getData()[0].size > 0
     bad = tmp_path / "not.h5"
     bad.write_text("not a recording")
-    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
-                        lambda *a, **k: (str(bad), ""))
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileNames",
+                        lambda *a, **k: ([str(bad)], ""))
     click(qtbot, window.review_tab.open_button)
     qtbot.waitUntil(lambda: "cannot open" in window.review_tab.info.text(), timeout=10000)
     assert "not an HDF5 file" in messages(window)
@@ -374,8 +374,8 @@ def test_a_short_record_keeps_its_time_axis_in_seconds(qtbot, make_window, monke
     # "time since the release (s) (x0.001)" with its automatic SI prefix
     path = ROOT / "fixtures" / "recordings" / "killed.h5"
     window = make_window(None)
-    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
-                        lambda *a, **k: (str(path), ""))
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileNames",
+                        lambda *a, **k: ([str(path)], ""))
     window.tabs.setCurrentIndex(3)
     click(qtbot, window.review_tab.open_button)
     qtbot.waitUntil(lambda: window.review_tab.review is not None, timeout=30000)

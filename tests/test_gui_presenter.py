@@ -31,9 +31,9 @@ CONTROLS = ("choose_work", "connect", "disconnect", "zero", "calibrate", "start"
 ENABLED = {
     S.IDLE: (1, 1, 0, 0, 0, 0, 0, 0, 1),
     S.CONNECTED: (1, 0, 1, 1, 1, 1, 0, 0, 1),
-    S.ARMED: (0, 0, 0, 0, 0, 0, 1, 1, 0),
-    S.RECORDING: (0, 0, 0, 0, 0, 0, 0, 1, 0),
-    S.ANALYSING: (0, 0, 0, 0, 0, 0, 0, 1, 0),
+    S.ARMED: (0, 0, 0, 0, 0, 0, 1, 1, 1),
+    S.RECORDING: (0, 0, 0, 0, 0, 0, 0, 1, 1),
+    S.ANALYSING: (0, 0, 0, 0, 0, 0, 0, 1, 1),
     S.DONE: (1, 0, 1, 1, 1, 1, 0, 0, 1),
     S.ABORTED: (1, 0, 1, 1, 1, 1, 0, 0, 1),
     S.FAILED: (1, 0, 1, 1, 1, 1, 0, 0, 1),

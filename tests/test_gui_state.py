@@ -24,7 +24,7 @@ def test_controls_of_each_state(state):
                  calibrating=False, aborting=False)
     got = (c.choose_work, c.connect, c.disconnect, c.zero, c.start, c.release, c.abort)
     assert got == tuple(bool(v) for v in TABLE[state])
-    assert c.open_recording == c.choose_work and c.calibrate == c.zero
+    assert c.open_recording and c.calibrate == c.zero  # a review is read-only: in every state
 
 
 def test_release_only_while_held_by_hand_and_start_only_with_a_valid_protocol():

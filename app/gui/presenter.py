@@ -7,18 +7,21 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from html import escape
 from pathlib import Path
 
 import numpy as np
 
 from analysis import Parameters, cables
 from app.gui.formats import MM, fmt, shown_path
+from app.gui.review import Review, RunDescription
 from app.protocol import Adjustable, Protocol, Release
 from app.run_setup import BenchChoice
 from app.runner import RepetitionResult, RunnerStage, RunSummary, Verdict
 from daq.acquisition import Phase
 from daq.backend import DeviceInfo
 from daq.errors import DaqError
+from daq.reader import VerdictKind
 
 HOLD_TOLERANCE = 0.1
 """The z1 gauge is green within this fraction of the release displacement."""
@@ -82,7 +85,7 @@ def controls(state: RunState, *, manual_release: bool, holding: bool, protocol_o
         start=idle_connected and protocol_ok and free,
         release=state is RunState.ARMED and manual_release and holding,
         abort=state.running and not aborting,
-        open_recording=not state.running,
+        open_recording=True,  # read-only and off the GUI thread: also during a run
     )
 
 
@@ -461,3 +464,168 @@ def settling_band_m(rep: RepetitionResult, band: float) -> float | None:
     if rep.release_displacement_m is None:
         return None
     return band * abs(rep.release_displacement_m)
+
+
+# -- the review -------------------------------------------------------------------------------
+
+VERDICT_SENTENCES: dict[VerdictKind, str] = {
+    VerdictKind.COMPLETE: "The run ended cleanly and the file passed every check.",
+    VerdictKind.INTERRUPTED: (
+        "The file was not closed: a run is still writing it (Reload reads what it added) or "
+        "its writer stopped (a crash, a power cut); the data up to its last flush are shown. "
+        "If no run is writing it, repeat this repetition."),
+    VerdictKind.ABORTED: (
+        "The run was stopped before its decay ended; the data up to the stop are kept. Repeat "
+        "this repetition for a verdict."),
+    VerdictKind.FAILED: (
+        "The run ended on a fault (named below and in the events); the data up to it are "
+        "kept. Put the fault right, then repeat this repetition."),
+    VerdictKind.INVALID: (
+        "The data read, but the run's model or parameters are not a set the models accept, so "
+        "it is not analysed. Check the protocol or the import it came from and record it "
+        "again."),
+    VerdictKind.TRUNCATED: (
+        "The file ends early (a copy cut short?). Copy it again from the bench PC."),
+    VerdictKind.CORRUPT: (
+        "The file is damaged: part of it no longer reads as it was written. Copy it again from "
+        "the bench PC or a backup; if the original is damaged too, repeat the run."),
+    VerdictKind.NEWER_FORMAT: (
+        "A newer cdpr-bench wrote it. Update cdpr-bench on this computer to read it."),
+    VerdictKind.NOT_A_RECORDING: (
+        "It is not a cdpr-bench recording (another program's file, or no HDF5 file at all). "
+        "Open a recording a run wrote (<protocol>_rep<k>.h5)."),
+    VerdictKind.MISSING: (
+        "The file is not there (moved or deleted?). Open it where it is now."),
+}
+"""Per verdict kind, what it means and what to do next, in one or two plain sentences."""
+WITHOUT_DETAIL = frozenset({VerdictKind.CORRUPT})
+"""Kinds whose validator line is not shown: a damaged file's is HDF5's own wording (it goes to
+the log)."""
+
+
+def verdict_kind_colour(kind: VerdictKind) -> str | None:
+    """The verdict's background: none for a complete file, amber for a record that reads but
+    ended early, red for one that cannot be analysed."""
+    if kind is VerdictKind.COMPLETE:
+        return None
+    return "#ffe4a8" if kind in (VerdictKind.INTERRUPTED, VerdictKind.ABORTED,
+                                 VerdictKind.FAILED) else "#ffb3b3"
+
+
+def verdict_detail(review: Review) -> str:
+    """The validator's line without its kind, as the review shows it ("" where hidden)."""
+    if review.kind in WITHOUT_DETAIL:
+        return ""
+    return review.verdict.removeprefix(f"{review.kind.value}: ")
+
+
+def _plain(text: str) -> str:
+    """Text from a file shown as itself in rich text (a "<" is no tag)."""
+    return escape(text, quote=False)
+
+
+def _quantity(value: float, unit: str) -> str:
+    return f"{value:g}" if unit in ("", "1") else f"{value:g} {unit}"
+
+
+def review_parameters(run: RunDescription) -> list[str]:
+    """The recorded parameters, each change from the protocol marked (in bold, with the
+    protocol's value), and a line on the changes."""
+    if run.parameters is None:
+        return ["<b>parameters</b>: not a valid set (see the verdict)"]
+    changed = {a.name: a for a in run.adjustments or ()}
+    values = []
+    for name, value in run.parameters.as_dict().items():
+        if name in changed:
+            values.append(f"<b>{_plain(changed[name].describe())}</b>")
+        else:
+            values.append(f"{name} = {_quantity(value, Parameters.unit(name))}")
+    if run.adjustments is None:
+        changes = "changes from the protocol: not listed in the file"
+    elif not run.adjustments:
+        changes = "no changes from the protocol"
+    else:
+        changes = f"{len(run.adjustments)} changed from the protocol (in bold)"
+    return [f"<b>parameters</b> ({changes}): " + ", ".join(values)]
+
+
+def review_html(review: Review) -> str:
+    """Everything the Review tab says about one file: its verdict in the validator's kind with
+    what to do next, then what the run was, its parameters and the analysis."""
+    colour = verdict_kind_colour(review.kind)
+    style = f" style='background:{colour}'" if colour else ""
+    head = (f"<b>{_plain(review.path.name)}</b> &nbsp;<b{style}>&nbsp;{review.kind.value}"
+            "&nbsp;</b>")
+    if not review.readable:
+        head += ": cannot open it"
+    lines = [head, _plain(VERDICT_SENTENCES[review.kind])]
+    detail = verdict_detail(review)
+    if detail:
+        lines.append(f"<span style='color:#555'>validate: {_plain(detail)}</span>")
+    run = review.run
+    if run is None:
+        return "<br>".join(lines)
+    protocol = _plain(run.protocol_name) if run.protocol_name else "none recorded"
+    model = run.model.value if run.model else "not valid"
+    seconds = review.n_samples / review.rate_hz if review.rate_hz > 0 else 0.0
+    lines += [
+        "",
+        f"<b>protocol</b> {protocol}; <b>title</b> {_plain(run.title) or '—'}",
+        f"model {model}; {review.n_samples} samples at {review.rate_hz:g} Hz "
+        f"({seconds:.1f} s); started {_plain(run.start_time) or '—'}",
+        f"<b>operator</b> {_plain(run.operator) or 'not given'}; <b>note</b> "
+        f"{_plain(run.note) or 'none'}",
+        *review_parameters(run),
+        "",
+        *review_analysis(review),
+    ]
+    return "<br>".join(lines)
+
+
+def review_analysis(review: Review) -> list[str]:
+    """The settling time and the model's from the measured release, or why there are none."""
+    m, c = review.measured, review.comparison
+    lines = []
+    if m is not None:
+        lines.append(f"<b>settling</b> ({review.band:.0%} band): "
+                     + (f"{m.time_s:.2f} s" if m.settled else "not settled in the record"))
+    if c is not None:
+        sim = c.simulated
+        lines.append(f"<b>model</b> from the measured release ({c.release_displacement_m * MM:+.2f}"
+                     f" mm): settling {fmt(sim.time_s if sim.settled else None)} s; RMS "
+                     f"residual {c.rms_residual_m * MM:.3f} mm")
+    if review.analysis_note:
+        lines.append(_plain(review.analysis_note))
+    return lines
+
+
+def review_message(review: Review) -> tuple[str, bool]:
+    """The message-list line for a file read, and whether it is an error (one that cannot be
+    opened)."""
+    if review.readable:
+        return f"opened {review.path}: {review.verdict}", False
+    said = verdict_detail(review) or VERDICT_SENTENCES[review.kind]
+    return f"cannot open {review.path}: {review.kind.value}: {said}", True
+
+
+def review_item(review: Review, label: str) -> str:
+    """One file in the Review tab's list."""
+    return f"{label}: {review.kind.value}"
+
+
+def nothing_to_plot(review: Review) -> str:
+    """What the plot's place says when the file has no decay to draw."""
+    if not review.readable:
+        return f"nothing to plot: {review.path.name} cannot be opened ({review.kind.value})"
+    return f"nothing to plot: {review.analysis_note}"
+
+
+def overlay_title(count: int) -> str:
+    return f"z1 of {count} recordings from their releases"
+
+
+def review_plot_title(review: Review) -> str:
+    """The title over one file's decay: with the model, or about the zero taken at rest."""
+    if review.comparison is not None:
+        return f"{review.path.name}: recorded decay and the model from its release"
+    return f"{review.path.name}: recorded decay, not compared with the model"

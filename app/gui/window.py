@@ -429,7 +429,7 @@ class MainWindow(QtWidgets.QMainWindow):
     def open_recording(self, path: Path) -> None:
         """Review ``path`` (read and analysed off the GUI thread) in the Review tab."""
         self.tabs.setCurrentIndex(REVIEW_TAB)
-        self.review_tab.open(path)
+        self.review_tab.open([path])
 
     # -- the timer ----------------------------------------------------------------------------
 
