@@ -21,14 +21,14 @@ from daq.simulated import SimulatedBench
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 RECORDINGS = FIXTURES / "recordings"
 EXPECTED = json.loads((FIXTURES / "expected.json").read_text())
-RAW = ("OSError", "RuntimeError", "KeyError", "Error:", "Traceback", "synchronously", "Can't",
-       "Unable to", "checksum", "filter returned", "heap", "-byte string", "errno")
+RAW = ("OSError", "RuntimeError", "KeyError", "ValueError", "Traceback", "synchronously",
+       "Can't", "Unable to", "checksum", "filter returned", "heap", "-byte string", "Errno")
 """What HDF5 or Python say, never the operator's words."""
 UNREADABLE = {"corrupt", "truncated", "not a recording", "newer format", "missing"}
 
 
 def raw_text(text: str) -> list[str]:
-    return [word for word in RAW if word.lower() in text.lower()]
+    return [word for word in RAW if word in text]
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))

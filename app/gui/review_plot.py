@@ -12,11 +12,15 @@ from app.gui.views import OverlayPlot, make_plot
 
 COLOURS = ("#1f5fbf", "#d07a00", "#2a9d3a", "#b03060", "#7b2d8b", "#2f7f7f", "#5a6b1f",
            "#8c564b")
-"""One colour per recording, in the order opened (then again)."""
+"""One colour per recording, in the order opened."""
+MAX_OVERLAID = len(COLOURS)
+"""Recordings on one plot at most."""
 
 
 class DecayOverlay(QtWidgets.QWidget):
-    """``show(curves)``: one (label, t from the release, z1 about its equilibrium, SI) each."""
+    """``show_decays(title, curves)``: one (label, t from the release, z1 about its
+    equilibrium, SI) each, at most ``MAX_OVERLAID``. The curves are made once and refilled:
+    no plot item is created or dropped per file."""
 
     def __init__(self, parent: QtWidgets.QWidget | None = None):
         super().__init__(parent)
@@ -28,24 +32,33 @@ class DecayOverlay(QtWidgets.QWidget):
         layout.addWidget(self.whole, 3)
         layout.addWidget(self.start, 2)
         self.legend = self.whole.addLegend(offset=(-10, 10), brush=pg.mkBrush(255, 255, 255, 210))
+        self.curves: list[tuple[pg.PlotDataItem, pg.PlotDataItem]] = []
+        """(whole, first seconds) per colour."""
         for plot in (self.whole, self.start):
             item = plot.getPlotItem()
             item.setDownsampling(auto=True, mode="peak")
             item.setClipToView(True)
-        self.curves: list[pg.PlotDataItem] = []
+        for colour in COLOURS:
+            pen = pg.mkPen(colour, width=1)
+            self.curves.append((self.whole.plot([], [], pen=pen),  # named in the legend
+                                self.start.plot([], [], pen=pen)))  # when shown
 
     def show_decays(self, title: str, curves: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
+        if len(curves) > MAX_OVERLAID:
+            raise ValueError(f"{len(curves)} decays: at most {MAX_OVERLAID} on one plot")
         self.whole.setTitle(title)
-        for item in self.curves:
-            item.getViewBox().removeItem(item)
         self.legend.clear()
-        self.curves = []
         end = 0.0
-        for k, (label, t, z1) in enumerate(curves):
-            pen = pg.mkPen(COLOURS[k % len(COLOURS)], width=1)
+        for k, (whole, start) in enumerate(self.curves):
+            if k >= len(curves):
+                whole.setData([], [])
+                start.setData([], [])
+                continue
+            label, t, z1 = curves[k]
             n = int(np.searchsorted(t, OverlayPlot.START_S)) + 1
-            self.curves.append(self.whole.plot(t, z1 * MM, pen=pen, name=label))
-            self.curves.append(self.start.plot(t[:n], z1[:n] * MM, pen=pen))
+            whole.setData(t, z1 * MM)
+            start.setData(t[:n], z1[:n] * MM)
+            self.legend.addItem(whole, label)
             end = max(end, float(t[-1]))
         self.whole.setXRange(0, end or 1.0, padding=0.01)
         self.start.setXRange(0, OverlayPlot.START_S, padding=0.01)

@@ -14,7 +14,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from app.gui import presenter as say
 from app.gui.review import Review, load_review
-from app.gui.review_plot import DecayOverlay
+from app.gui.review_plot import MAX_OVERLAID, DecayOverlay
 from app.gui.views import OverlayPlot
 from app.recording_files import unique_labels
 
@@ -122,6 +122,11 @@ class ReviewTab(QtWidgets.QWidget):
         them)."""
         if self._jobs:
             self._message("a recording is still loading", error=True)
+            return
+        count = len(paths) + (len(self.reviews) if add else 0)
+        if count > MAX_OVERLAID:
+            self._message(f"not opened: {count} recordings, at most {MAX_OVERLAID} at once",
+                          error=True)
             return
         self._adding = add
         self._jobs = [(path, self._pool.submit(load_review, path)) for path in paths]
