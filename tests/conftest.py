@@ -1,6 +1,7 @@
 """Shared fixtures: a recording writer factory on a temporary folder. Qt tests run offscreen.
 Under CI=1 a skip that is not an environment fact (tests/needs.py) is a failure."""
 
+import gc
 import os
 
 import pytest
@@ -37,6 +38,26 @@ def pytest_runtest_makereport(item, call):
 @pytest.hookimpl(wrapper=True)
 def pytest_make_collect_report(collector):
     return _fail_forbidden_skip((yield))
+
+
+@pytest.fixture(autouse=True)
+def qt_garbage_between_tests(request):
+    """In a test using ``qtbot`` the garbage collector waits for the teardown: there, after
+    pytest-qt closed the widgets, their deferred deletes run and then the collector. A collection
+    in the middle of event processing would clear the Python side of an item Qt still draws (a
+    pyqtgraph LabelItem lost its ``_sizeHint`` in a resize event and the process crashed)."""
+    if "qtbot" not in request.fixturenames:
+        yield
+        return
+    gc.disable()
+    try:
+        yield
+    finally:
+        from PySide6 import QtCore
+
+        QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+        gc.collect()
+        gc.enable()
 
 
 @pytest.fixture

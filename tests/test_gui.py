@@ -53,10 +53,7 @@ def make_window(qtbot, tmp_path):
         qtbot.waitExposed(window)
         return window
 
-    yield make
-    # pytest-qt closed the windows with deleteLater: delete them now, not whenever the garbage
-    # collector meets their Python side in the middle of a later test's event processing
-    QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+    return make
 
 
 def click(qtbot, button):

@@ -96,8 +96,7 @@ def make_window(qtbot, tmp_path, monkeypatch):
                         and bench.monitor.live.samples_written > 300, timeout=15000)
         return window
 
-    yield make
-    QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+    return make
 
 
 def click(qtbot, button):

@@ -45,8 +45,7 @@ def make_window(qtbot, tmp_path):
         qtbot.waitExposed(window)
         return window
 
-    yield make
-    QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+    return make
     gc.collect()  # the windows' Python garbage, here in the GUI thread, not in a reader's
 
 

@@ -54,8 +54,7 @@ def make_window(qtbot, tmp_path):
         qtbot.waitExposed(window)
         return window
 
-    yield make
-    QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+    return make
 
 
 def click(qtbot, button):

@@ -15,7 +15,6 @@ from tests.needs import need_qt
 
 need_qt()
 
-from PySide6 import QtCore
 
 from app.cli.main import main as cli_main
 from app.gui.main import gui_logger
@@ -88,9 +87,7 @@ def window(qtbot, tmp_path):
         w.show()
         return w
 
-    yield make
-    # the closed windows go now, not when the garbage collector meets them in a later test
-    QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+    return make
 
 
 def start_in_window(qtbot, w: MainWindow, protocol: Path, k_a: str) -> None:
