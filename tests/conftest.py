@@ -40,21 +40,32 @@ def pytest_make_collect_report(collector):
     return _fail_forbidden_skip((yield))
 
 
+def _no_dialog(name: str):
+    def refuse(*args, **kwargs):
+        raise AssertionError(f"the test opened a real {name}: patch it with what the user picks")
+    return refuse
+
+
 @pytest.fixture(autouse=True)
-def qt_garbage_between_tests(request):
-    """In a test using ``qtbot`` the garbage collector waits for the teardown: there, after
+def qt_between_tests(request):
+    """In a test using ``qtbot`` no real file dialog opens (the test names what the user picks)
+    and the garbage collector waits for the teardown: there, after
     pytest-qt closed the widgets, their deferred deletes run and then the collector. A collection
     in the middle of event processing would clear the Python side of an item Qt still draws (a
     pyqtgraph LabelItem lost its ``_sizeHint`` in a resize event and the process crashed)."""
     if "qtbot" not in request.fixturenames:
         yield
         return
+    from PySide6 import QtCore, QtWidgets
+
+    monkeypatch = request.getfixturevalue("monkeypatch")
+    for name in ("getOpenFileName", "getOpenFileNames", "getSaveFileName",
+                 "getExistingDirectory"):  # a real dialog would wait for a click forever
+        monkeypatch.setattr(QtWidgets.QFileDialog, name, _no_dialog(f"QFileDialog.{name}"))
     gc.disable()
     try:
         yield
     finally:
-        from PySide6 import QtCore
-
         QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
         gc.collect()
         gc.enable()

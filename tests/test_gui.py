@@ -210,8 +210,8 @@ def test_a_bad_protocol_file_is_refused_in_the_window(qtbot, make_window, tmp_pa
     window = make_window()
     bad = tmp_path / "bad.toml"
     bad.write_text('[protocol]\nname = "bad"\nmodel = "tmd"\n[release]\ndisplacement_m = 3\n')
-    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileNames",
-                        lambda *a, **k: ([str(bad)], ""))
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
+                        lambda *a, **k: (str(bad), ""))
     click(qtbot, window.protocol_panel.open_button)
     assert "refused" in window.protocol_panel.info.text() and "displacement_m" in messages(window)
     assert window.protocol_panel.protocol.name == "tmd"  # the previous choice stays
