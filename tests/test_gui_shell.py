@@ -77,8 +77,8 @@ def rendered(html: str) -> str:
 
 
 def open_with_dialog(qtbot, window, monkeypatch, path):
-    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName",
-                        lambda *a, **k: (str(path), ""))
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileNames",
+                        lambda *a, **k: ([str(path)], ""))
     window.tabs.setCurrentIndex(REVIEW_TAB)
     click(qtbot, window.review_tab.open_button)
 
@@ -250,7 +250,8 @@ def test_a_status_bar_error_is_whole_in_its_tooltip_and_cleared_by_a_good_file(
     assert status.toolTip() == said
     assert said.removeprefix("error: ") in window.messages.toPlainText()
     open_with_dialog(qtbot, window, monkeypatch, RECORDINGS / "tmd.h5")
-    qtbot.waitUntil(lambda: window.review_tab.review is not None, timeout=10000)
+    qtbot.waitUntil(lambda: (review := window.review_tab.review) is not None
+                    and review.path.name == "tmd.h5", timeout=10000)
     assert status.full_text == "" and status.text() == "" and status.toolTip() == ""
 
 
