@@ -38,6 +38,16 @@ SETTLING_CHART = "settling_times"
 since each protocol's own figure is ``NAME.png``."""
 
 
+PRETENSION_TOLERANCE = 0.025
+"""``[pretension] tolerance`` by default: each corner within 2.5 % of its target at rest (0.5 N
+of the lower corners' 20 N, 0.67 N of the upper 26.8 N with Table 1). The stiffness about the
+equilibrium, (8 f_pt + 4 T_w) / l_o, then errs by at most about 2 % (the frequency by 1 %),
+well inside a protocol's 10 % acceptance; and 0.5 N is 50 times a load cell's noise at rest."""
+PRETENSION_TOLERANCE_BOUNDS = (0.005, 0.2)
+"""Inclusive: at least 0.1 N on a 20 N corner (ten times a load cell's 0.01 N at rest), at most
+a fifth of the target (beyond that the protocol's parameters no longer describe the bench)."""
+
+
 class ProtocolError(ValueError):
     """A protocol file that cannot be used; the message names file and key."""
 
@@ -100,6 +110,9 @@ class Protocol:
     """How the simulated bench scatters between repetitions (``[variability]``); None: not."""
     at_rest: AtRestLimits = field(default_factory=AtRestLimits)
     """When the bench counts as at rest before each zero (``[at_rest]``)."""
+    pretension_tolerance: float = PRETENSION_TOLERANCE
+    """Largest |tension - target| / target of each corner at rest for the pre-run checklist
+    (``[pretension] tolerance``; the targets: ``app.gui.presenter.pretension_targets``)."""
     description: str = ""
     path: str = ""
     text: str = field(default="", repr=False)
@@ -218,6 +231,17 @@ def _at_rest(root: Table) -> AtRestLimits:
     return AtRestLimits(**{k: float(v) for k, v in values.items()})
 
 
+def _pretension_tolerance(root: Table) -> float:
+    """The ``[pretension]`` table's ``tolerance`` (optional, within the bounds)."""
+    if not root.has("pretension"):
+        return PRETENSION_TOLERANCE
+    table = root.table("pretension")
+    low, high = PRETENSION_TOLERANCE_BOUNDS
+    tolerance = table.number("tolerance", PRETENSION_TOLERANCE, minimum=low, maximum=high)
+    table.finish()
+    return float(tolerance)
+
+
 def load_protocol(path: Path | str) -> Protocol:
     """Read and validate one protocol file, refusing one that could never pass."""
     path = Path(path)
@@ -333,6 +357,7 @@ def load_protocol(path: Path | str) -> Protocol:
                 root.fail(f"[variability]: {err}")
 
         at_rest = _at_rest(root)
+        pretension_tolerance = _pretension_tolerance(root)
 
         sensors = root.table("sensors")
         required = sensors.raw("required", expected="a list of channel names")
@@ -370,6 +395,6 @@ def load_protocol(path: Path | str) -> Protocol:
     return Protocol(
         parameters=parameters, release=release, acceptance=acceptance,
         required_sensors=tuple(required), adjustable=tuple(adjustable), variability=variability,
-        at_rest=at_rest, path=str(path),
+        at_rest=at_rest, pretension_tolerance=pretension_tolerance, path=str(path),
         text=text, **protocol,
     )

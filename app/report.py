@@ -52,6 +52,7 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
         "started": summary.started,
         "finished": summary.finished,
         "report": str(report_path) if report_path else None,
+        "checklist": summary.checklist.as_json() if summary.checklist is not None else None,
         "protocols": [
             {
                 "name": p.protocol.name,
@@ -63,6 +64,7 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
                 "adjustments": [a.as_json() for a in p.protocol.changes],
                 "acceptance": p.protocol.acceptance.describe(),
                 "at_rest": p.protocol.at_rest.as_dict(),
+                "pretension_tolerance": p.protocol.pretension_tolerance,
                 "simulated_settling_time_s": p.simulated_settling_time_s,
                 "verdict": p.verdict.value,
                 "settling_spread": _spread_dict(p.spread),
@@ -130,6 +132,18 @@ def _inline(text: str) -> str:
     return " ".join(text.split()).replace("|", "\\|")
 
 
+def _checklist_lines(summary: RunSummary) -> list[str]:
+    """The pre-run checklist at Start, and whether the operator started anyway."""
+    checklist = summary.checklist
+    if checklist is None:
+        return []
+    head = "Pre-run checklist at Start"
+    if checklist.started_anyway:
+        failed = ", ".join(i.name for i in checklist.failed)
+        head += f" (**started anyway** with {len(checklist.failed)} not ok: {failed})"
+    return [f"{head}: " + "; ".join(_inline(i.describe()) for i in checklist.items) + ".", ""]
+
+
 def _skipped(summary: RunSummary) -> int:
     return sum(len(p.not_run) for p in summary.protocols)
 
@@ -190,6 +204,7 @@ def write_report(summary: RunSummary, out_dir: Path, *, replace: bool = False) -
         f"{summary.finished}; **{state}**, "
         f"{'all passed' if summary.all_passed else 'not all passed'}.", "",
         f"Operator: {summary.operator or 'not given'}. Note: {summary.note or 'none'}.", "",
+        *_checklist_lines(summary),
         "## Settling times (s)", "",
         "| | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(names),

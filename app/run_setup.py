@@ -34,6 +34,7 @@ from app.runner import (
 from daq import calibration
 from daq.backend import Backend, SyncMode
 from daq.channels import ChannelMap, load_channel_map
+from daq.checklist import ITEMS, Checklist, ChecklistItem, ItemState
 from daq.errors import ConfigurationError, DaqError
 from daq.ni import NiBackend
 from daq.simulated import (
@@ -107,6 +108,9 @@ class RunRequest:
     """NI backend: check each bridge with its shunt before the run."""
     operator: str = ""
     note: str = ""
+    checklist: Checklist | None = None
+    """The window's pre-run checklist at Start (with whether the operator started anyway);
+    None (headless ``run``: no idle monitor): ``prepare_run`` records what it can check."""
 
 
 @dataclass(frozen=True)
@@ -122,6 +126,8 @@ class PreparedRun:
     note: str
     calibration_warning: str
     """NI backend: a stale calibration ('' when none, and always on the simulated bench)."""
+    checklist: Checklist
+    """The pre-run checklist, written into every recording, report.md and summary.json."""
 
     def runner(self, out_dir: Path, *, run_id: str = "",
                on_progress: Callable[[RunnerProgress], None] | None = None,
@@ -135,7 +141,7 @@ class PreparedRun:
                               out_dir, on_progress=on_progress, run_id=run_id,
                               operator=self.operator, note=self.note,
                               on_device_error=on_device_error,
-                              bounded_rest_wait=bounded_rest_wait)
+                              bounded_rest_wait=bounded_rest_wait, checklist=self.checklist)
 
     def run_and_report(self, runner: ProtocolRunner) -> tuple[RunSummary, Path]:
         """The shunt check (ShuntCheckError before any recording), every repetition (one
@@ -181,8 +187,34 @@ def prepare_run(request: RunRequest) -> PreparedRun:
     warning = "" if choice.simulated else calibration.calibration_status(channels).warning()
     if not choice.simulated:
         probe_ni(choice, channels)
+    checklist = (request.checklist if request.checklist is not None
+                 else headless_checklist(choice, warning))
     return PreparedRun(protocols, channels, choice, request.shunt_check, request.operator,
-                       request.note, warning)
+                       request.note, warning, checklist)
+
+
+NO_MONITOR = ("no idle monitor in a headless run (each repetition still waits for rest "
+              "before its zero)")
+
+
+def calibration_item(choice: BenchChoice, warning: str) -> ChecklistItem:
+    """The checklist's calibration item: ``warning`` is the channel map's stale calibration
+    (``CalibrationStatus.warning``, '' when current); the simulated bench needs none."""
+    if choice.simulated:
+        return ChecklistItem("calibration", ItemState.OK, "simulated bench: not needed")
+    if warning:
+        return ChecklistItem("calibration", ItemState.NOT_OK, warning)
+    return ChecklistItem("calibration", ItemState.OK, "current (every channel within its "
+                         "maximum age)")
+
+
+def headless_checklist(choice: BenchChoice, warning: str) -> Checklist:
+    """What a headless run can check before its start: the calibration only. A stale one is
+    warned about and the run goes on, as ``run`` always did: recorded as started anyway."""
+    calibration = calibration_item(choice, warning)
+    items = tuple(calibration if name == "calibration"
+                  else ChecklistItem(name, ItemState.NOT_CHECKED, NO_MONITOR) for name in ITEMS)
+    return Checklist(items, started_anyway=calibration.state is ItemState.NOT_OK)
 
 
 def check_choice(choice: BenchChoice, *, shunt_check: bool = False) -> None:

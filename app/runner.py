@@ -38,6 +38,7 @@ from app.protocol import Protocol
 from daq.acquisition import Acquisition, AcquisitionSettings, Progress, StopReason
 from daq.backend import Backend
 from daq.channels import ChannelMap
+from daq.checklist import Checklist
 from daq.errors import DaqError
 from daq.reader import open_recording
 from daq.recording import RecordingWriter, RunMetadata, RunStatus
@@ -195,6 +196,8 @@ class RunSummary:
     note: str = ""
     stopped_by: str = ""
     """The device or DAQ error that stopped the run ('' when none did)."""
+    checklist: Checklist | None = None
+    """The pre-run checklist as it stood at Start (None: the run had none)."""
 
     @property
     def all_passed(self) -> bool:
@@ -255,6 +258,7 @@ class ProtocolRunner:
         run_id: str = "",
         shunt_check: dict[str, object] | None = None,
         bounded_rest_wait: bool = True,
+        checklist: Checklist | None = None,
     ):
         self.protocols = tuple(protocols)
         self.backend_factory = backend_factory
@@ -273,6 +277,8 @@ class ProtocolRunner:
         self.shunt_check = shunt_check
         """The shunt check made before the run, written into every recording."""
         self.bounded_rest_wait = bounded_rest_wait
+        self.checklist = checklist
+        """The pre-run checklist at Start, written into every recording and the summary."""
         self._stop = threading.Event()
         self._current: Acquisition | None = None
         self._lock = threading.Lock()
@@ -346,7 +352,8 @@ class ProtocolRunner:
             r.verdict is Verdict.ABORTED for p in results for r in p.repetitions))
         return RunSummary(results, self._started, self._finished, aborted=aborted,
                           operator=self.operator, note=self.note,
-                          stopped_by=self._stopped_by if missing else "")
+                          stopped_by=self._stopped_by if missing else "",
+                          checklist=self.checklist)
 
     def _results(self) -> tuple[ProtocolResult, ...]:
         out = []
@@ -428,9 +435,10 @@ class ProtocolRunner:
                 title=title,
                 protocol_name=name, protocol_text=protocol.text,
                 settings={**settings.as_dict(), "repetition": k, "repetitions": n,
-                          "attempt": attempt},
+                          "attempt": attempt,
+                          "pretension_tolerance": protocol.pretension_tolerance},
                 operator=self.operator, note=self.note,
-                run_id=self.run_id, shunt_check=self.shunt_check,
+                run_id=self.run_id, shunt_check=self.shunt_check, checklist=self.checklist,
             )
             return RecordingWriter.create(path, channels, meta)
 

@@ -18,8 +18,16 @@ import numpy as np
 
 from analysis import Model, ParameterError, Parameters
 from daq.adjustment import Adjustment
+from daq.checklist import Checklist, ChecklistItem, ItemState
 from daq.hdf5_file import HDF5FileError, first_line, open_for_reading
-from daq.recording import ADJUSTMENT_DTYPE, FORMAT_NAME, FORMAT_VERSION, Event, RunStatus
+from daq.recording import (
+    ADJUSTMENT_DTYPE,
+    CHECKLIST_DTYPE,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    Event,
+    RunStatus,
+)
 from daq.variability import BOUNDS, BenchTruth, BenchVariability, VariabilityError
 
 
@@ -267,6 +275,29 @@ class Recording:
             raise RecordingFormatError(f"{self.path}: a parameter is adjusted twice "
                                        f"({', '.join(names)})", VerdictKind.INVALID)
         return adjustments
+
+    @property
+    def checklist(self) -> Checklist | None:
+        """The pre-run checklist as it stood at Start (``/entry/checklist``); None for a file
+        without one (written before it existed, or by ``record``). RecordingFormatError when it
+        is malformed."""
+        if "checklist" not in self._entry:
+            return None
+        dataset = self._entry["checklist"]
+        states = {s.value: s for s in ItemState}
+        if dataset.ndim != 1 or dataset.dtype.names != CHECKLIST_DTYPE.names:
+            raise RecordingFormatError(f"{self.path}: /entry/checklist is not a list of (name, "
+                                       "state, value)", VerdictKind.INVALID)
+        items = []
+        for row in dataset[()]:
+            state = states.get(_text(row["state"]))
+            if state is None:
+                raise RecordingFormatError(
+                    f"{self.path}: /entry/checklist: state {_text(row['state'])!r} is none of "
+                    f"{', '.join(states)}", VerdictKind.INVALID)
+            items.append(ChecklistItem(_text(row["name"]), state, _text(row["value"])))
+        return Checklist(tuple(items),
+                         started_anyway=bool(dataset.attrs.get("started_anyway", 0)))
 
     @property
     def software_version(self) -> str:

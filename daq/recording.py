@@ -31,6 +31,7 @@ from analysis import Model, Parameters
 from daq.adjustment import Adjustment
 from daq.backend import Block, DeviceInfo
 from daq.channels import ChannelMap, parse_date
+from daq.checklist import Checklist
 from daq.errors import RecordingError
 from daq.variability import TRUTH_UNITS, BenchTruth
 
@@ -49,6 +50,7 @@ EVENT_DTYPE = np.dtype(
 ADJUSTMENT_DTYPE = np.dtype(
     [("name", "S32"), ("protocol_value", "<f8"), ("value", "<f8"), ("unit", "S16")]
 )
+CHECKLIST_DTYPE = np.dtype([("name", "S32"), ("state", "S16"), ("value", "S256")])
 STATUS_DTYPE = "S16"
 MESSAGE_DTYPE = "S256"
 TIME_DTYPE = "S40"
@@ -94,6 +96,8 @@ class RunMetadata:
     """The run's id, as in the run log (``daq.run_log``)."""
     shunt_check: dict[str, object] | None = None
     """The shunt check done before this run, if any (``daq.calibration.ShuntResult``)."""
+    checklist: Checklist | None = None
+    """The pre-run checklist as it stood at Start, if the run had one (``daq.checklist``)."""
 
 
 def _utc_now() -> str:
@@ -485,6 +489,9 @@ def _write_layout(f: h5py.File, channels: ChannelMap, meta: RunMetadata) -> None
     adjustments.attrs["description"] = ("the operator's changes from the protocol file's "
                                         "values: name, protocol_value, value (used), unit")
 
+    if meta.checklist is not None:
+        _write_checklist(entry, meta.checklist)
+
     if meta.device.truth is not None:
         _write_truth(entry, meta.device.truth)
 
@@ -529,6 +536,17 @@ def _write_calibration(entry: h5py.Group, channels: ChannelMap, meta: RunMetadat
             g.attrs["certificate_date"] = spec.certificate.date
     if meta.shunt_check is not None:
         calibration["shunt_check"] = json.dumps(meta.shunt_check)
+
+
+def _write_checklist(entry: h5py.Group, checklist: Checklist) -> None:
+    """``/entry/checklist``: the pre-run checklist at Start (docs/recording-format.md)."""
+    dataset = entry.create_dataset("checklist", data=np.array(
+        [(_fixed(i.name, "S32"), _fixed(i.state.value, "S16"), _fixed(i.value, "S256"))
+         for i in checklist.items], dtype=CHECKLIST_DTYPE))
+    dataset.attrs["started_anyway"] = np.int8(checklist.started_anyway)
+    dataset.attrs["description"] = ("the pre-run checklist as it stood at Start: name, state "
+                                    "(ok, not ok, not checked), value; started_anyway = 1 "
+                                    "when the operator started with an item not ok")
 
 
 def _write_truth(entry: h5py.Group, truth: BenchTruth) -> None:
