@@ -431,6 +431,6 @@ def test_a_reading_at_zero_is_never_shown_as_minus_zero(qtbot):
     assert gauge.format().startswith("z1 = +0.00 mm")
     tiles = PretensionView()
     qtbot.addWidget(tiles)
-    tiles.set_targets(np.array([26.8, 26.8, 20.0, 20.0]), "")
+    tiles.set_targets(np.array([26.8, 26.8, 20.0, 20.0]), "", 0.025, "")
     tiles.show_tensions(np.array([26.799, 26.8, 20.0, 20.004]))
     assert "+0.00 N)" in tiles.tiles[0].text() and "-0.00" not in tiles.tiles[0].text()

@@ -42,6 +42,8 @@ class BenchPanel(QtWidgets.QGroupBox):
         self._choice = choice
         self._message = message
         self.monitor: Monitor | None = None
+        self.zero_offsets: dict[str, float] | None = None
+        """The lasers' zero taken with Zero lasers on the monitor's connection (None: none)."""
         self._connecting = False
         layout = QtWidgets.QVBoxLayout(self)
         layout.addWidget(label(say.bench_line(choice, channel_map)))
@@ -69,6 +71,7 @@ class BenchPanel(QtWidgets.QGroupBox):
             self._message(f"cannot connect: {err}", error=True)
             return False
         self.monitor.start()
+        self.zero_offsets = None
         self._connecting = True
         self.show_devices(say.CONNECTING)
         self._message("connecting to the bench")
@@ -79,6 +82,7 @@ class BenchPanel(QtWidgets.QGroupBox):
         if self.monitor is not None:
             self.monitor.stop()
             self.monitor = None
+        self.zero_offsets = None
 
     @QtCore.Slot()
     def zero(self) -> None:
@@ -89,6 +93,7 @@ class BenchPanel(QtWidgets.QGroupBox):
         except ValueError as err:
             self._message(f"zero refused: {err}", error=True)
             return
+        self.zero_offsets = offsets
         self._message(say.zeroed_message(offsets), success=True)
 
     def poll(self) -> Reading | None:

@@ -16,10 +16,13 @@ from analysis import Envelope, Parameters, cables, envelope
 from app.gui.formats import MM, fmt, shown_path
 from app.gui.review import Review, RunDescription
 from app.protocol import Adjustable, Protocol, Release
-from app.run_setup import BenchChoice
+from app.run_setup import BenchChoice, calibration_item
 from app.runner import RepetitionResult, RunnerStage, RunSummary, SettlingSpread, Verdict
 from daq.acquisition import AcquisitionSettings, Phase
+from daq.at_rest import AtRestLimits, RestCheck, RestJudge
 from daq.backend import DeviceInfo
+from daq.channels import ChannelMap
+from daq.checklist import Checklist, ChecklistItem, ItemState
 from daq.errors import DaqError
 from daq.reader import VerdictKind
 
@@ -563,12 +566,121 @@ def pretension_targets(parameters: Parameters) -> tuple[np.ndarray, str]:
         "of the eight cable segments)")
 
 
+def pretension_tolerance_line(tolerance: float) -> str:
+    return (f"tolerance ±{tolerance:.1%} of each target (the protocol's [pretension] "
+            "tolerance); amber within twice")
+
+
+# -- the pre-run checklist ----------------------------------------------------------------------
+
+CORNER_NAMES = ("corner 1", "corner 2", "corner 3", "corner 4")
+NOT_READ = "not connected: Connect reads the bench"
+
+
+def pretension_item(tensions: np.ndarray | None, targets: np.ndarray,
+                    tolerance: float) -> ChecklistItem:
+    """Each corner within ``tolerance`` (a fraction) of its target at rest; ``tensions``: the
+    four load cells now (None: not read)."""
+    if tensions is None or not np.all(np.isfinite(tensions)):
+        return ChecklistItem("pretension", ItemState.NOT_OK, NOT_READ)
+    errors = (np.asarray(tensions) - targets) / targets
+    bad = [k for k in range(4) if abs(errors[k]) > tolerance]
+    if not bad:
+        worst = int(np.argmax(np.abs(errors)))
+        return ChecklistItem("pretension", ItemState.OK,
+                             f"all four within ±{tolerance:.1%} (farthest {CORNER_NAMES[worst]} "
+                             f"{errors[worst]:+.1%})")
+    said = "; ".join(f"{CORNER_NAMES[k]} {tensions[k]:.2f} N, {errors[k]:+.1%} of "
+                     f"{targets[k]:.2f} N" for k in bad)
+    return ChecklistItem("pretension", ItemState.NOT_OK,
+                         f"{said} (at most ±{tolerance:.1%}): adjust the tensioners")
+
+
+def zeroed_item(offsets: dict[str, float] | None) -> ChecklistItem:
+    """The lasers zeroed on the monitor's connection (``offsets``: the Zero lasers' result,
+    None: not since connecting)."""
+    if offsets is None:
+        return ChecklistItem("lasers zeroed", ItemState.NOT_OK,
+                             "not since connecting: press Zero lasers at rest")
+    lasers = ", ".join(f"{name} {value * MM:+.3f} mm" for name, value in offsets.items()
+                       if name in ("z1", "z2"))
+    return ChecklistItem("lasers zeroed", ItemState.OK, f"offsets {lasers}")
+
+
+def rest_check(channels: ChannelMap, limits: AtRestLimits, raw: np.ndarray) -> RestCheck:
+    """The at-rest judgement of the runner's gate over the monitor's newest raw samples
+    (every channel of ``channels``; the window is ``limits.window_s``)."""
+    judge = RestJudge(channels, limits)
+    judge.feed(0, raw)
+    return judge.check(waited_s=raw.shape[1] / channels.rate_hz)
+
+
+def rest_item(check: RestCheck | None) -> ChecklistItem:
+    if check is None:
+        return ChecklistItem("at rest", ItemState.NOT_OK, NOT_READ)
+    state = ItemState.OK if check.at_rest else ItemState.NOT_OK
+    return ChecklistItem("at rest", state, check.describe())
+
+
+def window_checklist(choice: BenchChoice, calibration_warning: str, *,
+                     tensions: np.ndarray | None, targets: np.ndarray, tolerance: float,
+                     zero_offsets: dict[str, float] | None,
+                     rest: RestCheck | None) -> Checklist:
+    """The checklist before Start, from the idle monitor's readings (not started anyway)."""
+    return Checklist((pretension_item(tensions, targets, tolerance), zeroed_item(zero_offsets),
+                      calibration_item(choice, calibration_warning), rest_item(rest)))
+
+
+def checklist_text(item: ChecklistItem) -> str:
+    """One item as the checklist shows it."""
+    mark = "✔" if item.state is ItemState.OK else "✘"
+    return f"{mark} {item.name}: {item.value}"
+
+
+def checklist_colour(item: ChecklistItem) -> str:
+    return PASS_COLOUR if item.state is ItemState.OK else ERROR_COLOUR
+
+
+START_ANYWAY = "start anyway (recorded in every recording and the report)"
+
+
+def checklist_refused(checklist: Checklist) -> str:
+    """Why Start did not start: the items not ok, and the way on."""
+    names = ", ".join(i.name for i in checklist.failed)
+    return (f"not started: the checklist has {len(checklist.failed)} item(s) not ok ({names}); "
+            f"put them right, or tick \"start anyway\"")
+
+
+def started_anyway_message(checklist: Checklist) -> str:
+    return ("started anyway with the checklist not ok: "
+            + "; ".join(i.describe() for i in checklist.failed))
+
+
 def gauge_target(release: Release) -> tuple[float, float]:
     """The z1 gauge's hold target and tolerance (m)."""
     return release.displacement_m, HOLD_TOLERANCE * release.displacement_m
 
 
 # -- the protocol -----------------------------------------------------------------------------
+
+
+WINDOW_TITLE = "cdpr-bench: release tests"
+
+
+def window_title(p: Protocol | None) -> str:
+    """The window's title: the chosen protocol's heading, each change from its file marked."""
+    return WINDOW_TITLE if p is None else f"{WINDOW_TITLE}: {p.heading}"
+
+
+NOTE_PROMPT = "the parameters changed: write a note for this run (saved in every recording)"
+NOTE_ASKED_AGAIN = ("the parameters changed: the note was cleared (it described other "
+                    "parameters); write one for this run")
+NOT_STARTED_NOTE_ASKED = ("not started: the parameters changed at Start and the note was "
+                          "cleared; write one for this run (or leave it empty), then Start")
+
+
+def report_of_other_parameters(path: Path) -> str:
+    return f"report of the previous parameters (not these): {path}"
 
 
 def protocol_html(p: Protocol) -> str:

@@ -171,6 +171,7 @@ class ProtocolPanel(QtWidgets.QGroupBox):
                 self.adjust_error.setText("")
                 self._message(say.adjustment_set(name, getattr(self.protocol.parameters, name)),
                               success=True)
+                self.info.setText(say.protocol_html(self.protocol))  # the change marked
                 self._on_adjusted()
         return accepted
 
@@ -200,6 +201,21 @@ class OperatorPanel(QtWidgets.QGroupBox):
         self.note_edit.setPlaceholderText("a note on this run (saved likewise)")
         form.addRow("name", self.operator_edit)
         form.addRow("note", self.note_edit)
+        self.note_prompt = label(name="note_prompt")
+        self.note_prompt.setStyleSheet("color: #b00000;")
+        self.note_prompt.setVisible(False)
+        form.addRow(self.note_prompt)
+        self.note_edit.textEdited.connect(lambda _text: self.note_prompt.setVisible(False))
+
+    def ask_note_again(self) -> bool:
+        """The parameters changed: clear the note and ask for one (True when a note was
+        cleared)."""
+        had = bool(self.note)
+        self.note_edit.clear()
+        self.note_edit.setPlaceholderText(say.NOTE_PROMPT)
+        self.note_prompt.setText(say.NOTE_ASKED_AGAIN)
+        self.note_prompt.setVisible(had)
+        return had
 
     @property
     def operator(self) -> str:

@@ -109,17 +109,16 @@ class LiveValues(QtWidgets.QTableWidget):
 
 
 class PretensionView(QtWidgets.QWidget):
-    """The four corner tensions against their targets: green within the tolerance, amber within
-    twice, red beyond."""
+    """The four corner tensions against their targets: green within the protocol's tolerance
+    (a fraction of each target), amber within twice, red beyond."""
 
     def __init__(self, parent: QtWidgets.QWidget | None = None):
         super().__init__(parent)
         layout = QtWidgets.QGridLayout(self)
-        self.tolerance = QtWidgets.QDoubleSpinBox(suffix=" N", decimals=2, minimum=0.01,
-                                                  maximum=10.0, singleStep=0.05, value=0.5)
-        self.tolerance.setToolTip("green within the tolerance, amber within twice, red beyond")
-        layout.addWidget(QtWidgets.QLabel("tolerance ±"), 0, 0)
-        layout.addWidget(self.tolerance, 0, 1)
+        self.tolerance = 0.0
+        self.tolerance_label = QtWidgets.QLabel("")
+        self.tolerance_label.setObjectName("pretension_tolerance")
+        layout.addWidget(self.tolerance_label, 0, 0, 1, 2)
         self.tiles: list[QtWidgets.QLabel] = []
         names = ("corner 1 (upper)", "corner 2 (upper)", "corner 3 (lower)", "corner 4 (lower)")
         for k, name in enumerate(names):
@@ -135,12 +134,15 @@ class PretensionView(QtWidgets.QWidget):
         self.note.setWordWrap(True)
         layout.addWidget(self.note, 3, 0, 1, 2)
 
-    def set_targets(self, targets: np.ndarray, explanation: str) -> None:
+    def set_targets(self, targets: np.ndarray, explanation: str, tolerance: float,
+                    tolerance_text: str) -> None:
+        """``tolerance``: the largest |tension - target| / target that is green."""
         self.targets = np.asarray(targets, dtype=float)
         self.note.setText(explanation)
+        self.tolerance = tolerance
+        self.tolerance_label.setText(tolerance_text)
 
     def show_tensions(self, tensions: np.ndarray | None) -> None:
-        tol = self.tolerance.value()
         for k, tile in enumerate(self.tiles):
             name = tile.property("corner")
             if tensions is None or not np.isfinite(tensions[k]):
@@ -149,6 +151,7 @@ class PretensionView(QtWidgets.QWidget):
                 tile.setStyleSheet("")
                 continue
             error = tensions[k] - self.targets[k]
+            tol = self.tolerance * abs(self.targets[k])
             colour = GOOD if abs(error) <= tol else WARN if abs(error) <= 2 * tol else BAD
             tile.setText(f"{name}\n{tensions[k]:.2f} N (target {self.targets[k]:.2f} N, "
                          f"{signed(error, 2)} N)")

@@ -12,6 +12,7 @@ import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from app.errors import UsageError
@@ -19,6 +20,7 @@ from app.gui import presenter as say
 from app.gui.bench_panel import BenchPanel
 from app.gui.builders import ElidedLabel
 from app.gui.calibration_panel import CalibrationPanel
+from app.gui.checklist_panel import ChecklistPanel
 from app.gui.presenter import Presenter, RunState
 from app.gui.protocol_panel import OperatorPanel, ProtocolPanel
 from app.gui.results_tab import ResultsTab
@@ -26,7 +28,7 @@ from app.gui.review_tab import ReviewTab
 from app.gui.run_controls import RunControls
 from app.gui.run_tab import RunTab
 from app.gui.settings import WindowSettings
-from app.gui.setup_tab import SetupTab
+from app.gui.setup_tab import CORNERS, SetupTab
 from app.gui.status_line import StatusLine
 from app.gui.worker import RunWorker
 from app.outputs import claim_default_folder
@@ -39,11 +41,15 @@ from app.run_setup import (
     prepare_run,
 )
 from daq.acquisition import Acquisition
+from daq.calibration import calibration_status
 from daq.channels import ChannelMap
+from daq.checklist import Checklist
 from daq.simulated import SimulatedBench
 
 TICK_MS = 40
 """Display refresh (25 Hz)."""
+CHECKLIST_TICKS = 6
+"""The pre-run checklist is judged again every this many ticks (0.24 s)."""
 ABORT_WAIT_S = 30.0
 SETUP_TAB, RUN_TAB, RESULTS_TAB, REVIEW_TAB = range(4)
 """The tabs, in their order."""
@@ -88,10 +94,12 @@ class MainWindow(QtWidgets.QMainWindow):
         """The current repetition's acquisition while a run shows it."""
         self._release_shown: int | None = None
         self._ticks = 0
+        self._tensions: np.ndarray | None = None
+        """The four corner tensions the idle monitor read last (None: none)."""
         # one thread for the window's short jobs off the GUI thread: a recording's review, a
         # calibration measurement
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="window-job")
-        self.setWindowTitle("cdpr-bench: release tests")
+        self.setWindowTitle(say.window_title(None))
         self._build()
         self.protocol_panel.load(options.protocol or self.settings.protocol)
         self.operator_panel.operator_edit.setText(self.settings.operator or "")
@@ -119,7 +127,7 @@ class MainWindow(QtWidgets.QMainWindow):
         o = self.options
         self.protocol_panel = ProtocolPanel(o.protocols_dir, message=self.message,
                                             on_chosen=self._protocol_chosen,
-                                            on_adjusted=self._show_targets)
+                                            on_adjusted=self._parameters_changed)
         self.operator_panel = OperatorPanel()
         self.bench = BenchPanel(o.choice, o.channels.source, message=self.message,
                                 connect=self.connect_bench, disconnect=self.disconnect_bench)
@@ -132,6 +140,7 @@ class MainWindow(QtWidgets.QMainWindow):
                                         abort=self.abort_run)
         if o.choice is None:
             self.run_controls.out_label.setText(say.NOTHING_RECORDED)
+        self.checklist_panel = ChecklistPanel()
         panels = QtWidgets.QWidget()
         column = QtWidgets.QVBoxLayout(panels)
         for panel in (self.protocol_panel, self.operator_panel, self.bench,
@@ -141,8 +150,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.left_scroll = QtWidgets.QScrollArea()
         self.left_scroll.setWidget(panels)
         self.left_scroll.setWidgetResizable(True)
-        pinned = QtWidgets.QWidget()  # Start, Release, Abort: always in view, not scrolled
-        QtWidgets.QVBoxLayout(pinned).addWidget(self.run_controls)
+        pinned = QtWidgets.QWidget()  # the checklist, Start, Release, Abort: always in view
+        pinned_column = QtWidgets.QVBoxLayout(pinned)
+        pinned_column.addWidget(self.checklist_panel)
+        pinned_column.addWidget(self.run_controls)
         left = QtWidgets.QWidget()
         left_column = QtWidgets.QVBoxLayout(left)
         left_column.setContentsMargins(0, 0, 0, 0)
@@ -225,6 +236,7 @@ class MainWindow(QtWidgets.QMainWindow):
                        calibrating=self.calibration_panel.busy)
         self.protocol_panel.set_editable(c.choose_work)
         self.operator_panel.set_editable(c.choose_work)
+        self.checklist_panel.set_editable(c.choose_work)
         self.run_controls.manual_release.setEnabled(c.choose_work)
         self.open_protocol_action.setEnabled(c.choose_work)
         self.bench.connect_button.setEnabled(c.connect)
@@ -246,19 +258,33 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _protocol_chosen(self) -> None:
         protocol = self.protocol_panel.protocol
+        self.setWindowTitle(say.window_title(protocol))
         if protocol is not None:
-            self._show_targets()
-            self.results_tab.reset(protocol.release.band)
+            self._parameters_changed()
             if self.bench.monitor is not None and not self.presenter.state.running:
                 self.bench.stop()  # the monitor reads the new protocol's channels
                 self.connect_bench()
         self._refresh_controls()
 
-    def _show_targets(self) -> None:
+    def _parameters_changed(self) -> None:
+        """Another protocol, or an accepted change of a field: the title, the targets and the
+        checklist follow; the results of the other parameters are cleared and the note is
+        asked for again (the previous one never carries silently into the next report)."""
         protocol = self.protocol_panel.protocol
         assert protocol is not None
-        self.setup_tab.pretension.set_targets(*say.pretension_targets(protocol.parameters))
+        self.setWindowTitle(say.window_title(protocol))
+        targets, explanation = say.pretension_targets(protocol.parameters)
+        self.setup_tab.pretension.set_targets(
+            targets, explanation, protocol.pretension_tolerance,
+            say.pretension_tolerance_line(protocol.pretension_tolerance))
         self.run_tab.set_target(protocol.release)
+        self.results_tab.reset(protocol.release.band)
+        if self.results_tab.report_path is not None:
+            self.results_tab.report_label.setText(
+                say.report_of_other_parameters(self.results_tab.report_path))
+        if self.operator_panel.ask_note_again():
+            self.message(say.NOTE_ASKED_AGAIN)
+        self._show_checklist()
 
     # -- the bench ----------------------------------------------------------------------------
 
@@ -267,6 +293,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if self._start_monitor():
             self.presenter.connected()
             self._refresh_controls()
+        self._show_checklist()
 
     def _start_monitor(self) -> bool:
         protocol = self.protocol_panel.protocol
@@ -288,6 +315,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.message("disconnected")
         self.presenter.disconnected()
         self._refresh_controls()
+        self._show_checklist()
 
     def _show_monitor(self) -> None:
         reading = self.bench.poll()
@@ -296,9 +324,40 @@ class MainWindow(QtWidgets.QMainWindow):
             self._refresh_controls()
             return
         self.setup_tab.show_values(reading.values, reading.channels)
+        self._tensions = (None if reading.values is None
+                          or not all(name in reading.channels for name in CORNERS)
+                          else np.array([reading.values[reading.channels.index(name)]
+                                         for name in CORNERS]))
+        if self._ticks % CHECKLIST_TICKS == 0:
+            self._show_checklist()
         self.status.samples.setText(say.monitor_samples(reading.samples))
         if reading.values is not None:
             self.run_tab.gauge.show_z1(float(reading.values[reading.channels.index("z1")]))
+
+    def checklist(self) -> Checklist | None:
+        """The pre-run checklist now, from the idle monitor (None: no protocol or no bench)."""
+        protocol = self.protocol_panel.protocol
+        choice = self.options.choice
+        if protocol is None or choice is None:
+            return None
+        monitor = self.bench.monitor
+        rest = None
+        if monitor is not None and monitor.device is not None:
+            window = round(protocol.at_rest.window_s * monitor.channels.rate_hz)
+            _, raw = monitor.live.latest(window)
+            rest = say.rest_check(monitor.channels, protocol.at_rest, raw)
+        tensions = self._tensions if monitor is not None else None
+        warning = "" if choice.simulated else calibration_status(self.options.channels).warning()
+        return say.window_checklist(
+            choice, warning, tensions=tensions,
+            targets=say.pretension_targets(protocol.parameters)[0],
+            tolerance=protocol.pretension_tolerance,
+            zero_offsets=None if monitor is None else self.bench.zero_offsets, rest=rest)
+
+    def _show_checklist(self) -> None:
+        checklist = self.checklist()
+        if checklist is not None:
+            self.checklist_panel.show_checklist(checklist)
 
     def _pause_for_calibration(self) -> None:
         self.bench.stop()
@@ -310,7 +369,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- the run ------------------------------------------------------------------------------
 
-    def _run_request(self, protocol: Protocol) -> RunRequest:
+    def _run_request(self, protocol: Protocol, checklist: Checklist) -> RunRequest:
         """What ``cdpr-bench run`` would be given for the chosen protocol and the fields."""
         assert self.options.choice is not None
         choice = replace(self.options.choice, manual_release=self.run_controls.by_hand)
@@ -320,7 +379,7 @@ class MainWindow(QtWidgets.QMainWindow):
                           bench_variability=self.options.bench_variability,
                           shunt_check=self.options.shunt_check,
                           operator=self.operator_panel.operator,
-                          note=self.operator_panel.note)
+                          note=self.operator_panel.note, checklist=checklist)
 
     def _confirm_calibration(self, warning: str) -> bool:
         """The operator confirms a run on an old calibration (``run`` warns and goes on)."""
@@ -333,6 +392,26 @@ class MainWindow(QtWidgets.QMainWindow):
         self.log.warning("run started despite: %s", warning)
         return True
 
+    def _ready_to_start(self) -> tuple[Protocol, Checklist] | None:
+        """The fields applied, the note not cleared by a change at Start, the checklist green
+        or started anyway: the protocol and the checklist to run with (None: said why not)."""
+        note = self.operator_panel.note
+        if not self.protocol_panel.apply_adjustments():
+            self.message("not started: correct the refused value first", error=True)
+            return None
+        if note and not self.operator_panel.note:  # a change at Start cleared it: ask first
+            self.message(say.NOT_STARTED_NOTE_ASKED, error=True)
+            return None
+        protocol = self.protocol_panel.protocol
+        checklist = self.checklist()
+        assert protocol is not None and checklist is not None
+        self.checklist_panel.show_checklist(checklist)
+        checklist = self.checklist_panel.at_start(checklist)
+        if not checklist.ok and not checklist.started_anyway:
+            self.message(say.checklist_refused(checklist), error=True)
+            return None
+        return protocol, checklist
+
     @QtCore.Slot()
     def start_run(self) -> None:
         """Set the run up as ``cdpr-bench run`` does (``app.run_setup.prepare_run``), then start
@@ -340,14 +419,13 @@ class MainWindow(QtWidgets.QMainWindow):
         state = self.presenter.state
         if self.protocol_panel.protocol is None or state.running or not state.connected:
             return
-        if not self.protocol_panel.apply_adjustments():
-            self.message("not started: correct the refused value first", error=True)
+        ready = self._ready_to_start()
+        if ready is None:
             return
-        protocol = self.protocol_panel.protocol
-        assert protocol is not None
+        protocol, checklist = ready
         self.bench.stop()  # the probe and the run need the hardware
         try:
-            prepared = prepare_run(self._run_request(protocol))
+            prepared = prepare_run(self._run_request(protocol, checklist))
         except (RunSetupError, BenchUnavailableError) as err:
             self.message(f"not started: {err}", error=True)
             self._start_monitor()
@@ -357,7 +435,9 @@ class MainWindow(QtWidgets.QMainWindow):
             self.message(say.changed_on_disk(protocol), error=True)
             self._start_monitor()
             return
-        if prepared.calibration_warning and not self._confirm_calibration(
+        confirmed = checklist.started_anyway and any(i.name == "calibration"
+                                                      for i in checklist.failed)
+        if prepared.calibration_warning and not confirmed and not self._confirm_calibration(
                 prepared.calibration_warning):
             self.message("not started: the calibration is too old")
             self._start_monitor()
@@ -376,6 +456,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.acquisition = None
         self.bench.show_devices(say.IN_USE)
         self.worker.start()
+        if checklist.started_anyway:
+            self.message(say.started_anyway_message(checklist))
         self.message(say.run_started_message(protocol, out))
         self.tabs.setCurrentIndex(RUN_TAB)
         self.presenter.run_started()
@@ -454,6 +536,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.results_tab.fill_table2(p.protocol, p.simulated_settling_time_s,
                                              list(p.repetitions), final=True)
         self.run_tab.finish(outcome, say.overall_tile(worker.summary, worker.error))
+        self.checklist_panel.start_anyway.setChecked(False)  # each run is asked afresh
         self.tabs.setCurrentIndex(RESULTS_TAB)
         self.status.time.setText("")
         self.bench.stop()
