@@ -172,3 +172,45 @@ def test_a_change_is_named_everywhere_and_the_protocol_value_only_marked(tmp_pat
         assert MARKED in text, where
         stated = PROTOCOL_VALUE.search(text.replace(MARKED, ""))
         assert stated is None, f"{where}: {stated.group()!r} unmarked"
+
+
+def test_a_headless_run_records_its_checklist_with_what_it_can_check(tmp_path):
+    """No idle monitor: pretension, lasers zeroed and at rest are not checked, the calibration
+    is (the simulated bench needs none); nothing not ok, so not started anyway."""
+    free = tmp_path / "free1.toml"
+    free.write_text((ROOT / "protocols/free.toml").read_text().replace(
+        "repetitions = 3", "repetitions = 1"))
+    done = run(str(free), "--simulated-hardware", "--json", "--out", str(tmp_path / "o"))
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    not_checked = {"name": "", "state": "not checked",
+                   "value": "no idle monitor in a headless run (each repetition still waits "
+                            "for rest before its zero)"}
+    assert summary["checklist"] == {
+        "items": [{**not_checked, "name": "pretension"}, {**not_checked, "name": "lasers zeroed"},
+                  {"name": "calibration", "state": "ok", "value": "simulated bench: not needed"},
+                  {**not_checked, "name": "at rest"}],
+        "all_ok": True, "started_anyway": False}
+    (rep,) = summary["protocols"][0]["repetitions"]
+    with open_recording(rep["path"]) as rec:
+        checklist = rec.checklist
+        assert rec.settings["pretension_tolerance"] == 0.025
+    assert checklist.as_json() == summary["checklist"]
+    report = Path(summary["report"]).read_text()
+    assert ("Pre-run checklist at Start: pretension: not checked (no idle monitor in a headless "
+            "run (each repetition still waits for rest before its zero)); lasers zeroed: not "
+            "checked") in report
+    assert "started anyway" not in report
+
+
+def test_a_stale_calibration_headless_is_recorded_as_started_anyway():
+    from app.run_setup import BenchChoice, headless_checklist
+    from daq.checklist import ItemState
+
+    stale = headless_checklist(BenchChoice(backend="ni"), "calibration older than 365 days: "
+                               "z1 400 days old (cdpr-bench calibrate)")
+    assert [i.state for i in stale.items] == [ItemState.NOT_CHECKED, ItemState.NOT_CHECKED,
+                                              ItemState.NOT_OK, ItemState.NOT_CHECKED]
+    assert stale.started_anyway and not stale.ok
+    current = headless_checklist(BenchChoice(backend="ni"), "")
+    assert current.items[2].state is ItemState.OK and not current.started_anyway

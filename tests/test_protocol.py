@@ -12,6 +12,7 @@ from app.report import write_report
 from app.runner import ProtocolResult, RunSummary
 from daq.adjustment import Adjustment
 
+ROOT = Path(__file__).parent.parent
 DAMPER_PARAMETERS = ("m_a", "k_a", "b_a", "mu", "C_em", "R_e", "R_l")
 PROTOCOLS = sorted((Path(__file__).parent.parent / "protocols").glob("*.toml"))
 BASE = """\
@@ -239,3 +240,28 @@ def test_a_title_cannot_inject_markdown_into_the_report(tmp_path):
     assert headings == ["# Release tests", "## Settling times (s)",
                         "## t: a \\| b ## c (k_a = 10 N/m)"]
     assert "| Test 1 |" not in text and "2 repetitions not run" in text
+
+
+# -- the pre-run checklist's pretension tolerance ------------------------------------------------
+
+
+def test_the_pretension_tolerance_defaults_to_2_5_percent_and_is_set_by_the_protocol(tmp_path):
+    from app.protocol import PRETENSION_TOLERANCE
+
+    assert PRETENSION_TOLERANCE == 0.025
+    assert load_protocol(ROOT / "protocols/tmd.toml").pretension_tolerance == 0.025
+    text = (ROOT / "protocols/tmd.toml").read_text() + "\n[pretension]\ntolerance = 0.05\n"
+    assert load_protocol(write(tmp_path, text)).pretension_tolerance == 0.05
+
+
+@pytest.mark.parametrize(("table", "words"), [
+    ("tolerance = 0.5\n", "'pretension.tolerance': 0.5 is above the maximum 0.2"),  # N meant?
+    ("tolerance = 0.001\n", "'pretension.tolerance': 0.001 is below the minimum 0.005"),
+    ("tolerance = 'x'\n", "'pretension.tolerance': expected a number"),
+    ("tolerance_n = 0.5\n", "tolerance_n"),
+])
+def test_a_pretension_tolerance_beyond_its_bounds_is_refused(tmp_path, table, words):
+    text = (ROOT / "protocols/tmd.toml").read_text() + "\n[pretension]\n" + table
+    with pytest.raises(ProtocolError) as err:
+        load_protocol(write(tmp_path, text))
+    assert words in str(err.value)

@@ -405,3 +405,49 @@ def test_creation_never_leaves_a_half_made_file_under_the_name(tmp_path, monkeyp
     with pytest.raises(RecordingError, match="cannot initialise"):
         RecordingWriter.create(tmp_path / "r.h5", CHANNELS, metadata())
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_checklist_at_start_is_written_and_read_back(tmp_path):
+    from daq.checklist import Checklist, ChecklistItem, ItemState
+
+    path = tmp_path / "r.h5"
+    checklist = Checklist((
+        ChecklistItem("pretension", ItemState.NOT_OK, "corner 3 21.20 N, +6.0% of 20.00 N"),
+        ChecklistItem("lasers zeroed", ItemState.OK, "offsets z1 +0.030 mm"),
+        ChecklistItem("calibration", ItemState.NOT_CHECKED, "no idle monitor"),
+        ChecklistItem("at rest", ItemState.OK, "at rest"),
+    ), started_anyway=True)
+    with RecordingWriter.create(path, CHANNELS, metadata(checklist=checklist)) as w:
+        w.append(block(0, 10))
+    with h5py.File(path, "r") as f:  # plain HDF5: a table of three strings and one flag
+        rows = f["entry/checklist"][()]
+        assert rows.dtype.names == ("name", "state", "value")
+        assert rows.tolist()[0] == (b"pretension", b"not ok",
+                                    b"corner 3 21.20 N, +6.0% of 20.00 N")
+        assert f["entry/checklist"].attrs["started_anyway"] == 1
+    with open_recording(path) as rec:
+        assert rec.checklist == checklist
+    assert validate_recording(path).ok
+
+
+def test_a_recording_without_a_checklist_reads_as_none(tmp_path):
+    path = tmp_path / "r.h5"
+    with RecordingWriter.create(path, CHANNELS, metadata()) as w:  # as record writes, or older
+        w.append(block(0, 10))
+    with h5py.File(path, "r") as f:
+        assert "entry/checklist" not in f
+    with open_recording(path) as rec:
+        assert rec.checklist is None
+    assert validate_recording(path).ok
+
+
+def test_a_checklist_with_an_unknown_state_is_refused(tmp_path):
+    path = tmp_path / "r.h5"
+    with RecordingWriter.create(path, CHANNELS, metadata()) as w:
+        w.append(block(0, 10))
+    with h5py.File(path, "r+") as f:
+        f["entry/checklist"] = np.array([(b"pretension", b"amber", b"")],
+                                        dtype=recording.CHECKLIST_DTYPE)
+    with open_recording(path) as rec, pytest.raises(RecordingFormatError,
+                                                    match="state 'amber' is none of ok"):
+        _ = rec.checklist
