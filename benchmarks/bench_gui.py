@@ -89,6 +89,8 @@ def latency(app: QtWidgets.QApplication, folder: Path) -> None:
     idle = heartbeat(5.0)
     w.connect_bench()
     wait(app, lambda: w.bench.monitor is not None and w.bench.monitor.live.samples_written > 300)
+    w.bench.zero()
+    wait(app, lambda: w.checklist().ok)  # the pre-run checklist green: Start starts
     w.start_run()
     wait(app, lambda: w.presenter.state is RunState.RECORDING)
     live = heartbeat(LIVE_S)

@@ -12,3 +12,14 @@ def upward_zero_crossings(t: np.ndarray, z: np.ndarray) -> np.ndarray:
 def mean_period(t: np.ndarray, z: np.ndarray) -> float:
     crossings = upward_zero_crossings(t, z)
     return float(np.mean(np.diff(crossings)))
+
+
+def ready_to_start(qtbot, window, timeout: int = 15000) -> None:
+    """Once the idle monitor reads, zero the lasers (Zero lasers) and wait until the window's
+    pre-run checklist is all green (the bench judged at rest), as an operator does before
+    Start."""
+    bench = window.bench
+    qtbot.waitUntil(lambda: bench.monitor is not None and bench.monitor.device is not None
+                    and bench.monitor.live.samples_written > 300, timeout=timeout)
+    bench.zero_button.click()
+    qtbot.waitUntil(lambda: window.checklist().ok, timeout=timeout)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.helpers import ready_to_start
 from tests.needs import need_qt
 
 need_qt()
@@ -72,9 +73,7 @@ def type_into(qtbot, edit, text):
 
 def connect(qtbot, window):
     click(qtbot, window.bench.connect_button)
-    bench = window.bench
-    qtbot.waitUntil(lambda: bench.monitor is not None and bench.monitor.device is not None
-                    and bench.monitor.live.samples_written > 300, timeout=15000)
+    ready_to_start(qtbot, window)
 
 
 def messages(window):

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.helpers import ready_to_start
 from tests.needs import need_qt
 
 need_qt()
@@ -91,9 +92,7 @@ def make_window(qtbot, tmp_path, monkeypatch):
             qtbot.keyClick(window.run_controls.manual_release, QtCore.Qt.Key.Key_Space)
             assert window.run_controls.manual_release.isChecked()
         click(qtbot, window.bench.connect_button)
-        bench = window.bench
-        qtbot.waitUntil(lambda: bench.monitor is not None and bench.monitor.device is not None
-                        and bench.monitor.live.samples_written > 300, timeout=15000)
+        ready_to_start(qtbot, window)
         return window
 
     yield make

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers import ready_to_start
 from tests.needs import need_qt
 
 need_qt()
@@ -184,7 +185,7 @@ def test_a_review_during_a_simulated_run(qtbot, make_window, monkeypatch, tmp_pa
     window = make_window(BenchChoice(speed=20.0))
     tab = window.review_tab
     click(qtbot, window.bench.connect_button)
-    qtbot.waitUntil(window.run_controls.start_button.isEnabled, timeout=15000)
+    ready_to_start(qtbot, window)
     click(qtbot, window.run_controls.start_button)
     qtbot.waitUntil(lambda: window.presenter.state is RunState.RECORDING, timeout=30000)
     acq = window.acquisition

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.helpers import ready_to_start
 from tests.needs import need_qt
 
 need_qt()
@@ -100,14 +101,15 @@ def start_in_window(qtbot, w: MainWindow, protocol: Path, k_a: str) -> None:
     w.operator_panel.operator_edit.setText("A. Operator")
     w.operator_panel.note_edit.setText("same as the window")
     w.connect_bench()
-    qtbot.waitUntil(lambda: w.bench.monitor is not None and w.bench.monitor.device is not None,
-                    timeout=15000)
+    ready_to_start(qtbot, w)
     w.start_run()
 
 
 def comparable_summary(folder: Path) -> dict:
+    """summary.json without its times, its folder and the pre-run checklist (the window's
+    monitor checks what a headless run cannot)."""
     summary = json.loads((folder / "summary.json").read_text())
-    for key in ("started", "finished", "report"):
+    for key in ("started", "finished", "report", "checklist"):
         summary.pop(key)
     for protocol in summary["protocols"]:
         for rep in protocol["repetitions"]:
@@ -117,7 +119,9 @@ def comparable_summary(folder: Path) -> dict:
 
 
 def comparable_report(folder: Path) -> str:
+    """report.md without its times, its folder and its checklist line (as above)."""
     text = (folder / "report.md").read_text().replace(str(folder), "FOLDER")
+    text = re.sub(r"^Pre-run checklist at Start: .*$", "CHECKLIST", text, flags=re.MULTILINE)
     return re.sub(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\S*", "TIME", text)
 
 
@@ -141,6 +145,11 @@ def test_run_and_the_window_write_the_same(qtbot, window, protocol, tmp_path):
             assert (a.operator, a.note) == (b.operator, b.note) == ("A. Operator",
                                                                     "same as the window")
             assert np.array_equal(a.signal("z1"), b.signal("z1"))
+            # the one difference: the window's monitor checked what run cannot
+            assert [i.state.value for i in a.checklist.items] == [
+                "not checked", "not checked", "ok", "not checked"]
+            assert b.checklist.ok and all(i.state.value == "ok" for i in b.checklist.items)
+            assert not a.checklist.started_anyway and not b.checklist.started_anyway
     with open_recording(headless / "tmd_scatter_rep1.h5") as r1, \
             open_recording(headless / "tmd_scatter_rep2.h5") as r2:
         assert r1.bench_truth.mu != r2.bench_truth.mu  # mu drifts between the repetitions
@@ -197,8 +206,7 @@ def test_a_protocol_changed_on_disk_is_read_again_not_run(qtbot, window, protoco
     w = window()
     assert w.protocol_panel.load_file(protocol)
     w.connect_bench()
-    qtbot.waitUntil(lambda: w.bench.monitor is not None and w.bench.monitor.device is not None,
-                    timeout=15000)
+    ready_to_start(qtbot, w)
     protocol.write_text(PROTOCOL.replace("repetitions = 2", "repetitions = 3"))
     w.start_run()
     assert w.worker is None

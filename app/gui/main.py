@@ -65,13 +65,16 @@ def _wait(app: QtWidgets.QApplication, condition: Callable[[], bool], what: str,
 
 
 def _connect(app: QtWidgets.QApplication, window: MainWindow) -> None:
-    """Connect, read a while, zero the lasers."""
+    """Connect, read a while, zero the lasers, wait for the pre-run checklist to be green."""
     window.connect_bench()
     bench = window.bench
     _wait(app, lambda: bench.monitor is not None and bench.monitor.device is not None,
           "connecting", 30.0)
     _wait(app, lambda: bench.monitor.live.samples_written > 300, "reading", 30.0)
     bench.zero()
+    shown = window.checklist_panel
+    _wait(app, lambda: shown.checklist is not None and shown.checklist.ok,
+          "the pre-run checklist", 30.0)
 
 
 def _idle(app: QtWidgets.QApplication, window: MainWindow) -> None:

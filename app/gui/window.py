@@ -304,6 +304,7 @@ class MainWindow(QtWidgets.QMainWindow):
                                       if c not in protocol.required_sensors])
         if not self.bench.start(protocol, channels):
             return False
+        self._tensions = None  # the new monitor's come with its first reading
         self.setup_tab.live_values.set_channels(channels)
         return True
 
