@@ -16,10 +16,12 @@ def mean_period(t: np.ndarray, z: np.ndarray) -> float:
 
 def ready_to_start(qtbot, window, timeout: int = 15000) -> None:
     """Once the idle monitor reads, zero the lasers (Zero lasers) and wait until the window's
-    pre-run checklist is all green (the bench judged at rest), as an operator does before
-    Start."""
+    pre-run checklist is green but for the calibration (the bench judged at rest), as an
+    operator does before Start. A stale calibration (an NI bench file never calibrated) stays
+    red: such a test ticks "start anyway" itself."""
     bench = window.bench
     qtbot.waitUntil(lambda: bench.monitor is not None and bench.monitor.device is not None
                     and bench.monitor.live.samples_written > 300, timeout=timeout)
     bench.zero_button.click()
-    qtbot.waitUntil(lambda: window.checklist().ok, timeout=timeout)
+    qtbot.waitUntil(lambda: all(i.name == "calibration" for i in window.checklist().failed),
+                    timeout=timeout)

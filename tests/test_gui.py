@@ -71,9 +71,16 @@ def type_into(qtbot, edit, text):
     qtbot.keyClick(edit, ENTER)
 
 
-def connect(qtbot, window):
+def connect(qtbot, window, *, ready=True):
+    """Connect; ``ready``: then zero and wait for the checklist (``ready_to_start``), else
+    only until the monitor reads (a bench that is not left at rest)."""
     click(qtbot, window.bench.connect_button)
-    ready_to_start(qtbot, window)
+    if ready:
+        ready_to_start(qtbot, window)
+        return
+    bench = window.bench
+    qtbot.waitUntil(lambda: bench.monitor is not None and bench.monitor.device is not None
+                    and bench.monitor.live.samples_written > 300, timeout=15000)
 
 
 def messages(window):
@@ -338,12 +345,18 @@ def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_pa
         window = make_window(BenchChoice("ni", ni_grpc=server.address), bench_path=bench_file)
         assert "tension_4: nominal, never calibrated" in window.calibration_panel.label.text()
         assert "never calibrated" in window.calibration_panel.warning.text()
-        connect(qtbot, window)
+        connect(qtbot, window, ready=False)  # the server's bench is displaced: never at rest
         warned = []
         no = QtWidgets.QMessageBox.StandardButton.No
         monkeypatch.setattr(QtWidgets.QMessageBox, "warning",
                             lambda *a, **k: warned.append(a[2]) or no)
-        # an old calibration: asked, declined, not started
+        # an old calibration: a red item of the checklist, so Start does not start
+        click(qtbot, window.run_controls.start_button)
+        assert not warned and window.worker is None
+        assert "calibration, at rest); put them right" in messages(window)
+        # started anyway: asked once more, declined, not started
+        click(qtbot, window.checklist_panel.start_anyway)
+        assert window.checklist_panel.start_anyway.isChecked(), messages(window)
         click(qtbot, window.run_controls.start_button)
         assert warned and "never calibrated" in warned[0] and window.worker is None
         assert window.calibration_panel.shunt_button.isEnabled()

@@ -64,9 +64,16 @@ def click(qtbot, button):
     qtbot.mouseClick(button, LEFT)
 
 
-def connect(qtbot, window):
+def connect(qtbot, window, *, ready=True):
+    """Connect; ``ready``: then zero and wait for the checklist (``ready_to_start``), else
+    only until the monitor reads (a bench that is not left at rest)."""
     click(qtbot, window.bench.connect_button)
-    ready_to_start(qtbot, window)
+    if ready:
+        ready_to_start(qtbot, window)
+        return
+    bench = window.bench
+    qtbot.waitUntil(lambda: bench.monitor is not None and bench.monitor.device is not None
+                    and bench.monitor.live.samples_written > 300, timeout=15000)
 
 
 def rendered(html: str) -> str:
@@ -286,7 +293,7 @@ def test_a_shunt_check_shows_in_the_calibration_panel(qtbot, make_window, tmp_pa
         window = make_window(BenchChoice("ni", ni_grpc=server.address), bench_path=bench_file)
         panel = window.calibration_panel
         assert "shunt check" not in panel.label.text()
-        connect(qtbot, window)
+        connect(qtbot, window, ready=False)  # no run: the monitor reading is enough
         click(qtbot, panel.shunt_button)
         qtbot.waitUntil(lambda: "calibration written" in window.messages.toPlainText(),
                         timeout=30000)

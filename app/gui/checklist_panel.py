@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from PySide6 import QtWidgets
+from PySide6 import QtCore, QtWidgets
 
 from app.gui import presenter as say
 from app.gui.builders import ElidedLabel
@@ -28,7 +28,8 @@ class ChecklistPanel(QtWidgets.QGroupBox):
         self.start_anyway.setObjectName("start_anyway")
         self.start_anyway.setToolTip("Start with an item not ok; every recording of the run, "
                                      "report.md and summary.json say so")
-        layout.addWidget(self.start_anyway)
+        layout.addWidget(self.start_anyway, 0, QtCore.Qt.AlignmentFlag.AlignLeft)  # its box
+        # and words are where it is clicked
         self.checklist: Checklist | None = None
 
     def show_checklist(self, checklist: Checklist) -> None:

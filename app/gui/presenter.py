@@ -641,7 +641,7 @@ def checklist_colour(item: ChecklistItem) -> str:
     return PASS_COLOUR if item.state is ItemState.OK else ERROR_COLOUR
 
 
-START_ANYWAY = "start anyway (recorded in every recording and the report)"
+START_ANYWAY = "start anyway (recorded)"
 
 
 def checklist_refused(checklist: Checklist) -> str:

@@ -118,6 +118,7 @@ class PretensionView(QtWidgets.QWidget):
         self.tolerance = 0.0
         self.tolerance_label = QtWidgets.QLabel("")
         self.tolerance_label.setObjectName("pretension_tolerance")
+        self.tolerance_label.setWordWrap(True)
         layout.addWidget(self.tolerance_label, 0, 0, 1, 2)
         self.tiles: list[QtWidgets.QLabel] = []
         names = ("corner 1 (upper)", "corner 2 (upper)", "corner 3 (lower)", "corner 4 (lower)")

@@ -436,9 +436,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.message(say.changed_on_disk(protocol), error=True)
             self._start_monitor()
             return
-        confirmed = checklist.started_anyway and any(i.name == "calibration"
-                                                      for i in checklist.failed)
-        if prepared.calibration_warning and not confirmed and not self._confirm_calibration(
+        if prepared.calibration_warning and not self._confirm_calibration(
                 prepared.calibration_warning):
             self.message("not started: the calibration is too old")
             self._start_monitor()
