@@ -248,6 +248,7 @@ def test_tests_that_miss_their_criterion_fail_overall(qtbot, make_window):
         assert tile.text().startswith(f"Test {k}\nFAIL\nsettling ")
         assert say.WARN_COLOUR in tile.styleSheet() and ">= 3 s" in tile.toolTip()
     # a new run starts with fresh tiles and the overall verdict to come
+    ready_to_start(qtbot, window)  # the monitor reads again after the run: zero again
     click(qtbot, window.run_controls.start_button)
     assert tiles(window)[1] == "Test 2\nto come"
     assert p.overall.text() == "overall verdict\nafter the last test"
