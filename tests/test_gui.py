@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.helpers import ready_to_start
 from tests.needs import need_qt
 
 need_qt()
@@ -67,8 +68,13 @@ def type_into(qtbot, edit, text):
     qtbot.keyClick(edit, ENTER)
 
 
-def connect(qtbot, window):
+def connect(qtbot, window, *, ready=True):
+    """Connect; ``ready``: then zero and wait for the checklist (``ready_to_start``), else
+    only until the monitor reads (a bench that is not left at rest)."""
     click(qtbot, window.bench.connect_button)
+    if ready:
+        ready_to_start(qtbot, window)
+        return
     bench = window.bench
     qtbot.waitUntil(lambda: bench.monitor is not None and bench.monitor.device is not None
                     and bench.monitor.live.samples_written > 300, timeout=15000)
@@ -336,12 +342,18 @@ def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_pa
         window = make_window(BenchChoice("ni", ni_grpc=server.address), bench_path=bench_file)
         assert "tension_4: nominal, never calibrated" in window.calibration_panel.label.text()
         assert "never calibrated" in window.calibration_panel.warning.text()
-        connect(qtbot, window)
+        connect(qtbot, window, ready=False)  # the server's bench is displaced: never at rest
         warned = []
         no = QtWidgets.QMessageBox.StandardButton.No
         monkeypatch.setattr(QtWidgets.QMessageBox, "warning",
                             lambda *a, **k: warned.append(a[2]) or no)
-        # an old calibration: asked, declined, not started
+        # an old calibration: a red item of the checklist, so Start does not start
+        click(qtbot, window.run_controls.start_button)
+        assert not warned and window.worker is None
+        assert "calibration, at rest); put them right" in messages(window)
+        # started anyway: asked once more, declined, not started
+        click(qtbot, window.checklist_panel.start_anyway)
+        assert window.checklist_panel.start_anyway.isChecked(), messages(window)
         click(qtbot, window.run_controls.start_button)
         assert warned and "never calibrated" in warned[0] and window.worker is None
         assert window.calibration_panel.shunt_button.isEnabled()
@@ -428,6 +440,6 @@ def test_a_reading_at_zero_is_never_shown_as_minus_zero(qtbot):
     assert gauge.format().startswith("z1 = +0.00 mm")
     tiles = PretensionView()
     qtbot.addWidget(tiles)
-    tiles.set_targets(np.array([26.8, 26.8, 20.0, 20.0]), "")
+    tiles.set_targets(np.array([26.8, 26.8, 20.0, 20.0]), "", 0.025, "")
     tiles.show_tensions(np.array([26.799, 26.8, 20.0, 20.004]))
     assert "+0.00 N)" in tiles.tiles[0].text() and "-0.00" not in tiles.tiles[0].text()

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.helpers import ready_to_start
 from tests.needs import need_qt
 
 need_qt()
@@ -91,9 +92,7 @@ def make_window(qtbot, tmp_path, monkeypatch):
             qtbot.keyClick(window.run_controls.manual_release, QtCore.Qt.Key.Key_Space)
             assert window.run_controls.manual_release.isChecked()
         click(qtbot, window.bench.connect_button)
-        bench = window.bench
-        qtbot.waitUntil(lambda: bench.monitor is not None and bench.monitor.device is not None
-                        and bench.monitor.live.samples_written > 300, timeout=15000)
+        ready_to_start(qtbot, window)
         return window
 
     return make
@@ -248,6 +247,7 @@ def test_tests_that_miss_their_criterion_fail_overall(qtbot, make_window):
         assert tile.text().startswith(f"Test {k}\nFAIL\nsettling ")
         assert say.WARN_COLOUR in tile.styleSheet() and ">= 3 s" in tile.toolTip()
     # a new run starts with fresh tiles and the overall verdict to come
+    ready_to_start(qtbot, window)  # the monitor reads again after the run: zero again
     click(qtbot, window.run_controls.start_button)
     assert tiles(window)[1] == "Test 2\nto come"
     assert p.overall.text() == "overall verdict\nafter the last test"
