@@ -12,6 +12,7 @@ Points are evaluated in chunks (one task a chunk) so that a task is about a seco
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import math
 import time
@@ -134,6 +135,13 @@ class SweepResult:
     elapsed_s: float = field(default=0.0, compare=False)
     """Wall time of the computation that produced the result (s)."""
 
+    def __post_init__(self) -> None:
+        # a result owns writable arrays of its own: ``store`` fills them in place, whatever
+        # handed them in (a file reader's read-only views, say)
+        for name, dtype in (("settling_time_s", np.float64), ("status", np.int8),
+                            ("switches", np.int64), ("damper_share", np.float64)):
+            object.__setattr__(self, name, np.array(getattr(self, name), dtype=dtype))
+
     @classmethod
     def empty(cls, spec: SweepSpec) -> SweepResult:
         return cls(spec, np.full(spec.shape, np.nan),
@@ -200,6 +208,10 @@ def _chunks(indices: np.ndarray, size: int) -> list[np.ndarray]:
 
 Progress = Callable[[int, int, float], None]
 """``progress(points done, points in the grid, seconds elapsed)``."""
+StopRequests = Callable[[], int]
+"""How many times the user asked to stop so far (a signal handler's count): polled."""
+POLL_SECONDS = 0.2
+"""How often a sweep on an executor looks at its stop requests."""
 
 
 def run_sweep(
@@ -210,18 +222,25 @@ def run_sweep(
     workers: int = 1,
     points_per_task: int | None = None,
     progress: Progress | None = None,
+    stops: StopRequests | None = None,
 ) -> SweepResult:
     """Compute every pending point of ``result`` (a new one by default) and return it.
 
     ``executor``: any ``concurrent.futures.Executor`` (a process pool, a Dask client's
     executor, ...); None evaluates in this process. ``workers`` is only used to size chunks.
-    On KeyboardInterrupt the tasks not started are cancelled, those running are awaited (up to
-    GRACE_SECONDS) and stored, and the interrupt propagates: ``result`` keeps every point
-    computed.
+
+    Stopping keeps every point computed in ``result`` (the others stay pending, and a later
+    call completes them). ``stops``, a cooperative stop: at the first request no task starts
+    any more and the running ones are awaited (up to GRACE_SECONDS) and stored; a second
+    request stops that wait; the result is returned (not ``complete``). Without ``stops``, on
+    KeyboardInterrupt the same happens and the interrupt propagates. When a task fails (its
+    worker process died: ``BrokenExecutor``), the points of every task that finished are
+    stored, the others cancelled, and its error propagates.
     """
     result = SweepResult.empty(spec) if result is None else result
     if result.spec != spec:
         raise GridError("the partial result belongs to another sweep")
+    requests: StopRequests = stops if stops is not None else (lambda: 0)
     start = time.perf_counter()
     pending = result.pending
     done = spec.size - pending.size
@@ -229,6 +248,9 @@ def run_sweep(
     def report() -> None:
         if progress is not None:
             progress(done, spec.size, time.perf_counter() - start)
+
+    def timed() -> SweepResult:
+        return result.with_elapsed(time.perf_counter() - start)
 
     report()
     if pending.size == 0:
@@ -247,34 +269,56 @@ def run_sweep(
     chunks = _chunks(pending, points_per_task)
     if executor is None:
         for chunk in chunks:
+            if requests():
+                break
             for point in evaluate_chunk(spec, chunk):
                 result.store(point)
             done += chunk.size
             report()
-        return result.with_elapsed(time.perf_counter() - start)
+        return timed()
 
     futures: set[Future] = {executor.submit(evaluate_chunk, spec, chunk) for chunk in chunks}
 
-    def collect(finished: set[Future]) -> None:
+    def collect(finished: set[Future]) -> BaseException | None:
+        """Store the points of the tasks in ``finished`` that succeeded; the first failure."""
         nonlocal done
+        failure = None
         for future in finished:
+            if future.cancelled():
+                continue
+            error = future.exception()
+            if error is not None:
+                failure = failure or error
+                continue
             points = future.result()
             for point in points:
                 result.store(point)
             done += len(points)
         report()
+        return failure
+
+    def wind_down(running: set[Future], first_request: int) -> None:
+        """Await the running tasks (GRACE_SECONDS at most, until a further stop request)."""
+        deadline = time.monotonic() + GRACE_SECONDS
+        while running and requests() <= first_request and time.monotonic() < deadline:
+            finished, running = wait(running, timeout=POLL_SECONDS)
+            collect(finished)
 
     try:
-        while futures:
-            finished, futures = wait(futures, return_when=FIRST_COMPLETED)
-            collect(finished)
+        while futures and not requests():
+            finished, futures = wait(futures, timeout=POLL_SECONDS,
+                                     return_when=FIRST_COMPLETED)
+            failure = collect(finished)
+            if failure is not None:  # a task failed (a worker process died, ...)
+                collect({f for f in futures if f.done()})
+                for future in futures:
+                    future.cancel()
+                raise failure
     except KeyboardInterrupt:
         running = {f for f in futures if not f.cancel()}
-        try:
-            finished, _ = wait(running, timeout=GRACE_SECONDS)
-            collect({f for f in finished if not f.cancelled() and f.exception() is None})
-        except KeyboardInterrupt:
-            pass
+        with contextlib.suppress(KeyboardInterrupt):
+            wind_down(running, requests())
         raise
-    return result.with_elapsed(time.perf_counter() - start)
-
+    if futures:  # a stop request
+        wind_down({f for f in futures if not f.cancel()}, requests())
+    return timed()

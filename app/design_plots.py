@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib
@@ -13,6 +14,7 @@ from matplotlib.colors import ListedColormap
 
 from analysis import Parameters
 from analysis.sweep import PointStatus, SweepResult
+from app.outputs import ClaimedFile
 
 
 def _label(name: str) -> str:
@@ -30,9 +32,10 @@ def _edges(values: np.ndarray, log: bool) -> np.ndarray:
     return np.exp(edges) if log else edges
 
 
-def plot_sweep(path: Path, result: SweepResult, title: str) -> Path:
-    """Heat map (two axes) or line (one axis) of the settling time; Table 1's point marked,
-    points that never settled grey (2-D) or crossed (1-D), pending ones blank."""
+def plot_sweep(file: ClaimedFile, result: SweepResult, title: str) -> Path:
+    """Heat map (two axes) or line (one axis) of the settling time into the claimed ``file``
+    (format from its extension, written whole); Table 1's point marked, points that never
+    settled grey (2-D) or crossed (1-D), pending ones blank."""
     spec = result.spec
     table1 = Parameters()
     fig, ax = plt.subplots(figsize=(6.4, 4.8), constrained_layout=True)
@@ -75,6 +78,9 @@ def plot_sweep(path: Path, result: SweepResult, title: str) -> Path:
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="best", fontsize=8)
     ax.set_title(title, fontsize=10)
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    image = io.BytesIO()
+    try:
+        fig.savefig(image, format=file.path.suffix.lstrip(".").lower(), dpi=80)
+    finally:
+        plt.close(fig)
+    return file.write(image.getvalue())

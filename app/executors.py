@@ -8,9 +8,10 @@ written once. ``ExecutorChoice(scheduler="tcp://host:8786")`` uses a running clu
 from __future__ import annotations
 
 import signal
+import threading
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor
-from contextlib import contextmanager
+from concurrent.futures import BrokenExecutor, Executor, ProcessPoolExecutor
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -62,6 +63,41 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _second_interrupt_ignored():
+    """While a pool winds down after Ctrl-C: a second Ctrl-C, raised in the middle of its
+    locks, would leave one held (a hang, or 'release unlocked lock'); it is ignored instead.
+    Only where Ctrl-C raises KeyboardInterrupt (a cooperative handler is left alone)."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        return nullcontext()
+    return _interrupts_ignored()
+
+
+@contextmanager
+def _interrupts_ignored() -> Iterator[None]:
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def run_with_workers(choice: ExecutorChoice, work: Callable[[Workers], T], *,
+                     lost: Callable[[BrokenExecutor], None] | None = None) -> T:
+    """``work(workers)`` on the executor of ``choice``, shut down after. When a worker process
+    dies (killed, out of memory: the pool breaks), ``lost(error)`` is told and ``work`` runs
+    once more, on a fresh executor: it must then do only what is left (a sweep keeps its
+    computed points). A second death raises its BrokenExecutor."""
+    try:
+        with open_executor(choice) as workers:
+            return work(workers)
+    except BrokenExecutor as error:
+        if lost is not None:
+            lost(error)
+    with open_executor(choice) as workers:
+        return work(workers)
+
+
 @contextmanager
 def open_executor(choice: ExecutorChoice) -> Iterator[Workers]:
     """The executor of ``choice`` (none for ``choice.in_process``), shut down on leaving.
@@ -70,9 +106,14 @@ def open_executor(choice: ExecutorChoice) -> Iterator[Workers]:
         yield Workers(None, 1)
         return
     if choice.scheduler is None and not choice.local_dask:
-        with ProcessPoolExecutor(max_workers=choice.workers,
-                                 initializer=_ignore_interrupts) as pool:
+        pool = ProcessPoolExecutor(max_workers=choice.workers, initializer=_ignore_interrupts)
+        try:
             yield Workers(pool, choice.workers)
+        except BaseException:
+            with _second_interrupt_ignored():
+                pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
         return
     try:
         from dask.distributed import Client, LocalCluster

@@ -5,13 +5,17 @@ have a name and a known format, and its folder must exist and be writable; a fol
 fills (``run --out``, ``analyze --plots``) is claimed atomically, so that two processes never write
 into the same one. A path that breaks the rule is a ``UsageError`` naming the flag. Files are then
 created with ``open(..., "x")`` (:func:`create`), which fails rather than replace a file that
-appeared in the meantime.
+appeared in the meantime. Results written at the end of a long computation (sweep files, their
+plots) are claimed at the start instead (:func:`claim_new_file`: an empty placeholder created
+exclusively), so that of two processes given the same path exactly one computes, and written
+whole at the end (:meth:`ClaimedFile.write`).
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import os
+import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -129,6 +133,83 @@ def claim_default_folder(parent: Path, prefix: str) -> ClaimedFolder:
             raise UsageError(f"cannot create {path}: {err.strerror or err}") from None
         return ClaimedFolder(claim_folder(path, "--out").path, created=True)
     raise UsageError(f"{parent}: {MAX_DEFAULT_ATTEMPTS} folders {prefix}-{stamp}* exist already")
+
+
+@dataclass(frozen=True)
+class ClaimedFile:
+    """An output file this process owns: its placeholder (a new claim) or the file as it was
+    when claimed (a file to complete, ``sweep --resume``)."""
+
+    path: Path
+    identity: tuple[int, int]
+    """(device, inode) of the file claimed; :meth:`write` replaces only that file."""
+    new: bool
+    """True when the claim created the (empty) placeholder."""
+
+    def write(self, data: bytes) -> Path:
+        """Put ``data`` at ``path``, whole: written to a temporary file in the same folder,
+        flushed to disk, then renamed over the claimed file (never over another one: a file
+        that replaced the claim meanwhile is kept and FileExistsError raised). On an OSError
+        (disk full, ...) the temporary file is removed and the claimed file left as it was."""
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part",
+                                   dir=self.path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                umask = os.umask(0)
+                os.umask(umask)
+                os.fchmod(f.fileno(), 0o666 & ~umask)  # as an ordinary file, not mkstemp's 0600
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            if not self.holds():
+                raise FileExistsError(f"{self.path} was replaced by another process; kept")
+            os.replace(tmp, self.path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return self.path
+
+    def holds(self) -> bool:
+        """Whether ``path`` is still the file this claim took."""
+        try:
+            st = os.lstat(self.path)
+        except FileNotFoundError:
+            return False
+        return (st.st_dev, st.st_ino) == self.identity
+
+    def release(self) -> None:
+        """Remove the placeholder of a new claim that was never written."""
+        if self.new and self.holds() and os.lstat(self.path).st_size == 0:
+            self.path.unlink()
+
+
+def claim_new_file(path: Path, flag: str, formats: tuple[str, ...]) -> ClaimedFile:
+    """Claim a new output file: :func:`check_new_file`, then its placeholder created
+    exclusively, so that of two processes claiming ``path`` exactly one succeeds (the other
+    gets a UsageError naming ``flag`` and the path)."""
+    check_new_file(path, flag, formats)
+    shown = f"{flag} {str(path)!r}"
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+    except FileExistsError:
+        raise UsageError(f"{shown}: already exists (another process claimed it just now; "
+                         "nothing is overwritten)") from None
+    except OSError as err:
+        raise UsageError(f"{shown}: cannot be created: {err.strerror or err}") from None
+    st = os.fstat(fd)
+    os.close(fd)
+    return ClaimedFile(path, (st.st_dev, st.st_ino), new=True)
+
+
+def claim_existing_file(path: Path, flag: str) -> ClaimedFile:
+    """Claim an existing file to write it back completed: its folder must be writable (the
+    new content is renamed over it), checked before any computing."""
+    shown = f"{flag} {str(path)!r}"
+    _check_folder_writable(path.parent, shown)
+    if not os.access(path, os.R_OK):
+        raise UsageError(f"{shown}: is not readable")
+    st = os.lstat(path)
+    return ClaimedFile(path, (st.st_dev, st.st_ino), new=False)
 
 
 @contextmanager

@@ -13,14 +13,14 @@ HDF5 layout::
       sweep/                    NXcollection: spec (JSON), model, release, band, duration, ...
 
 CSV: a first line ``# cdpr-bench sweep {spec JSON}``, then one row per point.
-Files are written under a temporary name and renamed, so a file is always whole.
+Files are made in memory, written under a temporary name and renamed over their claim
+(``app.outputs.ClaimedFile``), so a file is always whole and never replaces another.
 """
 
 from __future__ import annotations
 
+import io
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import h5py
@@ -29,6 +29,7 @@ import numpy as np
 from analysis import Parameters
 from analysis.sweep import PointStatus, SweepResult, SweepSpec
 from app import __version__
+from app.outputs import ClaimedFile
 
 CSV_MARK = "# cdpr-bench sweep "
 SUFFIXES = {".h5": "hdf5", ".hdf5": "hdf5", ".nxs": "hdf5", ".csv": "csv"}
@@ -39,27 +40,15 @@ def format_of(path: Path) -> str | None:
     return SUFFIXES.get(path.suffix.lower())
 
 
-def _atomic(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        os.chmod(tmp, 0o666 & ~umask)  # as an ordinary new file, not mkstemp's 0600
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_sweep(path: Path, result: SweepResult, source: str | None = None) -> Path:
-    """Write ``result`` to ``path`` (format by suffix); ``source`` names a parameters file."""
-    if format_of(path) == "csv":
-        _atomic(path, lambda tmp: _write_csv(tmp, result, source))
+def write_sweep(file: ClaimedFile, result: SweepResult, source: str | None = None) -> Path:
+    """Write ``result`` into the claimed ``file`` (format by suffix), whole; ``source`` names a
+    parameters file. The file is made in memory first, so a full disk is one OSError at the
+    write and the claimed file stays as it was."""
+    if format_of(file.path) == "csv":
+        data = _csv_bytes(result, source)
     else:
-        _atomic(path, lambda tmp: _write_hdf5(tmp, result, source))
-    return path
+        data = _hdf5_bytes(result, source)
+    return file.write(data)
 
 
 def read_sweep(path: Path) -> tuple[SweepResult, str | None]:
@@ -75,9 +64,10 @@ def _meta(result: SweepResult, source: str | None) -> dict[str, object]:
             "elapsed_s": result.elapsed_s}
 
 
-def _write_hdf5(path: Path, result: SweepResult, source: str | None) -> None:
+def _hdf5_bytes(result: SweepResult, source: str | None) -> bytes:
     spec = result.spec
-    with h5py.File(path, "w") as f:
+    image = io.BytesIO()
+    with h5py.File(image, "w") as f:
         f.attrs.update(default="entry", creator=f"cdpr-bench {__version__}")
         entry = f.create_group("entry")
         entry.attrs.update(NX_class="NXentry", default="settling")
@@ -119,6 +109,7 @@ def _write_hdf5(path: Path, result: SweepResult, source: str | None) -> None:
         sweep["duration"].attrs["units"] = "s"
         sweep["rate"] = spec.rate
         sweep["rate"].attrs["units"] = "Hz"
+    return image.getvalue()
 
 
 def _read_hdf5(path: Path) -> tuple[SweepResult, str | None]:
@@ -132,7 +123,7 @@ def _read_hdf5(path: Path) -> tuple[SweepResult, str | None]:
     return result, source
 
 
-def _write_csv(path: Path, result: SweepResult, source: str | None) -> None:
+def _csv_bytes(result: SweepResult, source: str | None) -> bytes:
     import pandas as pd
 
     spec = result.spec
@@ -144,9 +135,10 @@ def _write_csv(path: Path, result: SweepResult, source: str | None) -> None:
         stick_slip_switches=result.switches.ravel(),
         damper_dissipation_share=result.damper_share.ravel(),
     )
-    with path.open("w", encoding="utf-8", newline="") as out:
-        out.write(CSV_MARK + json.dumps(_meta(result, source)) + "\n")
-        pd.DataFrame(columns).to_csv(out, index=False, float_format="%.17g")
+    out = io.StringIO(newline="")
+    out.write(CSV_MARK + json.dumps(_meta(result, source)) + "\n")
+    pd.DataFrame(columns).to_csv(out, index=False, float_format="%.17g")
+    return out.getvalue().encode("utf-8")
 
 
 def _read_csv(path: Path) -> tuple[SweepResult, str | None]:

@@ -17,6 +17,8 @@ from analysis.grid import GridAxis, GridError
 from analysis.simulation import simulate_tally
 from analysis.sweep import PointStatus, SweepResult, SweepSpec, run_sweep
 from app.cli.main import main
+from app.cli.commands.sweep import RESULT_FORMATS
+from app.outputs import claim_new_file
 from app.sweep_file import read_sweep, write_sweep
 from tests.needs import need
 
@@ -102,7 +104,7 @@ def test_files_keep_every_number_and_the_nexus_layout(small_result, tmp_path):
     for k in range(3):
         partial.store(_point(small_result, k))
     for name in ("s.h5", "s.csv"):
-        path = write_sweep(tmp_path / name, partial, "ident.json")
+        path = new_sweep_file(tmp_path / name, partial, "ident.json")
         back, source = read_sweep(path)
         assert source == "ident.json" and back.spec == SMALL
         np.testing.assert_array_equal(back.status, partial.status)
@@ -110,6 +112,8 @@ def test_files_keep_every_number_and_the_nexus_layout(small_result, tmp_path):
         np.testing.assert_array_equal(back.settling_time_s, partial.settling_time_s)
         np.testing.assert_array_equal(back.damper_share, partial.damper_share)
         assert back.pending.size == SMALL.size - 3
+        back.store(_point(small_result, 3))  # what --resume does with it
+        assert back.pending.size == SMALL.size - 4
     with h5py.File(tmp_path / "s.h5") as f:
         assert f.attrs["default"] == "entry" and f["entry"].attrs["default"] == "settling"
         data = f["entry/settling"]
@@ -118,6 +122,10 @@ def test_files_keep_every_number_and_the_nexus_layout(small_result, tmp_path):
         assert data.attrs["k_a_indices"] == 1 and data["k_a"].attrs["units"] == "N/m"
         assert set(f["entry/parameters"]) == set(Parameters.names())
         assert f["entry/parameters/mu"][()] == 0.1
+
+
+def new_sweep_file(path, result, source=None):
+    return write_sweep(claim_new_file(path, "--out", RESULT_FORMATS), result, source)
 
 
 def _point(result, k):
@@ -254,7 +262,7 @@ def test_z0_has_the_bound_and_the_mm_hint_of_simulate(command, z0, message, caps
 
 def test_resuming_a_complete_sweep_prints_strict_json(small_result, tmp_path, capsys):
     """Nothing left to compute: no rate (not 'Infinity', which is not JSON)."""
-    path = write_sweep(tmp_path / "done.h5", small_result)
+    path = new_sweep_file(tmp_path / "done.h5", small_result)
     assert main(["sweep", "--resume", str(path), "--json"]) == 0
 
     def refuse(name):

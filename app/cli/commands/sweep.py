@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 from pathlib import Path
 
@@ -18,11 +17,18 @@ from app.cli.study_options import (
     base_parameters,
     check_study_options,
 )
-from app.errors import EXIT_ABORTED, EXIT_OK, UsageError
-from app.executors import open_executor
-from app.outputs import PLOT_FORMATS, check_new_file
+from app.cli.terminal import stop_on_signals
+from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
+from app.executors import run_with_workers
+from app.outputs import (
+    PLOT_FORMATS,
+    ClaimedFile,
+    check_new_file,
+    claim_existing_file,
+    claim_new_file,
+)
 
-RESULT_SUFFIXES = (".h5", ".hdf5", ".nxs", ".csv")
+RESULT_FORMATS = ("h5", "hdf5", "nxs", "csv")
 MAX_POINTS_PER_TASK = 10_000
 
 
@@ -114,69 +120,121 @@ def _point_label(spec, p) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from analysis.sweep import SweepResult, run_sweep
-    from analysis.sweep_summary import summarise_sweep
-    from app.sweep_file import write_sweep
-
     where = executor_choice(args)
     if args.points_per_task is not None and not 1 <= args.points_per_task <= MAX_POINTS_PER_TASK:
         raise UsageError(f"--points-per-task {args.points_per_task}: must be from 1 to "
                          f"{MAX_POINTS_PER_TASK}")
     if args.plot is not None:
         check_new_file(args.plot, "--plot", PLOT_FORMATS)
+    claims: list[ClaimedFile] = []
+    try:
+        return _run(args, where, claims)
+    finally:
+        for claim in claims:  # the placeholders of files never written
+            claim.release()
+
+
+def _run(args: argparse.Namespace, where, claims: list[ClaimedFile]) -> int:
+    from analysis.sweep import SweepResult
+    from analysis.sweep_summary import summarise_sweep
+    from app.sweep_file import write_sweep
+
     identified = None
     if args.resume is not None:
         partial, source = _resume(args)
-        spec, out = partial.spec, args.resume
+        spec = partial.spec
+        claims.append(claim_existing_file(args.resume, "--resume"))
     else:
         check_study_options(args)
         if args.out is not None:
-            check_new_file(args.out, "--out", tuple(x.lstrip(".") for x in RESULT_SUFFIXES))
+            check_new_file(args.out, "--out", RESULT_FORMATS)
         spec, identified = _spec_from_args(args)
         partial = SweepResult.empty(spec)
-        out = args.out
         source = str(args.parameters) if args.parameters is not None else None
-
-    from app.cli.terminal import CountProgress
-
-    bar = CountProgress("points", force=args.progress)
-    to_compute = partial.pending.size
-    interrupted = False
-    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
-    try:
-        with open_executor(where) as workers:
-            result = run_sweep(spec, workers.executor, result=partial, workers=workers.count,
-                               points_per_task=args.points_per_task, progress=bar)
-    except KeyboardInterrupt:
-        interrupted, result = True, partial
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        bar.finish()
-    if out is not None:
-        write_sweep(out, result, source)
-    if interrupted:
-        done = spec.size - result.pending.size
-        where = (f"written to {out}; complete it with: cdpr-bench sweep --resume {out}"
-                 if out is not None else "not written (no --out)")
-        print(f"cdpr-bench sweep: interrupted after {done} of {spec.size} points, {where}",
-              file=sys.stderr)
-        return EXIT_ABORTED
+        if args.out is not None:
+            claims.append(claim_new_file(args.out, "--out", RESULT_FORMATS))
+    out = claims[0] if claims else None
+    plot = None
     if args.plot is not None:
-        from app.design_plots import plot_sweep
+        plot = claim_new_file(args.plot, "--plot", PLOT_FORMATS)
+        claims.append(plot)
 
-        names = " x ".join(a.name for a in spec.axes)
-        plot_sweep(args.plot, result, f"{spec.model.value.upper()}: settling time over {names}"
-                   f" (band {spec.band:.0%}, z1(0) = {spec.z1_0 * 1e3:g} mm)")
+    to_compute = partial.pending.size
+    with stop_on_signals(lambda: None) as signals:  # nothing below is cut by a signal
+        result, lost = _compute(args, where, partial, signals)
+        done = spec.size - result.pending.size
+        if out is not None:
+            try:
+                write_sweep(out, result, source)
+            except OSError as err:
+                kept = (f"; {out.path} keeps what it held before" if not out.new else "")
+                _say(f"cannot write {out.path}: {err.strerror or err}; the {done} of "
+                     f"{spec.size} points computed are lost{kept}")
+                return EXIT_FAILED
+        saved = (f"written to {out.path}; complete it with: cdpr-bench sweep --resume "
+                 f"{out.path}" if out is not None else "not written (no --out)")
+        if lost is not None:
+            _say(f"a worker process died again in a fresh pool (killed, or out of memory?): "
+                 f"{done} of {spec.size} points computed, {saved}")
+            return EXIT_FAILED
+        if signals and not result.complete:
+            _say(f"interrupted after {done} of {spec.size} points, {saved}")
+            return EXIT_ABORTED
+        if plot is not None:
+            from app.design_plots import plot_sweep
+
+            names = " x ".join(a.name for a in spec.axes)
+            try:
+                plot_sweep(plot, result, f"{spec.model.value.upper()}: settling time over "
+                           f"{names} (band {spec.band:.0%}, z1(0) = {spec.z1_0 * 1e3:g} mm)")
+            except OSError as err:
+                _say(f"cannot write {plot.path}: {err.strerror or err} (the results are "
+                     f"{'in ' + str(out.path) if out is not None else 'not written: no --out'})")
+                return EXIT_FAILED
 
     summary = summarise_sweep(result, computed=to_compute, identified=identified,
                               samples=args.samples)
-    files = {"parameters_file": source, "out": None if out is None else str(out),
-             "plot": None if args.plot is None else str(args.plot)}
+    files = {"parameters_file": source, "out": None if out is None else str(out.path),
+             "plot": None if plot is None else str(plot.path)}
     if args.json:
         print(json.dumps(_summary_data(result, summary, files), indent=2))
     else:
         _print_summary(result, summary, files)
     return EXIT_OK
+
+
+def _compute(args: argparse.Namespace, where, partial, signals: list[str]):
+    """The sweep's pending points on the executor of ``where``, until done or a stop signal;
+    a worker process that dies costs a retry in a fresh pool (its chunk's points computed
+    again). Returns the result (``partial``, filled in) and the BrokenExecutor of a second
+    death, if any."""
+    from concurrent.futures import BrokenExecutor
+
+    from analysis.sweep import run_sweep
+    from app.cli.terminal import CountProgress, warn
+
+    bar = CountProgress("points", force=args.progress)
+
+    def work(workers):
+        return run_sweep(partial.spec, workers.executor, result=partial, workers=workers.count,
+                         points_per_task=args.points_per_task, progress=bar,
+                         stops=lambda: len(signals))
+
+    def lost(_error) -> None:
+        bar.finish()
+        warn("a worker process died (killed, or out of memory?); the points it was computing "
+             "are computed again in a fresh pool")
+
+    try:
+        return run_with_workers(where, work, lost=lost), None
+    except BrokenExecutor as error:
+        return partial, error
+    finally:
+        bar.finish()
+
+
+def _say(text: str) -> None:
+    print(f"cdpr-bench sweep: {text}", file=sys.stderr)
 
 
 def _summary_data(result, summary, files: dict[str, str | None]) -> dict:
