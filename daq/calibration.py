@@ -44,7 +44,8 @@ import json
 import math
 import os
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -72,6 +73,8 @@ MAX_TARE_FRACTION = 0.10
 """A tare is refused when a cell's mean (a zero balance is a few % of the rated output; a
 loaded cable is far more) or its spread (a cable still moving) exceeds this fraction of the
 cell's rated output: the cables are not slack."""
+MAX_BACKUPS_PER_SECOND = 100
+"""Saves of one bench file within one second (each keeps its own backup)."""
 
 
 @runtime_checkable
@@ -470,39 +473,79 @@ def save(bench_path: Path, result: CalibrationResult, *,
          now: dt.datetime | None = None) -> SavedCalibration:
     """Write ``result`` into the bench file (see the module docstring); returns what was done.
 
-    The new file is checked by loading it as a channel map before it replaces the old one."""
+    Saves from several processes at once are taken one after the other: each holds the bench
+    file's lock (:func:`_bench_file_locked`) while it reads the file, adds its entries and
+    replaces it, so every save's history is kept. The new file is checked by loading it as a
+    channel map before it replaces the old one."""
     path = Path(bench_path)
-    text = path.read_text(encoding="utf-8")
-    head, calibration = _split(text, path)
-    current = {k: dict(v) for k, v in calibration.items() if k != "history"}
-    rows = [dict(r) for r in calibration.get("history", [])]
-    entries = _entries(result)
-    for entry in entries:
-        keys = _CURRENT_KEYS.get(entry.method)
-        if keys is not None:
-            current[entry.channel] = {"method": entry.method, "date": entry.date,
-                                      **{k: entry.values[k] for k in keys}}
-        row = {"channel": entry.channel, "method": entry.method, "date": entry.date,
-               **entry.values}
-        if entry.previous:
-            row["previous"] = entry.previous
-        rows.append(row)
-    new_text = head + "\n" + _section(current, rows)
+    with _bench_file_locked(path):
+        text = path.read_text(encoding="utf-8")
+        head, calibration = _split(text, path)
+        current = {k: dict(v) for k, v in calibration.items() if k != "history"}
+        rows = [dict(r) for r in calibration.get("history", [])]
+        entries = _entries(result)
+        for entry in entries:
+            keys = _CURRENT_KEYS.get(entry.method)
+            if keys is not None:
+                current[entry.channel] = {"method": entry.method, "date": entry.date,
+                                          **{k: entry.values[k] for k in keys}}
+            row = {"channel": entry.channel, "method": entry.method, "date": entry.date,
+                   **entry.values}
+            if entry.previous:
+                row["previous"] = entry.previous
+            rows.append(row)
+        new_text = head + "\n" + _section(current, rows)
+        temporary = path.with_name(f".{path.name}.{os.getpid()}.new")
+        with temporary.open("x", encoding="utf-8") as handle:
+            handle.write(new_text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        try:
+            load_channel_map(temporary)
+            backup = _write_backup(path, text, now)
+            os.replace(temporary, path)
+        finally:
+            temporary.unlink(missing_ok=True)
+    return SavedCalibration(path, backup, tuple(entries))
+
+
+def _write_backup(path: Path, text: str, now: dt.datetime | None) -> Path:
+    """``text`` (the file before a save) as a new ``<file>.<UTC time>.bak`` beside ``path``
+    (``-2``, ``-3``, ... for several saves in one second)."""
     stamp = _utc(now).replace(":", "").replace("-", "")
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.new")
-    backup = path.with_name(f"{path.name}.{stamp}.bak")
-    with temporary.open("x", encoding="utf-8") as handle:
-        handle.write(new_text)
-        handle.flush()
-        os.fsync(handle.fileno())
-    try:
-        load_channel_map(temporary)
+    for attempt in range(1, MAX_BACKUPS_PER_SECOND + 1):
+        backup = path.with_name(f"{path.name}.{stamp}" + ("" if attempt == 1 else f"-{attempt}")
+                                + ".bak")
         try:
             with backup.open("x", encoding="utf-8") as handle:
                 handle.write(text)
+            return backup
         except FileExistsError:
-            raise ConfigurationError(f"{backup} exists: two calibrations in one second") from None
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
-    return SavedCalibration(path, backup, tuple(entries))
+            continue
+    raise ConfigurationError(f"{path}: {MAX_BACKUPS_PER_SECOND} backups {path.name}.{stamp}* "
+                             "exist already")
+
+
+@contextmanager
+def _bench_file_locked(path: Path) -> Iterator[None]:
+    """While inside, this process alone updates ``path``: an exclusive lock on the file
+    ``.<name>.lock`` beside it, waited for, released when the process ends however it ends."""
+    with path.with_name(f".{path.name}.lock").open("a+b") as lock:
+        if os.name != "nt":
+            import fcntl
+
+            fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+            yield  # closing the file releases the lock
+            return
+        import msvcrt
+
+        while True:  # LK_LOCK tries for about 10 s, then raises
+            try:
+                msvcrt.locking(lock.fileno(), msvcrt.LK_LOCK, 1)
+                break
+            except OSError:
+                continue
+        try:
+            yield
+        finally:
+            msvcrt.locking(lock.fileno(), msvcrt.LK_UNLCK, 1)

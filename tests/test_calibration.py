@@ -354,3 +354,40 @@ def test_the_validator_refuses_a_calibration_of_a_channel_not_recorded(server, t
         f["entry/calibration"].create_group("tension_9")
     verdict = validate_recording(path)
     assert not verdict.ok and "names channels not recorded: tension_9" in verdict.verdict
+
+
+SAVE_WHEN_TOLD = """\
+import sys
+from pathlib import Path
+from daq import calibration
+k = int(sys.argv[2])
+zero = 0.001 * (k + 1)
+result = calibration.TareResult(f"2026-12-01T09:30:0{k}Z", (calibration.ZeroChange(
+    "tension_1", zero, 0.0, calibration.Reading("tension_1", zero, 0.0, 100, "mV/V")),))
+print("ready", flush=True)
+sys.stdin.read(1)
+calibration.save(Path(sys.argv[1]), result)
+"""
+
+
+def test_six_processes_saving_at_once_keep_six_history_entries(bench_file):
+    """Six real processes, released together: every save's entry is in the history."""
+    procs = [subprocess.Popen([sys.executable, "-c", SAVE_WHEN_TOLD, str(bench_file), str(k)],
+                              cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for k in range(6)]
+    for p in procs:
+        assert p.stdout.readline() == "ready\n", p.stderr.read()
+    for p in procs:  # the barrier: every process is waiting on its stdin
+        p.stdin.write("x")
+        p.stdin.flush()
+    for p in procs:
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err
+    rows = calibration.history(bench_file)
+    assert sorted(r.values["zero_mv_per_v"] for r in rows) == pytest.approx(
+        [0.001 * (k + 1) for k in range(6)])
+    backups = list(bench_file.parent.glob("bench.toml.*.bak"))
+    assert len(backups) == 6
+    assert sorted(len(calibration.history(b)) for b in backups) == [0, 1, 2, 3, 4, 5]
+    assert load_channel_map(bench_file)["tension_1"].bridge.zero_mv_per_v in {
+        r.values["zero_mv_per_v"] for r in rows}
