@@ -59,8 +59,11 @@ class Workers:
 
 
 def _ignore_interrupts() -> None:
-    """Worker initialiser: Ctrl-C is the main process's business (it stops and saves)."""
+    """Worker initialiser: Ctrl-C is the main process's business (it stops and saves); SIGTERM
+    (the pool's terminate) ends a worker, whatever handler the main process had when it
+    forked."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _second_interrupt_ignored():

@@ -16,8 +16,8 @@ from analysis.dissipation import dissipation, tallied_dissipation
 from analysis.grid import GridAxis, GridError
 from analysis.simulation import simulate_tally
 from analysis.sweep import PointStatus, SweepResult, SweepSpec, run_sweep
-from app.cli.main import main
 from app.cli.commands.sweep import RESULT_FORMATS
+from app.cli.main import main
 from app.outputs import claim_new_file
 from app.sweep_file import read_sweep, write_sweep
 from tests.needs import need

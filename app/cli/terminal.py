@@ -80,9 +80,11 @@ class CountProgress(ProgressLine):
 
 
 @contextmanager
-def stop_on_signals(stop: Callable[[], None]) -> Iterator[list[str]]:
+def stop_on_signals(stop: Callable[[], None], *,
+                    then_ignore: bool = False) -> Iterator[list[str]]:
     """While inside, SIGINT and SIGTERM call ``stop`` (a cooperative stop); yields the signals
-    seen."""
+    seen. ``then_ignore``: when a signal was seen, they stay ignored after the block (the
+    process is ending; a later Ctrl-C must not cut its exit with a traceback)."""
     seen: list[str] = []
 
     def handler(signum, _frame):
@@ -94,7 +96,7 @@ def stop_on_signals(stop: Callable[[], None]) -> Iterator[list[str]]:
         yield seen
     finally:
         for s, h in previous.items():
-            signal.signal(s, h)
+            signal.signal(s, signal.SIG_IGN if then_ignore and seen else h)
 
 
 def run_with_signals(work: Callable[[], T], stop: Callable[[], None]) -> tuple[T, list[str]]:

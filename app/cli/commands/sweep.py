@@ -160,7 +160,7 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile]) -> int:
         claims.append(plot)
 
     to_compute = partial.pending.size
-    with stop_on_signals(lambda: None) as signals:  # nothing below is cut by a signal
+    with stop_on_signals(lambda: None, then_ignore=True) as signals:  # nothing below is cut
         result, lost = _compute(args, where, partial, signals)
         done = spec.size - result.pending.size
         if out is not None:
