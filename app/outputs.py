@@ -141,8 +141,9 @@ class ClaimedFile:
     when claimed (a file to complete, ``sweep --resume``)."""
 
     path: Path
-    identity: tuple[int, int]
-    """(device, inode) of the file claimed; :meth:`write` replaces only that file."""
+    identity: tuple[int, int, int, int]
+    """(device, inode, size, modification time in ns) of the file claimed: :meth:`write`
+    replaces only that file (an inode number alone may be reused at once)."""
     new: bool
     """True when the claim created the (empty) placeholder."""
 
@@ -175,11 +176,11 @@ class ClaimedFile:
             st = os.lstat(self.path)
         except FileNotFoundError:
             return False
-        return (st.st_dev, st.st_ino) == self.identity
+        return _identity(st) == self.identity
 
     def release(self) -> None:
         """Remove the placeholder of a new claim that was never written."""
-        if self.new and self.holds() and os.lstat(self.path).st_size == 0:
+        if self.new and self.holds():
             self.path.unlink()
 
 
@@ -198,7 +199,7 @@ def claim_new_file(path: Path, flag: str, formats: tuple[str, ...]) -> ClaimedFi
         raise UsageError(f"{shown}: cannot be created: {err.strerror or err}") from None
     st = os.fstat(fd)
     os.close(fd)
-    return ClaimedFile(path, (st.st_dev, st.st_ino), new=True)
+    return ClaimedFile(path, _identity(st), new=True)
 
 
 def claim_existing_file(path: Path, flag: str) -> ClaimedFile:
@@ -208,8 +209,11 @@ def claim_existing_file(path: Path, flag: str) -> ClaimedFile:
     _check_folder_writable(path.parent, shown)
     if not os.access(path, os.R_OK):
         raise UsageError(f"{shown}: is not readable")
-    st = os.lstat(path)
-    return ClaimedFile(path, (st.st_dev, st.st_ino), new=False)
+    return ClaimedFile(path, _identity(os.lstat(path)), new=False)
+
+
+def _identity(st: os.stat_result) -> tuple[int, int, int, int]:
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
 
 
 @contextmanager

@@ -234,3 +234,39 @@ def test_a_folder_the_system_refuses_to_write_is_refused_before_running(capsys, 
     err = capsys.readouterr().err
     assert f"folder {folder} is not writable" in err and len(err.strip().splitlines()) == 1
     assert not any(folder.iterdir())
+
+
+def test_a_file_claim_is_exclusive_and_never_replaces_another_file(tmp_path, monkeypatch):
+    """Two processes that both saw the path free: the exclusive placeholder decides; a file put
+    in the claim's place meanwhile is kept, not replaced."""
+    path = tmp_path / "race.csv"
+    monkeypatch.setattr(outputs, "check_new_file", lambda p, flag, formats: p)
+    claim = outputs.claim_new_file(path, "--out", ("csv",))
+    assert path.read_bytes() == b""
+    with pytest.raises(UsageError, match=r"--out .*race\.csv.*already exists"):
+        outputs.claim_new_file(path, "--out", ("csv",))
+    path.unlink()
+    path.write_text("someone else's")
+    with pytest.raises(FileExistsError):
+        claim.write(b"mine")
+    claim.release()
+    assert path.read_text() == "someone else's"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["race.csv"]
+
+
+def test_a_claimed_file_is_written_whole_or_left_as_it_was(tmp_path, monkeypatch):
+    path = tmp_path / "out.csv"
+    claim = outputs.claim_new_file(path, "--out", ("csv",))
+    assert claim.write(b"all of it") == path and path.read_bytes() == b"all of it"
+    claim.release()  # written: kept
+    assert path.read_bytes() == b"all of it"
+    again = outputs.claim_existing_file(path, "--resume")
+
+    def full(_fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(OSError, match="No space"):
+        again.write(b"more")
+    assert path.read_bytes() == b"all of it"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.csv"]
