@@ -1,8 +1,9 @@
-"""Every exit path of a sweep keeps what was computed: Ctrl-C (once, twice), a worker killed,
-a full disk, a folder that cannot be written; and two sweeps never share an output file.
-Signals and races are real processes; waits are on counted output, not on the clock."""
+"""Every exit path of a sweep keeps what was computed: Ctrl-C (once, again and again), a worker
+killed (tune too), a full disk, a folder that cannot be written; and two sweeps never share an
+output file. Signals and races are real processes; waits are on counted output, not the clock."""
 
 import errno
+import json
 import os
 import re
 import resource
@@ -183,6 +184,29 @@ def test_a_worker_killed_in_the_fresh_pool_too_keeps_the_points_computed(whole, 
     assert 5 <= SPEC.size - partial.pending.size < SPEC.size
     assert main(["sweep", "--resume", str(out)]) == 0
     assert_same_points(read_sweep(out)[0], whole)
+
+
+TUNE = ["tmd", "--vary", "k_a,m_a", "--band", "0.3", "--duration", "60", "--max-evaluations",
+        "120", "--json"]
+
+
+def test_a_killed_worker_costs_tune_a_fresh_pool_and_nothing_else(capsys):
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "tune", *TUNE, "--workers", "2",
+                             "--progress"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    read_until(proc, lambda seen: any(int(k) >= 10 for k in re.findall(rb" (\d+)/\d+ eval",
+                                                                         seen)))
+    os.kill(min(workers_of(proc.pid)), signal.SIGKILL)
+    try:
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err.decode()
+    assert b"warning: a worker process died" in err and b"Traceback" not in err
+    assert main(["tune", *TUNE]) == 0
+    alone = json.loads(capsys.readouterr().out)
+    retried = json.loads(out)
+    assert retried["best"] == alone["best"] and retried["evaluations"] == alone["evaluations"]
 
 
 # -- a full disk, a folder that cannot be written ----------------------------------------------

@@ -6,11 +6,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 
 from app.cli.executor_options import add_executor_options, executor_choice
 from app.cli.study_options import add_study_options, base_parameters, check_study_options
-from app.errors import EXIT_OK, UsageError
-from app.executors import open_executor
+from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.executors import run_with_workers
 
 DEFAULT_EVALUATIONS = 400
 
@@ -101,15 +102,28 @@ def run(args: argparse.Namespace) -> int:
     except GridError as err:
         raise UsageError(str(err)) from err
 
-    from app.cli.terminal import CountProgress
+    from concurrent.futures import BrokenExecutor
+
+    from app.cli.terminal import CountProgress, warn
 
     bar = CountProgress("evaluations", force=args.progress)
     reference = "Table 1" if args.parameters is None else "identified bench"
+
+    def work(workers):
+        return tuning_study(spec, workers.executor, workers=workers.count, progress=bar,
+                            identified=identified, samples=args.samples, reference=reference)
+
+    def lost(_error) -> None:
+        bar.finish()
+        warn("a worker process died (killed, or out of memory?); the study starts again in a "
+             "fresh pool (the same seed: the same result)")
+
     try:
-        with open_executor(where) as workers:
-            study = tuning_study(spec, workers.executor, workers=workers.count, progress=bar,
-                                 identified=identified, samples=args.samples,
-                                 reference=reference)
+        study = run_with_workers(where, work, lost=lost)
+    except BrokenExecutor:
+        print("cdpr-bench tune: a worker process died again in a fresh pool (killed, or out of "
+              "memory?); nothing to keep (tune writes no file): run it again", file=sys.stderr)
+        return EXIT_FAILED
     finally:
         bar.finish()
     if args.json:
