@@ -212,6 +212,15 @@ def test_a_killed_worker_costs_tune_a_fresh_pool_and_nothing_else(capsys):
 # -- a full disk, a folder that cannot be written ----------------------------------------------
 
 
+@pytest.fixture(scope="module")
+def compiled(tmp_path_factory):
+    """The kernels compiled and cached by a first run without a limit (a cold numba cache is
+    written by the limited process itself, and fails there first)."""
+    out = tmp_path_factory.mktemp("warm") / "warm.h5"
+    subprocess.run([sys.executable, "-m", "app.cli", "sweep", *TINY, "--out", str(out)],
+                   cwd=ROOT, capture_output=True, timeout=300, check=True)
+
+
 def _file_size_limit(limit: int):
     def limited() -> None:  # in the child: writes beyond ``limit`` fail with EFBIG
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
@@ -220,7 +229,7 @@ def _file_size_limit(limit: int):
 
 
 @pytest.mark.parametrize("name", ["new.h5", "new.csv"])
-def test_a_file_size_limit_is_one_line_and_leaves_no_file(tmp_path, name):
+def test_a_file_size_limit_is_one_line_and_leaves_no_file(compiled, tmp_path, name):
     folder = tmp_path / "out"
     folder.mkdir()
     grid = TINY if name.endswith(".h5") else [*TINY[:2], "k_a=4:30:40", *TINY[3:]]
@@ -235,7 +244,7 @@ def test_a_file_size_limit_is_one_line_and_leaves_no_file(tmp_path, name):
     assert list(folder.iterdir()) == []  # neither the claim's placeholder nor a part file
 
 
-def test_a_resume_that_cannot_write_keeps_the_file_as_it_was(tmp_path):
+def test_a_resume_that_cannot_write_keeps_the_file_as_it_was(compiled, tmp_path):
     path = tmp_path / "half.h5"
     spec = SweepSpec(Model.TMD, Parameters(), (GridAxis("k_a", 4.0, 30.0, 3),), band=0.3,
                      duration=60)

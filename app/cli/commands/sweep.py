@@ -107,11 +107,12 @@ def _resume(args: argparse.Namespace):
                          f"{changed[0]}")
     if not path.is_file() or format_of(path) is None:
         raise UsageError(f"--resume {path}: no such sweep file (.h5, .hdf5, .nxs, .csv)")
+    claim = claim_existing_file(path, "--resume")  # the file as read below, written back
     try:
         result, source = read_sweep(path)
     except (OSError, KeyError, ValueError) as err:
         raise UsageError(f"--resume {path}: not a readable sweep file ({err})") from err
-    return result, source
+    return result, source, claim
 
 
 def _point_label(spec, p) -> str:
@@ -141,9 +142,9 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile]) -> int:
 
     identified = None
     if args.resume is not None:
-        partial, source = _resume(args)
+        partial, source, claim = _resume(args)
         spec = partial.spec
-        claims.append(claim_existing_file(args.resume, "--resume"))
+        claims.append(claim)
     else:
         check_study_options(args)
         if args.out is not None:
