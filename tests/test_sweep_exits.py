@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -320,6 +321,36 @@ def test_resume_into_a_folder_not_writable_is_refused_before_computing(tmp_path,
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"folder {folder} is not writable" in err
     assert path.read_bytes() == before
+
+
+def test_resume_in_a_folder_only_another_user_may_write(tmp_path):
+    """Real permissions: the folder is read-only to whoever resumes (as root: 'nobody')."""
+    top = Path(tempfile.mkdtemp(prefix="cdpr-bench-ro-"))  # root's tmp_path is private
+    try:
+        top.chmod(0o755)
+        path = top / "half.csv"
+        spec = SweepSpec(Model.TMD, Parameters(), (GridAxis("k_a", 4.0, 30.0, 3),))
+        write_sweep(claim_new_file(path, "--out", RESULT_FORMATS), SweepResult.empty(spec))
+        path.chmod(0o644)
+        before = path.read_bytes()
+        command = [sys.executable, "-m", "app.cli", "sweep", "--resume", str(path)]
+        if os.geteuid() == 0:
+            if shutil.which("setpriv") is None:
+                environment_fact("root without setpriv: cannot become a user who may not write")
+            command = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *command]
+        else:
+            top.chmod(0o555)
+        done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120,
+                              check=False, env={**os.environ, "HOME": str(top)})
+        if "Permission denied" in done.stderr and "Traceback" in done.stderr:
+            environment_fact("this checkout is not readable by 'nobody'")
+        assert done.returncode == 2, done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and f"folder {top} is not writable" in lines[0], done.stderr
+        assert path.read_bytes() == before
+    finally:
+        top.chmod(0o755)
+        shutil.rmtree(top)
 
 
 # -- two sweeps, one output path ---------------------------------------------------------------
