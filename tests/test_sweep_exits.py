@@ -97,6 +97,14 @@ def workers_of(pid: int) -> set[int]:
     return {p for p in leaves if b"resource_tracker" not in parents[p][1]}
 
 
+def kill_a_worker(proc: subprocess.Popen) -> set[int]:
+    """SIGKILL one of the process's pool workers; all its workers."""
+    workers = workers_of(proc.pid)
+    assert workers, f"no pool worker under {proc.pid} (ended already? {proc.poll()})"
+    os.kill(min(workers), signal.SIGKILL)
+    return workers
+
+
 def assert_same_points(a: SweepResult, b: SweepResult) -> None:
     np.testing.assert_array_equal(a.status, b.status)
     np.testing.assert_array_equal(a.settling_time_s, b.settling_time_s)
@@ -154,10 +162,11 @@ def test_a_killed_worker_costs_a_fresh_pool_and_no_point(whole, tmp_path):
     proc = sweep(*GRID, "--workers", "2", "--points-per-task", "1", "--progress",
                  "--out", str(out))
     read_until(proc, points_at_least(5))
-    os.kill(min(workers_of(proc.pid)), signal.SIGKILL)  # what the OOM killer does
+    kill_a_worker(proc)  # as the OOM killer does
     err = finish(proc)
     assert proc.returncode == 0, err
-    assert "warning: a worker process died" in err and "Traceback" not in err
+    assert last_lines(err)[0].startswith("warning: a worker process died"), err
+    assert err.count("a worker process died") == 1 and "Traceback" not in err
     result, _ = read_sweep(out)
     assert_same_points(result, whole)
 
@@ -167,16 +176,15 @@ def test_a_worker_killed_in_the_fresh_pool_too_keeps_the_points_computed(whole, 
     proc = sweep(*GRID, "--workers", "2", "--points-per-task", "1", "--progress",
                  "--out", str(out))
     seen = read_until(proc, points_at_least(5))
-    first = workers_of(proc.pid)
-    os.kill(min(first), signal.SIGKILL)
-    read_until(proc, lambda s: b"fresh pool" in s, seen)
+    first = kill_a_worker(proc)
+    seen = read_until(proc, lambda s: b"fresh pool" in s, seen)
     fresh: set[int] = set()
     for _ in range(10_000):  # until the fresh pool's workers exist
         fresh = workers_of(proc.pid) - first
         if fresh:
             break
     os.kill(min(fresh), signal.SIGKILL)
-    err = finish(proc)
+    err = seen.decode(errors="replace") + finish(proc)
     assert proc.returncode == 1, err
     lines = last_lines(err)
     assert "Traceback" not in err and len(lines) == 2, err  # the warning, then the verdict
@@ -188,16 +196,16 @@ def test_a_worker_killed_in_the_fresh_pool_too_keeps_the_points_computed(whole, 
 
 
 TUNE = ["tmd", "--vary", "k_a,m_a", "--band", "0.3", "--duration", "60", "--max-evaluations",
-        "120", "--json"]
+        "200", "--json"]
 
 
 def test_a_killed_worker_costs_tune_a_fresh_pool_and_nothing_else(capsys):
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "tune", *TUNE, "--workers", "2",
                              "--progress"], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
-    read_until(proc, lambda seen: any(int(k) >= 10 for k in re.findall(rb" (\d+)/\d+ eval",
-                                                                         seen)))
-    os.kill(min(workers_of(proc.pid)), signal.SIGKILL)
+    read_until(proc, lambda seen: any(int(k) >= 3 for k in re.findall(rb" (\d+)/\d+ eval",
+                                                                        seen)))
+    kill_a_worker(proc)
     try:
         out, err = proc.communicate(timeout=60)
     finally:

@@ -19,9 +19,11 @@ log = logging.getLogger(__name__)
 
 
 def warn(text: str) -> None:
-    """``warning: text`` on stderr, and in the log (the run's log when one is open)."""
+    """``warning: text`` on stderr, and in the log (the run's log when one is open; with no log
+    configured, not a second time on stderr by logging's last resort)."""
     print(f"warning: {text}", file=sys.stderr)
-    log.warning(text)
+    if log.hasHandlers():
+        log.warning(text)
 
 
 class ProgressLine:
