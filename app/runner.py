@@ -108,6 +108,14 @@ class RepetitionResult:
     simulated_z1: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
+def counting_attempt(attempts: Sequence[RepetitionResult], index: int) -> RepetitionResult | None:
+    """Of ``attempts`` (in the order they ran), the one that counts for repetition ``index``
+    (``COUNTING_RULE``); None when it has none."""
+    tried = [a for a in attempts if a.index == index]
+    complete = [a for a in tried if a.status is RunStatus.COMPLETE]
+    return (complete or tried or [None])[-1]
+
+
 @dataclass(frozen=True)
 class SettlingSpread:
     """How the repetitions' measured settling times scatter (s)."""
@@ -152,9 +160,7 @@ class ProtocolResult:
 
     def counting(self, index: int) -> RepetitionResult | None:
         """Repetition ``index``'s last complete attempt, else its last attempt; None: not run."""
-        tried = [a for a in self.attempts if a.index == index]
-        complete = [a for a in tried if a.status is RunStatus.COMPLETE]
-        return (complete or tried or [None])[-1]
+        return counting_attempt(self.attempts, index)
 
     def attempts_of(self, index: int) -> tuple[RepetitionResult, ...]:
         return tuple(a for a in self.attempts if a.index == index)

@@ -210,6 +210,12 @@ class Acquisition:
         return dict(self._state.zero_offsets) if self._state is not None else {}
 
     @property
+    def zero_index(self) -> int | None:
+        """The sample that ends the zero once taken (the release timeout counts from it), for
+        displays."""
+        return self._state.zero_index if self._state is not None else None
+
+    @property
     def release_index(self) -> int | None:
         """The release sample once detected, for displays."""
         return self._state.release_index if self._state is not None else None

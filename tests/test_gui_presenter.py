@@ -19,6 +19,7 @@ from app.gui.protocol_choice import ProtocolChoice
 from app.protocol import Adjustable, ProtocolError, Release, load_protocol
 from app.run_setup import BenchChoice
 from app.runner import (
+    Decision,
     ProtocolResult,
     RepetitionResult,
     RunnerStage,
@@ -27,6 +28,7 @@ from app.runner import (
     Verdict,
 )
 from daq.acquisition import Acquisition, AcquisitionSettings, Phase, StopReason
+from daq.at_rest import RestCheck, Unsteadiness
 from daq.backend import DeviceInfo
 from daq.channels import load_channel_map
 from daq.errors import BufferOverflowError, DeviceLostError, SampleGapError
@@ -37,22 +39,22 @@ from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
 ROOT = Path(__file__).parent.parent
 S = RunState
 CONTROLS = ("choose_work", "connect", "disconnect", "zero", "calibrate", "start", "release",
-            "abort", "open_recording")
-# state: (choose work, connect, disconnect, zero, calibrate, start, release, abort, open)
-# with a valid protocol, a backend, the box "release with the Release button" checked and the
-# end effector held
+            "abort", "open_recording", "repeat")
+# state: (choose work, connect, disconnect, zero, calibrate, start, release, abort, open,
+# repeat) with a valid protocol, a backend, the box "release with the Release button" checked,
+# the end effector held and a finished run to repeat a test of
 ENABLED = {
-    S.IDLE: (1, 1, 0, 0, 0, 0, 0, 0, 1),
-    S.CONNECTED: (1, 0, 1, 1, 1, 1, 0, 0, 1),
-    S.ARMED: (0, 0, 0, 0, 0, 0, 1, 1, 1),
-    S.RECORDING: (0, 0, 0, 0, 0, 0, 0, 1, 1),
-    S.ANALYSING: (0, 0, 0, 0, 0, 0, 0, 1, 1),
-    S.DONE: (1, 0, 1, 1, 1, 1, 0, 0, 1),
-    S.ABORTED: (1, 0, 1, 1, 1, 1, 0, 0, 1),
-    S.FAILED: (1, 0, 1, 1, 1, 1, 0, 0, 1),
+    S.IDLE: (1, 1, 0, 0, 0, 0, 0, 0, 1, 0),
+    S.CONNECTED: (1, 0, 1, 1, 1, 1, 0, 0, 1, 1),
+    S.ARMED: (0, 0, 0, 0, 0, 0, 1, 1, 1, 0),
+    S.RECORDING: (0, 0, 0, 0, 0, 0, 0, 1, 1, 0),
+    S.ANALYSING: (0, 0, 0, 0, 0, 0, 0, 1, 1, 0),
+    S.DONE: (1, 0, 1, 1, 1, 1, 0, 0, 1, 1),
+    S.ABORTED: (1, 0, 1, 1, 1, 1, 0, 0, 1, 1),
+    S.FAILED: (1, 0, 1, 1, 1, 1, 0, 0, 1, 1),
 }
 READY = {"manual_release": True, "holding": True, "protocol_ok": True, "backend": True,
-         "calibrating": False, "aborting": False}
+         "calibrating": False, "aborting": False, "repeatable": True}
 
 
 def enabled(state, **conditions) -> set[str]:
@@ -77,6 +79,12 @@ def test_no_backend_or_no_valid_protocol_cannot_connect_and_no_protocol_cannot_s
     assert "connect" not in enabled(S.IDLE, protocol_ok=False)
     assert enabled(S.CONNECTED, protocol_ok=False) == {"choose_work", "disconnect", "zero",
                                                        "calibrate", "open_recording"}
+
+
+def test_a_test_is_repeated_only_after_a_run_on_a_free_bench():
+    for state in RunState:
+        assert "repeat" not in enabled(state, repeatable=False)
+    assert "repeat" not in enabled(S.DONE, calibrating=True)
 
 
 def test_an_abort_under_way_cannot_be_asked_twice():
@@ -134,7 +142,8 @@ def test_the_release_buttons_moment_is_the_hold():
     p = Presenter()
     p.connected()
     p.run_started()
-    ready = {"manual_release": True, "protocol_ok": True, "backend": True, "calibrating": False}
+    ready = {"manual_release": True, "protocol_ok": True, "backend": True, "calibrating": False,
+             "repeatable": False}
     assert p.controls(phase=Phase.ARMED, **ready).release
     for phase in (None, Phase.STARTING, Phase.ZEROING, Phase.WAITING, Phase.DECAY):
         assert not p.controls(phase=phase, **ready).release
@@ -174,8 +183,9 @@ SETTINGS = AcquisitionSettings(release_displacement_m=0.03, max_duration_s=1200.
 
 
 def display(phase=Phase.DECAY, **kw):
-    args = {"written": 22400, "rate_hz": 500.0, "release_index": 2000, "amplitude_m": 0.004828,
-            "nominal_s": 356.0, "settings": SETTINGS, "band": None, "manual_release": False}
+    args = {"written": 22400, "rate_hz": 500.0, "zero_index": 0, "release_index": 2000,
+            "amplitude_m": 0.004828, "nominal_s": 356.0, "settings": SETTINGS, "band": None,
+            "rest": None, "manual_release": False}
     return say.run_display(phase, 1, 3, **{**args, **kw})
 
 
@@ -227,27 +237,58 @@ def test_lost_samples_only_for_a_gap_or_an_overflow():
 
 
 def test_the_release_countdown_counts_whole_seconds_up_to_the_timeout():
-    assert say.release_countdown(2.5, 8.0) == "release within 6 s (limit 8 s from the start)"
-    assert say.release_countdown(7.01, 8.0) == "release within 1 s (limit 8 s from the start)"
-    assert say.release_countdown(0.0, 120.0) == "release within 120 s (limit 120 s from the start)"
+    assert say.release_countdown(2.5, 8.0) == "release within 6 s (limit 8 s from the zero)"
+    assert say.release_countdown(7.01, 8.0) == "release within 1 s (limit 8 s from the zero)"
+    assert say.release_countdown(0.0, 120.0) == "release within 120 s (limit 120 s from the zero)"
     assert say.release_countdown(8.0, 8.0) == "no release within 8 s: the repetition fails"
 
 
 EIGHT_S = AcquisitionSettings(release_displacement_m=0.03, release_timeout_s=8.0)
 
 
-def test_before_the_release_the_panel_counts_down_to_the_release_timeout():
-    # 1000 samples at 500 Hz: 2 s of the 8 s allowed
-    waiting = display(Phase.WAITING, written=1000, release_index=None, settings=EIGHT_S)
+def test_before_the_release_the_panel_counts_down_to_the_release_timeout_from_the_zero():
+    # zeroed at 1500 samples (3 s), 2500 samples at 500 Hz: 2 s of the 8 s allowed
+    waiting = display(Phase.WAITING, written=2500, zero_index=1500, release_index=None,
+                      settings=EIGHT_S)
     assert (waiting.phase, waiting.holding) == ("Displace", True)
-    assert waiting.countdown == "release within 6 s (limit 8 s from the start)"
-    assert waiting.status_time == "elapsed 2 s, release within 6 s"
+    assert waiting.countdown == "release within 6 s (limit 8 s from the zero)"
+    assert waiting.status_time == "elapsed 5 s, release within 6 s"
     assert not waiting.urgent
-    holding = display(Phase.ARMED, written=1750, release_index=None, settings=EIGHT_S)
+    holding = display(Phase.ARMED, written=3250, zero_index=1500, release_index=None,
+                      settings=EIGHT_S)
     assert holding.phase == "Holding" and holding.countdown.startswith("release within 5 s")
     assert holding.urgent  # 4.5 s left: red
-    zeroing = display(Phase.ZEROING, written=100, release_index=None, settings=EIGHT_S)
-    assert zeroing.phase == "Zeroing" and zeroing.countdown.startswith("release within 8 s")
+    # before the zero no release countdown: the timeout has not begun
+    zeroing = display(Phase.ZEROING, written=4500, zero_index=None, release_index=None,
+                      settings=EIGHT_S)
+    assert zeroing.phase == "Zeroing" and zeroing.countdown == "" and not zeroing.urgent
+    assert zeroing.status_time == "elapsed 9 s, not zeroed yet"
+
+
+def rest_check(**kw):
+    args = {"judged_s": 2.0, "window_s": 2.0, "waited_s": 7.4, "max_wait_s": None,
+            "unsteady": (Unsteadiness("z1", "SD", 1.42e-4, 5e-6),
+                         Unsteadiness("z2", "drift", -3.1e-5, 1e-6))}
+    return RestCheck(**{**args, **kw})
+
+
+def test_while_waiting_for_rest_the_panel_says_what_moves_and_for_how_long():
+    check = rest_check()
+    d = display(Phase.WAITING_FOR_REST, written=3700, zero_index=None, release_index=None,
+                rest=check, settings=EIGHT_S)
+    assert d.phase == "Waiting for rest" and not d.urgent
+    assert d.countdown == ("not at rest: z1 SD 142.0 µm (at most 5 µm); z2 drift -31.00 µm/s "
+                           "(at most 1 µm/s) (waited 7 s)")
+    assert d.guidance == "Repetition 1/3: Waiting for the bench to come to rest: hands off."
+    assert d.status_time == "elapsed 7 s, not zeroed yet"
+    filling = display(Phase.WAITING_FOR_REST, written=400, zero_index=None, release_index=None,
+                      rest=rest_check(judged_s=0.8, unsteady=()), settings=EIGHT_S)
+    assert filling.countdown == "judging the bench at rest (0.8 s of 2 s)"
+    # none reported yet, or a judgement of a later phase: nothing in the countdown's place
+    assert display(Phase.WAITING_FOR_REST, written=10, zero_index=None, release_index=None,
+                   settings=EIGHT_S).countdown == ""
+    assert display(Phase.ZEROING, written=3700, zero_index=None, release_index=None, rest=check,
+                   settings=EIGHT_S).countdown == ""
 
 
 def test_during_the_decay_the_panel_says_the_time_in_the_band_and_to_the_stop():
@@ -523,14 +564,71 @@ def test_the_run_lines():
 def test_a_repetitions_row_and_its_colour():
     r = rep(2, Verdict.FAIL, ("slow", "late"), 301.234, simulated_settling_time_s=290.0,
             rms_residual_m=0.00012345)
-    assert say.repetition_cells(r) == ["2", "301.23", "290.00", "0.123", "fail", "slow; late",
-                                       "tmd_rep2.h5"]
-    assert say.repetition_cells(rep(1, Verdict.ERROR, (), None)) == [
+    assert say.repetition_cells(r, [r]) == ["2", "301.23", "290.00", "0.123", "fail",
+                                            "slow; late", "tmd_rep2.h5"]
+    error = rep(1, Verdict.ERROR, (), None)
+    assert say.repetition_cells(error, [error, r]) == [
         "1", "—", "—", "—", "error", "", "tmd_rep1.h5"]
     assert say.verdict_colour(Verdict.PASS) is None
     assert say.verdict_colour(Verdict.ERROR) == "#ffb3b3"
     assert say.verdict_colour(Verdict.FAIL) == say.verdict_colour(Verdict.ABORTED) == "#ffe4a8"
     assert say.repetition_message(r) == "repetition 2: fail: slow; late -> /out/tmd_rep2.h5"
+
+
+def test_every_attempt_of_a_repeated_test_says_whether_it_counts():
+    first = replace(rep(2, Verdict.ABORTED, ("stopped on request",), None),
+                    status=RunStatus.ABORTED)
+    second = replace(rep(2, Verdict.PASS, settling=301.0, attempt=2),
+                     path="/out/tmd_rep2_attempt2.h5")
+    third = replace(rep(2, Verdict.ERROR, ("device lost",), None, attempt=3),
+                    status=RunStatus.FAILED)
+    one = rep(1, Verdict.PASS)
+    assert say.attempt_cell(first, [one, first]) == "2"  # tried once: its number only
+    assert say.counting_note([one, first]) == ""
+    attempts = [one, first, second, third]
+    # the last complete attempt counts, not the later failed one
+    assert [say.attempt_cell(a, attempts) for a in attempts] == [
+        "1", "2, attempt 1 (does not count)", "2, attempt 2 (counts)",
+        "2, attempt 3 (does not count)"]
+    assert say.counting_note(attempts) == (
+        "several attempts of a test: each repetition counts its last complete attempt (its last "
+        "attempt when none completed)")
+    assert say.repetition_cells(second, attempts)[0] == "2, attempt 2 (counts)"
+    # the tiles show the attempt that counts, and a test being repeated as running
+    tiles = say.verdict_tiles(3, attempts, None, final=True)
+    assert tiles[1].text == "Test 2 (attempt 2)\nPASS\nsettling 301.00 s"
+    assert tiles[2].text == "Test 3\nnot run"
+    assert say.verdict_tiles(3, [one, first], 2, final=False)[1].text == "Test 2\nrunning…"
+    assert say.table2_column(356.0, 3, attempts, None, final=True)[1:4] == [
+        "300.00", "301.00", "not run"]
+    assert say.repetition_message(second) == (
+        "repetition 2 (attempt 2): pass: ok -> /out/tmd_rep2_attempt2.h5")
+
+
+def test_the_question_after_a_device_error_and_its_answers():
+    lost = replace(rep(2, Verdict.ERROR, ("device PXI1Slot2 cannot be accessed",), None,
+                       device_error=True), status=RunStatus.FAILED)
+    assert say.device_error_question(lost) == (
+        "Test 2 ended in a device or DAQ error: device PXI1Slot2 cannot be accessed.\n"
+        "Reconnect the bench (cables, power, the chassis), then repeat test 2 into a new file; "
+        "or stop the run: the tests after it are reported not run.")
+    assert say.repeat_after_error_label(lost) == "Reconnect and repeat test 2"
+    assert say.device_error_answered(lost, Decision.REPEAT) == (
+        "test 2 is repeated into a new file (attempt 2)")
+    assert say.device_error_answered(lost, Decision.STOP) == (
+        "stopped after the error in test 2: the tests after it are not run")
+
+
+def test_the_repeat_box_proposes_the_first_test_that_did_not_pass():
+    passed, failed = rep(1, Verdict.PASS), rep(2, Verdict.FAIL)
+    assert say.first_to_repeat(3, [passed, failed]) == 2
+    assert say.first_to_repeat(3, [passed]) == 2  # not run
+    fixed = rep(2, Verdict.PASS, attempt=2)
+    assert say.first_to_repeat(2, [passed, failed, fixed]) == 1  # all pass: the first
+    assert say.first_to_repeat(3, [passed, failed, fixed]) == 3
+    assert say.repeat_started_message("tmd", 2, Path("/out/tmd-1")) == (
+        "repeating test 2 of tmd into a new file in /out/tmd-1; the report is written anew "
+        "with every attempt")
 
 
 def test_the_table2_column_fills_as_the_repetitions_finish():

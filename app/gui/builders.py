@@ -1,6 +1,6 @@
 """The window's plain widgets, built one way: a titled group, a selectable label (plain text
 unless asked for rich text, whose pieces the caller escapes), a label that elides, a named
-button."""
+button, a button with its key."""
 
 from __future__ import annotations
 
@@ -59,4 +59,14 @@ def button(text: str, name: str, slot: Callable[[], None]) -> QtWidgets.QPushBut
     widget = QtWidgets.QPushButton(text)
     widget.setObjectName(name)
     widget.clicked.connect(slot)
+    return widget
+
+
+def shortcut_button(text: str, name: str, slot: Callable[[], None],
+                    key: str) -> QtWidgets.QPushButton:
+    """A button that its ``key`` presses too, the key shown on it."""
+    sequence = QtGui.QKeySequence(key)
+    widget = button(f"{text} ({sequence.toString(QtGui.QKeySequence.SequenceFormat.NativeText)})",
+                    name, slot)
+    widget.setShortcut(sequence)
     return widget

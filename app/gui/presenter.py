@@ -17,8 +17,18 @@ from app.gui.formats import MM, fmt, shown_path
 from app.gui.review import Review, RunDescription
 from app.protocol import Adjustable, Protocol, Release
 from app.run_setup import BenchChoice
-from app.runner import RepetitionResult, RunnerStage, RunSummary, SettlingSpread, Verdict
+from app.runner import (
+    COUNTING_RULE,
+    Decision,
+    RepetitionResult,
+    RunnerStage,
+    RunSummary,
+    SettlingSpread,
+    Verdict,
+    counting_attempt,
+)
 from daq.acquisition import AcquisitionSettings, Phase
+from daq.at_rest import RestCheck
 from daq.backend import DeviceInfo
 from daq.errors import DaqError
 from daq.reader import VerdictKind
@@ -66,14 +76,17 @@ class Controls:
     release: bool
     abort: bool
     open_recording: bool
+    repeat: bool
+    """Repeat one test of the finished run (the test's number and its button)."""
 
 
 def controls(state: RunState, *, manual_release: bool, holding: bool, protocol_ok: bool,
-             backend: bool, calibrating: bool, aborting: bool) -> Controls:
+             backend: bool, calibrating: bool, aborting: bool, repeatable: bool) -> Controls:
     """The enabled controls in ``state``. ``holding``: the end effector is displaced and held
     (the Release button's moment); ``protocol_ok``: the chosen work is valid; ``backend``: the
     window has a bench to connect to; ``calibrating``: a calibration measurement has the
-    hardware; ``aborting``: an abort was asked and the run is closing its files."""
+    hardware; ``aborting``: an abort was asked and the run is closing its files;
+    ``repeatable``: a finished run of the chosen work can have one of its tests repeated."""
     idle_connected = state.connected and not state.running
     free = not calibrating
     return Controls(
@@ -86,6 +99,7 @@ def controls(state: RunState, *, manual_release: bool, holding: bool, protocol_o
         release=state is RunState.ARMED and manual_release and holding,
         abort=state.running and not aborting,
         open_recording=True,  # read-only and off the GUI thread: also during a run
+        repeat=idle_connected and protocol_ok and free and repeatable,
     )
 
 
@@ -171,12 +185,12 @@ class Presenter:
         return outcome
 
     def controls(self, *, phase: Phase | None, manual_release: bool, protocol_ok: bool,
-                 backend: bool, calibrating: bool) -> Controls:
+                 backend: bool, calibrating: bool, repeatable: bool) -> Controls:
         """``phase``: the current acquisition's (None: no acquisition); the Release button's
         moment is its hold (``Phase.ARMED``)."""
         return controls(self.state, manual_release=manual_release, holding=phase is Phase.ARMED,
                         protocol_ok=protocol_ok, backend=backend, calibrating=calibrating,
-                        aborting=self.aborting)
+                        aborting=self.aborting, repeatable=repeatable)
 
 
 def status_state(state: RunState) -> str:
@@ -228,13 +242,13 @@ IN_BAND_SHOWN_S = 1.0
 out every cycle, and "in band for 0 s" would flicker."""
 
 
-def release_countdown(elapsed_s: float, timeout_s: float) -> str:
-    """The time left to release (the acquisition fails the repetition ``timeout_s`` after its
-    start when no release came), in whole seconds rounded up."""
-    left = timeout_s - elapsed_s
+def release_countdown(since_zero_s: float, timeout_s: float) -> str:
+    """The time left to release (the acquisition fails the repetition ``timeout_s`` after the
+    zero when no release came), in whole seconds rounded up."""
+    left = timeout_s - since_zero_s
     if left <= 0:
         return f"no release within {timeout_s:g} s: the repetition fails"
-    return f"release within {math.ceil(left)} s (limit {timeout_s:g} s from the start)"
+    return f"release within {math.ceil(left)} s (limit {timeout_s:g} s from the zero)"
 
 
 @dataclass(frozen=True)
@@ -341,11 +355,12 @@ def verdict_colour(verdict: Verdict) -> str | None:
 
 
 def verdict_tile(k: int, rep: RepetitionResult | None, *, running: bool, final: bool) -> Tile:
-    """Test ``k``'s tile: its verdict and settling time (or why it has none) once finished;
-    running, waiting or (``final``: the run is over) not run before."""
+    """Test ``k``'s tile: running (also when an earlier attempt of it finished: it is repeated),
+    else the verdict and settling time (or why it has none) of the attempt that counts, named
+    when it is not the first; waiting or (``final``: the run is over) not run before."""
+    if running:
+        return Tile(f"Test {k}\nrunning…", RUNNING_COLOUR)
     if rep is None:
-        if running:
-            return Tile(f"Test {k}\nrunning…", RUNNING_COLOUR)
         return Tile(f"Test {k}\n{'not run' if final else 'to come'}", None)
     if rep.settling_time_s is not None:
         detail = f"settling {fmt(rep.settling_time_s)} s"
@@ -354,15 +369,17 @@ def verdict_tile(k: int, rep: RepetitionResult | None, *, running: bool, final: 
     else:  # the first reason's head: "no release within 8 s of the zero"
         detail = rep.reasons[0].split(":")[0].split(";")[0] if rep.reasons else ""
     colour = PASS_COLOUR if rep.verdict is Verdict.PASS else verdict_colour(rep.verdict)
-    return Tile(f"Test {k}\n{rep.verdict.value.upper()}\n{detail}", colour,
+    name = f"Test {k}" if rep.attempt == 1 else f"Test {k} (attempt {rep.attempt})"
+    return Tile(f"{name}\n{rep.verdict.value.upper()}\n{detail}", colour,
                 "; ".join(rep.reasons))
 
 
 def verdict_tiles(repetitions: int, results: list[RepetitionResult], current: int | None, *,
                   final: bool) -> list[Tile]:
-    """One tile per test of the protocol; ``current``: the test in progress (None: none)."""
-    done = {r.index: r for r in results}
-    return [verdict_tile(k, done.get(k), running=k == current and not final, final=final)
+    """One tile per test of the protocol, of the attempt that counts among ``results`` (every
+    attempt so far); ``current``: the test in progress (None: none)."""
+    return [verdict_tile(k, counting_attempt(results, k), running=k == current and not final,
+                         final=final)
             for k in range(1, repetitions + 1)]
 
 
@@ -416,14 +433,17 @@ class RunDisplay:
 
 
 def run_display(phase: Phase, repetition: int, repetitions: int, *, written: int,
-                rate_hz: float, release_index: int | None, amplitude_m: float,
-                nominal_s: float | None, settings: AcquisitionSettings,
-                band: BandState | None, manual_release: bool) -> RunDisplay:
-    """``written``: samples acquired so far; ``release_index``: the release's sample (None:
-    not yet); ``amplitude_m``: the largest |z1| of the last second; ``nominal_s``: the model's
-    settling time for the protocol (None: unknown); ``settings``: the acquisition's (the
-    timeouts and the stop rule that apply); ``band``: the decay against the band (None: not
-    released, or not read yet)."""
+                rate_hz: float, zero_index: int | None, release_index: int | None,
+                amplitude_m: float, nominal_s: float | None, settings: AcquisitionSettings,
+                band: BandState | None, rest: RestCheck | None,
+                manual_release: bool) -> RunDisplay:
+    """``written``: samples acquired so far; ``zero_index``: the sample that ends the zero
+    (None: not zeroed yet), from which the release timeout counts; ``release_index``: the
+    release's sample (None: not yet); ``amplitude_m``: the largest |z1| of the last second;
+    ``nominal_s``: the model's settling time for the protocol (None: unknown); ``settings``:
+    the acquisition's (the timeouts and the stop rule that apply); ``band``: the decay against
+    the band (None: not released, or not read yet); ``rest``: the latest at-rest judgement
+    (shown in the countdown's place while waiting for rest; None: none yet)."""
     since = None if release_index is None else (written - release_index) / rate_hz
     elapsed = written / rate_hz
     if nominal_s is None:
@@ -440,11 +460,18 @@ def run_display(phase: Phase, repetition: int, repetitions: int, *, written: int
     }
     decayed = since or 0.0
     longest = settings.max_duration_s
+    timeout = settings.release_timeout_s
     before_release = release_index is None and phase is not Phase.DONE
-    if before_release:
-        countdown = release_countdown(elapsed, settings.release_timeout_s)
+    counting_down = before_release and zero_index is not None
+    since_zero = 0.0 if zero_index is None else (written - zero_index) / rate_hz
+    if before_release and zero_index is None:
+        countdown = (rest.describe() if phase is Phase.WAITING_FOR_REST and rest is not None
+                     else "")
+        status_time = f"elapsed {elapsed:.0f} s, not zeroed yet"
+    elif counting_down:
+        countdown = release_countdown(since_zero, timeout)
         status_time = (f"elapsed {elapsed:.0f} s, release within "
-                       f"{max(0, math.ceil(settings.release_timeout_s - elapsed))} s")
+                       f"{max(0, math.ceil(timeout - since_zero))} s")
     else:
         countdown = "" if band is None else decay_countdown(band, settings.settle_margin_s,
                                                             longest)
@@ -452,7 +479,7 @@ def run_display(phase: Phase, repetition: int, repetitions: int, *, written: int
     return RunDisplay(
         phase=PHASE_TITLES[phase],
         countdown=countdown,
-        urgent=before_release and settings.release_timeout_s - elapsed <= URGENT_S,
+        urgent=counting_down and timeout - since_zero <= URGENT_S,
         guidance=guidance(phase, repetition, repetitions, settings.release_displacement_m,
                           manual_release=manual_release),
         holding=phase in (Phase.WAITING, Phase.ARMED),
@@ -486,6 +513,43 @@ def zeroing_message(repetition: int, repetitions: int) -> str:
 def release_message(repetition: int, repetitions: int, at_s: float) -> str:
     return (f"repetition {repetition}/{repetitions}: release detected at {at_s:.2f} s "
             "(the decay is recorded)")
+
+
+# -- a device or DAQ error, and a test repeated ---------------------------------------------------
+
+STOP_AFTER_ERROR = "Stop the run"
+
+
+def device_error_question(rep: RepetitionResult) -> str:
+    """What the window asks after a test ended in a device or DAQ error."""
+    return (f"Test {rep.index} ended in a device or DAQ error: {'; '.join(rep.reasons)}.\n"
+            f"Reconnect the bench (cables, power, the chassis), then repeat test {rep.index} "
+            "into a new file; or stop the run: the tests after it are reported not run.")
+
+
+def repeat_after_error_label(rep: RepetitionResult) -> str:
+    return f"Reconnect and repeat test {rep.index}"
+
+
+def device_error_answered(rep: RepetitionResult, decision: Decision) -> str:
+    if decision is Decision.REPEAT:
+        return f"test {rep.index} is repeated into a new file (attempt {rep.attempt + 1})"
+    return f"stopped after the error in test {rep.index}: the tests after it are not run"
+
+
+def first_to_repeat(repetitions: int, attempts: list[RepetitionResult]) -> int:
+    """The test the repeat box proposes: the first whose counting attempt did not pass (not
+    run, aborted, an error, failed its criterion), else test 1."""
+    for k in range(1, repetitions + 1):
+        rep = counting_attempt(attempts, k)
+        if rep is None or rep.verdict is not Verdict.PASS:
+            return k
+    return 1
+
+
+def repeat_started_message(protocol: str, k: int, out: Path) -> str:
+    return (f"repeating test {k} of {protocol} into a new file in {out}; the report is written "
+            "anew with every attempt")
 
 
 def changed_on_disk(protocol: Protocol) -> str:
@@ -638,15 +702,39 @@ REPETITION_COLUMNS = ("test", "settling (s)", "simulated (s)", "RMS residual (mm
                       "why", "recording")
 
 
-def repetition_cells(rep: RepetitionResult) -> list[str]:
-    """One row of the repetitions table, in the order of ``REPETITION_COLUMNS``."""
+def attempt_cell(rep: RepetitionResult, attempts: list[RepetitionResult]) -> str:
+    """The test's number; when it was tried more than once (``attempts``: every attempt so
+    far), which attempt this is and whether it counts."""
+    tried = [a for a in attempts if a.index == rep.index]
+    if len(tried) <= 1 and rep.attempt == 1:
+        return str(rep.index)
+    counts = counting_attempt(attempts, rep.index)
+    said = ("counts" if counts is not None and counts.attempt == rep.attempt
+            else "does not count")
+    return f"{rep.index}, attempt {rep.attempt} ({said})"
+
+
+def counting_note(attempts: list[RepetitionResult]) -> str:
+    """Under the table once a test was tried more than once: which attempt counts."""
+    indices = [a.index for a in attempts]
+    if len(set(indices)) == len(indices) and all(a.attempt == 1 for a in attempts):
+        return ""
+    return f"several attempts of a test: {COUNTING_RULE}"
+
+
+def repetition_cells(rep: RepetitionResult, attempts: list[RepetitionResult]) -> list[str]:
+    """One row of the repetitions table, in the order of ``REPETITION_COLUMNS``; ``attempts``:
+    every attempt so far (see ``attempt_cell``)."""
     rms = None if rep.rms_residual_m is None else rep.rms_residual_m * MM
-    return [str(rep.index), fmt(rep.settling_time_s), fmt(rep.simulated_settling_time_s),
+    return [attempt_cell(rep, attempts), fmt(rep.settling_time_s),
+            fmt(rep.simulated_settling_time_s),
             fmt(rms, 3), rep.verdict.value, "; ".join(rep.reasons), Path(rep.path).name]
 
 
 def repetition_message(rep: RepetitionResult) -> str:
-    return f"repetition {rep.index}: {rep.verdict.value}: {'; '.join(rep.reasons)} -> {rep.path}"
+    attempt = "" if rep.attempt == 1 else f" (attempt {rep.attempt})"
+    return (f"repetition {rep.index}{attempt}: {rep.verdict.value}: {'; '.join(rep.reasons)} -> "
+            f"{rep.path}")
 
 
 SPREAD_ROWS = ("Tests: mean ± SD", "Tests: min to max (range)")
@@ -669,12 +757,12 @@ def spread_cells(spread: SettlingSpread | None) -> list[str]:
 def table2_column(simulated_s: float | None, repetitions: int,
                   results: list[RepetitionResult], spread: SettlingSpread | None, *,
                   final: bool) -> list[str]:
-    """The Table 2-like column: simulated, then each test (blank until it finishes;
-    ``final``: the ones not run say so); a test without a settling time shows its verdict;
-    then the ``spread`` of the tests that settled."""
+    """The Table 2-like column: simulated, then each test's attempt that counts among
+    ``results`` (blank until it finishes; ``final``: the ones not run say so); a test without a
+    settling time shows its verdict; then the ``spread`` of the tests that settled."""
     cells = [fmt(simulated_s)]
     for k in range(1, repetitions + 1):
-        rep = next((r for r in results if r.index == k), None)
+        rep = counting_attempt(results, k)
         cells.append(("not run" if final else "") if rep is None else (
             rep.verdict.value if rep.settling_time_s is None else fmt(rep.settling_time_s)))
     return [*cells, *spread_cells(spread)]

@@ -1,6 +1,6 @@
 """The Results tab: the protocol's Table 2-like column with the tests' mean ± SD, the
-repetitions, every test overlaid with the model (select one to bring it and its model to the
-front), and the run's report."""
+repetitions (every attempt of a repeated test, which one counts), every test overlaid with the
+model (select one to bring it and its model to the front), and the run's report."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ from app.runner import ProtocolResult, RepetitionResult, Verdict
 PATH_COLUMN = say.REPETITION_COLUMNS.index("recording")
 WHY_COLUMN = say.REPETITION_COLUMNS.index("why")
 VERDICT_COLUMN = say.REPETITION_COLUMNS.index("verdict")
+TEST_COLUMN = say.REPETITION_COLUMNS.index("test")
 
 
 class ResultsTab(QtWidgets.QWidget):
@@ -53,6 +54,8 @@ class ResultsTab(QtWidgets.QWidget):
         self.rep_table.itemSelectionChanged.connect(self._show_selected)
         rep_box, rep_layout = group("Repetitions (select one to bring it to the front)")
         rep_layout.addWidget(self.rep_table)
+        self.counting_label = label("", name="counting_rule")
+        rep_layout.addWidget(self.counting_label)
         report_row = QtWidgets.QHBoxLayout()
         self.report_label = label("report: none yet", name="report_label")
         self.open_report_button = button("Open report", "open_report", self.open_report)
@@ -72,25 +75,33 @@ class ResultsTab(QtWidgets.QWidget):
         self.results = []
         self.curves = []
         self.rep_table.setRowCount(0)
+        self.counting_label.setText("")
         self.table2.setRowCount(0)
         self.plot.clear()
 
     def add(self, rep: RepetitionResult) -> None:
-        """A finished repetition: its row, selected (its decay shown), and its message."""
+        """A finished attempt of a repetition: its row, selected (its decay shown), and its
+        message; the earlier attempts of the same test say whether they still count."""
         self.results.append(rep)
         self.curves.append(say.decay_curves(rep, self._band))
         row = self.rep_table.rowCount()
         self.rep_table.insertRow(row)
         colour = say.verdict_colour(rep.verdict)
-        for col, text in enumerate(say.repetition_cells(rep)):
+        for col, text in enumerate(say.repetition_cells(rep, self.results)):
             item = QtWidgets.QTableWidgetItem(text)
             item.setToolTip(rep.path if col == PATH_COLUMN else text)
             if col == VERDICT_COLUMN and colour is not None:
                 item.setBackground(QtGui.QColor(colour))
             self.rep_table.setItem(row, col, item)
+        for earlier, other in enumerate(self.results[:-1]):
+            if other.index == rep.index:
+                item = self.rep_table.item(earlier, TEST_COLUMN)
+                item.setText(say.attempt_cell(other, self.results))
+                item.setToolTip(item.text())
         for col in range(self.rep_table.columnCount()):
             if col != WHY_COLUMN:
                 self.rep_table.resizeColumnToContents(col)
+        self.counting_label.setText(say.counting_note(self.results))
         self._message(say.repetition_message(rep), error=rep.verdict is Verdict.ERROR)
         self.rep_table.selectRow(row)
 

@@ -6,23 +6,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from PySide6 import QtGui, QtWidgets
+from PySide6 import QtWidgets
 
 from app.gui import presenter as say
-from app.gui.builders import button, label
+from app.gui.builders import label, shortcut_button
 
 START_KEY, RELEASE_KEY, ABORT_KEY = "F5", "F6", "Ctrl+."
 """Keys that no text field uses: they work wherever the focus is in the window."""
-
-
-def _shortcut_button(text: str, name: str, slot: Callable[[], None],
-                     key: str) -> QtWidgets.QPushButton:
-    """A button that its ``key`` presses too, the key shown on it."""
-    sequence = QtGui.QKeySequence(key)
-    widget = button(f"{text} ({sequence.toString(QtGui.QKeySequence.SequenceFormat.NativeText)})",
-                    name, slot)
-    widget.setShortcut(sequence)
-    return widget
 
 
 class RunControls(QtWidgets.QGroupBox):
@@ -42,11 +32,11 @@ class RunControls(QtWidgets.QGroupBox):
         self.manual_release.setVisible(simulated)
         layout.addWidget(self.manual_release)
         row = QtWidgets.QHBoxLayout()
-        self.start_button = _shortcut_button("Start", "start", start, START_KEY)
+        self.start_button = shortcut_button("Start", "start", start, START_KEY)
         self.start_button.setToolTip("zero, then wait for the displacement and the release, "
                                      "for each repetition of the protocol")
-        self.release_button = _shortcut_button("Release", "release", release, RELEASE_KEY)
-        self.abort_button = _shortcut_button("Abort", "abort", abort, ABORT_KEY)
+        self.release_button = shortcut_button("Release", "release", release, RELEASE_KEY)
+        self.abort_button = shortcut_button("Abort", "abort", abort, ABORT_KEY)
         for b in (self.start_button, self.release_button, self.abort_button):
             row.addWidget(b)
         layout.addLayout(row)

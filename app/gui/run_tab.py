@@ -1,19 +1,22 @@
-"""The Run tab: a status panel (the phase, the release countdown or the time in the band, what to
-do now, a verdict tile per test and the overall verdict), z1 against the hold target, the
-repetition's figures, the decay recorded against the longest allowed, and the decay live."""
+"""The Run tab: a status panel (the phase, the release countdown, the time in the band or why the
+bench is not at rest, what to do now, a verdict tile per test and the overall verdict), the
+question after a device or DAQ error, the repeat of one test after the run, z1 against the hold
+target, the repetition's figures, the decay recorded against the longest allowed, and the decay
+live."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from PySide6 import QtCore, QtWidgets
+from PySide6 import QtCore, QtGui, QtWidgets
 
 from app.gui import presenter as say
-from app.gui.builders import label
+from app.gui.builders import label, shortcut_button
 from app.gui.views import DecayView, Z1Gauge
 from app.protocol import Release
-from app.runner import RepetitionResult
+from app.runner import Decision, RepetitionResult
 from daq.acquisition import Acquisition, AcquisitionSettings, Phase
 from daq.channels import ChannelMap
 
@@ -23,6 +26,8 @@ OVERVIEW_FRAMES = 12
 """The whole-run overview is redrawn every this many frames."""
 LABELS = ("repetition", "elapsed", "since_release", "amplitude", "expected")
 URGENT = "color: #b00000;"
+REPEAT_AFTER_ERROR_KEY, STOP_AFTER_ERROR_KEY, REPEAT_TEST_KEY = "F7", "F8", "F9"
+"""Keys of the question's answers and of the repeat after the run (see ``run_controls``)."""
 
 
 @dataclass(frozen=True)
@@ -108,13 +113,97 @@ class StatusPanel(QtWidgets.QFrame):
             self.countdown.setStyleSheet(style)
 
 
+class DeviceErrorQuestion(QtWidgets.QFrame):
+    """After a device or DAQ error: reconnect and repeat the test, or stop the run. Hidden
+    while nothing is asked; ``answer(decision)`` is called with the operator's choice."""
+
+    def __init__(self, answer: Callable[[Decision], None],
+                 parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent)
+        self.setObjectName("device_error_question")
+        self.setFrameShape(QtWidgets.QFrame.Shape.Box)
+        self.setStyleSheet(f"QFrame#device_error_question {{ background: {say.WARN_COLOUR}; }}")
+        layout = QtWidgets.QVBoxLayout(self)
+        self.text = label("", name="device_error_text")
+        bigger(self.text, 2, bold=False)
+        layout.addWidget(self.text)
+        row = QtWidgets.QHBoxLayout()
+        self.repeat_button = shortcut_button("Reconnect and repeat", "repeat_after_error",
+                                             lambda: answer(Decision.REPEAT),
+                                             REPEAT_AFTER_ERROR_KEY)
+        self.stop_button = shortcut_button(say.STOP_AFTER_ERROR, "stop_after_error",
+                                           lambda: answer(Decision.STOP), STOP_AFTER_ERROR_KEY)
+        row.addWidget(self.repeat_button)
+        row.addWidget(self.stop_button)
+        row.addStretch(1)
+        layout.addLayout(row)
+        self.asked: RepetitionResult | None = None
+        self.hide()
+
+    def ask(self, rep: RepetitionResult) -> None:
+        """Show the question about ``rep``, the repeat button focused (Space answers it)."""
+        self.asked = rep
+        self.text.setText(say.device_error_question(rep))
+        shortcut = self.repeat_button.shortcut().toString(
+            QtGui.QKeySequence.SequenceFormat.NativeText)
+        self.repeat_button.setText(f"{say.repeat_after_error_label(rep)} ({shortcut})")
+        self.show()
+        self.repeat_button.setFocus()
+
+    def clear(self) -> None:
+        self.asked = None
+        self.hide()
+
+
+class RepeatTest(QtWidgets.QWidget):
+    """After the run: one test's number and the button that repeats it into a new file."""
+
+    def __init__(self, repeat: Callable[[], None], parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent)
+        layout = QtWidgets.QHBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self.spin = QtWidgets.QSpinBox()
+        self.spin.setObjectName("repeat_test_number")
+        self.spin.setRange(1, 1)
+        self.spin.setPrefix("test ")
+        self.spin.setToolTip("the test of the last run to repeat")
+        self.button = shortcut_button("Repeat test", "repeat_test", repeat, REPEAT_TEST_KEY)
+        self.button.setToolTip("record this test of the last run again into a new file (the "
+                               "earlier ones are kept); the report is written anew, listing "
+                               "every attempt and which one counts")
+        layout.addWidget(label("after the run:", wrap=False))
+        layout.addWidget(self.spin)
+        layout.addWidget(self.button)
+        layout.addStretch(1)
+
+    def offer(self, repetitions: int, proposed: int) -> None:
+        self.spin.setRange(1, repetitions)
+        self.spin.setValue(proposed)
+
+    def set_enabled(self, enabled: bool) -> None:
+        self.spin.setEnabled(enabled)
+        self.button.setEnabled(enabled)
+
+    @property
+    def test(self) -> int:
+        return self.spin.value()
+
+
 class RunTab(QtWidgets.QWidget):
-    def __init__(self, parent: QtWidgets.QWidget | None = None):
+    """``answer(decision)``: the operator's answer to the device-error question; ``repeat()``:
+    the Repeat test button."""
+
+    def __init__(self, answer: Callable[[Decision], None], repeat: Callable[[], None],
+                 parent: QtWidgets.QWidget | None = None):
         super().__init__(parent)
         layout = QtWidgets.QVBoxLayout(self)
         self.panel = StatusPanel()
         self.guidance = self.panel.guidance
         layout.addWidget(self.panel)
+        self.question = DeviceErrorQuestion(answer)
+        layout.addWidget(self.question)
+        self.repeat = RepeatTest(repeat)
+        layout.addWidget(self.repeat)
         self.gauge = Z1Gauge()
         self.gauge.setObjectName("gauge")
         layout.addWidget(self.gauge)
@@ -144,7 +233,14 @@ class RunTab(QtWidgets.QWidget):
 
     def start(self, repetitions: int) -> None:
         """A new run of ``repetitions`` tests: fresh tiles, the overall verdict to come."""
-        self._repetitions, self._current, self._results = repetitions, None, []
+        self._repetitions, self._results = repetitions, []
+        self.repeat_started(None)
+
+    def repeat_started(self, repetition: int | None) -> None:
+        """Test ``repetition`` of the run is repeated (None: the run starts): the tiles keep
+        the others' verdicts, the overall verdict is to come."""
+        self._current = repetition
+        self.question.clear()
         self.panel.phase.setText(say.PHASE_TITLES[Phase.STARTING])
         self.panel.set_countdown("", urgent=False)
         self._show_tiles(final=False)
@@ -164,8 +260,11 @@ class RunTab(QtWidgets.QWidget):
         self._show_tiles(final=False)
 
     def add_result(self, rep: RepetitionResult) -> None:
-        """A finished test: its tile says its verdict."""
+        """A finished attempt of a test: its tile says the verdict of the attempt that
+        counts."""
         self._results.append(rep)
+        if rep.index == self._current:
+            self._current = None
         self._show_tiles(final=False)
 
     def draw(self, acq: Acquisition, release_index: int | None, frame: int) -> LiveFigures:
@@ -221,8 +320,11 @@ class RunTab(QtWidgets.QWidget):
         self.panel.set_countdown("", urgent=False)
         self.guidance.setText(outcome.guidance)
         self._current = None
+        self.question.clear()
         self._show_tiles(final=True)
         show_tile(self.panel.overall, overall)
+        self.repeat.offer(self._repetitions,
+                          say.first_to_repeat(self._repetitions, self._results))
         for widget in self.labels.values():
             widget.setText("")
         self.duration_bar.setValue(0)

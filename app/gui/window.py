@@ -38,7 +38,9 @@ from app.run_setup import (
     RunSetupError,
     prepare_run,
 )
+from app.runner import Decision, RepetitionResult
 from daq.acquisition import Acquisition
+from daq.at_rest import RestCheck
 from daq.channels import ChannelMap
 from daq.simulated import SimulatedBench
 
@@ -84,6 +86,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.settings = WindowSettings(options.settings_file)
         self._logged_state = self.presenter.state
         self.worker: RunWorker | None = None
+        """The run (or the repeat of one of its tests) going on."""
+        self.last_run: RunWorker | None = None
+        """The finished run whose tests the Repeat test button repeats (None: none, or the
+        work chosen since differs)."""
         self.acquisition: Acquisition | None = None
         """The current repetition's acquisition while a run shows it."""
         self._release_shown: int | None = None
@@ -119,7 +125,7 @@ class MainWindow(QtWidgets.QMainWindow):
         o = self.options
         self.protocol_panel = ProtocolPanel(o.protocols_dir, message=self.message,
                                             on_chosen=self._protocol_chosen,
-                                            on_adjusted=self._show_targets)
+                                            on_adjusted=self._adjusted)
         self.operator_panel = OperatorPanel()
         self.bench = BenchPanel(o.choice, o.channels.source, message=self.message,
                                 connect=self.connect_bench, disconnect=self.disconnect_bench)
@@ -153,7 +159,7 @@ class MainWindow(QtWidgets.QMainWindow):
         left.setMaximumWidth(460)
 
         self.setup_tab = SetupTab()
-        self.run_tab = RunTab()
+        self.run_tab = RunTab(answer=self.answer_device_error, repeat=self.repeat_test)
         self.results_tab = ResultsTab(self.message)
         self.review_tab = ReviewTab(self._pool, o.out_root, self.message)
         self.tabs = QtWidgets.QTabWidget()
@@ -222,7 +228,8 @@ class MainWindow(QtWidgets.QMainWindow):
                        manual_release=self.run_controls.by_hand,
                        protocol_ok=self.protocol_panel.protocol is not None,
                        backend=self.options.choice is not None,
-                       calibrating=self.calibration_panel.busy)
+                       calibrating=self.calibration_panel.busy,
+                       repeatable=self.last_run is not None)
         self.protocol_panel.set_editable(c.choose_work)
         self.operator_panel.set_editable(c.choose_work)
         self.run_controls.manual_release.setEnabled(c.choose_work)
@@ -234,6 +241,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.run_controls.start_button.setEnabled(c.start)
         self.run_controls.release_button.setEnabled(c.release)
         self.run_controls.abort_button.setEnabled(c.abort)
+        self.run_tab.repeat.set_enabled(c.repeat)
         self.review_tab.open_button.setEnabled(c.open_recording)
         self.open_recording_action.setEnabled(c.open_recording)
         self.status.state.setText(say.status_state(p.state))
@@ -245,6 +253,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.protocol_panel.ask()
 
     def _protocol_chosen(self) -> None:
+        self.last_run = None  # other work: the last run's tests are not repeated into it
         protocol = self.protocol_panel.protocol
         if protocol is not None:
             self._show_targets()
@@ -252,6 +261,11 @@ class MainWindow(QtWidgets.QMainWindow):
             if self.bench.monitor is not None and not self.presenter.state.running:
                 self.bench.stop()  # the monitor reads the new protocol's channels
                 self.connect_bench()
+        self._refresh_controls()
+
+    def _adjusted(self) -> None:
+        self.last_run = None  # changed parameters: the last run's tests are not repeated
+        self._show_targets()
         self._refresh_controls()
 
     def _show_targets(self) -> None:
@@ -369,6 +383,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self._start_monitor()
             return
         self.worker = RunWorker(prepared, out)
+        self.last_run = None
         self.results_tab.reset(protocol.release.band)
         self.run_tab.start(protocol.repetitions)
         self.status.reset_lost()
@@ -397,6 +412,45 @@ class MainWindow(QtWidgets.QMainWindow):
         self.message(say.ABORT_REQUESTED)
         self._refresh_controls()
 
+    @QtCore.Slot()
+    def repeat_test(self) -> None:
+        """Repeat the chosen test of the last run into a new file, in the worker thread; the
+        report is written anew with every attempt."""
+        run, state = self.last_run, self.presenter.state
+        if run is None or state.running or not state.connected:
+            return
+        protocol = run.runner.protocols[0]
+        k = self.run_tab.repeat.test
+        self.bench.stop()  # the repeat needs the hardware
+        self.worker, self.last_run, self.acquisition = run, None, None
+        run.repeat(protocol.name, k)
+        self.run_tab.repeat_started(k)
+        self.status.reset_lost()
+        self.bench.show_devices(say.IN_USE)
+        self.message(say.repeat_started_message(protocol.name, k, run.runner.out_dir))
+        self.tabs.setCurrentIndex(RUN_TAB)
+        self.presenter.run_started()
+        self._refresh_controls()
+
+    def answer_device_error(self, decision: Decision) -> None:
+        """The operator's answer to the question after a device or DAQ error."""
+        asked = self.run_tab.question.asked
+        if self.worker is None or asked is None:
+            return
+        self.worker.answer(decision)
+        self.run_tab.question.clear()
+        self.message(say.device_error_answered(asked, decision))
+
+    def _show_question(self, failed: RepetitionResult | None) -> None:
+        """Ask after a device or DAQ error (once per error); hide the question once
+        answered (also by Abort)."""
+        question = self.run_tab.question
+        if failed is not None and question.asked is not failed:
+            question.ask(failed)
+            self.message(say.device_error_question(failed).replace("\n", " "), error=True)
+        elif failed is None and question.asked is not None:
+            question.clear()
+
     def _show_run(self) -> None:
         worker = self.worker
         assert worker is not None
@@ -415,7 +469,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self.run_tab.begin(acq.channels, acq.settings, snap.repetition)
             self.message(say.zeroing_message(snap.repetition, snap.repetitions))
         if acq is not None:
-            self._draw_acquisition(acq, protocol, nominal, snap.repetition, snap.repetitions)
+            rest = None if snap.progress is None else snap.progress.rest
+            self._draw_acquisition(acq, protocol, nominal, snap.repetition, snap.repetitions,
+                                   rest)
+        self._show_question(snap.question)
         result = None if self.acquisition is None else self.acquisition.result
         self.status.show_lost(say.lost_samples(None if result is None else result.error))
         stage_guidance = say.stage_guidance(snap.stage, snap.repetition)
@@ -427,7 +484,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self._finish_run(worker)
 
     def _draw_acquisition(self, acq: Acquisition, protocol: Protocol, nominal: float | None,
-                          k: int, n: int) -> None:
+                          k: int, n: int, rest: RestCheck | None) -> None:
         rate = acq.channels.rate_hz
         release = acq.release_index
         if release is not None and self._release_shown != release:
@@ -435,9 +492,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self.message(say.release_message(k, n, release / rate))
         figures = self.run_tab.draw(acq, release, self._ticks)
         display = say.run_display(acq.phase, k, n, written=figures.written, rate_hz=rate,
-                                  release_index=release, amplitude_m=figures.amplitude_m,
-                                  nominal_s=nominal, settings=acq.settings,
-                                  band=figures.band, manual_release=self.run_controls.by_hand)
+                                  zero_index=acq.zero_index, release_index=release,
+                                  amplitude_m=figures.amplitude_m, nominal_s=nominal,
+                                  settings=acq.settings, band=figures.band, rest=rest,
+                                  manual_release=self.run_controls.by_hand)
         self.run_tab.show(display, figures.z1_m)
         self.status.time.setText(display.status_time)
         self.status.samples.setText(display.status_samples)
@@ -445,6 +503,7 @@ class MainWindow(QtWidgets.QMainWindow):
     def _finish_run(self, worker: RunWorker) -> None:
         self.worker = None
         self.acquisition = None
+        self.last_run = worker if worker.summary is not None else None
         outcome = self.presenter.run_finished(worker.summary, worker.error, worker.report)
         if outcome.report is not None:
             self.results_tab.set_report(outcome.report)
