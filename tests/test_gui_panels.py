@@ -127,7 +127,7 @@ def test_the_status_panel_and_the_results_through_a_protocol(qtbot, make_window)
         qtbot.waitUntil(window.run_controls.release_button.isEnabled, timeout=20000)
         # holding: the protocol's 30 s release timeout counts down, not the 120 s record
         assert p.phase.text() == "Holding"
-        left = re.fullmatch(r"release within (\d+) s \(limit 30 s from the start\)",
+        left = re.fullmatch(r"release within (\d+) s \(limit 30 s from the zero\)",
                             p.countdown.text())
         assert left is not None and 0 < int(left.group(1)) <= 30
         assert "release within" in window.status.time.text()
@@ -218,7 +218,7 @@ def test_a_release_that_never_comes_counts_down_red_then_says_why(qtbot, make_wi
     p = panel(window)
     click(qtbot, window.run_controls.start_button)
     qtbot.waitUntil(window.run_controls.release_button.isEnabled, timeout=20000)
-    assert re.fullmatch(r"release within \d s \(limit 8 s from the start\)", p.countdown.text())
+    assert re.fullmatch(r"release within \d s \(limit 8 s from the zero\)", p.countdown.text())
     # nobody lets go: the last seconds are red
     qtbot.waitUntil(lambda: p.countdown.styleSheet() == URGENT, timeout=10000)
     left = int(re.match(r"release within (\d) s", p.countdown.text()).group(1))

@@ -10,7 +10,7 @@ from pathlib import Path
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from app.gui import presenter as say
-from app.gui.builders import button, group, label
+from app.gui.builders import button, group, label, shortcut_button
 from app.gui.views import TestsOverlay
 from app.protocol import Protocol
 from app.runner import ProtocolResult, RepetitionResult, Verdict
@@ -19,12 +19,51 @@ PATH_COLUMN = say.REPETITION_COLUMNS.index("recording")
 WHY_COLUMN = say.REPETITION_COLUMNS.index("why")
 VERDICT_COLUMN = say.REPETITION_COLUMNS.index("verdict")
 TEST_COLUMN = say.REPETITION_COLUMNS.index("test")
+REPEAT_TEST_KEY = "F9"
+"""The Repeat test button's key (see ``run_controls``)."""
+
+
+class RepeatTest(QtWidgets.QWidget):
+    """After the run: one test's number (selecting a row of the repetitions table chooses
+    its test) and the button that repeats it into a new file."""
+
+    def __init__(self, repeat: Callable[[], None], parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent)
+        layout = QtWidgets.QHBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self.spin = QtWidgets.QSpinBox()
+        self.spin.setObjectName("repeat_test_number")
+        self.spin.setRange(1, 1)
+        self.spin.setPrefix("test ")
+        self.spin.setToolTip("the test of the last run to repeat")
+        self.button = shortcut_button("Repeat test", "repeat_test", repeat, REPEAT_TEST_KEY)
+        self.button.setToolTip("record this test of the last run again into a new file (the "
+                               "earlier ones are kept); the report is written anew, listing "
+                               "every attempt and which one counts")
+        layout.addWidget(label("after the run:", wrap=False))
+        layout.addWidget(self.spin)
+        layout.addWidget(self.button)
+        layout.addStretch(1)
+
+    def offer(self, repetitions: int, proposed: int) -> None:
+        self.spin.setRange(1, repetitions)
+        self.spin.setValue(proposed)
+
+    def set_enabled(self, enabled: bool) -> None:
+        self.spin.setEnabled(enabled)
+        self.button.setEnabled(enabled)
+
+    @property
+    def test(self) -> int:
+        return self.spin.value()
 
 
 class ResultsTab(QtWidgets.QWidget):
-    """``message(text, error=...)`` reports each repetition to the window."""
+    """``message(text, error=...)`` reports each repetition to the window; ``repeat()``: the
+    Repeat test button."""
 
-    def __init__(self, message: Callable[..., None], parent: QtWidgets.QWidget | None = None):
+    def __init__(self, message: Callable[..., None], repeat: Callable[[], None],
+                 parent: QtWidgets.QWidget | None = None):
         super().__init__(parent)
         self._message = message
         self.results: list[RepetitionResult] = []
@@ -56,6 +95,8 @@ class ResultsTab(QtWidgets.QWidget):
         rep_layout.addWidget(self.rep_table)
         self.counting_label = label("", name="counting_rule")
         rep_layout.addWidget(self.counting_label)
+        self.repeat = RepeatTest(repeat)
+        rep_layout.addWidget(self.repeat)
         report_row = QtWidgets.QHBoxLayout()
         self.report_label = label("report: none yet", name="report_label")
         self.open_report_button = button("Open report", "open_report", self.open_report)
@@ -135,5 +176,6 @@ class ResultsTab(QtWidgets.QWidget):
         if len(rows) != 1 or min(rows) >= len(self.results):
             return
         row = min(rows)
+        self.repeat.spin.setValue(self.results[row].index)
         self.plot.show_tests([c for c in self.curves if c is not None], self.curves[row])
         self.plot.set_title(say.decay_title(self.results[row]))

@@ -1,8 +1,7 @@
 """The Run tab: a status panel (the phase, the release countdown, the time in the band or why the
 bench is not at rest, what to do now, a verdict tile per test and the overall verdict), the
-question after a device or DAQ error, the repeat of one test after the run, z1 against the hold
-target, the repetition's figures, the decay recorded against the longest allowed, and the decay
-live."""
+question after a device or DAQ error, z1 against the hold target, the repetition's figures, the
+decay recorded against the longest allowed, and the decay live."""
 
 from __future__ import annotations
 
@@ -26,8 +25,8 @@ OVERVIEW_FRAMES = 12
 """The whole-run overview is redrawn every this many frames."""
 LABELS = ("repetition", "elapsed", "since_release", "amplitude", "expected")
 URGENT = "color: #b00000;"
-REPEAT_AFTER_ERROR_KEY, STOP_AFTER_ERROR_KEY, REPEAT_TEST_KEY = "F7", "F8", "F9"
-"""Keys of the question's answers and of the repeat after the run (see ``run_controls``)."""
+REPEAT_AFTER_ERROR_KEY, STOP_AFTER_ERROR_KEY = "F7", "F8"
+"""Keys of the question's answers (see ``run_controls``)."""
 
 
 @dataclass(frozen=True)
@@ -144,9 +143,11 @@ class DeviceErrorQuestion(QtWidgets.QFrame):
         """Show the question about ``rep``, the repeat button focused (Space answers it)."""
         self.asked = rep
         self.text.setText(say.device_error_question(rep))
-        shortcut = self.repeat_button.shortcut().toString(
-            QtGui.QKeySequence.SequenceFormat.NativeText)
-        self.repeat_button.setText(f"{say.repeat_after_error_label(rep)} ({shortcut})")
+        key = self.repeat_button.shortcut()
+        self.repeat_button.setText(
+            f"{say.repeat_after_error_label(rep)} "
+            f"({key.toString(QtGui.QKeySequence.SequenceFormat.NativeText)})")
+        self.repeat_button.setShortcut(key)  # setText replaced it with the text's (none)
         self.show()
         self.repeat_button.setFocus()
 
@@ -155,45 +156,10 @@ class DeviceErrorQuestion(QtWidgets.QFrame):
         self.hide()
 
 
-class RepeatTest(QtWidgets.QWidget):
-    """After the run: one test's number and the button that repeats it into a new file."""
-
-    def __init__(self, repeat: Callable[[], None], parent: QtWidgets.QWidget | None = None):
-        super().__init__(parent)
-        layout = QtWidgets.QHBoxLayout(self)
-        layout.setContentsMargins(0, 0, 0, 0)
-        self.spin = QtWidgets.QSpinBox()
-        self.spin.setObjectName("repeat_test_number")
-        self.spin.setRange(1, 1)
-        self.spin.setPrefix("test ")
-        self.spin.setToolTip("the test of the last run to repeat")
-        self.button = shortcut_button("Repeat test", "repeat_test", repeat, REPEAT_TEST_KEY)
-        self.button.setToolTip("record this test of the last run again into a new file (the "
-                               "earlier ones are kept); the report is written anew, listing "
-                               "every attempt and which one counts")
-        layout.addWidget(label("after the run:", wrap=False))
-        layout.addWidget(self.spin)
-        layout.addWidget(self.button)
-        layout.addStretch(1)
-
-    def offer(self, repetitions: int, proposed: int) -> None:
-        self.spin.setRange(1, repetitions)
-        self.spin.setValue(proposed)
-
-    def set_enabled(self, enabled: bool) -> None:
-        self.spin.setEnabled(enabled)
-        self.button.setEnabled(enabled)
-
-    @property
-    def test(self) -> int:
-        return self.spin.value()
-
-
 class RunTab(QtWidgets.QWidget):
-    """``answer(decision)``: the operator's answer to the device-error question; ``repeat()``:
-    the Repeat test button."""
+    """``answer(decision)``: the operator's answer to the device-error question."""
 
-    def __init__(self, answer: Callable[[Decision], None], repeat: Callable[[], None],
+    def __init__(self, answer: Callable[[Decision], None],
                  parent: QtWidgets.QWidget | None = None):
         super().__init__(parent)
         layout = QtWidgets.QVBoxLayout(self)
@@ -202,8 +168,6 @@ class RunTab(QtWidgets.QWidget):
         layout.addWidget(self.panel)
         self.question = DeviceErrorQuestion(answer)
         layout.addWidget(self.question)
-        self.repeat = RepeatTest(repeat)
-        layout.addWidget(self.repeat)
         self.gauge = Z1Gauge()
         self.gauge.setObjectName("gauge")
         layout.addWidget(self.gauge)
@@ -323,8 +287,6 @@ class RunTab(QtWidgets.QWidget):
         self.question.clear()
         self._show_tiles(final=True)
         show_tile(self.panel.overall, overall)
-        self.repeat.offer(self._repetitions,
-                          say.first_to_repeat(self._repetitions, self._results))
         for widget in self.labels.values():
             widget.setText("")
         self.duration_bar.setValue(0)

@@ -159,8 +159,8 @@ class MainWindow(QtWidgets.QMainWindow):
         left.setMaximumWidth(460)
 
         self.setup_tab = SetupTab()
-        self.run_tab = RunTab(answer=self.answer_device_error, repeat=self.repeat_test)
-        self.results_tab = ResultsTab(self.message)
+        self.run_tab = RunTab(answer=self.answer_device_error)
+        self.results_tab = ResultsTab(self.message, repeat=self.repeat_test)
         self.review_tab = ReviewTab(self._pool, o.out_root, self.message)
         self.tabs = QtWidgets.QTabWidget()
         for tab, title in ((self.setup_tab, "Set-up"), (self.run_tab, "Run"),
@@ -241,7 +241,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.run_controls.start_button.setEnabled(c.start)
         self.run_controls.release_button.setEnabled(c.release)
         self.run_controls.abort_button.setEnabled(c.abort)
-        self.run_tab.repeat.set_enabled(c.repeat)
+        self.results_tab.repeat.set_enabled(c.repeat)
         self.review_tab.open_button.setEnabled(c.open_recording)
         self.open_recording_action.setEnabled(c.open_recording)
         self.status.state.setText(say.status_state(p.state))
@@ -420,7 +420,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if run is None or state.running or not state.connected:
             return
         protocol = run.runner.protocols[0]
-        k = self.run_tab.repeat.test
+        k = self.results_tab.repeat.test
         self.bench.stop()  # the repeat needs the hardware
         self.worker, self.last_run, self.acquisition = run, None, None
         run.repeat(protocol.name, k)
@@ -447,6 +447,7 @@ class MainWindow(QtWidgets.QMainWindow):
         question = self.run_tab.question
         if failed is not None and question.asked is not failed:
             question.ask(failed)
+            self.tabs.setCurrentIndex(RUN_TAB)  # the question and its keys in view
             self.message(say.device_error_question(failed).replace("\n", " "), error=True)
         elif failed is None and question.asked is not None:
             question.clear()
@@ -513,6 +514,9 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.results_tab.fill_table2(p.protocol, p.simulated_settling_time_s,
                                              list(p.repetitions), final=True)
         self.run_tab.finish(outcome, say.overall_tile(worker.summary, worker.error))
+        if self.last_run is not None:
+            n = self.last_run.runner.protocols[0].repetitions
+            self.results_tab.repeat.offer(n, say.first_to_repeat(n, self.results_tab.results))
         self.tabs.setCurrentIndex(RESULTS_TAB)
         self.status.time.setText("")
         self.bench.stop()
