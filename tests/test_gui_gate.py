@@ -9,6 +9,7 @@ The short TMD protocol of tests/test_gui_panels.py (band 20 %, 12 s margin), two
 
 import hashlib
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -127,7 +128,7 @@ def test_a_bench_left_swinging_is_waited_for_then_zeroed(qtbot, make_window):
 
 
 def test_the_release_countdown_starts_at_the_zero(qtbot, make_window):
-    window = make_window(BenchChoice(speed=4.0, faults=(Fault(FaultKind.NO_RELEASE, 8.0),)),
+    window = make_window(BenchChoice(speed=2.0, faults=(Fault(FaultKind.NO_RELEASE, 8.0),)),
                          timeout=8.0)
     panel = window.run_tab.panel
     click(qtbot, window.run_controls.start_button)
@@ -141,9 +142,12 @@ def test_the_release_countdown_starts_at_the_zero(qtbot, make_window):
         return panel.countdown.text().startswith("release within")
 
     qtbot.waitUntil(counted, timeout=20000)
-    # the first second after the zero: the whole 8 s are left, not 8 s less the wait for rest
-    assert panel.countdown.text() == "release within 8 s (limit 8 s from the zero)"
-    assert window.status.time.text().endswith("release within 8 s")
+    # just after the zero (at 2.5 s at the earliest: the 2 s window, the 0.5 s zero) nearly the
+    # whole 8 s are left; counted from the start at most 6 s would be
+    left = re.fullmatch(r"release within (\d) s \(limit 8 s from the zero\)",
+                        panel.countdown.text())
+    assert left is not None and int(left.group(1)) >= 7
+    assert re.search(r"release within [78] s$", window.status.time.text())
     assert any(t.startswith("judging the bench at rest") for t in shown)
     click(qtbot, window.run_controls.abort_button)
     qtbot.waitUntil(lambda: window.presenter.state is RunState.ABORTED, timeout=20000)
@@ -156,7 +160,9 @@ def test_a_lost_device_asks_and_stop_reports_the_rest_not_run(qtbot, make_window
     window = make_window(BenchChoice(speed=math.inf, faults=(LOST,)))
     question = window.run_tab.question
     click(qtbot, window.run_controls.start_button)
+    window.tabs.setCurrentWidget(window.review_tab)  # the operator looks elsewhere meanwhile
     qtbot.waitUntil(question.isVisible, timeout=30000)
+    assert window.tabs.currentWidget() is window.run_tab  # brought into view to be answered
     assert question.text.text().startswith("Test 1 ended in a device or DAQ error: device "
                                            "PXI1Slot2 cannot be accessed")
     assert question.repeat_button.text() == "Reconnect and repeat test 1 (F7)"
