@@ -233,6 +233,9 @@ def test_a_lost_device_fails_the_run_with_a_message_and_the_window_goes_on(qtbot
     window = make_window(choice)
     connect(qtbot, window)
     click(qtbot, window.run_controls.start_button)
+    # the window asks whether to repeat the test or stop (tests/test_gui_gate.py): stop
+    qtbot.waitUntil(window.run_tab.question.isVisible, timeout=30000)
+    click(qtbot, window.run_tab.question.stop_button)
     qtbot.waitUntil(lambda: window.presenter.state is RunState.FAILED, timeout=30000)
     assert "cannot be accessed" in messages(window)
     assert window.results_tab.rep_table.item(0, 4).text() == "error"

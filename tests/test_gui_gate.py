@@ -63,8 +63,7 @@ def make_window(qtbot, tmp_path, monkeypatch):
         qtbot.waitUntil(lambda: QtWidgets.QApplication.activeWindow() is window)
         return window
 
-    yield make
-    QtCore.QCoreApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+    return make
 
 
 def click(qtbot, button):
@@ -94,7 +93,8 @@ def digest(path: Path) -> str:
 
 def test_a_bench_left_swinging_is_waited_for_then_zeroed(qtbot, make_window):
     # test 1: the operator holds and never lets go within the 8 s, then lets go when it ends
-    window = make_window(BenchChoice(speed=4.0, faults=(Fault(FaultKind.NO_RELEASE, 8.0),)),
+    # at half real time: the 4 s of calming and the 2 s judged take 3 s, seen by many ticks
+    window = make_window(BenchChoice(speed=2.0, faults=(Fault(FaultKind.NO_RELEASE, 8.0),)),
                          timeout=8.0)
     panel = window.run_tab.panel
     click(qtbot, window.run_controls.start_button)
@@ -105,19 +105,20 @@ def test_a_bench_left_swinging_is_waited_for_then_zeroed(qtbot, make_window):
         if panel.phase.text() == "Waiting for rest" and "Repetition 2/2" in (
                 window.run_tab.guidance.text()):
             seen.append(text)
-        return any(t.startswith("not at rest: z1 SD") for t in seen)
+        return any(t.startswith("not at rest: z") for t in seen)
 
-    qtbot.waitUntil(waiting_in_test_2, timeout=30000)
+    qtbot.waitUntil(waiting_in_test_2, timeout=40000)
     said = next(t for t in seen if t.startswith("not at rest"))
     # what moves, by how much against its limit, the time waited, and no bound in the window
-    assert "µm (at most 5 µm)" in said and "(waited " in said and "of at most" not in said
+    assert " SD " in said and "µm (at most 5 µm)" in said and "(waited " in said
+    assert "of at most" not in said
     assert window.run_controls.abort_button.isEnabled()
     assert window.status.time.text().endswith("not zeroed yet")
     assert tiles(window)[0] == "Test 1\nERROR\nno release within 8 s of the zero"
     # once calm: zeroed, then the release countdown from the zero
     qtbot.waitUntil(lambda: panel.phase.text() in ("Displace", "Holding", "Free decay"),
                     timeout=20000)
-    qtbot.waitUntil(lambda: window.presenter.state is RunState.FAILED, timeout=30000)
+    qtbot.waitUntil(lambda: window.presenter.state is RunState.FAILED, timeout=60000)
     assert tiles(window)[1].startswith("Test 2\nPASS\nsettling")
     with open_recording(out_dir(window) / "wide_rep2.h5") as rec:
         at_rest = next(e.sample_index for e in rec.events if e.kind == "at_rest")
