@@ -1,19 +1,21 @@
-"""The Run tab: a status panel (the phase, the release countdown or the time in the band, what to
-do now, a verdict tile per test and the overall verdict), z1 against the hold target, the
-repetition's figures, the decay recorded against the longest allowed, and the decay live."""
+"""The Run tab: a status panel (the phase, the release countdown, the time in the band or why the
+bench is not at rest, what to do now, a verdict tile per test and the overall verdict), the
+question after a device or DAQ error, z1 against the hold target, the repetition's figures, the
+decay recorded against the longest allowed, and the decay live."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from PySide6 import QtCore, QtWidgets
+from PySide6 import QtCore, QtGui, QtWidgets
 
 from app.gui import presenter as say
-from app.gui.builders import label
+from app.gui.builders import label, shortcut_button
 from app.gui.views import DecayView, Z1Gauge
 from app.protocol import Release
-from app.runner import RepetitionResult
+from app.runner import Decision, RepetitionResult
 from daq.acquisition import Acquisition, AcquisitionSettings, Phase
 from daq.channels import ChannelMap
 
@@ -23,6 +25,8 @@ OVERVIEW_FRAMES = 12
 """The whole-run overview is redrawn every this many frames."""
 LABELS = ("repetition", "elapsed", "since_release", "amplitude", "expected")
 URGENT = "color: #b00000;"
+REPEAT_AFTER_ERROR_KEY, STOP_AFTER_ERROR_KEY = "F7", "F8"
+"""Keys of the question's answers (see ``run_controls``)."""
 
 
 @dataclass(frozen=True)
@@ -108,13 +112,62 @@ class StatusPanel(QtWidgets.QFrame):
             self.countdown.setStyleSheet(style)
 
 
+class DeviceErrorQuestion(QtWidgets.QFrame):
+    """After a device or DAQ error: reconnect and repeat the test, or stop the run. Hidden
+    while nothing is asked; ``answer(decision)`` is called with the operator's choice."""
+
+    def __init__(self, answer: Callable[[Decision], None],
+                 parent: QtWidgets.QWidget | None = None):
+        super().__init__(parent)
+        self.setObjectName("device_error_question")
+        self.setFrameShape(QtWidgets.QFrame.Shape.Box)
+        self.setStyleSheet(f"QFrame#device_error_question {{ background: {say.WARN_COLOUR}; }}")
+        layout = QtWidgets.QVBoxLayout(self)
+        self.text = label("", name="device_error_text")
+        bigger(self.text, 2, bold=False)
+        layout.addWidget(self.text)
+        row = QtWidgets.QHBoxLayout()
+        self.repeat_button = shortcut_button("Reconnect and repeat", "repeat_after_error",
+                                             lambda: answer(Decision.REPEAT),
+                                             REPEAT_AFTER_ERROR_KEY)
+        self.stop_button = shortcut_button(say.STOP_AFTER_ERROR, "stop_after_error",
+                                           lambda: answer(Decision.STOP), STOP_AFTER_ERROR_KEY)
+        row.addWidget(self.repeat_button)
+        row.addWidget(self.stop_button)
+        row.addStretch(1)
+        layout.addLayout(row)
+        self.asked: RepetitionResult | None = None
+        self.hide()
+
+    def ask(self, rep: RepetitionResult) -> None:
+        """Show the question about ``rep``, the repeat button focused (Space answers it)."""
+        self.asked = rep
+        self.text.setText(say.device_error_question(rep))
+        key = self.repeat_button.shortcut()
+        self.repeat_button.setText(
+            f"{say.repeat_after_error_label(rep)} "
+            f"({key.toString(QtGui.QKeySequence.SequenceFormat.NativeText)})")
+        self.repeat_button.setShortcut(key)  # setText replaced it with the text's (none)
+        self.show()
+        self.repeat_button.setFocus()
+
+    def clear(self) -> None:
+        self.asked = None
+        self.hide()
+
+
 class RunTab(QtWidgets.QWidget):
-    def __init__(self, parent: QtWidgets.QWidget | None = None):
+    """``answer(decision)``: the operator's answer to the device-error question."""
+
+    def __init__(self, answer: Callable[[Decision], None],
+                 parent: QtWidgets.QWidget | None = None):
         super().__init__(parent)
         layout = QtWidgets.QVBoxLayout(self)
         self.panel = StatusPanel()
         self.guidance = self.panel.guidance
         layout.addWidget(self.panel)
+        self.question = DeviceErrorQuestion(answer)
+        layout.addWidget(self.question)
         self.gauge = Z1Gauge()
         self.gauge.setObjectName("gauge")
         layout.addWidget(self.gauge)
@@ -144,7 +197,14 @@ class RunTab(QtWidgets.QWidget):
 
     def start(self, repetitions: int) -> None:
         """A new run of ``repetitions`` tests: fresh tiles, the overall verdict to come."""
-        self._repetitions, self._current, self._results = repetitions, None, []
+        self._repetitions, self._results = repetitions, []
+        self.repeat_started(None)
+
+    def repeat_started(self, repetition: int | None) -> None:
+        """Test ``repetition`` of the run is repeated (None: the run starts): the tiles keep
+        the others' verdicts, the overall verdict is to come."""
+        self._current = repetition
+        self.question.clear()
         self.panel.phase.setText(say.PHASE_TITLES[Phase.STARTING])
         self.panel.set_countdown("", urgent=False)
         self._show_tiles(final=False)
@@ -164,8 +224,11 @@ class RunTab(QtWidgets.QWidget):
         self._show_tiles(final=False)
 
     def add_result(self, rep: RepetitionResult) -> None:
-        """A finished test: its tile says its verdict."""
+        """A finished attempt of a test: its tile says the verdict of the attempt that
+        counts."""
         self._results.append(rep)
+        if rep.index == self._current:
+            self._current = None
         self._show_tiles(final=False)
 
     def draw(self, acq: Acquisition, release_index: int | None, frame: int) -> LiveFigures:
@@ -221,6 +284,7 @@ class RunTab(QtWidgets.QWidget):
         self.panel.set_countdown("", urgent=False)
         self.guidance.setText(outcome.guidance)
         self._current = None
+        self.question.clear()
         self._show_tiles(final=True)
         show_tile(self.panel.overall, overall)
         for widget in self.labels.values():
