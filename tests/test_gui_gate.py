@@ -27,6 +27,7 @@ from app.run_setup import BenchChoice
 from daq.channels import load_channel_map
 from daq.reader import open_recording, validate_recording
 from daq.simulated import Fault, FaultKind, Operator, Sensors
+from tests.helpers import ready_to_start
 from tests.test_gui_panels import PROTOCOL
 
 LEFT = QtCore.Qt.MouseButton.LeftButton
@@ -56,9 +57,7 @@ def make_window(qtbot, tmp_path, monkeypatch):
         window.show()
         qtbot.waitExposed(window)
         click(qtbot, window.bench.connect_button)
-        bench = window.bench
-        qtbot.waitUntil(lambda: bench.monitor is not None and bench.monitor.device is not None
-                        and bench.monitor.live.samples_written > 300, timeout=15000)
+        ready_to_start(qtbot, window)
         window.activateWindow()
         qtbot.waitUntil(lambda: QtWidgets.QApplication.activeWindow() is window)
         return window
