@@ -228,3 +228,34 @@ def test_a_release_timeout_says_when_it_was_seen(capsys, tmp_path):
     assert "no release within 3 s of the zero" in err and seen >= zero + 3.0
     with open_recording(out) as rec:
         assert rec.n_samples / rec.rate_hz == pytest.approx(seen)
+
+
+# -- seeds ------------------------------------------------------------------------------------
+
+def _commands_with_a_seed() -> list[str]:
+    from app.cli.main import COMMANDS, build_parser
+
+    found = []
+    for name in COMMANDS:
+        sub = build_parser([name])._subparsers._group_actions[0].choices[name]
+        if any("--seed" in action.option_strings for action in sub._actions):
+            found.append(name)
+    return found
+
+
+def test_the_commands_with_a_seed_are_the_expected_ones():
+    assert _commands_with_a_seed() == ["record", "run", "gui", "tune"]
+
+
+@pytest.mark.parametrize("command", _commands_with_a_seed())
+@pytest.mark.parametrize("seed", ["-1", str(2**32), str(10**30), "1.5"])
+def test_a_seed_outside_numpys_range_is_refused_by_its_option(capsys, command, seed):
+    refused(capsys, [command, "--seed", seed], "--seed", seed)
+
+
+@pytest.mark.parametrize("seed", [2**32 - 1])
+def test_the_largest_seed_tunes(capsys, seed):
+    argv = ["tune", "tmd", "--vary", "k_a", "--bounds", "k_a=4:40", "--band", "0.3", "--duration",
+            "20", "--grid-points", "4", "--max-evaluations", "12", "--seed", str(seed),
+            "--json"]
+    assert main(argv) == 0

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from app.cli.backend_options import add_backend_arguments, bench_choice, speed_flag
-from app.cli.option_types import non_negative_int
+from app.cli.option_types import seed_number
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
 from app.outputs import check_new_file
 
@@ -45,7 +45,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", default=None, metavar="realtime|max|FACTOR",
                    help="simulated bench: pace of the decay (default realtime; 10 with "
                         "--screenshot)")
-    p.add_argument("--seed", type=non_negative_int, default=1,
+    p.add_argument("--seed", type=seed_number, default=1,
                    help="simulated bench: noise seed, repetition k uses seed + k (default 1)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
                    help="simulated bench: inject a fault in every repetition (see 'record')")

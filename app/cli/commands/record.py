@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 from analysis import Model, ParameterError, Parameters
 from app.cli.backend_options import add_backend_arguments, bench_choice, speed_flag
-from app.cli.option_types import non_negative_int, output_path
+from app.cli.option_types import output_path, seed_number
 from app.cli.terminal import ProgressLine, run_with_signals, warn
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
 from app.limits import MAX_RELEASE_TIMEOUT_S
@@ -72,7 +72,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                         f"{MAX_RELEASE_TIMEOUT_S:g} (default 120)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@SECONDS",
                    help="inject a fault on the simulated bench; repeatable")
-    p.add_argument("--seed", type=non_negative_int, default=None,
+    p.add_argument("--seed", type=seed_number, default=None,
                    help="seed of the simulated noise and of the bench variability (an integer "
                         ">= 0; without it the variability's seed is drawn and recorded)")
     p.add_argument("--repetition", type=int, default=1, metavar="K",

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from app.cli.backend_options import add_backend_arguments, bench_choice, speed_flag
-from app.cli.option_types import non_negative_int, output_path
+from app.cli.option_types import output_path, seed_number
 from app.cli.terminal import ProgressLine, run_with_signals, warn
 from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
 from app.limits import MAX_NOTE_CHARS
@@ -44,7 +44,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                         "alone (default: a new out/run-TIME)")
     p.add_argument("--speed", default="max", metavar="realtime|max|FACTOR",
                    help="pace of the simulated bench, FACTOR >= 0.01 (default max)")
-    p.add_argument("--seed", type=non_negative_int, default=1,
+    p.add_argument("--seed", type=seed_number, default=1,
                    help="seed of the simulated noise (repetition k uses seed + k) and of the "
                         "bench variability's draws (default 1)")
     p.add_argument("--set", dest="assignments", action="append", default=[],

@@ -9,6 +9,7 @@ import math
 import sys
 
 from app.cli.executor_options import add_executor_options, executor_choice
+from app.cli.option_types import seed_number
 from app.cli.study_options import add_study_options, base_parameters, check_study_options
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
 from app.executors import run_with_workers
@@ -40,7 +41,8 @@ def register(commands: argparse._SubParsersAction) -> None:
                         "most 20000)")
     p.add_argument("--grid-points", type=int, default=None, metavar="N",
                    help="coarse-grid points per varied parameter (default: about 50 in all)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the optimiser (default 1)")
+    p.add_argument("--seed", type=seed_number, default=1,
+                   help="seed of the optimiser, from 0 to 2**32 - 1 (default 1)")
     add_study_options(p)
     add_executor_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
