@@ -21,6 +21,13 @@ from analysis.sweep import PointStatus, evaluate_point
 
 MAX_SAMPLES = 5000
 MAX_REDRAWS = 100
+CORRELATION_TOLERANCE = 1e-3
+"""Slack for symmetry, the unit diagonal and the smallest eigenvalue: ``identify --json`` prints
+the matrix to four digits."""
+MAX_RELATIVE_STDERR = 1.0
+"""A standard error above the value's magnitude is refused: such an estimate does not know the
+value's sign, its draws would be mostly redrawn at the domain's edge and the interval would
+describe another bench (leave the parameter out of identify's ``--fit``)."""
 
 
 @dataclass(frozen=True)
@@ -40,6 +47,7 @@ class IdentifiedValues:
             raise ValueError(f"correlation must be {n} x {n}")
         if not (np.all(np.isfinite(self.stderr)) and np.all(self.stderr >= 0.0)):
             raise ValueError("standard errors must be finite and >= 0")
+        _check_estimate(self.names, self.values, self.stderr, self.correlation)
 
     @property
     def covariance(self) -> np.ndarray:
@@ -53,6 +61,36 @@ class IdentifiedValues:
         keep = [k for k, n in enumerate(self.names) if n not in set(names)]
         return IdentifiedValues(tuple(self.names[k] for k in keep), self.values[keep],
                                 self.stderr[keep], self.correlation[np.ix_(keep, keep)])
+
+
+def _check_estimate(names: Sequence[str], values: np.ndarray, stderr: np.ndarray,
+                    correlation: np.ndarray) -> None:
+    """Refuse (ValueError, one line) what no estimate can be: non-finite values, a correlation
+    matrix that is not one, a standard error larger than its value allows."""
+    for name, value, error in zip(names, values, stderr, strict=True):
+        if not math.isfinite(value):
+            raise ValueError(f"{name} = {value}: not a finite value")
+        if error > MAX_RELATIVE_STDERR * abs(value):
+            raise ValueError(f"{name} = {value:.6g} with a standard error of {error:.3g}: the "
+                             "error exceeds the value (not identified: leave it out of --fit)")
+    if not np.all(np.isfinite(correlation)):
+        raise ValueError("the correlation matrix holds a value that is not finite")
+    tol = CORRELATION_TOLERANCE
+    for i, a in enumerate(names):
+        if abs(correlation[i, i] - 1.0) > tol:
+            raise ValueError(f"the correlation of {a} with itself is {correlation[i, i]:g}, not 1")
+        for j in range(i + 1, len(names)):
+            r, r_t = correlation[i, j], correlation[j, i]
+            if abs(r - r_t) > tol:
+                raise ValueError(f"the correlation matrix is not symmetric: {a}, {names[j]} is "
+                                 f"{r:g} but {names[j]}, {a} is {r_t:g}")
+            if abs(r) > 1.0:
+                raise ValueError(f"the correlation of {a} and {names[j]} is {r:g}: outside -1 to 1")
+    if names:
+        smallest = float(np.linalg.eigvalsh(0.5 * (correlation + correlation.T))[0])
+        if smallest < -tol:
+            raise ValueError(f"the correlation matrix is not positive semi-definite (eigenvalue "
+                             f"{smallest:.3g}): no distribution has these correlations")
 
 
 @dataclass(frozen=True)

@@ -102,3 +102,63 @@ def test_sweep_and_tune_start_from_the_identified_bench(tmp_path, capsys):
     assert code == 0 and data["uncertainty_method"] == "sampling"
     low, high = data["best"]["uncertainty_95_s"]
     assert low <= data["best"]["settling_time_s"] <= high
+
+
+def three(matrix, stderr=(0.9, 0.002, 0.001)):
+    """b_c, mu and m_a with the given correlation matrix (in that order)."""
+    values = (90.0, 0.1, Parameters().m_a)
+    return {"parameters": {n: {"value": v, "stderr": e}
+                           for n, v, e in zip(("b_c", "mu", "m_a"), values, stderr, strict=True)},
+            "correlation": {"names": ["b_c", "mu", "m_a"], "matrix": matrix}}
+
+
+NOT_AN_ESTIMATE = {
+    "nan correlation": (summary(rho=float("nan")), "not finite"),
+    "inf correlation": (summary(rho=float("inf")), "not finite"),
+    "correlation above 1": (summary(rho=1.5), "outside -1 to 1"),
+    "correlation below -1": (summary(rho=-1.01), "outside -1 to 1"),
+    "asymmetric": ({**summary(), "correlation": {"names": ["mu", "b_c"],
+                                                 "matrix": [[1.0, 0.5], [0.2, 1.0]]}},
+                   "not symmetric"),
+    "diagonal not 1": ({**summary(), "correlation": {"names": ["mu", "b_c"],
+                                                     "matrix": [[2.0, 0.5], [0.5, 1.0]]}},
+                       "with itself is 2"),
+    "not positive semi-definite": (three([[1.0, 0.9, 0.9], [0.9, 1.0, -0.9],
+                                          [0.9, -0.9, 1.0]]), "not positive semi-definite"),
+    "stderr far above the value": (summary(mu=(0.1, 1e6)), "mu = 0.1 with a standard error"),
+    "stderr just above the value": (summary(b_c=(90.0, 90.5)), "b_c = 90 with a standard error"),
+    "nan value": (summary(b_c=(float("nan"), 0.9)), "b_c"),
+}
+
+
+@pytest.mark.parametrize("case", NOT_AN_ESTIMATE)
+@pytest.mark.parametrize("command", [
+    ["simulate", "tmd"],
+    ["sweep", "tmd", "--grid", "k_a=8:12:2"],
+    ["tune", "tmd", "--vary", "k_a", "--grid-points", "3", "--max-evaluations", "3"],
+], ids=["simulate", "sweep", "tune"])
+def test_a_covariance_no_estimate_has_is_refused_before_computing(tmp_path, capsys, case,
+                                                                   command):
+    content, words = NOT_AN_ESTIMATE[case]
+    path = tmp_path / "ident.json"
+    path.write_text(json.dumps(content))
+    argv = [*command, "--parameters", str(path), "--band", "0.3", "--samples", "10"]
+    out = tmp_path / "s.csv"
+    if command[0] == "sweep":
+        argv += ["--out", str(out)]
+    with pytest.raises(SystemExit) as exc:
+        raise SystemExit(main(argv))
+    captured = capsys.readouterr()
+    assert exc.value.code == 2, captured.err
+    assert len(captured.err.strip().splitlines()) == 1 and "Traceback" not in captured.err
+    assert f"--parameters {path}" in captured.err and words in captured.err, captured.err
+    assert captured.out == "" and not out.exists()
+
+
+def test_the_largest_plausible_errors_and_rounded_correlations_are_accepted():
+    """A standard error equal to the value, and a singular matrix printed to four digits."""
+    rounded = three([[1.0, 0.7072, 0.7072], [0.7072, 1.0, 0.0], [0.7072, 0.0, 1.0]],
+                    stderr=(90.0, 0.1, 0.0))
+    identified = identified_from_summary(rounded)
+    assert identified.stderr[0] == 90.0
+    assert np.linalg.eigvalsh(identified.correlation)[0] < 0  # just below 0 from the rounding
