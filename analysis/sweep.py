@@ -51,6 +51,9 @@ class PointStatus(enum.IntEnum):
     """The simulation refused the point (too stiff, chattering)."""
 
 
+STATUS_CODES = [int(s) for s in PointStatus]
+
+
 @dataclass(frozen=True)
 class PointResult:
     """Outcome of one grid point (flat index into the grid)."""
@@ -117,10 +120,58 @@ class SweepSpec:
                 "duration": self.duration, "rate": self.rate}
 
     @classmethod
-    def from_dict(cls, data: dict) -> SweepSpec:
-        return cls(Model(data["model"]), Parameters.from_mapping(data["parameters"]),
-                   tuple(GridAxis(**a) for a in data["axes"]), float(data["z1_0"]),
-                   float(data["band"]), float(data["duration"]), float(data["rate"]))
+    def from_dict(cls, data: object) -> SweepSpec:
+        """From ``as_dict``'s form, strictly (a hand-edited file): every key present, none
+        unknown, each value of its type; GridError naming the key otherwise."""
+        spec = _exact_keys(data, SPEC_KEYS, "spec")
+        try:
+            model = Model(spec["model"])
+        except ValueError:
+            raise GridError(f"spec model {spec['model']!r}: not one of "
+                            f"{', '.join(m.value for m in Model)}") from None
+        parameters = spec["parameters"]
+        if not isinstance(parameters, dict):
+            raise GridError("spec parameters: not an object of name: value")
+        base = Parameters.from_mapping({
+            name: _number(value, f"spec parameter {name}") for name, value in parameters.items()})
+        if not isinstance(spec["axes"], list):
+            raise GridError("spec axes: not a list")
+        axes = []
+        for item in spec["axes"]:
+            axis = _exact_keys(item, AXIS_KEYS, "spec axis")
+            if not isinstance(axis["name"], str) or not isinstance(axis["log"], bool):
+                raise GridError(f"spec axis {axis['name']!r}: name must be text, log true or "
+                                "false")
+            n = axis["n"]
+            if not isinstance(n, int) or isinstance(n, bool):
+                raise GridError(f"spec axis {axis['name']} n = {n!r}: not an integer")
+            axes.append(GridAxis(axis["name"], _number(axis["start"], "spec axis start"),
+                                 _number(axis["stop"], "spec axis stop"), n, axis["log"]))
+        return cls(model, base, tuple(axes),
+                   *(_number(spec[key], f"spec {key}") for key in SPEC_KEYS[3:]))
+
+
+SPEC_KEYS = ("model", "parameters", "axes", "z1_0", "band", "duration", "rate")
+"""The keys of ``SweepSpec.as_dict``, in the order of the fields after the axes."""
+AXIS_KEYS = ("name", "start", "stop", "n", "log")
+
+
+def _exact_keys(data: object, keys: tuple[str, ...], what: str) -> dict:
+    if not isinstance(data, dict):
+        raise GridError(f"{what}: not an object of {', '.join(keys)}")
+    unknown = sorted(set(data) - set(keys))
+    if unknown:
+        raise GridError(f"{what}: unknown key {unknown[0]!r}")
+    missing = [k for k in keys if k not in data]
+    if missing:
+        raise GridError(f"{what}: no {missing[0]!r}")
+    return data
+
+
+def _number(value: object, what: str) -> float:
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        raise GridError(f"{what} = {value!r}: not a number")
+    return float(value)
 
 
 @dataclass(frozen=True)
@@ -138,9 +189,20 @@ class SweepResult:
     def __post_init__(self) -> None:
         # a result owns writable arrays of its own: ``store`` fills them in place, whatever
         # handed them in (a file reader's read-only views, say)
+        shape = self.spec.shape
         for name, dtype in (("settling_time_s", np.float64), ("status", np.int8),
                             ("switches", np.int64), ("damper_share", np.float64)):
-            object.__setattr__(self, name, np.array(getattr(self, name), dtype=dtype))
+            given = np.asarray(getattr(self, name))
+            if given.shape != shape:
+                raise ValueError(f"{name} has shape {given.shape}, the grid {shape}")
+            if name == "status" and not np.all(np.isin(given, STATUS_CODES)):
+                bad = sorted(set(given[~np.isin(given, STATUS_CODES)].tolist()))
+                raise ValueError(f"status {bad[0]!r}: not one of "
+                                 + ", ".join(f"{int(c)} {c.name.lower()}" for c in PointStatus))
+            object.__setattr__(self, name, np.array(given, dtype=dtype))
+        settled = self.status == PointStatus.SETTLED
+        if not np.all(np.isfinite(self.settling_time_s[settled])):
+            raise ValueError("a point marked settled has no finite settling time")
 
     @classmethod
     def empty(cls, spec: SweepSpec) -> SweepResult:

@@ -27,6 +27,7 @@ import h5py
 import numpy as np
 
 from analysis import Parameters
+from analysis.grid import GridAxis
 from analysis.sweep import PointStatus, SweepResult, SweepSpec
 from app import __version__
 from app.outputs import ClaimedFile
@@ -52,10 +53,23 @@ def write_sweep(file: ClaimedFile, result: SweepResult, source: str | None = Non
 
 
 def read_sweep(path: Path) -> tuple[SweepResult, str | None]:
-    """A sweep file's result (pending points PENDING) and its parameters source."""
-    if format_of(path) == "csv":
-        return _read_csv(path)
-    return _read_hdf5(path)
+    """A sweep file's result (pending points PENDING) and its parameters source. The whole file
+    is checked (a hand-edited one too): anything but a sweep this program could have written is
+    a ValueError or KeyError naming what is wrong, and nothing is computed from it."""
+    try:
+        if format_of(path) == "csv":
+            return _read_csv(path)
+        return _read_hdf5(path)
+    except TypeError as err:  # a value of another type where the format has one (h5py, json)
+        raise ValueError(str(err)) from err
+
+
+def _source(value: object) -> str | None:
+    if value is None or value == "":
+        return None
+    if not isinstance(value, str):
+        raise ValueError(f"parameters_file {value!r}: not a file name")
+    return value
 
 
 def _meta(result: SweepResult, source: str | None) -> dict[str, object]:
@@ -119,8 +133,17 @@ def _read_hdf5(path: Path) -> tuple[SweepResult, str | None]:
         data = f["entry/settling"]
         result = SweepResult(spec, data["settling_time_s"][()], data["status"][()],
                              data["stick_slip_switches"][()], data["damper_dissipation_share"][()])
-        source = sweep.attrs.get("parameters_file") or None
+        source = _source(sweep.attrs.get("parameters_file"))
+        for axis in spec.axes:
+            _check_axis(axis, data[axis.name][()])
     return result, source
+
+
+def _check_axis(axis: GridAxis, values: np.ndarray) -> None:
+    """The axis values stored beside the data are the spec's (a spec edited alone is not)."""
+    if values.shape != (axis.n,) or not np.allclose(values, axis.values, rtol=1e-12, atol=0.0):
+        raise ValueError(f"the {axis.name} values stored are not those of the spec's axis "
+                         f"{axis.start:g}:{axis.stop:g}:{axis.n}")
 
 
 def _csv_bytes(result: SweepResult, source: str | None) -> bytes:
@@ -150,14 +173,25 @@ def _read_csv(path: Path) -> tuple[SweepResult, str | None]:
             raise ValueError("not a cdpr-bench sweep CSV (no header line)")
         meta = json.loads(first[len(CSV_MARK):])
         table = pd.read_csv(f)
+    if not isinstance(meta, dict):
+        raise ValueError("the header line is not a JSON object")
     spec = SweepSpec.from_dict(meta["spec"])
     codes = {t: int(s) for s, t in STATUS_TEXT.items()}
     if len(table) != spec.size:
         raise ValueError(f"{len(table)} rows for a grid of {spec.size} points")
+    unknown = sorted(set(table["status"].astype(str)) - set(codes))
+    if unknown:
+        raise ValueError(f"status {unknown[0]!r}: not one of {', '.join(codes)}")
+    grids = np.meshgrid(*[a.values for a in spec.axes], indexing="ij")
+    for axis, grid in zip(spec.axes, grids, strict=True):
+        column = pd.to_numeric(table[axis.name], errors="coerce").to_numpy(float)
+        if not np.allclose(column, grid.ravel(), rtol=1e-12, atol=0.0):
+            raise ValueError(f"the {axis.name} column is not the spec's axis "
+                             f"{axis.start:g}:{axis.stop:g}:{axis.n}")
     result = SweepResult(
         spec, table["settling_time_s"].to_numpy(float).reshape(spec.shape),
         table["status"].map(codes).to_numpy(np.int8).reshape(spec.shape),
         table["stick_slip_switches"].to_numpy(np.int64).reshape(spec.shape),
         table["damper_dissipation_share"].to_numpy(float).reshape(spec.shape),
     )
-    return result, meta.get("parameters_file")
+    return result, _source(meta.get("parameters_file"))
