@@ -20,6 +20,8 @@ writes them into the bench configuration.
     save(bench_path, result, *, now=None) -> SavedCalibration
         Write a Tare/Laser/Shunt result into the bench file's [calibration] section: the current
         values replaced, the act appended to its history, the previous file kept as a backup.
+    load_bench(bench_path) -> ChannelMap
+        The channel map, the whole file checked first (calibration line, section, history).
     history(bench_path) -> tuple[HistoryEntry, ...]
         Every calibration recorded in a bench file, oldest first.
     calibration_status(channels, now=None) -> CalibrationStatus
@@ -34,7 +36,9 @@ measured_mv_per_v, tolerance, off, on; .error, .passed),...); .passed, .failures
 
 The ``[calibration]`` section of the bench file is the part after the ``MARKER`` line, written
 only by ``save`` (atomically, the old file kept as ``<file>.<UTC time>.bak``); everything above
-the marker is the operator's and is kept byte for byte.
+the marker is the operator's and is kept byte for byte, and so is everything below it but the
+tables a save updates and the entries it adds (comments, a byte-order mark, CRLF line endings).
+Bench files are read by ``daq.config_file.read_config_text``, as the channel map is.
 """
 
 from __future__ import annotations
@@ -43,7 +47,6 @@ import datetime as dt
 import json
 import math
 import os
-import tomllib
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -59,6 +62,7 @@ from daq.channels import (
     load_channel_map,
     parse_date,
 )
+from daq.config_file import ConfigFileError, parse_toml, read_config_text
 from daq.errors import ConfigurationError
 
 MARKER = ("# ==== calibration: written by `cdpr-bench calibrate` (daq/calibration.py); "
@@ -399,41 +403,114 @@ def _entries(result: CalibrationResult) -> list[HistoryEntry]:
 
 
 _CURRENT_KEYS = {"tare": ("zero_mv_per_v",), "laser two-point": ("slope_m_per_v", "offset_m")}
+METHODS = ("tare", "laser two-point", "shunt check")
+"""The methods a history entry can record."""
+_ENTRY_KEYS = ("channel", "method", "date", "previous")
 
 
-def _split(text: str, path: Path) -> tuple[str, dict[str, object]]:
-    """The operator's part of a bench file and its parsed calibration section."""
-    head, sep, _ = text.partition(MARKER)
+@dataclass(frozen=True)
+class _BenchText:
+    """A bench file's text as stored, split at the calibration line."""
+
+    text: str
+    """The whole file (its byte-order mark and line endings as they are)."""
+    head: str
+    """The operator's part: everything before the calibration line (the whole file without)."""
+    tail: str | None
+    """Everything after the calibration line (None: no such line)."""
+    calibration: dict[str, object]
+    rows: list[dict[str, object]]
+    """The history entries, each checked."""
+
+    @property
+    def newline(self) -> str:
+        """The file's line ending (LF, CRLF as Windows editors write, or CR alone)."""
+        if "\r\n" in self.text:
+            return "\r\n"
+        return "\r" if "\r" in self.text and "\n" not in self.text else "\n"
+
+
+def _read(path: Path) -> _BenchText:
+    """Read and check a bench file's calibration line, section and history (ConfigurationError
+    naming the file and what is wrong). The channels are ``load_channel_map``'s to check."""
     try:
-        parsed = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigurationError(f"{path}: TOML syntax error: {err}") from None
+        text = read_config_text(path)
+        parsed = parse_toml(text, path)
+    except ConfigFileError as err:
+        raise ConfigurationError(str(err)) from None
+    head, sep, tail = text.partition(MARKER)
     calibration = parsed.get("calibration", {})
-    if not sep and calibration:
-        raise ConfigurationError(f"{path}: a [calibration] table without the line {MARKER!r}: "
-                                 "move it below that line so that calibrate can update it")
-    if sep:
-        try:
-            above = tomllib.loads(head)
-        except tomllib.TOMLDecodeError as err:
-            raise ConfigurationError(f"{path}: above the calibration line: {err}") from None
-        if "calibration" in above:
-            raise ConfigurationError(f"{path}: [calibration] must be below the line {MARKER!r}")
     if not isinstance(calibration, dict):
         raise ConfigurationError(f"{path}: calibration must be a table")
-    return head.rstrip("\n") + "\n", calibration
+    if not sep:
+        if calibration:
+            raise ConfigurationError(
+                f"{path}: a [calibration] table without the line {MARKER!r} (was it edited?): "
+                "put that line back above it so that calibrate can update it")
+        return _BenchText(text, text, None, {}, [])
+    line_start = head == "" or head.endswith(("\n", "\r"))
+    if not line_start or not (tail == "" or tail.startswith(("\n", "\r"))):
+        raise ConfigurationError(f"{path}: the calibration line was edited: it must read "
+                                 f"{MARKER!r} alone on its line")
+    if MARKER in tail:
+        raise ConfigurationError(f"{path}: the calibration line {MARKER!r} appears twice")
+    try:
+        above = parse_toml(head, path, "above the calibration line")
+    except ConfigFileError as err:
+        raise ConfigurationError(str(err)) from None
+    if "calibration" in above:
+        raise ConfigurationError(f"{path}: [calibration] must be below the line {MARKER!r}")
+    return _BenchText(text, head, tail, calibration, _history_rows(calibration, path))
+
+
+def _history_rows(calibration: Mapping[str, object], path: Path) -> list[dict[str, object]]:
+    rows = calibration.get("history", [])
+    if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+        raise ConfigurationError(
+            f"{path}: calibration.history must be an array of tables, each begun by a line "
+            "[[calibration.history]] (not [calibration.history] or a value)")
+    for number, row in enumerate(rows, start=1):
+        where = f"{path}: history entry {number} ([[calibration.history]] number {number})"
+        for key in ("channel", "method", "date"):
+            if not isinstance(row.get(key), str):
+                raise ConfigurationError(f"{where}: {key} must be a string, got "
+                                         f"{row.get(key)!r}")
+        if row["method"] not in METHODS:
+            raise ConfigurationError(f"{where}: method {row['method']!r} is not one of "
+                                     f"{', '.join(METHODS)}")
+        try:
+            parse_date(row["date"])
+        except ValueError:
+            raise ConfigurationError(f"{where}: date {row['date']!r} is not an ISO 8601 "
+                                     "date") from None
+        previous = row.get("previous", {})
+        if not isinstance(previous, dict):
+            raise ConfigurationError(f"{where}: previous must be a table of the values "
+                                     f"replaced, got {previous!r}")
+        values = {k: v for k, v in row.items() if k not in _ENTRY_KEYS}
+        for key, value in [*values.items(), *((f"previous.{k}", v) for k, v in previous.items())]:
+            number_like = isinstance(value, int | float)
+            if not number_like or (isinstance(value, float) and not math.isfinite(value)):
+                raise ConfigurationError(f"{where}: {key} = {value!r}: expected a finite "
+                                         "number or true/false")
+    return rows
+
+
+def load_bench(bench_path: Path) -> ChannelMap:
+    """The channel map of a bench file, the whole file checked first (its calibration line,
+    section and history too): what ``calibrate`` reads before it measures anything."""
+    path = Path(bench_path)
+    _read(path)
+    return load_channel_map(path)
 
 
 def history(bench_path: Path) -> tuple[HistoryEntry, ...]:
     """Every calibration recorded in ``bench_path``, oldest first."""
-    path = Path(bench_path)
-    _, calibration = _split(path.read_text(encoding="utf-8"), path)
     found = []
-    for row in calibration.get("history", []):
-        values = {k: v for k, v in row.items()
-                  if k not in ("channel", "method", "date", "previous")}
-        found.append(HistoryEntry(str(row.get("channel", "")), str(row.get("method", "")),
-                                  str(row.get("date", "")), values, dict(row.get("previous", {}))))
+    for row in _read(Path(bench_path)).rows:
+        values = {k: v for k, v in row.items() if k not in _ENTRY_KEYS}
+        found.append(HistoryEntry(row["channel"], row["method"], row["date"], values,
+                                  dict(row.get("previous", {}))))
     return tuple(found)
 
 
@@ -455,18 +532,55 @@ def _toml_value(value: object) -> str:
     raise TypeError(f"cannot store {type(value).__name__} in the bench file")
 
 
-def _section(current: Mapping[str, Mapping[str, object]],
-             rows: Sequence[Mapping[str, object]]) -> str:
-    lines = [MARKER, ""]
+def _table_lines(header: str, values: Mapping[str, object]) -> list[str]:
+    return [header, *(f"{k} = {_toml_value(v)}" for k, v in values.items())]
+
+
+def _with_current(tail: str, channel: str, values: Mapping[str, object], nl: str) -> str:
+    """``tail`` (the text below the calibration line) with ``[calibration.<channel>]`` holding
+    ``values``: its key lines replaced where it is (its comments and blank lines kept), or a
+    new table before the history."""
+    lines = tail.split(nl)
+    header = f"[calibration.{channel}]"
+    new = _table_lines(header, values)
+    found = [k for k, line in enumerate(lines) if line.strip() == header]
+    if found:
+        start = found[0]
+        end = next((k for k in range(start + 1, len(lines)) if lines[k].lstrip().startswith("[")),
+                   len(lines))
+        kept = [line for line in lines[start + 1:end]
+                if not line.strip() or line.lstrip().startswith("#")]
+        return nl.join([*lines[:start], *new, *kept, *lines[end:]])
+    first_row = next((k for k, line in enumerate(lines)
+                      if line.strip() == "[[calibration.history]]"), None)
+    if first_row is None:
+        return _appended(tail, new, nl)
+    return nl.join([*lines[:first_row], *new, "", *lines[first_row:]])
+
+
+def _appended(text: str, lines: Sequence[str], nl: str) -> str:
+    """``text`` and then ``lines``, a blank line between."""
+    body = text if text.endswith(nl) or not text else text + nl
+    return body + nl + nl.join(lines) + nl
+
+
+def _new_text(bench: _BenchText, current: Mapping[str, Mapping[str, object]],
+              rows: Sequence[Mapping[str, object]]) -> str:
+    """The bench file with ``current`` tables set and ``rows`` added to the history: every other
+    byte as it was (the operator's part, comments below the line, the line endings)."""
+    nl = bench.newline
+    if bench.tail is None:
+        head = bench.head.rstrip("\r\n") + nl
+        tail = ""
+        start = head + nl + MARKER + nl
+    else:
+        tail = bench.tail
+        start = bench.head + MARKER
     for channel, values in current.items():
-        lines.append(f"[calibration.{channel}]")
-        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
-        lines.append("")
+        tail = _with_current(tail, channel, values, nl)
     for row in rows:
-        lines.append("[[calibration.history]]")
-        lines += [f"{k} = {_toml_value(v)}" for k, v in row.items()]
-        lines.append("")
-    return "\n".join(lines)
+        tail = _appended(tail, _table_lines("[[calibration.history]]", row), nl)
+    return start + tail
 
 
 def save(bench_path: Path, result: CalibrationResult, *,
@@ -475,14 +589,15 @@ def save(bench_path: Path, result: CalibrationResult, *,
 
     Saves from several processes at once are taken one after the other: each holds the bench
     file's lock (:func:`_bench_file_locked`) while it reads the file, adds its entries and
-    replaces it, so every save's history is kept. The new file is checked by loading it as a
-    channel map before it replaces the old one."""
+    replaces it, so every save's history is kept. Only the tables it updates and the history
+    entries it adds change: every other byte is kept, the byte-order mark and the line endings
+    too. The new file is checked by reading it back (the section must hold what was meant) and
+    by loading it as a channel map before it replaces the old one."""
     path = Path(bench_path)
     with _bench_file_locked(path):
-        text = path.read_text(encoding="utf-8")
-        head, calibration = _split(text, path)
-        current = {k: dict(v) for k, v in calibration.items() if k != "history"}
-        rows = [dict(r) for r in calibration.get("history", [])]
+        bench = _read(path)
+        current: dict[str, dict[str, object]] = {}
+        rows = []
         entries = _entries(result)
         for entry in entries:
             keys = _CURRENT_KEYS.get(entry.method)
@@ -494,19 +609,32 @@ def save(bench_path: Path, result: CalibrationResult, *,
             if entry.previous:
                 row["previous"] = entry.previous
             rows.append(row)
-        new_text = head + "\n" + _section(current, rows)
+        new_text = _new_text(bench, current, rows)
         temporary = path.with_name(f".{path.name}.{os.getpid()}.new")
-        with temporary.open("x", encoding="utf-8") as handle:
+        with temporary.open("x", encoding="utf-8", newline="") as handle:
             handle.write(new_text)
             handle.flush()
             os.fsync(handle.fileno())
         try:
+            _check_written(temporary, bench, current, rows)
             load_channel_map(temporary)
-            backup = _write_backup(path, text, now)
+            backup = _write_backup(path, bench.text, now)
             os.replace(temporary, path)
         finally:
             temporary.unlink(missing_ok=True)
     return SavedCalibration(path, backup, tuple(entries))
+
+
+def _check_written(path: Path, before: _BenchText, current: Mapping[str, Mapping[str, object]],
+                   rows: Sequence[Mapping[str, object]]) -> None:
+    """The file written holds the old section, ``current`` set and ``rows`` appended."""
+    after = _read(path)
+    expected = {k: v for k, v in before.calibration.items() if k != "history"}
+    expected.update(current)
+    got = {k: v for k, v in after.calibration.items() if k != "history"}
+    if got != expected or after.rows != [*before.rows, *rows]:
+        raise ConfigurationError(f"{path}: the updated calibration section does not read back "
+                                 "as written; the bench file is left as it was")
 
 
 def _write_backup(path: Path, text: str, now: dt.datetime | None) -> Path:
@@ -517,7 +645,7 @@ def _write_backup(path: Path, text: str, now: dt.datetime | None) -> Path:
         backup = path.with_name(f"{path.name}.{stamp}" + ("" if attempt == 1 else f"-{attempt}")
                                 + ".bak")
         try:
-            with backup.open("x", encoding="utf-8") as handle:
+            with backup.open("x", encoding="utf-8", newline="") as handle:
                 handle.write(text)
             return backup
         except FileExistsError:

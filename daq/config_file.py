@@ -17,20 +17,43 @@ class ConfigFileError(ValueError):
     """A configuration file that cannot be used; the message names file and key."""
 
 
-def load_toml(path: Path) -> dict[str, Any]:
-    """Parse ``path`` (UTF-8, with or without the byte-order mark Windows editors write);
-    syntax errors and unreadable files become ConfigFileError."""
+BOM = "\ufeff"
+"""The byte-order mark Windows editors (Notepad) write at the start of a UTF-8 file."""
+
+
+def read_config_text(path: Path) -> str:
+    """The text of ``path`` exactly as stored: UTF-8, its line endings as they are and its
+    byte-order mark, if any, kept (so that a file rewritten from it keeps them too; parse it with
+    :func:`parse_toml`). The one way configuration files are read; an unreadable file is a
+    ConfigFileError naming it."""
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8-sig"))
+        with path.open(encoding="utf-8", newline="") as handle:
+            return handle.read()
     except FileNotFoundError:
         raise ConfigFileError(f"{path}: no such file") from None
     except IsADirectoryError:
         raise ConfigFileError(f"{path}: is a folder, not a TOML file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigFileError(f"{path}: TOML syntax error: {err}") from None
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigFileError(f"{path}: cannot be read: {err}") from None
+
+
+def parse_toml(text: str, path: Path | str, where: str = "") -> dict[str, Any]:
+    """The TOML ``text`` of ``path``, read as Python reads text (a leading byte-order mark
+    ignored, CRLF and CR line endings as LF); a syntax error is a ConfigFileError naming the file
+    (and ``where`` in it, when given)."""
+    lines = text.removeprefix(BOM).replace("\r\n", "\n").replace("\r", "\n")
+    try:
+        return tomllib.loads(lines)
+    except tomllib.TOMLDecodeError as err:
+        place = f"{where}: " if where else ""
+        raise ConfigFileError(f"{path}: {place}TOML syntax error: {err}") from None
+
+
+def load_toml(path: Path) -> dict[str, Any]:
+    """Parse ``path`` (UTF-8, with or without a byte-order mark); syntax errors and unreadable
+    files become ConfigFileError."""
+    return parse_toml(read_config_text(path), path)
 
 
 class Table:

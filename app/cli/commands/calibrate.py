@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
 from daq import calibration
-from daq.channels import ChannelKind, ChannelMap, load_channel_map
+from daq.channels import ChannelKind, ChannelMap
 from daq.errors import ConfigurationError, DaqError
 
 if TYPE_CHECKING:
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace, prompt: Callable[[str], str] | None = None) ->
     """The command; ``prompt`` asks the operator (default: ``input``)."""
     prompt = prompt if prompt is not None else input
     try:
-        channels = load_channel_map(args.bench)
+        channels = calibration.load_bench(args.bench)
     except ConfigurationError as err:
         raise UsageError(str(err)) from err
     if args.what == "status":
