@@ -331,6 +331,27 @@ def test_a_backend_that_will_not_connect_is_a_message(qtbot, make_window):
     assert not window.run_controls.start_button.isEnabled()
 
 
+def test_a_bench_file_damaged_while_the_window_is_open_is_not_measured_into(
+        qtbot, make_window, tmp_path, monkeypatch):
+    bench_file = tmp_path / "bench.toml"
+    bench_file.write_text(Path(load_channel_map().source).read_text())
+    channels = load_channel_map(bench_file)
+    with SimulatedDaqmxServer(lambda: SimulatedBench(Model.TMD, seed=3, speed=5.0),
+                              channels) as server:
+        window = make_window(BenchChoice("ni", ni_grpc=server.address), bench_path=bench_file)
+        connect(qtbot, window, ready=False)
+        # hand-edited meanwhile: the history as a table, a file a save could not update
+        damaged = (ROOT / "fixtures" / "bench_files" / "history_table.toml").read_bytes()
+        bench_file.write_bytes(damaged)
+        monkeypatch.setattr(QtWidgets.QMessageBox, "question",
+                            lambda *a, **k: QtWidgets.QMessageBox.StandardButton.Yes)
+        qtbot.waitUntil(window.calibration_panel.tare_button.isEnabled, timeout=15000)
+        click(qtbot, window.calibration_panel.tare_button)
+        assert "tare: not measured" in messages(window) and "history" in messages(window)
+        assert not window.calibration_panel.busy and bench_file.read_bytes() == damaged
+        window.shutdown()
+
+
 def test_the_calibration_panel_through_the_ni_backend(qtbot, make_window, tmp_path,
                                                       monkeypatch):
     bench_file = tmp_path / "bench.toml"

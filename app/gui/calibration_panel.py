@@ -16,7 +16,7 @@ from app.gui.builders import button
 from app.gui.formats import MM
 from app.run_setup import BenchChoice, ni_backend_for
 from daq import calibration
-from daq.channels import ChannelKind, ChannelMap, load_channel_map
+from daq.channels import ChannelKind, ChannelMap
 from daq.errors import ConfigurationError, DaqError
 
 STALE = "#a05a00"
@@ -143,8 +143,15 @@ class CalibrationPanel(QtWidgets.QGroupBox):
 
     def _measure(self, what: str, measure, then) -> None:
         """Pause the monitor, run ``measure(source)`` in the pool, then ``then(result)`` in
-        ``poll``."""
+        ``poll``; nothing measured when the bench file does not read whole (one a save could
+        not update)."""
         assert self._choice is not None
+        if self._bench_path is not None:
+            try:
+                calibration.load_bench(self._bench_path)
+            except (DaqError, ValueError, OSError) as err:
+                self._message(f"{what}: not measured: {err}", error=True)
+                return
         self._pause()
         source = ni_backend_for(self._choice)
 
@@ -177,7 +184,7 @@ class CalibrationPanel(QtWidgets.QGroupBox):
     def _save(self, result: calibration.CalibrationResult) -> None:
         assert self._bench_path is not None
         saved = calibration.save(self._bench_path, result)
-        self.channels = load_channel_map(self._bench_path)
+        self.channels = calibration.load_bench(self._bench_path)
         self._on_saved(self.channels)
         self.show_status()
         backup = f" (previous file kept as {saved.backup.name})" if saved.backup else ""
