@@ -281,6 +281,19 @@ def test_the_calibration_panel_in_review_only_claims_no_bench(make_window):
     assert "simulated bench" in simulated.unavailable
 
 
+def test_review_only_has_no_checklist_and_asks_no_note_again(make_window):
+    review = make_window(None)
+    panel = review.checklist_panel
+    assert panel.unavailable.isVisible() and panel.unavailable.text().startswith("review only")
+    assert not panel.start_anyway.isVisible()
+    assert not any(item.isVisible() for item in panel.items.values())
+    # nothing changed at start-up: the note is not said to be asked again
+    assert "changed" not in review.operator_panel.note_edit.placeholderText()
+    assert not review.operator_panel.note_prompt.isVisible()
+    simulated = make_window().checklist_panel
+    assert not simulated.unavailable.isVisible() and simulated.start_anyway.isVisible()
+
+
 def test_a_shunt_check_shows_in_the_calibration_panel(qtbot, make_window, tmp_path):
     bench_file = tmp_path / "bench.toml"
     bench_file.write_text(Path(load_channel_map().source).read_text())

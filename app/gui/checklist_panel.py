@@ -18,6 +18,11 @@ class ChecklistPanel(QtWidgets.QGroupBox):
         super().__init__("Before Start", parent)
         layout = QtWidgets.QVBoxLayout(self)
         layout.setSpacing(2)
+        self.unavailable = QtWidgets.QLabel()
+        self.unavailable.setObjectName("checklist_unavailable")
+        self.unavailable.setWordWrap(True)
+        self.unavailable.hide()
+        layout.addWidget(self.unavailable)
         self.items: dict[str, ElidedLabel] = {}
         for name in ITEMS:
             item = ElidedLabel(f"checklist_{name.replace(' ', '_')}")
@@ -35,6 +40,7 @@ class ChecklistPanel(QtWidgets.QGroupBox):
     def show_checklist(self, checklist: Checklist) -> None:
         """Each item's text and colour (restyled only on a change)."""
         self.checklist = checklist
+        self._show_items(True)
         for item in checklist.items:
             widget = self.items[item.name]
             widget.set_full_text(say.checklist_text(item))
@@ -42,6 +48,17 @@ class ChecklistPanel(QtWidgets.QGroupBox):
             if widget.property("colour") != colour:
                 widget.setProperty("colour", colour)
                 widget.setStyleSheet(f"background: {colour};")
+
+    def show_unavailable(self, why: str) -> None:
+        """No checklist (review only, no protocol): ``why`` instead of empty rows and a box."""
+        self.checklist = None
+        self.unavailable.setText(why)
+        self._show_items(False)
+
+    def _show_items(self, shown: bool) -> None:
+        for widget in (*self.items.values(), self.start_anyway):
+            widget.setVisible(shown)
+        self.unavailable.setVisible(not shown)
 
     def at_start(self, checklist: Checklist) -> Checklist:
         """``checklist`` with whether the operator starts anyway (the box ticked with an item

@@ -735,6 +735,13 @@ def window_title(p: Protocol | None) -> str:
     return WINDOW_TITLE if p is None else f"{WINDOW_TITLE}: {p.heading}"
 
 
+def no_checklist(*, backend: bool) -> str:
+    """What "Before Start" says when there is no checklist to judge."""
+    if not backend:
+        return "review only (no backend): no run, nothing to check"
+    return "choose a protocol: its tolerances make the checklist"
+
+
 NOTE_PROMPT = "the parameters changed: write a note for this run (saved in every recording)"
 NOTE_ASKED_AGAIN = ("the parameters changed: the note was cleared (it described other "
                     "parameters); write one for this run")

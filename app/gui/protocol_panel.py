@@ -212,7 +212,8 @@ class OperatorPanel(QtWidgets.QGroupBox):
         cleared)."""
         had = bool(self.note)
         self.note_edit.clear()
-        self.note_edit.setPlaceholderText(say.NOTE_PROMPT)
+        if had:  # (nothing to ask again of an empty note, as at start-up)
+            self.note_edit.setPlaceholderText(say.NOTE_PROMPT)
         self.note_prompt.setText(say.NOTE_ASKED_AGAIN)
         self.note_prompt.setVisible(had)
         return had

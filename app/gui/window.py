@@ -370,6 +370,9 @@ class MainWindow(QtWidgets.QMainWindow):
         checklist = self.checklist()
         if checklist is not None:
             self.checklist_panel.show_checklist(checklist)
+        else:
+            self.checklist_panel.show_unavailable(
+                say.no_checklist(backend=self.options.choice is not None))
 
     def _pause_for_calibration(self) -> None:
         self.bench.stop()
