@@ -291,6 +291,7 @@ class RunTab(QtWidgets.QWidget):
             widget.setText("")
         self.duration_bar.setValue(0)
         self.duration_bar.setFormat("")
+        self.gauge.show_z1(None)  # nobody holds now: no hold target until the monitor reads
 
     def _show_tiles(self, *, final: bool) -> None:
         self.panel.set_tiles(say.verdict_tiles(self._repetitions, self._results, self._current,
