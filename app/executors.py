@@ -7,18 +7,67 @@ written once. ``ExecutorChoice(scheduler="tcp://host:8786")`` uses a running clu
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import BrokenExecutor, Executor, ProcessPoolExecutor
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TypeVar
 
 from app.errors import UsageError
 
 MAX_WORKERS = 256
+WORKERS_PER_CORE = 4
+"""Local workers beyond this many a core only share the cores and cost memory."""
+WORKER_MEMORY_BYTES = 90_000_000
+"""What one local worker holds (issue 18 measured 24 workers of a sweep using 2.1 GB)."""
+MEMINFO = Path("/proc/meminfo")
 T = TypeVar("T")
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity where the system tells it)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
+
+
+def available_memory_bytes() -> int | None:
+    """The memory available without swapping (``MemAvailable``), None where not known."""
+    try:
+        for line in MEMINFO.read_text().splitlines():
+            name, _, value = line.partition(":")
+            if name == "MemAvailable":
+                return int(value.split()[0]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+@dataclass(frozen=True)
+class LocalWorkerLimit:
+    """How many local worker processes this machine can run, and why no more."""
+
+    count: int
+    reason: str
+
+
+def local_worker_limit() -> LocalWorkerLimit:
+    """At most WORKERS_PER_CORE a usable core, and as many as the available memory holds at
+    WORKER_MEMORY_BYTES each (at least one)."""
+    cores = usable_cores()
+    limit = LocalWorkerLimit(min(MAX_WORKERS, WORKERS_PER_CORE * cores),
+                             f"{WORKERS_PER_CORE} a core, {cores} "
+                             f"core{'s' if cores != 1 else ''}")
+    memory = available_memory_bytes()
+    if memory is not None and memory // WORKER_MEMORY_BYTES < limit.count:
+        limit = LocalWorkerLimit(max(1, memory // WORKER_MEMORY_BYTES),
+                                 f"{memory / 1e9:.1f} GB of memory available, about "
+                                 f"{WORKER_MEMORY_BYTES / 1e6:.0f} MB a worker")
+    return limit
 
 
 @dataclass(frozen=True)

@@ -4,18 +4,17 @@ independent work runs (``app.executors``)."""
 from __future__ import annotations
 
 import argparse
-import os
 
 from app.errors import UsageError
-from app.executors import MAX_WORKERS, ExecutorChoice
+from app.executors import MAX_WORKERS, ExecutorChoice, local_worker_limit, usable_cores
 
 
 def add_executor_options(parser: argparse.ArgumentParser, workers_flag: str = "--workers"
                          ) -> None:
-    parser.add_argument(workers_flag, type=int, default=os.cpu_count() or 1, metavar="N",
-                        dest="workers",
-                        help=f"local worker processes (default: one per core, at most "
-                             f"{MAX_WORKERS}); with --dask, the local cluster's workers")
+    parser.add_argument(workers_flag, type=int, default=None, metavar="N", dest="workers",
+                        help="local worker processes (default: one per core; at most 4 a "
+                             "core and as many as the available memory holds, about 90 MB "
+                             "each); with --dask, the local cluster's workers")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--scheduler", metavar="ADDRESS", default=None,
                        help="run on the Dask cluster whose scheduler is at ADDRESS "
@@ -27,8 +26,17 @@ def add_executor_options(parser: argparse.ArgumentParser, workers_flag: str = "-
 
 
 def executor_choice(args: argparse.Namespace, *, most: int | None = None) -> ExecutorChoice:
-    """The options' choice (at most ``most`` local workers); UsageError for a bad count."""
-    if not 1 <= args.workers <= MAX_WORKERS:
+    """The options' choice (at most ``most`` local workers); UsageError for a bad count, or
+    more local workers than this machine's cores and memory can run."""
+    limit = local_worker_limit()
+    if args.workers is None:
+        workers = min(usable_cores(), limit.count)
+    elif not 1 <= args.workers <= MAX_WORKERS:
         raise UsageError(f"{args.workers_flag} {args.workers}: must be from 1 to {MAX_WORKERS}")
-    workers = args.workers if most is None else max(1, min(args.workers, most))
+    elif args.scheduler is None and args.workers > limit.count:
+        raise UsageError(f"{args.workers_flag} {args.workers}: this machine runs at most "
+                         f"{limit.count} local workers ({limit.reason})")
+    else:
+        workers = args.workers
+    workers = workers if most is None else max(1, min(workers, most))
     return ExecutorChoice(workers, args.scheduler, args.dask)
