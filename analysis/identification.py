@@ -21,6 +21,7 @@ from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
 from analysis import integrator
+from analysis.grid import MAX_POINT_STEPS
 from analysis.models import Friction, Model
 from analysis.parameters import FITTABLE, Parameters
 from analysis.simulation import coefficients, initial_mode, sub_steps
@@ -35,6 +36,8 @@ SHOWN_BY = {
 STATE_SCALE = np.array([0.01, 0.1, 0.01, 0.1])  # window states: m, m/s, m, m/s
 OFFSET_SCALE = 1e-4  # laser zero offsets, m
 NOISE_SCALE = 1e-5  # residuals, m
+FIT_AMPLITUDE_M = 0.04  # the displacement the fit's integration step is chosen for
+FIT_FRICTION_VELOCITY = 1e-4  # m/s, the dry friction's regularisation in the fit
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,40 @@ def _velocity(t: np.ndarray, z: np.ndarray, k: int, half: int = 5) -> float:
     return float(coeffs[-2])
 
 
+def _window_slices(rec: DecayRecord, window_s: float, dense_s: float,
+                   sparse_every_s: float) -> list[slice]:
+    """The samples of each of ``rec``'s windows that lie wholly within the record."""
+    rate = 1.0 / (rec.t[1] - rec.t[0])
+    n = round(window_s * rate) + 1
+    starts = (round(s * rate) for s in _window_starts(rec.t[-1], window_s, dense_s,
+                                                      sparse_every_s))
+    return [slice(k, k + n) for k in starts if k + n <= rec.t.size]
+
+
+class FitCostError(ValueError):
+    """A fit too costly to compute (named in the message)."""
+
+
+def check_cost(records: Sequence[DecayRecord], *, window_s: float = 1.0,
+               dense_s: float = 10.0, sparse_every_s: float = 40.0) -> None:
+    """Raise FitCostError, naming the run, when integrating its windows once (one evaluation
+    of the residuals; a fit takes hundreds) would need more than MAX_POINT_STEPS integration
+    steps at its starting values, the limit of one point of a study: a stiffness or mass far
+    from the bench's (``k_a=1e12``) or not in SI units. Costs nothing."""
+    for r, rec in enumerate(records):
+        dt = rec.t[1] - rec.t[0]
+        samples = sum(sl.stop - sl.start
+                      for sl in _window_slices(rec, window_s, dense_s, sparse_every_s))
+        n_sub = sub_steps(rec.model, rec.parameters, FIT_AMPLITUDE_M, Friction.EXACT,
+                          FIT_FRICTION_VELOCITY, dt)
+        if n_sub * samples > MAX_POINT_STEPS:
+            raise FitCostError(
+                f"{rec.name or f'run {r}'}: one evaluation of the fit integrates {samples} "
+                f"samples x {n_sub:.3g} sub-steps = {n_sub * samples:.3g} integration steps "
+                f"(at most {MAX_POINT_STEPS:.0e}; a fit takes hundreds): a stiffness or mass "
+                "far from the bench's? check the values and their SI units")
+
+
 def identify(
     records: Sequence[DecayRecord],
     fit: Sequence[str] = FITTABLE,
@@ -115,6 +152,7 @@ def identify(
     if hidden:
         name, why = next(iter(hidden.items()))
         raise ValueError(f"cannot fit {name}: {why}")
+    check_cost(records, window_s=window_s, dense_s=dense_s, sparse_every_s=sparse_every_s)
     start = records[0].parameters
     x_params = np.array([getattr(start, n) for n in fit])
     scale_params = np.where(x_params != 0, np.abs(x_params), 1.0)
@@ -129,16 +167,12 @@ def identify(
         offsets_col.append(columns)
         x0.append(np.zeros(lasers))
         columns += lasers
-        rate = 1.0 / (rec.t[1] - rec.t[0])
-        n = round(window_s * rate) + 1
-        for s in _window_starts(rec.t[-1], window_s, dense_s, sparse_every_s):
-            k = round(s * rate)
-            if k + n > rec.t.size:
-                continue
+        for sl in _window_slices(rec, window_s, dense_s, sparse_every_s):
+            k = sl.start
             state = [rec.z1[k], _velocity(rec.t, rec.z1, k)]
             if rec.z2 is not None:
                 state += [rec.z2[k], _velocity(rec.t, rec.z2, k)]
-            windows.append((r, slice(k, k + n), columns, len(state)))
+            windows.append((r, sl, columns, len(state)))
             x0.append(np.array(state) / STATE_SCALE[: len(state)])
             columns += len(state)
     x0 = np.concatenate(x0)
@@ -168,9 +202,10 @@ def identify(
             rec = records[r]
             if r not in cache:
                 p = params_of(x, rec)
-                c = coefficients(rec.model, p, 1e-4)
+                c = coefficients(rec.model, p, FIT_FRICTION_VELOCITY)
                 dt = rec.t[1] - rec.t[0]
-                cache[r] = (c, dt, sub_steps(rec.model, p, 0.04, Friction.EXACT, 1e-4, dt))
+                cache[r] = (c, dt, sub_steps(rec.model, p, FIT_AMPLITUDE_M, Friction.EXACT,
+                                             FIT_FRICTION_VELOCITY, dt))
             c, dt, n_sub = cache[r]
             state = x[col: col + width] * STATE_SCALE[:width]
             n = sl.stop - sl.start

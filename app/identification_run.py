@@ -13,8 +13,10 @@ import numpy as np
 from analysis import ParameterError, Parameters, simulate
 from analysis.identification import (
     DecayRecord,
+    FitCostError,
     Identification,
     TensionCheck,
+    check_cost,
     identify,
     tension_check,
     unidentifiable,
@@ -135,6 +137,10 @@ def identify_recordings(paths: Iterable[Path], fit: Sequence[str], fixes: Sequen
     if per_run:
         for rec in decays.records:
             _refuse_unidentifiable([rec], fit, f"{rec.name} alone (--per-run)")
+    try:
+        check_cost(decays.records)
+    except FitCostError as err:
+        raise UsageError(str(err)) from err
     joint = identify(decays.records, fit)
     alone = [(rec, identify([rec], fit)) for rec in decays.records] if per_run else []
     if plot is not None:

@@ -1,5 +1,6 @@
 """Identification: recover known, non-default parameters from noisy, offset, quantised decays."""
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -13,8 +14,10 @@ import pytest
 from scipy.stats import chi2
 
 from analysis import Model, Parameters, cables, identify, simulate, tension_check
-from analysis.identification import DecayRecord, unidentifiable
+from analysis.grid import MAX_POINT_STEPS
+from analysis.identification import DecayRecord, FitCostError, check_cost, unidentifiable
 from analysis.parameters import FITTABLE
+from app.cli.main import main
 from app.errors import UsageError
 from app.identification_run import between_runs, identify_recordings
 from app.import_record import import_record
@@ -258,3 +261,29 @@ def test_the_scatter_between_runs_is_the_sample_sd_and_its_standard_error():
     spread = between_runs(fits, ("k_c", "mu"))
     assert spread["k_c"] == pytest.approx({"mean": 2.0, "sd": math.sqrt(2.0), "sem": 1.0})
     assert spread["mu"] == pytest.approx({"mean": 0.1, "sd": 0.0, "sem": 0.0})
+
+
+@pytest.mark.parametrize(("fix", "run"), [("k_a=1e12", "tmd"), ("m_a=1e-9", "tmd"),
+                                          ("k_c=1e15", "free")])
+def test_a_fit_too_costly_to_compute_is_refused_before_fitting(fix, run, monkeypatch, capsys):
+    """--fix k_a=1e12 ran until killed: now the cost check of one evaluation (the limit of one
+    point of a study) refuses it in one line, naming the run, before any fitting."""
+    def fitted(*args, **kwargs):
+        raise AssertionError("the fit started before the refusal")
+
+    monkeypatch.setattr("analysis.identification.least_squares", fitted)
+    code = main(["identify", str(FIXTURES / "recordings" / f"{run}.h5"), "--fix", fix])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = [line for line in err.strip().splitlines() if not line.startswith("note:")]
+    assert len(lines) == 1 and "error" in lines[0], err
+    assert f"{run}: one evaluation of the fit integrates" in lines[0]
+    assert f"at most {MAX_POINT_STEPS:.0e}" in lines[0]
+
+
+def test_a_script_gets_the_same_cost_check():
+    rec = DecayRecord(Model.TMD, TRUTH.replace(k_a=1e12), np.arange(0.0, 20.0, 0.002),
+                      np.zeros(10_000), np.zeros(10_000), "stiff")
+    with pytest.raises(FitCostError, match="stiff: one evaluation"):
+        identify([rec], ("k_c",))
+    check_cost([dataclasses.replace(rec, parameters=TRUTH)])  # the bench's values pass
