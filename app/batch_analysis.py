@@ -5,6 +5,7 @@ per run; the files are analysed on any executor (``app.executors``)."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import replace
 from pathlib import Path
 
@@ -23,6 +24,10 @@ COLUMNS = ["file", "ok", "model", "release_mm", "settling_time_s", "simulated_se
 
 Progress = Callable[[int, int], None]
 """Called with (files done, files in all) after each file."""
+StopRequests = Callable[[], int]
+"""How many times the user asked to stop so far (a signal handler's count): polled."""
+POLL_SECONDS = 0.2
+"""How often a batch on an executor looks at its stop requests."""
 
 
 def analyse_recording(path: Path, band: float, plot_dir: Path | None = None,
@@ -77,23 +82,45 @@ def analyse_recording(path: Path, band: float, plot_dir: Path | None = None,
 
 def analyse_recordings(files: list[Path], band: float = 0.05, plot_dir: Path | None = None,
                        where: ExecutorChoice | None = None,
-                       progress: Progress | None = None) -> pd.DataFrame:
+                       progress: Progress | None = None,
+                       stops: StopRequests | None = None) -> pd.DataFrame:
     """One row per file (:data:`COLUMNS`, in the order of ``files``), the files analysed on
     the executor ``where`` chooses (default: one local worker process; never more local
     workers than files). ``plot_dir``, an existing folder, receives one figure per run, named
-    by :func:`unique_labels`."""
+    by :func:`unique_labels`. ``stops``, a cooperative stop: at the first request the files
+    not started are cancelled, those being analysed awaited; the table then holds the rows of
+    the files analysed (fewer than ``files``), in their order."""
     where = where if where is not None else ExecutorChoice()
+    requests: StopRequests = stops if stops is not None else (lambda: 0)
     names = unique_labels(files)
-    table_rows: list[dict[str, object]] = []
+    done: dict[int, dict[str, object]] = {}
     n = len(files)
+
+    def store(index: int, row: dict[str, object]) -> None:
+        done[index] = row
+        if progress is not None:
+            progress(len(done), n)
+
     with open_executor(replace(where, workers=min(where.workers, max(1, n)))) as workers:
-        rows = workers.map(analyse_recording, files, [band] * n, [plot_dir] * n,
-                           [names[f] for f in files])
-        for done, row in enumerate(rows, start=1):
-            table_rows.append(row)
-            if progress is not None:
-                progress(done, n)
-    table = pd.DataFrame(table_rows, columns=COLUMNS)
+        if workers.executor is None:
+            for index, path in enumerate(files):
+                if requests():
+                    break
+                store(index, analyse_recording(path, band, plot_dir, names[path]))
+        else:
+            futures = {workers.executor.submit(analyse_recording, path, band, plot_dir,
+                                               names[path]): index
+                       for index, path in enumerate(files)}
+            running = set(futures)
+            while running and not requests():
+                finished, running = wait(running, timeout=POLL_SECONDS,
+                                         return_when=FIRST_COMPLETED)
+                for future in finished:
+                    store(futures[future], future.result())
+            started = {f for f in running if not f.cancel()}
+            for future in wait(started).done:
+                store(futures[future], future.result())
+    table = pd.DataFrame([done[i] for i in sorted(done)], columns=COLUMNS)
     table["samples"] = table["samples"].astype("Int64")
     return table
 

@@ -2,7 +2,9 @@
 
 import json
 import math
+import re
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +24,8 @@ from daq.recording import RecordingWriter, RunMetadata
 from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
 
 CLI = [sys.executable, "-m", "app.cli", "analyze"]
+ROOT = Path(__file__).resolve().parent.parent
+FIXTURES = ROOT / "fixtures"
 
 
 def test_envelope_and_backbone_of_a_known_oscillation():
@@ -175,3 +179,66 @@ def test_labels_are_stems_unless_stems_repeat(tmp_path):
         f.parent.mkdir(parents=True, exist_ok=True)
         f.write_bytes(b"")
     assert unique_labels(files) == {files[0]: "a__run", files[1]: "b__c__run", files[2]: "x"}
+
+
+# -- a stop ----------------------------------------------------------------------------------
+
+BATCH = 40
+"""Copies of one recording: far more than two workers analyse while a signal is handled."""
+
+
+@pytest.fixture(scope="module")
+def batch(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("batch")
+    for k in range(BATCH):
+        shutil.copy(FIXTURES / "recordings" / "tmd.h5", folder / f"run{k:02d}.h5")
+    return folder
+
+
+def files_done(seen: bytes) -> int:
+    """The last count of the progress line (``analysing [###  ] k/n``)."""
+    counts = re.findall(rb" (\d+)/\d+", seen)
+    return int(counts[-1]) if counts else 0
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+@pytest.mark.parametrize("sign", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_cancels_the_queued_files_and_reports_those_done(batch, tmp_path, jobs, sign):
+    """Ctrl-C (or SIGTERM) after the first file is reported: the files not started are
+    cancelled, the table and --csv hold the files analysed, one line says so, exit 130. (It
+    used to wait for every queued file, then print nothing but 'interrupted'.)"""
+    table = tmp_path / "rows.csv"
+    proc = subprocess.Popen([*CLI, str(batch), "--jobs", jobs, "--progress", "--csv",
+                             str(table)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    try:
+        seen = b""
+        while files_done(seen) < 1:
+            chunk = proc.stderr.read1(4096)
+            assert chunk, f"ended before the first file: {seen.decode(errors='replace')}"
+            seen += chunk
+        proc.send_signal(sign)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    err = (seen + err).decode(errors="replace")
+    done = files_done(err.encode())
+    lines = [line for line in err.replace("\r", "\n").splitlines()
+             if line.strip() and not line.startswith("analysing [")]
+    assert proc.returncode == 130, err
+    assert 1 <= done < BATCH, err
+    assert lines == [f"cdpr-bench analyze: interrupted ({sign.name}) after {done} of {BATCH} "
+                     "recordings; the table and --csv hold those"], err
+    rows = pd.read_csv(table)
+    assert list(rows["file"]) == [str(batch / f"run{k:02d}.h5") for k in range(done)]
+    assert f"{done} of {BATCH} recordings analysed" in out.decode()
+
+
+def test_a_script_stopped_at_once_gets_the_files_already_started(batch):
+    """In this process nothing has started: an empty table. A pool has handed its workers a
+    few files already: those, first in their order, and no others."""
+    files = sorted(batch.iterdir())
+    rows = analyse_recordings(files, 0.05, None, ExecutorChoice(workers=1), stops=lambda: 1)
+    assert list(rows.columns) == COLUMNS and rows.empty
+    rows = analyse_recordings(files, 0.05, None, ExecutorChoice(workers=2), stops=lambda: 1)
+    assert list(rows["file"]) == [str(f) for f in files[:len(rows)]] and len(rows) < len(files)

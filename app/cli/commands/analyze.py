@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 from app.cli.executor_options import add_executor_options, executor_choice
 from app.cli.option_types import output_path
-from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
 from app.outputs import check_new_file, claim_folder, create
 from app.recording_files import collect_recordings
 
@@ -40,6 +40,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--plots", type=output_path, default=None, metavar="DIR",
                    help="write one envelope/backbone figure per run into DIR (new or empty)")
     add_executor_options(p, "--jobs")
+    p.add_argument("--progress", action="store_true",
+                   help="show the progress line even when stderr is not a terminal")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     p.set_defaults(run=run)
 
@@ -53,18 +55,36 @@ def run(args: argparse.Namespace) -> int:
     files = collect_recordings(args.paths)
     if not files:
         raise UsageError("no recordings (.h5, .hdf5, .nxs) found in the paths given")
-    from app.batch_analysis import analyse_recordings, settling_table
+    from app.batch_analysis import analyse_recordings
+    from app.cli.terminal import stop_on_signals
 
-    show = sys.stderr.isatty()
+    show = args.progress or sys.stderr.isatty()
     plots = None if args.plots is None else claim_folder(args.plots, "--plots")
-    try:
-        rows = analyse_recordings(files, args.band, args.plots, where,
-                                  _progress_bar if show else None)
-    finally:
-        if plots is not None:
-            plots.release()
-    if show:
-        sys.stderr.write("\n")
+    with stop_on_signals(lambda: None, then_ignore=True) as signals:  # nothing below is cut
+        try:
+            rows = analyse_recordings(files, args.band, args.plots, where,
+                                      _progress_bar if show else None,
+                                      stops=lambda: len(signals))
+        finally:
+            if plots is not None:
+                plots.release()
+        if show:
+            sys.stderr.write("\n")
+        code = _report(args, rows, len(files)) if len(rows) else EXIT_OK
+        if len(rows) < len(files):
+            kept = ("; the table and --csv hold those" if args.csv is not None
+                    else "; the table holds those")
+            print(f"cdpr-bench analyze: interrupted ({signals[0]}) after {len(rows)} of "
+                  f"{len(files)} recordings{kept if len(rows) else ''}", file=sys.stderr)
+            return EXIT_ABORTED
+    return code
+
+
+def _report(args: argparse.Namespace, rows: pd.DataFrame, total: int) -> int:
+    """Write ``--csv`` and print the rows (JSON or tables) of ``total`` files; the exit code
+    of the rows."""
+    from app.batch_analysis import settling_table
+
     if args.csv is not None:
         with create(args.csv, text=True) as f:
             rows.to_csv(f, index=False)
@@ -78,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
             print("\nsettling times (s), like the paper's Table 2:\n")
             print(_markdown(table2))
         failed = int((~rows["ok"]).sum())
-        print(f"\n{len(rows) - failed} of {len(rows)} recordings analysed"
+        print(f"\n{len(rows) - failed} of {total} recordings analysed"
               + (f"; {failed} could not be (see 'reason')" if failed else ""))
     return EXIT_OK if bool(rows["ok"].all()) else EXIT_FAILED
 
