@@ -107,12 +107,32 @@ class Workers:
             yield future.result()
 
 
-def _ignore_interrupts() -> None:
+PR_SET_PDEATHSIG = 1
+"""prctl(2): the signal a process gets when its parent dies (Linux)."""
+
+
+def _end_with_parent(parent: int) -> None:
+    """On Linux, SIGTERM when the parent process dies, however it dies (SIGKILL, the OOM
+    killer): a worker must not outlive it, holding its memory and its stdout. A parent already
+    gone before this ends the worker at once."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the pool's own shutdown only
+        return
+    if os.getppid() != parent:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _worker_init(parent: int) -> None:
     """Worker initialiser: Ctrl-C is the main process's business (it stops and saves); SIGTERM
-    (the pool's terminate) ends a worker, whatever handler the main process had when it
-    forked."""
+    (the pool's terminate, the parent's death) ends a worker, whatever handler the main process
+    had when it forked."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _end_with_parent(parent)
 
 
 def _second_interrupt_ignored():
@@ -158,7 +178,8 @@ def open_executor(choice: ExecutorChoice) -> Iterator[Workers]:
         yield Workers(None, 1)
         return
     if choice.scheduler is None and not choice.local_dask:
-        pool = ProcessPoolExecutor(max_workers=choice.workers, initializer=_ignore_interrupts)
+        pool = ProcessPoolExecutor(max_workers=choice.workers, initializer=_worker_init,
+                                   initargs=(os.getpid(),))
         try:
             yield Workers(pool, choice.workers)
         except BaseException:

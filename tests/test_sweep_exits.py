@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -414,3 +415,64 @@ def test_two_sweeps_with_the_same_plot_one_refused(tmp_path):
     assert len(refusal) == 1 and f"--plot '{plot}'" in refusal[0], refusal
     assert plot.read_bytes().startswith(b"\x89PNG")
     assert outs[winner].exists() and not outs[loser].exists()  # the loser's claim released
+
+
+# -- workers never outlive their parent --------------------------------------------------------
+
+
+def alive(pids: set[int]) -> set[int]:
+    """Those of ``pids`` still running (a zombie left to a non-reaping init is not)."""
+    out = set()
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            out.add(pid)
+    return out
+
+
+def gone_within(pids: set[int], seconds: float) -> set[int]:
+    """Wait until none of ``pids`` runs (``seconds`` at most); those left."""
+    deadline = time.monotonic() + seconds
+    while alive(pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return alive(pids)
+
+
+def test_the_workers_of_a_killed_sweep_end_with_it():
+    """SIGKILL of `sweep --workers 2` (the OOM killer): its workers, which ignore Ctrl-C, end
+    within seconds (a parent-death signal) instead of sleeping under PID 1 forever."""
+    proc = sweep(*GRID, "--workers", "2", "--points-per-task", "1", "--progress")
+    workers: set[int] = set()
+    try:
+        read_until(proc, points_at_least(3))
+        workers = workers_of(proc.pid)
+        assert len(workers) == 2, workers
+        proc.kill()
+        proc.wait(timeout=10)
+        assert gone_within(workers, 10.0) == set()
+    finally:
+        proc.kill()
+        for pid in alive(workers):  # what the failure left
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_sigterm_stops_tune_as_ctrl_c_does_and_its_workers_end():
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "tune", *TUNE, "--workers", "2",
+                             "--progress"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    try:
+        read_until(proc, lambda seen: any(int(k) >= 3 for k in re.findall(rb" (\d+)/\d+ eval",
+                                                                            seen)))
+        workers = workers_of(proc.pid)
+        proc.terminate()
+        err = finish(proc)
+        assert proc.returncode == 130, err
+        assert last_lines(err) == ["cdpr-bench tune: interrupted"], err
+        assert gone_within(workers, 10.0) == set()
+    finally:
+        proc.kill()
+        for pid in alive(workers):  # what the failure left
+            os.kill(pid, signal.SIGKILL)

@@ -101,6 +101,20 @@ def stop_on_signals(stop: Callable[[], None], *,
             signal.signal(s, signal.SIG_IGN if then_ignore and seen else h)
 
 
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM raises KeyboardInterrupt as Ctrl-C does: the same stop, the same
+    line, exit 130 (instead of dying at once with 143, the work's pool left behind)."""
+    def handler(_signum, _frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run_with_signals(work: Callable[[], T], stop: Callable[[], None]) -> tuple[T, list[str]]:
     """Run ``work`` in a worker thread while the main thread waits and turns SIGINT / SIGTERM
     into ``stop()``. Returns work's result and the names of the signals received."""

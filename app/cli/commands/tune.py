@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
 
     from concurrent.futures import BrokenExecutor
 
-    from app.cli.terminal import CountProgress, warn
+    from app.cli.terminal import CountProgress, sigterm_as_interrupt, warn
 
     bar = CountProgress("evaluations", force=args.progress)
     reference = "Table 1" if args.parameters is None else "identified bench"
@@ -121,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
              "fresh pool (the same seed: the same result)")
 
     try:
-        study = run_with_workers(where, work, lost=lost)
+        with sigterm_as_interrupt():
+            study = run_with_workers(where, work, lost=lost)
     except BrokenExecutor:
         print("cdpr-bench tune: a worker process died again in a fresh pool (killed, or out of "
               "memory?); nothing to keep (tune writes no file): run it again", file=sys.stderr)
