@@ -93,7 +93,8 @@ def test_signal_saves_the_run_as_aborted(tmp_path, signum):
 
 
 def test_negative_seed_and_huge_duration_are_bad_input(tmp_path):
-    for argv, message in ((["--seed", "-1"], "negative"), (["--duration", "1e9"], "--duration"),
+    for argv, message in ((["--seed", "-1"], "-1 is not from 0 to 4294967295"),
+                          (["--duration", "1e9"], "--duration"),
                           (["--stop-when-settled", "5"], "at least 10 s")):
         run = record(*argv, "--out", str(tmp_path / "x.h5"))
         assert run.returncode == 2 and message in run.stderr and "Traceback" not in run.stderr

@@ -142,12 +142,16 @@ def test_the_release_countdown_starts_at_the_zero(qtbot, make_window):
         return panel.countdown.text().startswith("release within")
 
     qtbot.waitUntil(counted, timeout=20000)
-    # just after the zero (at 2.5 s at the earliest: the 2 s window, the 0.5 s zero) nearly the
-    # whole 8 s are left; counted from the start at most 6 s would be
+    # the panel and the status bar of one tick: the zero comes 2.5 s after the start at the
+    # earliest (the 2 s window, the 0.5 s zero), so counted from the zero at least 2 s more are
+    # left than counted from the start would be (1 s more with the elapsed time's rounding),
+    # however late the tick
     left = re.fullmatch(r"release within (\d) s \(limit 8 s from the zero\)",
                         panel.countdown.text())
-    assert left is not None and int(left.group(1)) >= 7
-    assert re.search(r"release within [78] s$", window.status.time.text())
+    status = re.fullmatch(r"elapsed (\d+) s, release within (\d) s", window.status.time.text())
+    assert left is not None and status is not None
+    assert int(status.group(2)) == int(left.group(1))
+    assert int(left.group(1)) >= math.ceil(8 - int(status.group(1))) + 1
     assert any(t.startswith("judging the bench at rest") for t in shown)
     click(qtbot, window.run_controls.abort_button)
     qtbot.waitUntil(lambda: window.presenter.state is RunState.ABORTED, timeout=20000)
