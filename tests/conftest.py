@@ -48,7 +48,8 @@ def _no_dialog(name: str):
 
 @pytest.fixture(autouse=True)
 def qt_between_tests(request):
-    """In a test using ``qtbot`` no real file dialog opens (the test names what the user picks)
+    """In a test using ``qtbot`` no real file dialog or message box opens (the test names what
+    the user picks)
     and the garbage collector waits for the teardown: there, after
     pytest-qt closed the widgets, their deferred deletes run and then the collector. A collection
     in the middle of event processing would clear the Python side of an item Qt still draws (a
@@ -62,6 +63,12 @@ def qt_between_tests(request):
     for name in ("getOpenFileName", "getOpenFileNames", "getSaveFileName",
                  "getExistingDirectory"):  # a real dialog would wait for a click forever
         monkeypatch.setattr(QtWidgets.QFileDialog, name, _no_dialog(f"QFileDialog.{name}"))
+    # a real message box would wait too: Yes (e.g. abort the run when a failed test's window is
+    # closed during it), Ok for the others; a test that needs another answer patches its own
+    box = QtWidgets.QMessageBox
+    monkeypatch.setattr(box, "question", lambda *a, **k: box.StandardButton.Yes)
+    for name in ("warning", "critical", "information"):
+        monkeypatch.setattr(box, name, lambda *a, **k: box.StandardButton.Ok)
     gc.disable()
     try:
         yield

@@ -181,7 +181,8 @@ def test_a_review_during_a_simulated_run(qtbot, make_window, monkeypatch, tmp_pa
         return load(path)
 
     monkeypatch.setattr(app.gui.review_tab, "load_review", load_and_note)
-    window = make_window(BenchChoice(speed=20.0))
+    # at 5x a repetition takes about 80 s: the run is still recording through the reloads
+    window = make_window(BenchChoice(speed=5.0))
     tab = window.review_tab
     click(qtbot, window.bench.connect_button)
     ready_to_start(qtbot, window)
