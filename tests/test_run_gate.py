@@ -198,11 +198,10 @@ def test_repeating_is_bounded():
 # -- repeat one repetition after the run ---------------------------------------------------------
 
 
-@pytest.mark.xfail(reason="found failing at the session's end after the merges: the stop "
-                   "requested in repetition 2's decay no longer leaves the summary aborted; "
-                   "not diagnosed yet (see the stop note)", strict=False)
 def test_repeat_after_the_run_writes_a_new_file_and_the_report_anew(tmp_path):
-    prepared = prepare_run(RunRequest((protocol_file(tmp_path),), BenchChoice()))
+    # at 100x a decay lasts seconds: progress reports come during it (as fast as possible, the
+    # first one of repetition 2's decay came after it had ended, and nothing was stopped)
+    prepared = prepare_run(RunRequest((protocol_file(tmp_path),), BenchChoice(speed=100.0)))
     out = tmp_path / "out"
     out.mkdir()
     runner = None
