@@ -146,7 +146,7 @@ def test_a_failing_catalogue_is_said_once_and_the_recordings_are_written(tmp_pat
         _import(csv, tmp_path / f"r{k}.h5", writer)
         assert (tmp_path / f"r{k}.h5").is_file()
     assert len(said) == 1 and writer.failed
-    assert "disk is full" in said[0] and "history --sync" in said[0]
+    assert "disk is full" in said[0] and f"history --rebuild {tmp_path} --catalog" in said[0]
 
 
 def test_earlier_runs_are_those_of_the_same_protocol_and_parameters(tmp_path):

@@ -4,6 +4,7 @@
 import contextlib
 import json
 import os
+import shlex
 import shutil
 import subprocess
 from pathlib import Path
@@ -211,7 +212,13 @@ def test_record_indexes_its_recording_and_a_catalogue_failure_is_said_once(capsy
     code = main([*argv, "--out", str(tmp_path / "r2.h5"), "--catalog", str(broken)])
     err = capsys.readouterr().err
     assert code == 0 and (tmp_path / "r2.h5").is_file()
-    assert err.count("not added to the catalogue") == 1 and "history --sync" in err
+    assert err.count("not added to the catalogue") == 1
+    assert f"history --rebuild {shlex.quote(str(tmp_path))} --catalog" in err
+    advice = shlex.split(err.split("index them later with: cdpr-bench ")[1].splitlines()[0])
+    assert main(advice) == 0  # the advice, followed, indexes the recording
+    capsys.readouterr()
+    code, printed, _ = history(capsys, "--catalog", str(broken), "--paths")
+    assert str(tmp_path / "r2.h5") in printed.splitlines()
 
 
 @pytest.mark.parametrize("disk", ["full", "read-only"])
@@ -232,5 +239,6 @@ def test_a_catalogue_on_a_full_or_read_only_disk_loses_no_recording(capsys, tmp_
                      "--hold", "0.5", "--out", str(out), "--catalog", str(mount / "C.sqlite")])
         err = capsys.readouterr().err
     assert code == 0 and validate_recording(out).kind is VerdictKind.COMPLETE
-    assert err.count("not added to the catalogue") == 1 and "history --sync" in err
+    assert err.count("not added to the catalogue") == 1
+    assert f"history --rebuild {shlex.quote(str(tmp_path))} --catalog" in err
     assert "Traceback" not in err

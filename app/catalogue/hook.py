@@ -1,10 +1,12 @@
 """Where the catalogue is, and how a command adds what it has just written without ever failing:
 the recording is closed before it is indexed, so a catalogue that cannot be written (read-only,
-a full disk, damaged) loses nothing. The failure is said once; ``history --sync`` indexes later."""
+a full disk, damaged) loses nothing. The failure is said once, with the ``history --rebuild
+FOLDER`` that indexes the folder later (``--sync`` only rescans folders the catalogue knows)."""
 
 from __future__ import annotations
 
 import os
+import shlex
 from collections.abc import Callable
 from pathlib import Path
 
@@ -44,7 +46,7 @@ class CatalogueWriter:
             with Catalogue.open(self.path) as catalogue:
                 catalogue.put_recordings([row])
 
-        self._guarded(add)
+        self._guarded(add, Path(recording).absolute().parent)
 
     def add_run(self, folder: Path) -> None:
         """Index a run folder whose summary.json and report.md are written."""
@@ -58,14 +60,15 @@ class CatalogueWriter:
             with Catalogue.open(self.path) as catalogue:
                 catalogue.put_run(row)
 
-        self._guarded(add)
+        self._guarded(add, Path(folder).absolute())
 
-    def _guarded(self, add: Callable[[], None]) -> None:
+    def _guarded(self, add: Callable[[], None], folder: Path) -> None:
         try:
             add()
         except Exception as err:  # nothing the index does may fail the recording's command
             if not self.failed:
                 self._warn(f"not added to the catalogue: {str(err).splitlines()[0]}; the "
                            "recordings are safe, index them later with: cdpr-bench history "
-                           f"--sync --catalog {self.path}")
+                           f"--rebuild {shlex.quote(str(folder))} "
+                           f"--catalog {shlex.quote(str(self.path))}")
             self.failed = True
