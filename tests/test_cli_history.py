@@ -242,3 +242,22 @@ def test_a_catalogue_on_a_full_or_read_only_disk_loses_no_recording(capsys, tmp_
     assert err.count("not added to the catalogue") == 1
     assert f"history --rebuild {shlex.quote(str(tmp_path))} --catalog" in err
     assert "Traceback" not in err
+
+
+def test_paths_prints_only_files_on_disk_and_null_separates(two_runs, capsys, tmp_path):
+    _, _, a, _ = two_runs
+    copy = tmp_path / "copy"
+    shutil.copytree(a, copy)
+    catalogue = tmp_path / "C.sqlite"
+    assert main(["history", "--rebuild", str(copy), "--catalog", str(catalogue)]) == 0
+    (copy / "tmd_rep2.h5").unlink()
+    capsys.readouterr()
+    code, out, err = history(capsys, "--catalog", str(catalogue), "--paths")
+    assert code == 0 and sorted(out.splitlines()) == [str(copy / "tmd_rep1.h5"),
+                                                      str(copy / "tmd_rep3.h5")]
+    assert "1 recording of the catalogue no longer on disk" in err and "--sync" in err
+    code, out, _ = history(capsys, "--catalog", str(catalogue), "--paths", "--null")
+    assert code == 0 and out.endswith("\0") and "\n" not in out
+    assert sorted(out.split("\0")[:-1]) == [str(copy / "tmd_rep1.h5"), str(copy / "tmd_rep3.h5")]
+    code, _, err = history(capsys, "--catalog", str(catalogue), "--null")
+    assert code == 2 and "--null goes with --paths" in err

@@ -6,6 +6,7 @@ import argparse
 import csv
 import datetime as dt
 import json
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -68,7 +69,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help=f"at most N recordings (1..{MAX_LIMIT})")
     out = p.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="a JSON list of the rows")
-    out.add_argument("--paths", action="store_true", help="one path a line")
+    out.add_argument("--paths", action="store_true",
+                     help="one path a line, only files still on disk (the gone ones counted "
+                          "on stderr)")
     out.add_argument("--csv", action="store_true", help="CSV, one column per parameter")
     act = p.add_mutually_exclusive_group()
     act.add_argument("--runs", action="store_true",
@@ -78,6 +81,8 @@ def register(commands: argparse._SubParsersAction) -> None:
                      help="index every recording in these folders and files (in parallel)")
     act.add_argument("--sync", action="store_true",
                      help="drop rows of files gone or changed, add the folders' new files")
+    p.add_argument("--null", action="store_true",
+                   help="with --paths: end each path with NUL, not a newline (for xargs -0)")
     p.add_argument("--progress", action="store_true",
                    help="show the progress of --rebuild / --sync even when not on a terminal")
     add_executor_options(p)
@@ -137,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
     from app.catalogue.hook import catalogue_path
     from app.catalogue.store import Catalogue, CatalogueError
 
+    if args.null and not args.paths:
+        raise UsageError("--null goes with --paths (it ends each path with NUL)")
     path = catalogue_path(args.catalog)
     try:
         if args.rebuild is not None or args.sync:
@@ -199,8 +206,7 @@ def _print(args: argparse.Namespace, rows: list[RecordingRow]) -> None:
     if args.json:
         print(json.dumps([_row_dict(r) for r in rows], indent=2, ensure_ascii=False))
     elif args.paths:
-        for row in rows:
-            print(row.path)
+        _print_paths(args, [row.path for row in rows], "recording")
     elif args.csv:
         names = sorted({n for r in rows for n in r.parameters})
         writer = csv.writer(sys.stdout, lineterminator="\n")
@@ -219,13 +225,24 @@ def _print(args: argparse.Namespace, rows: list[RecordingRow]) -> None:
         print(f"{len(rows)} recording{'s' if len(rows) != 1 else ''}")
 
 
+def _print_paths(args: argparse.Namespace, paths: list[str], kind: str) -> None:
+    """The paths that still exist, for another command to read; the gone ones counted."""
+    present = [p for p in paths if os.path.exists(p)]
+    end = "\0" if args.null else "\n"
+    sys.stdout.write("".join(p + end for p in present))
+    gone = len(paths) - len(present)
+    if gone:
+        print(f"cdpr-bench history: {gone} {kind}{'s' if gone != 1 else ''} of the catalogue "
+              "no longer on disk, not printed (history --sync drops their rows)",
+              file=sys.stderr)
+
+
 def _print_runs(args: argparse.Namespace, runs: list[RunRow]) -> None:
     if args.json:
         print(json.dumps([{name: getattr(r, name) for name in RUN_FIELDS} for r in runs],
                          indent=2, ensure_ascii=False))
     elif args.paths:
-        for r in runs:
-            print(r.folder)
+        _print_paths(args, [r.folder for r in runs], "run folder")
     else:
         print("  ".join(f"{title:<{width}}" for title, width in RUN_TABLE) + "  folder")
         for r in runs:
