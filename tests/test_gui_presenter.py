@@ -49,6 +49,7 @@ ENABLED = {
     S.ARMED: (0, 0, 0, 0, 0, 0, 1, 1, 1, 0),
     S.RECORDING: (0, 0, 0, 0, 0, 0, 0, 1, 1, 0),
     S.ANALYSING: (0, 0, 0, 0, 0, 0, 0, 1, 1, 0),
+    S.ASKING: (0, 0, 0, 0, 0, 0, 0, 1, 1, 0),
     S.DONE: (1, 0, 1, 1, 1, 1, 0, 0, 1, 1),
     S.ABORTED: (1, 0, 1, 1, 1, 1, 0, 0, 1, 1),
     S.FAILED: (1, 0, 1, 1, 1, 1, 0, 0, 1, 1),
@@ -88,7 +89,7 @@ def test_a_test_is_repeated_only_after_a_run_on_a_free_bench():
 
 
 def test_an_abort_under_way_cannot_be_asked_twice():
-    for state in (S.ARMED, S.RECORDING, S.ANALYSING):
+    for state in (S.ARMED, S.RECORDING, S.ANALYSING, S.ASKING):
         assert "abort" not in enabled(state, aborting=True)
 
 
@@ -121,6 +122,12 @@ def test_a_run_through_the_state_machine():
     p.run_progressed(RunnerStage.REPETITION_DONE, None)
     assert p.state is S.ANALYSING
     p.run_progressed(RunnerStage.REPETITION_STARTED, Phase.STARTING)  # the next repetition
+    assert p.state is S.ARMED
+    p.run_progressed(RunnerStage.ANALYSING, None, asking=True)  # a device error's question
+    assert p.state is S.ASKING and say.status_state(p.state) == "state: waiting for your answer"
+    assert p.controls(phase=None, manual_release=False, protocol_ok=True, backend=True,
+                      calibrating=False, repeatable=False).abort  # Abort answers Stop
+    p.run_progressed(RunnerStage.REPETITION_STARTED, Phase.STARTING)  # answered: repeat
     assert p.state is S.ARMED
     p.abort_requested()
     assert p.aborting

@@ -365,3 +365,22 @@ def test_the_gallery_pictures_every_state(monkeypatch):
     assert {picture.state for picture in gallery.PICTURES} == set(SCREENSHOT_STATES)
     for picture in gallery.PICTURES:
         assert (GALLERY / f"{picture.name}.png").is_file(), picture.name
+
+
+def test_the_screenshot_of_a_run_stopped_by_a_lost_device_pictures_the_question(
+        tmp_path, monkeypatch):
+    """It waited for a decay that never comes (300 s, then a timeout): the question is the
+    state to picture, the status bar saying what the run waits for."""
+    seen = []
+
+    class Recorded(MainWindow):
+        def grab(self, *args):
+            seen.append((self.run_tab.question.isVisible(), self.status.state.text()))
+            return super().grab(*args)
+
+    monkeypatch.setattr(gui_main, "MainWindow", Recorded)
+    shot = tmp_path / "error.png"
+    assert cli_main(["gui", "--simulated-hardware", "--screenshot", str(shot),
+                     "--screenshot-state", "run", "--fault", "device_lost@2", "--speed", "100",
+                     "--out", str(tmp_path / "out")]) == 0
+    assert seen == [(True, "state: waiting for your answer")] and shot.is_file()

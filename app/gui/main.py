@@ -101,6 +101,8 @@ def _run(app: QtWidgets.QApplication, window: MainWindow) -> None:
     window.start_run()
 
     def decaying() -> bool:
+        if window.run_tab.question.asked is not None:  # a device error: picture the question
+            return True
         acq = window.acquisition
         if acq is None or acq.release_index is None:
             return window.worker is None

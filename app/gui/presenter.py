@@ -48,13 +48,16 @@ class RunState(enum.Enum):
     RECORDING = "recording"
     """Released: the free decay is being recorded."""
     ANALYSING = "analysing"
+    ASKING = "waiting for your answer"
+    """A device or DAQ error stopped a repetition: reconnect and repeat it, or stop the run."""
     DONE = "done"
     ABORTED = "aborted"
     FAILED = "failed"
 
     @property
     def running(self) -> bool:
-        return self in (RunState.ARMED, RunState.RECORDING, RunState.ANALYSING)
+        return self in (RunState.ARMED, RunState.RECORDING, RunState.ANALYSING,
+                        RunState.ASKING)
 
     @property
     def connected(self) -> bool:
@@ -168,10 +171,14 @@ class Presenter:
     def abort_requested(self) -> None:
         self.aborting = True
 
-    def run_progressed(self, stage: RunnerStage | None, phase: Phase | None) -> None:
-        """The worker's latest stage and the acquisition's phase (None: none yet); the state
-        stays while neither says more."""
-        if stage is RunnerStage.ANALYSING:
+    def run_progressed(self, stage: RunnerStage | None, phase: Phase | None, *,
+                       asking: bool = False) -> None:
+        """The worker's latest stage and the acquisition's phase (None: none yet), and whether
+        the device-error question waits (``asking``, which comes first); the state stays while
+        none says more."""
+        if asking:
+            self.state = RunState.ASKING
+        elif stage is RunnerStage.ANALYSING:
             self.state = RunState.ANALYSING
         elif phase is not None and phase is not Phase.DONE:
             self.state = RunState.RECORDING if phase is Phase.DECAY else RunState.ARMED

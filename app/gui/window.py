@@ -574,7 +574,8 @@ class MainWindow(QtWidgets.QMainWindow):
         stage = say.stage_display(snap.stage, snap.repetition, asking=snap.question is not None)
         if stage is not None:
             self.run_tab.show_stage(*stage)
-        self.presenter.run_progressed(snap.stage, None if acq is None else acq.phase)
+        self.presenter.run_progressed(snap.stage, None if acq is None else acq.phase,
+                                      asking=snap.question is not None)
         self._refresh_controls()
         if snap.done:
             self._finish_run(worker)
