@@ -12,6 +12,7 @@ import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.needs import need_qt
@@ -159,6 +160,9 @@ def test_a_lost_device_asks_and_stop_reports_the_rest_not_run(qtbot, make_window
     assert question.repeat_button.hasFocus()  # Space answers it
     assert window.presenter.state.running and window.worker.alive  # the runner waits
     qtbot.waitUntil(lambda: window.run_tab.panel.phase.text() == "Stopped: your answer")
+    assert window.status.state.text() == "state: waiting for your answer"
+    t, z1 = window.run_tab.decay_view.curves["z1"].getData()  # the whole run up to the error
+    assert t[-1] > 1.5 and np.max(z1) > 25.0 and np.min(z1) < -10.0  # mm: release, swings
     assert tiles(window) == ["Test 1\nERROR\ndevice PXI1Slot2 cannot be accessed",
                              "Test 2\nto come"]
     click(qtbot, question.stop_button)

@@ -107,6 +107,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.acquisition: Acquisition | None = None
         """The current repetition's acquisition while a run shows it."""
         self._release_shown: int | None = None
+        self._last_drawn: Acquisition | None = None
+        """The ended acquisition drawn once more, whole, after its last samples."""
         self._ticks = 0
         self._tensions: np.ndarray | None = None
         """The four corner tensions the idle monitor read last (None: none)."""
@@ -564,6 +566,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self._release_shown = None
             self.run_tab.begin(acq.channels, acq.settings, snap.repetition)
             self.message(say.zeroing_message(snap.repetition, snap.repetitions))
+        ended = self.acquisition
+        if acq is None and ended is not None and self._last_drawn is not ended:
+            self._last_drawn = ended  # its last samples and the whole run, not 12 frames old
+            self.run_tab.draw(ended, ended.release_index, 0)
         if acq is not None:
             rest = None if snap.progress is None else snap.progress.rest
             self._draw_acquisition(acq, protocol, nominal, snap.repetition, snap.repetitions,
