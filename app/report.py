@@ -12,6 +12,7 @@ from app.outputs import create
 from app.plots import RepetitionCurves, plot_repetitions, plot_settling_comparison
 from app.protocol import SETTLING_CHART, Protocol
 from app.runner import COUNTING_RULE, ProtocolResult, RepetitionResult, RunSummary, SettlingSpread
+from daq.checklist import Checklist
 
 MM = 1e3
 UM_PER_H = 1e6 * 3600.0
@@ -53,6 +54,9 @@ def summary_dict(summary: RunSummary, report_path: Path | None = None) -> dict[s
         "finished": summary.finished,
         "report": str(report_path) if report_path else None,
         "checklist": summary.checklist.as_json() if summary.checklist is not None else None,
+        "repeat_checklists": [{"protocol": r.protocol, "repetition": r.repetition,
+                               "attempt": r.attempt, "checklist": r.checklist.as_json()}
+                              for r in summary.repeat_checklists],
         "protocols": [
             {
                 "name": p.protocol.name,
@@ -133,15 +137,22 @@ def _inline(text: str) -> str:
 
 
 def _checklist_lines(summary: RunSummary) -> list[str]:
-    """The pre-run checklist at Start, and whether the operator started anyway."""
-    checklist = summary.checklist
-    if checklist is None:
-        return []
-    head = "Pre-run checklist at Start"
+    """The pre-run checklist at Start and before each repeat after the run, and whether the
+    operator started anyway."""
+    lines = []
+    if summary.checklist is not None:
+        lines += [_checklist_line("Pre-run checklist at Start", summary.checklist), ""]
+    for r in summary.repeat_checklists:
+        lines += [_checklist_line(f"Pre-run checklist before the repeat of {r.protocol} "
+                                  f"test {r.repetition} (attempt {r.attempt})", r.checklist), ""]
+    return lines
+
+
+def _checklist_line(head: str, checklist: Checklist) -> str:
     if checklist.started_anyway:
         failed = ", ".join(i.name for i in checklist.failed)
         head += f" (**started anyway** with {len(checklist.failed)} not ok: {failed})"
-    return [f"{head}: " + "; ".join(_inline(i.describe()) for i in checklist.items) + ".", ""]
+    return f"{head}: " + "; ".join(_inline(i.describe()) for i in checklist.items) + "."
 
 
 def _skipped(summary: RunSummary) -> int:

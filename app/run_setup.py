@@ -160,13 +160,13 @@ class PreparedRun:
             runner.catalogue.add_run(runner.out_dir)
         return summary, report
 
-    def repeat_and_report(self, runner: ProtocolRunner, protocol: str,
-                          repetition: int) -> tuple[RunSummary, Path]:
+    def repeat_and_report(self, runner: ProtocolRunner, protocol: str, repetition: int,
+                          checklist: Checklist | None = None) -> tuple[RunSummary, Path]:
         """After ``run_and_report``: repetition ``repetition`` of ``protocol`` again into a new
-        file of ``runner.out_dir`` (``ProtocolRunner.repeat``; ValueError for one it cannot
-        repeat), then ``summary.json`` and ``report.md`` written anew, listing every attempt.
-        Returns the summary and the report's path."""
-        runner.repeat(protocol, repetition)
+        file of ``runner.out_dir`` (``ProtocolRunner.repeat``, with the ``checklist`` judged
+        for it; ValueError for one it cannot repeat), then ``summary.json`` and ``report.md``
+        written anew, listing every attempt. Returns the summary and the report's path."""
+        runner.repeat(protocol, repetition, checklist)
         summary = runner.summary()
         report = write_report(summary, runner.out_dir, replace=True)
         if runner.catalogue is not None:

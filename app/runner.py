@@ -191,6 +191,17 @@ class ProtocolResult:
 
 
 @dataclass(frozen=True)
+class RepeatChecklist:
+    """The pre-run checklist as it stood before a repeat of ``protocol``'s test
+    ``repetition`` (its ``attempt``) after the run."""
+
+    protocol: str
+    repetition: int
+    attempt: int
+    checklist: Checklist
+
+
+@dataclass(frozen=True)
 class RunSummary:
     protocols: tuple[ProtocolResult, ...]
     """Every protocol of the run, also those that never started (no attempt)."""
@@ -205,6 +216,8 @@ class RunSummary:
     """The device or DAQ error that stopped the run ('' when none did)."""
     checklist: Checklist | None = None
     """The pre-run checklist as it stood at Start (None: the run had none)."""
+    repeat_checklists: tuple[RepeatChecklist, ...] = ()
+    """The checklist judged again before each repeat after the run, in order."""
 
     @property
     def all_passed(self) -> bool:
@@ -287,6 +300,7 @@ class ProtocolRunner:
         self.bounded_rest_wait = bounded_rest_wait
         self.checklist = checklist
         """The pre-run checklist at Start, written into every recording and the summary."""
+        self._repeat_checklists: list[RepeatChecklist] = []
         self.catalogue = catalogue
         """Where each closed recording is indexed (None: nowhere)."""
         self._stop = threading.Event()
@@ -332,11 +346,13 @@ class ProtocolRunner:
         self._on_progress(RunnerProgress(RunnerStage.FINISHED, "", 0, 0))
         return self.summary()
 
-    def repeat(self, protocol: str, k: int) -> RepetitionResult:
+    def repeat(self, protocol: str, k: int, checklist: Checklist | None = None
+               ) -> RepetitionResult:
         """Run repetition ``k`` of the protocol named ``protocol`` again, after ``run`` (an
         abort, a release timeout, a failed verdict, a device error the operator fixed), into a
-        new file; ``summary()`` then lists it as the repetition's next attempt. ValueError for
-        an unknown protocol or repetition, or beyond MAX_ATTEMPTS."""
+        new file; ``summary()`` then lists it as the repetition's next attempt. ``checklist``:
+        the pre-run checklist judged again for it (its recording holds that one; None: the one
+        at Start). ValueError for an unknown protocol or repetition, or beyond MAX_ATTEMPTS."""
         chosen = next((p for p in self.protocols if p.name == protocol), None)
         if chosen is None:
             raise ValueError(f"no protocol {protocol!r} in this run")
@@ -347,7 +363,7 @@ class ProtocolRunner:
         self._stop.clear()
         if protocol not in self.nominal_settling_time_s:
             self._simulate_nominal(chosen)
-        rep = self._attempt(chosen, k)
+        rep = self._attempt(chosen, k, checklist)
         self._stop_seen |= self._stop.is_set()
         self._finished = _now()
         return rep
@@ -363,7 +379,8 @@ class ProtocolRunner:
         return RunSummary(results, self._started, self._finished, aborted=aborted,
                           operator=self.operator, note=self.note,
                           stopped_by=self._stopped_by if missing else "",
-                          checklist=self.checklist)
+                          checklist=self.checklist,
+                          repeat_checklists=tuple(self._repeat_checklists))
 
     def _results(self) -> tuple[ProtocolResult, ...]:
         out = []
@@ -402,16 +419,22 @@ class ProtocolRunner:
                     break
                 rep = self._attempt(protocol, k)
 
-    def _attempt(self, protocol: Protocol, k: int) -> RepetitionResult:
-        """One attempt of repetition ``k`` into a new file; recorded in ``_attempts``."""
+    def _attempt(self, protocol: Protocol, k: int, checklist: Checklist | None = None
+                 ) -> RepetitionResult:
+        """One attempt of repetition ``k`` into a new file; recorded in ``_attempts``
+        (``checklist``: judged for this attempt, None: the one at Start)."""
         attempt = 1 + len([a for a in self._attempts[protocol.name] if a.index == k])
         while self.recording_path(protocol, k, attempt).exists():  # never overwrite
             attempt += 1
-        rep = self._run_repetition(protocol, k, attempt)
+        if checklist is not None:
+            self._repeat_checklists.append(RepeatChecklist(protocol.name, k, attempt, checklist))
+        rep = self._run_repetition(protocol, k, attempt,
+                                  checklist if checklist is not None else self.checklist)
         self._attempts[protocol.name].append(rep)
         return rep
 
-    def _run_repetition(self, protocol: Protocol, k: int, attempt: int) -> RepetitionResult:
+    def _run_repetition(self, protocol: Protocol, k: int, attempt: int,
+                        checklist: Checklist | None) -> RepetitionResult:
         n = protocol.repetitions
         name = protocol.name
         self._on_progress(RunnerProgress(RunnerStage.REPETITION_STARTED, name, k, n,
@@ -448,7 +471,7 @@ class ProtocolRunner:
                           "attempt": attempt,
                           "pretension_tolerance": protocol.pretension_tolerance},
                 operator=self.operator, note=self.note,
-                run_id=self.run_id, shunt_check=self.shunt_check, checklist=self.checklist,
+                run_id=self.run_id, shunt_check=self.shunt_check, checklist=checklist,
             )
             return RecordingWriter.create(path, channels, meta)
 

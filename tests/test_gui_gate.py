@@ -7,7 +7,9 @@ The short TMD protocol of tests/test_gui_panels.py (band 20 %, 12 s margin), two
 """
 # ruff: noqa: E402 (the imports follow need(): without those packages the file is skipped)
 
+import dataclasses
 import hashlib
+import json
 import math
 import re
 from pathlib import Path
@@ -25,6 +27,7 @@ from app.gui.presenter import RunState
 from app.gui.window import MainWindow
 from app.run_setup import BenchChoice
 from daq.channels import load_channel_map
+from daq.checklist import ItemState
 from daq.reader import open_recording, validate_recording
 from daq.simulated import Fault, FaultKind, Operator, Sensors
 from tests.gui_helpers import LEFT, click, open_window
@@ -232,6 +235,16 @@ def test_repeat_test_k_after_the_run_writes_a_new_file_and_the_report_anew(qtbot
     qtbot.keyClick(repeat.spin, QtCore.Qt.Key.Key_Down)
     qtbot.keyClick(repeat.spin, QtCore.Qt.Key.Key_Up)
     assert repeat.test == 2
+    judged = window.checklist
+    now = judged()
+    not_ok = dataclasses.replace(now.items[0], state=ItemState.NOT_OK, value="moved since")
+    window.checklist = lambda: dataclasses.replace(now, items=(not_ok, *now.items[1:]))
+    qtbot.keyClick(window, QtCore.Qt.Key.Key_F9)  # the checklist judged now, not at Start
+    qtbot.waitUntil(lambda: f"not ok ({not_ok.name}" in window.messages.toPlainText())
+    assert not window.presenter.state.running and sorted(kept) == sorted(
+        p.name for p in out.glob("*.h5"))
+    window.checklist = judged
+    ready_to_start(qtbot, window)  # zeroed, at rest: as before Start
     qtbot.keyClick(window, QtCore.Qt.Key.Key_F9)
     qtbot.waitUntil(lambda: window.presenter.state.running, timeout=5000)
     assert not repeat.button.isEnabled()
@@ -249,6 +262,10 @@ def test_repeat_test_k_after_the_run_writes_a_new_file_and_the_report_anew(qtbot
     report = (out / "report.md").read_text()
     assert "| 2 | 1 (does not count) | `wide_rep2.h5` | complete |" in report
     assert "| 2 | 2 (counts) | `wide_rep2_attempt2.h5` | complete |" in report
+    assert "Pre-run checklist before the repeat of wide test 2 (attempt 2): " in report
+    summary = json.loads((out / "summary.json").read_text())
+    (again,) = summary["repeat_checklists"]
+    assert (again["repetition"], again["attempt"], again["checklist"]["all_ok"]) == (2, 2, True)
     assert repeat.button.isEnabled()
     # other parameters: the last run's tests are no longer repeated
     edit = window.protocol_panel.adjust_edits["k_a"]

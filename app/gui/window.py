@@ -433,14 +433,20 @@ class MainWindow(QtWidgets.QMainWindow):
             self.message(say.NOT_STARTED_NOTE_ASKED, error=True)
             return None
         protocol = self.protocol_panel.protocol
+        checklist = self._checklist_to_start()
+        assert protocol is not None
+        return None if checklist is None else (protocol, checklist)
+
+    def _checklist_to_start(self) -> Checklist | None:
+        """The pre-run checklist now, green or started anyway (None: said why not)."""
         checklist = self.checklist()
-        assert protocol is not None and checklist is not None
+        assert checklist is not None
         self.checklist_panel.show_checklist(checklist)
         checklist = self.checklist_panel.at_start(checklist)
         if not checklist.ok and not checklist.started_anyway:
             self.message(say.checklist_refused(checklist), error=True)
             return None
-        return protocol, checklist
+        return checklist
 
     @QtCore.Slot()
     def start_run(self) -> None:
@@ -518,9 +524,14 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         protocol = run.runner.protocols[0]
         k = self.results_tab.repeat.test
+        checklist = self._checklist_to_start()  # judged now, not as it stood at Start
+        if checklist is None:
+            return
         self.bench.stop()  # the repeat needs the hardware
         self.worker, self.last_run, self.acquisition = run, None, None
-        run.repeat(protocol.name, k)
+        run.repeat(protocol.name, k, checklist)
+        if checklist.started_anyway:
+            self.message(say.started_anyway_message(checklist))
         self.run_tab.repeat_started(k)
         self.status.reset_lost()
         self.bench.show_devices(say.IN_USE)

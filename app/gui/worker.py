@@ -17,6 +17,7 @@ from app.catalogue.hook import CatalogueWriter
 from app.run_setup import PreparedRun
 from app.runner import Decision, RepetitionResult, RunnerProgress, RunnerStage, RunSummary
 from daq.acquisition import Acquisition, Progress
+from daq.checklist import Checklist
 from daq.run_log import RunLog
 
 
@@ -65,16 +66,17 @@ class RunWorker:
     def start(self) -> None:
         self._thread.start()
 
-    def repeat(self, protocol: str, k: int) -> None:
-        """After the run ended: repetition ``k`` of ``protocol`` again into a new file, then the
-        report anew (``PreparedRun.repeat_and_report``), in a new thread."""
+    def repeat(self, protocol: str, k: int, checklist: Checklist) -> None:
+        """After the run ended: repetition ``k`` of ``protocol`` again into a new file (with
+        the pre-run ``checklist`` judged for it), then the report anew
+        (``PreparedRun.repeat_and_report``), in a new thread."""
         if self._thread.is_alive():
             raise RuntimeError("the run has not ended")
         with self._lock:
             self._stopping = False
             self._latest = self._acquiring = None
         self.error = None
-        self._thread = threading.Thread(target=self._repeat, args=(protocol, k),
+        self._thread = threading.Thread(target=self._repeat, args=(protocol, k, checklist),
                                         name="protocol-repeat", daemon=True)
         self._thread.start()
 
@@ -149,11 +151,11 @@ class RunWorker:
             logging.getLogger(__name__).exception("the run failed")
             self.error = err
 
-    def _repeat(self, protocol: str, k: int) -> None:
+    def _repeat(self, protocol: str, k: int, checklist: Checklist) -> None:
         try:
             with self.log:
-                self.summary, self.report = self.prepared.repeat_and_report(self.runner,
-                                                                            protocol, k)
+                self.summary, self.report = self.prepared.repeat_and_report(
+                    self.runner, protocol, k, checklist)
         except Exception as err:
             logging.getLogger(__name__).exception("the repeat failed")
             self.error = err
