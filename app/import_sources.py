@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,9 +53,16 @@ def read_csv(path: Path, *, need_time: bool = True) -> SourceRecord:
     import pandas as pd
 
     try:
-        table = pd.read_csv(path, keep_default_na=False)  # 'nan' in a cell is named as written
+        with warnings.catch_warnings():  # more cells than names: pandas would drop the rest
+            warnings.simplefilter("error", pd.errors.ParserWarning)
+            # 'nan' in a cell is named as written; a trailing comma does not shift the columns
+            table = pd.read_csv(path, keep_default_na=False, index_col=False)
+    except pd.errors.ParserWarning:
+        raise UsageError(f"{path}: cannot be read as CSV: its rows hold more cells than the "
+                         "header names columns") from None
     except (OSError, ValueError, pd.errors.ParserError) as err:
         raise UsageError(f"{path}: cannot be read as CSV: {str(err).splitlines()[0]}") from None
+    table = _without_empty_columns(path, table)
     columns = [str(c) for c in table.columns]
     for column in columns:
         if column != "time_s" and column not in CSV_COLUMNS:
@@ -75,6 +83,21 @@ def read_csv(path: Path, *, need_time: bool = True) -> SourceRecord:
         values[column] = numbers
     time = values.pop("time_s", None)
     return SourceRecord({CSV_COLUMNS[c]: v for c, v in values.items()}, time)
+
+
+def _without_empty_columns(path: Path, table: object) -> object:
+    """``table`` without the columns that have no name and no value (a comma at the end of
+    each line); a column without a name that holds values is refused."""
+    import pandas as pd
+
+    header = pd.read_csv(path, header=None, nrows=1, dtype=str, keep_default_na=False)
+    unnamed = [i for i, name in enumerate(header.iloc[0]) if not str(name).strip()]
+    for i in unnamed:
+        if (table.iloc[:, i].astype(str).str.strip() != "").any():
+            last = " (a trailing comma?)" if i == table.shape[1] - 1 else ""
+            raise UsageError(f"{path}: column {i + 1} has no name in the header but holds "
+                             f"values{last}: name it ({', '.join(CSV_COLUMNS)}) or remove it")
+    return table.drop(columns=table.columns[unnamed])
 
 
 def _as_written(path: Path, column: str, cells: object, row: int) -> str:
@@ -163,13 +186,26 @@ def read_tdms(path: Path, mapping: Sequence[str], *, need_interval: bool = True
     if len(set(sizes.values())) > 1:
         raise UsageError(f"{path}: the mapped TDMS channels differ in length: "
                          + ", ".join(f"{name} has {n} samples" for name, n in sizes.items()))
-    interval = intervals.get("z1")
-    for name, other in intervals.items():
-        if not math.isclose(other, intervals["z1"], rel_tol=1e-9):
-            raise UsageError(f"{path}: z1 ({sources['z1']}) is sampled every {interval:g} and "
-                             f"{name} ({sources[name]}) every {other:g}: the channels must "
+    if not intervals:
+        return SourceRecord(channels)
+    z1, z1_precision = intervals["z1"]
+    for name, (other, precision) in intervals.items():
+        if not math.isclose(other, z1, rel_tol=max(z1_precision, precision)):
+            first, second = _distinguished(z1, other)
+            raise UsageError(f"{path}: z1 ({sources['z1']}) is sampled every {first} and "
+                             f"{name} ({sources[name]}) every {second}: the channels must "
                              "share one sample clock (resample them to one first)")
+    interval = min(intervals.values(), key=lambda found: found[1])[0]  # the most precise
     return SourceRecord(channels, interval=interval)
+
+
+def _distinguished(a: float, b: float) -> tuple[str, str]:
+    """``a`` and ``b`` printed with as few digits as show them different (at least 6)."""
+    for digits in range(6, 18):
+        first, second = f"{a:.{digits}g}", f"{b:.{digits}g}"
+        if first != second:
+            break
+    return first, second
 
 
 class _Complaints(logging.Handler):
@@ -223,8 +259,16 @@ def _numbers(path: Path, source: str, data: object) -> np.ndarray:
     return values
 
 
-def _increment(path: Path, source: str, properties: dict) -> float:
-    """A TDMS channel's ``wf_increment``: a positive, finite number, or a refusal."""
+FLOAT32_PRECISION = 1e-6
+"""Relative agreement asked of two increments when one was stored as a float32 (its rounding
+is 6e-8; npTDMS gives both as Python floats, so a float32 is known by being one exactly)."""
+FLOAT64_PRECISION = 1e-9
+
+
+def _increment(path: Path, source: str, properties: dict) -> tuple[float, float]:
+    """A TDMS channel's ``wf_increment`` and its relative precision: a positive, finite number
+    (a float32 one as the shortest decimal it holds: 0.002, not 0.0020000000949949026), or a
+    refusal."""
     increment = properties.get("wf_increment")
     where = f"{path}: TDMS channel {source!r}"
     if increment is None:
@@ -238,7 +282,9 @@ def _increment(path: Path, source: str, properties: dict) -> float:
     if not math.isfinite(value) or value <= 0:
         raise UsageError(f"{where}: wf_increment {value:g} is not a positive, finite sample "
                          "interval: give the rate with --rate HZ")
-    return value
+    if value <= float(np.finfo(np.float32).max) and float(np.float32(value)) == value:
+        return float(str(np.float32(value))), FLOAT32_PRECISION
+    return value, FLOAT64_PRECISION
 
 
 def time_base(path: Path, record: SourceRecord, time_scale: float,

@@ -37,6 +37,10 @@ SETTLING_CHART = "settling_times"
 """The report's figure of every protocol (``settling_times.png``): no protocol is named so,
 since each protocol's own figure is ``NAME.png``."""
 
+WINDOWS_RESERVED_NAMES = frozenset(
+    ["CON", "PRN", "AUX", "NUL", *(f"{port}{n}" for port in ("COM", "LPT") for n in range(10))])
+"""Names Windows keeps for devices, in any case and with any extension (``con.h5``): no file or
+folder can have them, so no protocol is named so."""
 
 HOLD_TOLERANCE = 0.1
 """``[release] tolerance_m`` by default, as a fraction of the release displacement (3 mm of the
@@ -276,6 +280,9 @@ def load_protocol(path: Path | str) -> Protocol:
         if name.startswith("-"):
             head.fail(f"key 'protocol.name': {name!r} must not start with '-' (its recordings' "
                       "file names would read as options to other programs: rm, tar, ...)")
+        if name.split(".")[0].upper() in WINDOWS_RESERVED_NAMES:
+            head.fail(f"key 'protocol.name': {name!r} is a device name on Windows (CON, PRN, "
+                      "AUX, NUL, COM1-9, LPT1-9): no file or folder can be named so there")
         if name == SETTLING_CHART:
             head.fail(f"key 'protocol.name': {name!r} is the name of a file of every report "
                       "(choose another)")

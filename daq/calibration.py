@@ -64,11 +64,13 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from daq.channels import (
+    KNOWN_CHANNELS,
     ChannelKind,
     ChannelMap,
     ChannelSpec,
     LinearScale,
     TareLimits,
+    kind_of,
     load_channel_map,
     parse_date,
 )
@@ -467,6 +469,11 @@ def history_entries(result: CalibrationResult) -> list[HistoryEntry]:
 _CURRENT_KEYS = {"tare": ("zero_mv_per_v",), "laser two-point": ("slope_m_per_v", "offset_m")}
 METHODS = ("tare", "laser two-point", "shunt check")
 """The methods a history entry can record."""
+_METHODS_OF = {ChannelKind.LASER: ("laser two-point",),
+               ChannelKind.LOAD_CELL: ("tare", "shunt check")}
+"""The methods that apply to each kind of channel."""
+_COUNTS = ("samples",)
+"""History values that count something: whole numbers, at least 1."""
 _ENTRY_KEYS = ("channel", "method", "date", "previous")
 
 
@@ -537,9 +544,18 @@ def _history_rows(calibration: Mapping[str, object], path: Path) -> list[dict[st
             if not isinstance(row.get(key), str):
                 raise ConfigurationError(f"{where}: {key} must be a string, got "
                                          f"{row.get(key)!r}")
-        if row["method"] not in METHODS:
-            raise ConfigurationError(f"{where}: method {row['method']!r} is not one of "
+        channel, method = row["channel"], row["method"]
+        if channel not in KNOWN_CHANNELS:
+            raise ConfigurationError(f"{where}: channel {channel!r} is not one of "
+                                     f"{', '.join(KNOWN_CHANNELS)}")
+        if method not in METHODS:
+            raise ConfigurationError(f"{where}: method {method!r} is not one of "
                                      f"{', '.join(METHODS)}")
+        kind = kind_of(channel)
+        if method not in _METHODS_OF[kind]:
+            raise ConfigurationError(
+                f"{where}: method {method!r} does not apply to {channel}, a "
+                f"{kind.value.replace('_', ' ')} ({', '.join(_METHODS_OF[kind])} only)")
         try:
             parse_date(row["date"])
         except ValueError:
@@ -555,6 +571,9 @@ def _history_rows(calibration: Mapping[str, object], path: Path) -> list[dict[st
             if not number_like or (isinstance(value, float) and not math.isfinite(value)):
                 raise ConfigurationError(f"{where}: {key} = {value!r}: expected a finite "
                                          "number or true/false")
+            if key in _COUNTS and (isinstance(value, bool | float) or value < 1):
+                raise ConfigurationError(f"{where}: {key} = {value!r}: expected a count, a "
+                                         "whole number of at least 1")
     return rows
 
 

@@ -33,6 +33,15 @@ class ChannelKind(enum.Enum):
     LOAD_CELL = "load_cell"
 
 
+def kind_of(name: str) -> ChannelKind:
+    """The kind of sensor a channel name (one of ``KNOWN_CHANNELS``) is."""
+    return ChannelKind.LASER if name in LASER_CHANNELS else ChannelKind.LOAD_CELL
+
+
+CURRENT_METHODS = {ChannelKind.LASER: "laser two-point", ChannelKind.LOAD_CELL: "tare"}
+"""The calibration that sets a channel's current values (``[calibration.<name>]``), by kind."""
+
+
 EXPECTED_PRODUCTS = {ChannelKind.LOAD_CELL: "PXIe-4330", ChannelKind.LASER: "PXIe-6363"}
 """The module each kind of channel is wired to."""
 
@@ -193,7 +202,7 @@ class ChannelMap:
 
 def _channel(table: Table) -> ChannelSpec:
     name = table.string("name", choices=KNOWN_CHANNELS)
-    kind = ChannelKind.LASER if name in LASER_CHANNELS else ChannelKind.LOAD_CELL
+    kind = kind_of(name)
     declared = table.string("kind", choices=[k.value for k in ChannelKind])
     if declared != kind.value:
         table.fail(f"{table.where}: channel {name!r} must be of kind {kind.value!r}")
@@ -323,7 +332,8 @@ def parse_date(text: str) -> dt.datetime:
 
 def _apply_calibration(spec: ChannelSpec, table: Table) -> ChannelSpec:
     """The channel with its current calibration from ``[calibration.<name>]``."""
-    done = ChannelCalibration(_date(table, "date"), table.string("method"))
+    method = table.string("method", choices=[CURRENT_METHODS[spec.kind]])
+    done = ChannelCalibration(_date(table, "date"), method)
     if spec.kind is ChannelKind.LASER:
         slope = table.number("slope_m_per_v")
         if slope == 0.0:
@@ -341,6 +351,25 @@ def _apply_calibration(spec: ChannelSpec, table: Table) -> ChannelSpec:
     return spec
 
 
+def _distinct(root: Table, channels: tuple[ChannelSpec, ...]) -> tuple[ChannelSpec, ...]:
+    """``channels``, refused when two share a name or a physical channel (NI names are
+    case-insensitive: ``pxi1slot2/AI0`` is ``PXI1Slot2/ai0``)."""
+    names: dict[str, int] = {}
+    wires: dict[str, int] = {}
+    for number, spec in enumerate(channels, start=1):
+        first = names.setdefault(spec.name, number)
+        if first != number:
+            root.fail(f"channel {spec.name!r} is named twice ([[channels]] number {first} and "
+                      f"{number}): each channel once")
+        wire = spec.physical_channel.strip().lower()
+        first = wires.setdefault(wire, number)
+        if first != number:
+            other = channels[first - 1].name
+            root.fail(f"channels {other!r} and {spec.name!r} are both on physical channel "
+                      f"{spec.physical_channel!r}: each sensor needs its own input")
+    return channels
+
+
 def load_channel_map(path: Path | None = None) -> ChannelMap:
     """Read and validate a bench file; the repository's ``daq/bench.toml`` by default."""
     if path is None:
@@ -354,7 +383,7 @@ def load_channel_map(path: Path | None = None) -> ChannelMap:
         max_age = bench.number("max_calibration_age_days", DEFAULT_MAX_CALIBRATION_AGE_DAYS,
                                exclusive_minimum=0.0)
         bench.finish()
-        channels = tuple(_channel(t) for t in root.tables("channels"))
+        channels = _distinct(root, tuple(_channel(t) for t in root.tables("channels")))
         devices = _devices(root.table("devices", None), {c.device for c in channels})
         tare_limits = _tare_limits(root.table("tare", None))
         calibration = root.table("calibration", None)

@@ -19,6 +19,9 @@ class ConfigFileError(ValueError):
 
 BOM = "\ufeff"
 """The byte-order mark Windows editors (Notepad) write at the start of a UTF-8 file."""
+MAX_NESTING = 32
+"""The deepest arrays and tables within each other a configuration file may hold (a bench file
+or protocol needs 4): deeper is no hand-written configuration, and would exhaust the stack."""
 
 
 def read_config_text(path: Path) -> str:
@@ -43,11 +46,32 @@ def parse_toml(text: str, path: Path | str, where: str = "") -> dict[str, Any]:
     ignored, CRLF and CR line endings as LF); a syntax error is a ConfigFileError naming the file
     (and ``where`` in it, when given)."""
     lines = text.removeprefix(BOM).replace("\r\n", "\n").replace("\r", "\n")
+    place = f"{where}: " if where else ""
+    too_deep = ConfigFileError(f"{path}: {place}arrays or tables nested more than "
+                               f"{MAX_NESTING} deep: not a configuration file as written by hand")
     try:
-        return tomllib.loads(lines)
+        parsed = tomllib.loads(lines)
     except tomllib.TOMLDecodeError as err:
-        place = f"{where}: " if where else ""
         raise ConfigFileError(f"{path}: {place}TOML syntax error: {err}") from None
+    except RecursionError:
+        raise too_deep from None
+    if _nesting(parsed) > MAX_NESTING:
+        raise too_deep
+    return parsed
+
+
+def _nesting(value: Any) -> int:
+    """How deep arrays and tables lie within each other in ``value`` (counted without
+    recursion, so that no depth exhausts the stack)."""
+    deepest, pending = 0, [(value, 0)]
+    while pending:
+        item, depth = pending.pop()
+        children = item.values() if isinstance(item, dict) else item if isinstance(
+            item, list) else None
+        if children is not None:
+            deepest = max(deepest, depth + 1)
+            pending.extend((child, depth + 1) for child in children)
+    return deepest
 
 
 def load_toml(path: Path) -> dict[str, Any]:
