@@ -332,7 +332,10 @@ def parse_date(text: str) -> dt.datetime:
 
 def _apply_calibration(spec: ChannelSpec, table: Table) -> ChannelSpec:
     """The channel with its current calibration from ``[calibration.<name>]``."""
-    method = table.string("method", choices=[CURRENT_METHODS[spec.kind]])
+    method = table.string("method")
+    if method != CURRENT_METHODS[spec.kind]:
+        table.fail(f"key '{table.where}.method': {method!r} does not apply to {spec.name}, a "
+                   f"{spec.kind.value.replace('_', ' ')} ({CURRENT_METHODS[spec.kind]} only)")
     done = ChannelCalibration(_date(table, "date"), method)
     if spec.kind is ChannelKind.LASER:
         slope = table.number("slope_m_per_v")
