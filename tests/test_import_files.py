@@ -31,7 +31,7 @@ def imported(tmp_path: Path, name: str, capsys) -> tuple[int, str, str, Path]:
 
 def test_the_corpus_is_as_its_generator_made_it():
     assert {p.name for p in FOLDER.iterdir()} - {"expected.json"} == set(EXPECTED)
-    assert len(DAMAGED) >= 55 and len(GOOD) >= 20
+    assert len(DAMAGED) >= 65 and len(GOOD) >= 30
     assert sum(n.endswith(".tdms") for n in DAMAGED) >= 25
 
 
