@@ -265,3 +265,44 @@ def test_a_pretension_tolerance_beyond_its_bounds_is_refused(tmp_path, table, wo
     with pytest.raises(ProtocolError) as err:
         load_protocol(write(tmp_path, text))
     assert words in str(err.value)
+
+
+@pytest.mark.parametrize("name", ["CON", "con", "Prn", "aux", "NUL", "COM1", "com9", "LPT1",
+                                  "lpt9"])
+def test_a_windows_device_name_is_refused_as_a_protocol_name(tmp_path, name):
+    """Recordings and report files are named after the protocol: Windows can create none of
+    them under a device name, in any case."""
+    path = write(tmp_path, BASE.replace('name = "t"', f'name = "{name}"'))
+    with pytest.raises(ProtocolError) as err:
+        load_protocol(path)
+    message = str(err.value)
+    assert f"key 'protocol.name': {name!r} is a device name on Windows" in message
+    assert str(path) in message and "\n" not in message
+
+
+@pytest.mark.parametrize("name", ["CONX", "con_1", "COM10", "LPT", "nul-test", "auxiliary"])
+def test_a_name_that_only_begins_like_a_windows_device_is_accepted(tmp_path, name):
+    assert load_protocol(write(tmp_path, BASE.replace('name = "t"', f'name = "{name}"'))
+                         ).name == name
+
+
+def test_a_protocol_named_con_is_one_line_of_run_and_writes_nothing(tmp_path, capsys):
+    path = write(tmp_path, BASE.replace('name = "t"', 'name = "CON"'))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--simulated-hardware", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is a device name on Windows" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("deep", ["[" * 5000 + "]" * 5000, "{ a = " * 5000 + "1" + " }" * 5000,
+                                  "[" * 33 + "]" * 33])
+def test_a_protocol_nested_too_deep_is_one_line_of_run_and_writes_nothing(tmp_path, capsys,
+                                                                          deep):
+    path = write(tmp_path, f"deep = {deep}\n{BASE}")
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--simulated-hardware", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert str(path) in err and "nested more than 32 deep" in err, err
+    assert not out.exists()
