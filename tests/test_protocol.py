@@ -296,7 +296,8 @@ def test_a_protocol_named_con_is_one_line_of_run_and_writes_nothing(tmp_path, ca
 
 
 @pytest.mark.parametrize("deep", ["[" * 5000 + "]" * 5000, "{ a = " * 5000 + "1" + " }" * 5000,
-                                  "[" * 33 + "]" * 33])
+                                  "[" * 33 + "]" * 33], ids=["5000 arrays", "5000 tables",
+                                                             "33 arrays"])
 def test_a_protocol_nested_too_deep_is_one_line_of_run_and_writes_nothing(tmp_path, capsys,
                                                                           deep):
     path = write(tmp_path, f"deep = {deep}\n{BASE}")
