@@ -177,3 +177,18 @@ def test_parameters_a_refused_set_does_not_list():
                          adjustments=None, operator="", note="", start_time="",
                          status_message="")
     assert say.review_parameters(run) == ["<b>parameters</b>: not a valid set (see the verdict)"]
+
+
+def test_the_review_says_the_checklist_the_run_started_with():
+    from daq.checklist import Checklist, ChecklistItem, ItemState
+
+    ok = ChecklistItem("pretension", ItemState.OK, "all four within ±2.5 %")
+    red = ChecklistItem("at rest", ItemState.NOT_OK, "z1 SD 142.0 µm (at most 5 µm) <moving>")
+    anyway = Checklist((ok, red), started_anyway=True)
+    line = say.review_checklist(anyway)
+    assert line.startswith("<b>pre-run checklist</b> 1 not ok, <b>started anyway</b>: ")
+    assert "pretension ok" in line and "&lt;moving&gt;" in line and "all four" not in line
+    assert say.review_checklist(Checklist((ok,))).startswith("<b>pre-run checklist</b> all ok")
+    assert "none in the file" in say.review_checklist(None)
+    html = say.review_html(load_review(RECORDINGS / "tmd.h5"))  # a `run` fixture, or none
+    assert "<b>pre-run checklist</b>" in html

@@ -1068,10 +1068,27 @@ def review_html(review: Review) -> str:
         f"<b>operator</b> {_plain(run.operator) or 'not given'}; <b>note</b> "
         f"{_plain(run.note) or 'none'}",
         *review_parameters(run),
+        review_checklist(run.checklist),
         "",
         *review_analysis(review),
     ]
     return "<br>".join(lines)
+
+
+def review_checklist(checklist: Checklist | None) -> str:
+    """The pre-run checklist the recording's run started with: every item's state, what was
+    read for those not ok, and whether the operator started anyway."""
+    if checklist is None:
+        return "<b>pre-run checklist</b> none in the file (a record outside a run, or older)"
+    items = "; ".join(
+        f"{_plain(i.name)} {i.state.value}"
+        + (f" (<span style='background:{ERROR_COLOUR}'>{_plain(i.value)}</span>)"
+           if i.state is ItemState.NOT_OK else "")
+        for i in checklist.items)
+    head = "all ok" if checklist.ok else f"{len(checklist.failed)} not ok"
+    if checklist.started_anyway:
+        head += ", <b>started anyway</b>"
+    return f"<b>pre-run checklist</b> {head}: {items}"
 
 
 def review_analysis(review: Review) -> list[str]:

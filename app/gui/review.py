@@ -17,6 +17,7 @@ from typing import Protocol, TypeVar
 
 from analysis import Model, Parameters, Settling
 from app.decay import Decay, ModelComparison, compare_with_model, measured_settling, recorded_decay
+from daq.checklist import Checklist
 from daq.hdf5_file import first_line
 from daq.reader import (
     READ_ERRORS,
@@ -66,6 +67,9 @@ class RunDescription:
     note: str
     start_time: str
     status_message: str
+    checklist: Checklist | None = None
+    """The pre-run checklist the run started with; None where the file holds none (``record``,
+    an older file) or a malformed one (the verdict says so)."""
 
 
 @dataclass(frozen=True)
@@ -116,7 +120,8 @@ def _read(rec: Recording, review: Review) -> Review:
         protocol_name=rec.protocol_name, title=rec.title,
         model=_or_none(lambda: rec.model), parameters=_or_none(lambda: rec.parameters),
         adjustments=_adjustments(rec), operator=rec.operator, note=rec.note,
-        start_time=rec.start_time, status_message=rec.status_message)
+        start_time=rec.start_time, status_message=rec.status_message,
+        checklist=_or_none(lambda: rec.checklist))
     review = replace(review, run=run, n_samples=rec.n_samples, rate_hz=rec.rate_hz,
                      events=tuple(rec.events), band=band)
     if "z1" not in rec.channel_names:
