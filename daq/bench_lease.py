@@ -1,24 +1,30 @@
 """One owner of the bench at a time: a lease file that every process of this PC sees.
 
-The lease of a bench (the local NI-DAQmx driver, or an NI gRPC Device Server by its address)
+The lease of a bench (the local NI-DAQmx driver, or an NI gRPC Device Server by its address,
+resolved: ``bench_key``, so that ``localhost:50051`` and ``127.0.0.1:50051`` are one bench)
 is a small JSON file in the lease folder (``CDPR_BENCH_LEASE_DIR``, else the user's data folder:
 ``%LOCALAPPDATA%\\cdpr-bench\\leases`` on Windows, ``$XDG_STATE_HOME/cdpr-bench/leases`` or
 ``~/.local/state/cdpr-bench/leases`` elsewhere). It names its holder: the command, host, pid,
-start time, the time it was last renewed (every ``RENEW_S`` while held) and the DAQmx tasks the
+the process' start time as the OS counts it (``process_start``), the lease's start time, the
+time it was last renewed (every ``RENEW_S`` while held) and the DAQmx tasks the
 holder created. Reading and changing it happens under an exclusive lock on ``<lease>.lock``
 beside it (as the bench file's saves in ``daq.calibration``).
 
 A second process is refused with ``BenchInUseError`` naming the holder. A lease is stale when
-its holder's process is gone (same host) or it was not renewed within ``STALE_AFTER_S``: it is
-then taken over, and the new holder is told the tasks the old one left (``Claim.stale``). A
-live lease is never taken over. Within one process the lease is shared: ``claim`` counts, and
-the last ``release`` ends it, or, inside ``keeping()`` (a command's whole run), the end of that.
+(same host: the pid check decides, however long since the renewal) its holder's pid is gone or
+is now another process (its start time differs: a reused pid), or (another host) it was not
+renewed within ``STALE_AFTER_S``: it is then taken over, and the new holder is told the tasks
+the old one left (``Claim.stale``). A live lease is never taken over: a holder of this host that
+is alive but does not renew (stopped, in a debugger) is named as such in the refusal. Within
+one process the lease is shared: ``claim`` counts, and the last ``release`` ends it, or,
+inside ``keeping()`` (a command's whole run), the end of that.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import ipaddress
 import json
 import logging
 import os
@@ -57,6 +63,9 @@ class Holder:
     """Tells this holder from a later one with the same pid."""
     tasks: tuple[str, ...] = ()
     """The DAQmx tasks the holder created and has not cleared."""
+    process_start: int | None = None
+    """The holder's process start time as its host counts it (``process_start``); None when
+    that host cannot tell (then its live pid alone is the holder)."""
 
     def describe(self) -> str:
         """``record, pid 4242 on HOST, since 10:31`` (local time; the date when not today)."""
@@ -65,12 +74,27 @@ class Holder:
         return f"{self.owner}, pid {self.pid} on {self.host}, since {when}"
 
     def stale_reason(self, now: float) -> str | None:
-        """Why this lease is stale (its process is gone, not renewed), None while it is live."""
-        if self.host == socket.gethostname() and not _process_alive(self.pid):
-            return "its process is gone"
+        """Why this lease is stale, None while it is live: on this host the pid decides (gone,
+        or now another process: its start time differs); from another host, the renewal age."""
+        if self.host == socket.gethostname():
+            if not _process_alive(self.pid):
+                return "its process is gone"
+            started = process_start(self.pid)
+            if None not in (started, self.process_start) and started != self.process_start:
+                return f"its pid {self.pid} is now another process"
+            return None
         if now - self.renewed > STALE_AFTER_S:
             return f"not renewed for {now - self.renewed:.0f} s"
         return None
+
+    def refusal(self, path: Path, now: float) -> str:
+        """The refusal of a second client while this live holder has the bench."""
+        quiet = now - self.renewed
+        hangs = (f"; it is alive but has not renewed its lease for {quiet:.0f} s (stopped, "
+                 "e.g. Ctrl+Z or a debugger: resume it or end it)"
+                 if quiet > STALE_AFTER_S else "")
+        return (f"the bench is in use by {self.describe()}{hangs} (lease {path}): wait for it "
+                "to end, or stop it")
 
 
 @dataclass
@@ -78,6 +102,7 @@ class Claim:
     """This process' hold on one bench's lease (see ``claim``)."""
 
     bench: str
+    """The bench's key (``bench_key``)."""
     path: Path
     holder: Holder
     stale: Holder | None = None
@@ -155,38 +180,57 @@ def lease_dir() -> Path:
     return base / "cdpr-bench" / "leases"
 
 
+def bench_key(bench: str) -> str:
+    """The name of ``bench``'s lease: ``LOCAL_DRIVER``, or a gRPC address ``HOST:PORT`` with its
+    host resolved (``socket.getaddrinfo``) to one IP address, every loopback name to
+    ``127.0.0.1``. socket.gaierror when the host cannot be resolved."""
+    host, colon, port = bench.rpartition(":")
+    if bench == LOCAL_DRIVER or not colon or not port.isdigit():
+        return bench
+    found = socket.getaddrinfo(host.strip("[]") or "localhost", int(port),
+                               proto=socket.IPPROTO_TCP)
+    addresses = sorted({ipaddress.ip_address(a[4][0].split("%")[0]) for a in found},
+                       key=lambda a: (a.version, a))
+    if any(a.is_loopback for a in addresses):
+        return f"127.0.0.1:{port}"
+    first = addresses[0]
+    return f"{first}:{port}" if first.version == 4 else f"[{first}]:{port}"
+
+
 def lease_path(bench: str) -> Path:
-    """The lease file of ``bench`` (a gRPC address or ``LOCAL_DRIVER``)."""
-    return lease_dir() / f"{re.sub(r'[^A-Za-z0-9.-]+', '_', bench)}.lease"
+    """The lease file of ``bench`` (a gRPC address or ``LOCAL_DRIVER``; see ``bench_key``)."""
+    return lease_dir() / f"{re.sub(r'[^A-Za-z0-9.-]+', '_', bench_key(bench))}.lease"
 
 
 def claim(bench: str) -> Claim:
     """This process' lease of ``bench``: taken (a stale one taken over, with a warning), or
-    the one it holds already (counted). BenchInUseError naming a live holder."""
+    the one it holds already (counted). BenchInUseError naming a live holder; socket.gaierror
+    for a gRPC address whose host cannot be resolved."""
+    key = bench_key(bench)
     with _mine.lock:
-        held = _mine.claims.get(bench)
+        held = _mine.claims.get(key)
         if held is not None:
             held.count += 1
             return held
-        path = lease_path(bench)
+        path = lease_path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
         now = time.time()
         me = Holder(_mine.owner, socket.gethostname(), os.getpid(), now, now,
-                    f"{os.getpid()}-{os.urandom(4).hex()}")
+                    f"{os.getpid()}-{os.urandom(4).hex()}",
+                    process_start=process_start(os.getpid()))
         with _locked(path):
             current = _read(path)
             reason = None if current is None else current.stale_reason(now)
             if current is not None and reason is None:
-                raise BenchInUseError(f"the bench is in use by {current.describe()} "
-                                      f"(lease {path}): wait for it to end, or stop it")
+                raise BenchInUseError(current.refusal(path, now))
             _write(path, me)
         if current is not None:
             log.warning("cleared the stale bench lease of %s (%s)", current.describe(), reason)
-        taken = Claim(bench, path, me, stale=current)
+        taken = Claim(key, path, me, stale=current)
         taken._renewer = threading.Thread(target=taken._renew_while_held, daemon=True,
-                                          name=f"bench lease {bench}")
+                                          name=f"bench lease {key}")
         taken._renewer.start()
-        _mine.claims[bench] = taken
+        _mine.claims[key] = taken
         return taken
 
 
@@ -272,3 +316,27 @@ def _process_alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def process_start(pid: int) -> int | None:
+    """When process ``pid`` of this host started, as the OS counts it (Linux: field 22 of
+    ``/proc/PID/stat``, clock ticks since boot; Windows: its creation time, 100 ns units), so
+    that a later process given the same pid is told from it; None when it cannot be read (the
+    process gone, or no such record on this OS)."""
+    if os.name == "nt":
+        import ctypes
+
+        kernel = ctypes.windll.kernel32  # type: ignore[attr-defined]
+        handle = kernel.OpenProcess(0x1000, False, pid)  # PROCESS_QUERY_LIMITED_INFORMATION
+        if not handle:
+            return None
+        times = [ctypes.c_ulonglong() for _ in range(4)]  # creation, exit, kernel, user
+        got = kernel.GetProcessTimes(handle, *(ctypes.byref(t) for t in times))
+        kernel.CloseHandle(handle)
+        return times[0].value if got else None
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text(encoding="ascii", errors="replace")
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) ": field 3 onwards
+    return int(fields[22 - 3])

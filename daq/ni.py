@@ -36,6 +36,7 @@ import math
 import os
 import re
 import secrets
+import socket
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -230,6 +231,10 @@ class NiBackend:
             return
         try:
             self._lease = bench_lease.claim(self.bench)
+        except socket.gaierror as err:
+            raise DeviceLostError(
+                f"the NI gRPC Device Server at {self.grpc_address} does not answer: its host "
+                f"cannot be resolved ({err.strerror}); check the address") from None
         except OSError as err:
             raise ConfigurationError(
                 f"cannot write the bench lease in {bench_lease.lease_dir()}: {err}; set "

@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -18,7 +19,7 @@ BENCH = "127.0.0.1:50999"
 
 
 def other_holder(path, *, owner="record", pid=None, host=None, started=None, renewed=None,
-                 tasks=()):
+                 tasks=(), process_start=None):
     """Write a lease of another process into ``path``."""
     now = time.time()
     started = now if started is None else started
@@ -27,7 +28,7 @@ def other_holder(path, *, owner="record", pid=None, host=None, started=None, ren
         "owner": owner, "host": host or socket.gethostname(),
         "pid": os.getpid() if pid is None else pid, "started": started,
         "renewed": started if renewed is None else renewed, "token": "other",
-        "tasks": list(tasks)}))
+        "tasks": list(tasks), "process_start": process_start}))
 
 
 def dead_pid():
@@ -125,3 +126,59 @@ def test_a_lease_taken_over_is_no_longer_renewed_by_its_old_holder():
     finally:
         bench_lease.release(held)
     assert path.exists()  # the successor's lease stays
+
+
+def test_a_live_holder_of_this_host_is_never_cleared_however_long_since_it_renewed():
+    """Stopped (SIGSTOP, a debugger): alive, not renewing; the pid and start time decide."""
+    path = bench_lease.lease_path(BENCH)
+    now = time.time()
+    other_holder(path, pid=os.getpid(), process_start=bench_lease.process_start(os.getpid()),
+                 started=now - 600, renewed=now - 500)
+    with pytest.raises(BenchInUseError) as refused:
+        bench_lease.claim(BENCH)
+    assert f"pid {os.getpid()} on {socket.gethostname()}" in str(refused.value)
+    assert "it is alive but has not renewed its lease for 500 s (stopped" in str(refused.value)
+    assert json.loads(path.read_text())["token"] == "other"
+
+
+def test_a_lease_whose_pid_is_now_another_process_is_cleared_as_stale(caplog):
+    path = bench_lease.lease_path(BENCH)
+    reused = bench_lease.process_start(os.getpid()) - 1  # the pid's earlier owner
+    other_holder(path, pid=os.getpid(), process_start=reused)
+    with caplog.at_level(logging.WARNING, logger="daq.bench_lease"):
+        held = bench_lease.claim(BENCH)
+    try:
+        assert held.stale is not None and held.stale.process_start == reused
+        assert f"(its pid {os.getpid()} is now another process)" in caplog.text
+        assert held.holder.process_start == bench_lease.process_start(os.getpid())
+    finally:
+        bench_lease.release(held)
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="Linux /proc")
+def test_the_process_start_time_is_when_the_process_started():
+    """Clock ticks since boot (/proc/stat btime): a child started now started now."""
+    boot = next(int(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
+                if line.startswith("btime"))
+    ticks = os.sysconf("SC_CLK_TCK")
+    before = time.time()
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        started = bench_lease.process_start(child.pid)
+        assert before - 1.5 <= boot + started / ticks <= time.time() + 1.5
+        assert started >= bench_lease.process_start(os.getpid())
+    finally:
+        child.kill()
+        child.wait()
+    assert bench_lease.process_start(child.pid) is None  # gone
+
+
+def test_every_spelling_of_a_loopback_address_is_one_lease():
+    keys = {bench_lease.bench_key(f"{host}:50999")
+            for host in ("127.0.0.1", "localhost", "[::1]", "127.0.1.1")}
+    assert keys == {"127.0.0.1:50999"}
+    assert bench_lease.lease_path("localhost:50999") == bench_lease.lease_path(BENCH)
+    assert bench_lease.bench_key(bench_lease.LOCAL_DRIVER) == bench_lease.LOCAL_DRIVER
+    assert bench_lease.bench_key("10.0.0.7:50051") == "10.0.0.7:50051"
+    with pytest.raises(socket.gaierror):
+        bench_lease.bench_key("no-such-host.invalid:50051")

@@ -101,19 +101,21 @@ def run(args: argparse.Namespace, prompt: Callable[[str], str] | None = None) ->
         calibration.check_writable(args.bench)
     except ConfigurationError as err:
         raise UsageError(str(err)) from err
+    positions = _laser_positions(args, channels) if args.what == "laser" else []
+    tolerance = (args.tolerance if args.what == "shunt" and args.tolerance is not None
+                 else calibration.DEFAULT_SHUNT_TOLERANCE)
+    if not 0 < tolerance < 1:
+        raise UsageError(f"--tolerance {tolerance:g}: must be in (0, 1)")
     backend = _backend(args)
     try:
+        backend.check_identity(channels)  # the bench's lease and its hardware, before a prompt
         if args.what == "tare":
             _wait(args, prompt, "Slacken every cable (no load on the load cells), then press "
                                 "Enter")
             result = calibration.tare(backend, channels, seconds)
         elif args.what == "laser":
-            result = _laser(args, channels, backend, seconds, prompt)
+            result = _laser(args.channel, positions, channels, backend, seconds, prompt)
         else:
-            tolerance = (args.tolerance if args.tolerance is not None
-                         else calibration.DEFAULT_SHUNT_TOLERANCE)
-            if not 0 < tolerance < 1:
-                raise UsageError(f"--tolerance {tolerance:g}: must be in (0, 1)")
             _wait(args, prompt, "Leave the cables as they are during the shunt check; press "
                                 "Enter to start")
             result = calibration.shunt_check(backend, channels, seconds, tolerance=tolerance)
@@ -172,17 +174,20 @@ def _wait(args: argparse.Namespace, prompt: Callable[[str], str], text: str) -> 
         prompt(f"{text} ")
 
 
-def _laser(args: argparse.Namespace, channels: ChannelMap, backend: NiBackend, seconds: float,
-           prompt: Callable[[str], str]) -> calibration.LaserCalibration:
-    name = args.channel
+def _laser_positions(args: argparse.Namespace, channels: ChannelMap) -> list[float]:
+    """The two target positions (mm) of ``calibrate laser``, checked with its channel."""
     lasers = [c.name for c in channels.channels if c.kind is ChannelKind.LASER]
-    if name not in lasers:
-        raise UsageError(f"{name!r} is not a laser channel of {args.bench} "
+    if args.channel not in lasers:
+        raise UsageError(f"{args.channel!r} is not a laser channel of {args.bench} "
                          f"(lasers: {', '.join(lasers)})")
-    positions = args.positions_mm
-    for mm in positions:
+    for mm in args.positions_mm:
         if not (math.isfinite(mm) and abs(mm) <= MAX_POSITION_MM):
             raise UsageError(f"--positions-mm {mm:g}: must be within ±{MAX_POSITION_MM:g} mm")
+    return list(args.positions_mm)
+
+
+def _laser(name: str, positions: list[float], channels: ChannelMap, backend: NiBackend,
+           seconds: float, prompt: Callable[[str], str]) -> calibration.LaserCalibration:
     points = []
     for i, mm in enumerate(positions, start=1):
         prompt(f"Put the {name} target at {mm:+g} mm (position {i} of 2), then press Enter ")
