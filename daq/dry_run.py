@@ -12,7 +12,12 @@ Flags, from the readings alone (the bench at rest, cables under their pretension
   swapped or the scale's sign is wrong;
 * ``dead laser``: a laser whose readings do not change at all over the read (less than its
   resolution from minimum to maximum): no power, no target or an open cable; a live sensor
-  always moves by at least its resolution.
+  always moves by at least its resolution;
+* ``flatline``: the same for a load cell (a constant reading, 0 N included: a disconnected
+  bridge that the driver reports as a constant, a dead input); a live bridge always shows its
+  noise.
+
+The flags give their numbers in the units the operator reads (``DISPLAY_UNITS``: lasers in mm).
 """
 
 from __future__ import annotations
@@ -31,6 +36,14 @@ MIN_SECONDS, MAX_SECONDS = 0.2, 10.0
 OPEN_BRIDGE_FACTOR = 3.0
 WRONG_SIGN_FRACTION = 0.05
 _READ_TIMEOUT_S = 10.0
+DISPLAY_UNITS = {"m": ("mm", 1e3), "N": ("N", 1.0)}
+"""SI unit -> (the unit shown to the operator, its factor)."""
+
+
+def shown(value: float, units: str, digits: int = 4) -> str:
+    """``value`` (SI ``units``) as the operator reads it: ``-75 mm``, ``+12.5 N``."""
+    unit, factor = DISPLAY_UNITS.get(units, (units, 1.0))
+    return f"{value * factor:.{digits}g} {unit}"
 
 
 @dataclass(frozen=True)
@@ -80,11 +93,15 @@ def channel_flags(spec: ChannelSpec, values: np.ndarray) -> tuple[str, ...]:
             return (f"wrong sign: reads a compression of {mean:+.2f} N; a cable only pulls "
                     "(bridge signal leads swapped, or the scale's sign)",)
     if high >= spec.maximum - tolerance or low <= spec.minimum + tolerance:
-        return (f"saturated: readings at the range's limit ({spec.minimum:g} to "
-                f"{spec.maximum:g} {spec.units})",)
-    if spec.kind is ChannelKind.LASER and high - low < spec.resolution:
-        return ("dead laser: the reading does not change at all (no power, no target or an "
-                "open cable)",)
+        return (f"saturated: readings at the range's limit ({shown(spec.minimum, spec.units)} "
+                f"to {shown(spec.maximum, spec.units)})",)
+    if high - low < spec.resolution:
+        if spec.kind is ChannelKind.LASER:
+            return ("dead laser: the reading does not change at all (no power, no target or an "
+                    "open cable)",)
+        return (f"flatline: a constant {shown(mean, spec.units)} (it does not change by its "
+                f"{shown(spec.resolution, spec.units)} resolution; a live bridge shows its "
+                "noise): a disconnected bridge or cable, or a dead input",)
     return ()
 
 

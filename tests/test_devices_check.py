@@ -75,6 +75,29 @@ def test_the_flag_rules_on_hand_made_readings():
     assert channel_flags(spec("tension_1"), pull - 13.0) == ()  # within 5 % of 30 N
     assert channel_flags(spec("tension_1"), np.full(500, 91.0))[0].startswith("open bridge")
     assert channel_flags(spec("tension_1"), np.full(500, 60.0))[0].startswith("saturated")
+    assert channel_flags(spec("tension_1"), np.full(500, 0.0))[0].startswith("flatline")
+    assert channel_flags(spec("tension_1"), np.full(500, 12.0))[0].startswith("flatline")
+    assert channel_flags(spec("tension_1"), 12.0 + 0.0004 * np.sign(live)) [0].startswith(
+        "flatline")  # steps below the 0.001 N resolution
+
+
+def test_a_flatlined_load_cell_and_a_saturated_laser_in_the_units_of_their_lines(capsys):
+    """A disconnected bridge the server reports as a constant 0 N is flagged; a saturated
+    laser's line says its range in mm, as its numbers."""
+    faults = {"tension_1": SensorFault.DEAD, "z1": SensorFault.SATURATED}
+    with served(sensor_faults=faults) as server:
+        code = main(["devices", "--check", "--seconds", "0.2", "--ni-grpc", server.address])
+    lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()
+             if line.startswith("  ")}
+    tension_1, z1 = lines["tension_1"], lines["z1"]
+    assert code == 1 and "mean    +0.0000  SD    0.0000" in tension_1
+    assert ("PROBLEM: flatline: a constant 0 N (it does not change by its 0.001 N "
+            "resolution") in tension_1
+    assert " mm " in z1
+    low, high = spec("z1").minimum * 1e3, spec("z1").maximum * 1e3
+    assert f"PROBLEM: saturated: readings at the range's limit ({low:g} mm to {high:g} mm)" in z1
+    assert " m)" not in z1 and " m " not in z1
+    assert all(lines[n].endswith("  ok") for n in ("tension_2", "tension_3", "tension_4", "z2"))
 
 
 def test_the_command_prints_physical_units_and_json(capsys):

@@ -11,22 +11,18 @@ from app.errors import EXIT_FAILED, EXIT_OK, UsageError
 if TYPE_CHECKING:
     from daq.channels import ChannelMap
 
-_DISPLAY = {"m": ("mm", 1e3), "N": ("N", 1.0)}
-"""SI unit -> (the unit shown, its factor): lasers in mm at the edges."""
-
-
 def add_check_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--check", action="store_true",
                    help="dry run: configure and commit both tasks, read --seconds, print each "
                         "channel's mean, SD, min, max and flag an open bridge, a saturated "
-                        "input, a wrong sign, a dead laser (exit 1 on a flag)")
+                        "input, a wrong sign, a dead laser, a flatline (exit 1 on a flag)")
     p.add_argument("--seconds", type=float, default=1.0, metavar="S",
                    help="reading time of --check (default 1 s, 0.2 to 10)")
 
 
 def run_check(args: argparse.Namespace, channels: ChannelMap) -> int:
     """Run the dry run on the NI backend and print it (text or ``--json``)."""
-    from daq.dry_run import MAX_SECONDS, MIN_SECONDS, dry_run
+    from daq.dry_run import DISPLAY_UNITS, MAX_SECONDS, MIN_SECONDS, dry_run
     from daq.errors import DaqError
     from daq.ni import NiBackend
 
@@ -54,7 +50,7 @@ def run_check(args: argparse.Namespace, channels: ChannelMap) -> int:
           f"{result.samples} samples per channel at {result.sample_rate_hz:g} S/s "
           f"({result.synchronisation})")
     for c in result.channels:
-        unit, factor = _DISPLAY.get(c.units, (c.units, 1.0))
+        unit, factor = DISPLAY_UNITS.get(c.units, (c.units, 1.0))
         numbers = (f"mean {c.mean * factor:+10.4f}  SD {c.sd * factor:9.4f}  "
                    f"min {c.minimum * factor:+10.4f}  max {c.maximum * factor:+10.4f}")
         verdict = "ok" if not c.flags else "PROBLEM: " + "; ".join(c.flags)

@@ -7,7 +7,8 @@ channel's configuration scales them.
 * ``saturated``: the input sits 2 % of the span beyond its range's maximum (overload, a
   laser's target beyond its measuring range);
 * ``reversed``: the bridge's signal leads (or a laser's output) swapped: the sign flips;
-* ``dead``: a laser without power or target: a constant 0 V, no noise.
+* ``dead``: a laser without power or target (a constant 0 V), or a load cell whose bridge is
+  disconnected and that the driver reports as a constant 0 N; no noise.
 """
 
 from __future__ import annotations
