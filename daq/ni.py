@@ -43,6 +43,10 @@ from typing import Any
 
 import numpy as np
 
+# gRPC's C core logs to stderr on its own (e.g. "Got goaway" after a client was stopped and
+# resumed): the operator's terminal is not its place, its errors reach us as RpcError. Set
+# GRPC_VERBOSITY (ERROR, INFO, DEBUG) to see it when debugging the gRPC path.
+os.environ.setdefault("GRPC_VERBOSITY", "NONE")
 try:  # the NI extra: pip install 'cdpr-bench[ni]'
     import grpc
     import nidaqmx

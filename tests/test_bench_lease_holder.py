@@ -90,5 +90,24 @@ def test_a_stopped_record_keeps_the_bench_and_completes_after_sigcont(tmp_path, 
     assert calibrate.returncode == 1 and "Slacken" not in calibrate.stdout
     assert bench_file.read_text() == Path(CHANNELS.source).read_text()
     assert recorder.returncode == 0, stderr
+    assert "chttp2" not in stderr and "goaway" not in stderr.lower()
     report = validate_recording(out)
     assert report.ok and report.verdict.startswith("complete"), report.verdict
+
+
+def test_grpc_core_logging_does_not_reach_the_terminal():
+    """gRPC's C core logs to stderr by itself (after a SIGCONT: "Got goaway ..."); the NI
+    backend's import silences it. Its tracer makes it log at once, here without the backend
+    (seen) and with it (silent)."""
+    script = ("import sys\nif sys.argv[1] == 'backend':\n    import daq.ni\nimport grpc\n"
+              "channel = grpc.insecure_channel('127.0.0.1:1')\n"
+              "try:\n    grpc.channel_ready_future(channel).result(timeout=0.2)\n"
+              "except grpc.FutureTimeoutError:\n    print('not ready')\n")
+    env = {k: v for k, v in os.environ.items() if k != "GRPC_VERBOSITY"}
+    env["GRPC_TRACE"] = "connectivity_state"
+    plain, backend = (subprocess.run([sys.executable, "-c", script, which], cwd=ROOT, env=env,
+                                     capture_output=True, text=True, check=True, timeout=60)
+                      for which in ("plain", "backend"))
+    assert "connectivity_state" in plain.stderr  # what reaches a terminal without it
+    assert plain.stdout == backend.stdout == "not ready\n"
+    assert backend.stderr == ""
