@@ -111,3 +111,44 @@ def test_grpc_core_logging_does_not_reach_the_terminal():
     assert "connectivity_state" in plain.stderr  # what reaches a terminal without it
     assert plain.stdout == backend.stdout == "not ready\n"
     assert backend.stderr == ""
+
+
+def never_prompted(text):
+    raise AssertionError(f"prompted before the bench was checked: {text!r}")
+
+
+@pytest.mark.parametrize("what", [["tare"], ["shunt"], ["laser", "z1", "--positions-mm", "-50",
+                                                     "50"]])
+def test_calibrate_checks_the_bench_before_it_asks_the_operator(tmp_path, capsys, monkeypatch,
+                                                                what):
+    """The lease and the identity check come before any prompt: a bench in use, or simulated
+    devices, are refused at once, naming why; nothing written."""
+    bench_file = tmp_path / "bench.toml"
+    bench_file.write_text(Path(CHANNELS.source).read_text())
+    monkeypatch.setattr("builtins.input", never_prompted)
+    argv = ["calibrate", *what, "--bench", str(bench_file), "--seconds", "0.2"]
+    with ni_test_servers() as start:
+        server = start(lambda: SimulatedBench(Model.TMD, seed=3, speed=AS_FAST_AS_POSSIBLE),
+                       CHANNELS, simulated_devices=True)
+        assert cli_main([*argv, "--ni-grpc", server.address]) == 1
+        simulated = capsys.readouterr()
+        path = bench_lease.lease_path(server.address)
+        path.write_text(json.dumps({  # a live holder: this very process, under another token
+            "owner": "record", "host": socket.gethostname(), "pid": os.getpid(),
+            "started": time.time(), "renewed": time.time(), "token": "other",
+            "process_start": bench_lease.process_start(os.getpid())}))
+        assert cli_main([*argv, "--ni-grpc", f"localhost:{server.address.split(':')[1]}"]) == 1
+        in_use = capsys.readouterr()
+        assert not server.requests("CreateAIBridgeChan")
+    assert "is simulated in NI MAX" in simulated.err and "nothing written" in simulated.err
+    assert f"the bench is in use by record, pid {os.getpid()} on " in in_use.err
+    assert simulated.out == in_use.out == ""
+    assert bench_file.read_text() == Path(CHANNELS.source).read_text()
+
+
+def test_an_address_whose_host_cannot_be_resolved_is_one_line(capsys):
+    assert cli_main(["devices", "--ni-grpc", "no-such-host.invalid:50051"]) == 1
+    out = capsys.readouterr().out
+    assert out.startswith("cdpr-bench devices: the NI gRPC Device Server at "
+                          "no-such-host.invalid:50051 does not answer: its host cannot be "
+                          "resolved (") and out.count("\n") == 1
