@@ -1,7 +1,9 @@
 """The calibration panel: the calibration in use (method and date per channel, the too-old ones
 marked) and the real bench's load-cell tare, two-point laser calibration and shunt check,
 through ``daq.calibration`` (the same functions as ``cdpr-bench calibrate``). A measurement runs
-off the GUI thread, with the idle monitor paused (the hardware is the measurement's)."""
+off the GUI thread, with the idle monitor paused (the hardware is the measurement's). As in the
+command, the bench's lease and the hardware's identity are checked before the operator is asked
+to slacken the cables or to start: a bench in use is refused at once."""
 
 from __future__ import annotations
 
@@ -145,7 +147,7 @@ class CalibrationPanel(QtWidgets.QGroupBox):
 
     # -- measuring ----------------------------------------------------------------------------
 
-    def _measure(self, what: str, measure, then) -> None:
+    def _measure(self, what: str, measure, then, *, doing: str = "measuring") -> None:
         """Pause the monitor, run ``measure(source)`` in the pool, then ``then(result)`` in
         ``poll``; nothing measured when the bench file does not read whole (one a save could
         not update)."""
@@ -168,7 +170,7 @@ class CalibrationPanel(QtWidgets.QGroupBox):
         self._job = self._pool.submit(job)
         self._then = (what, then)
         self.set_allowed(self._allowed)
-        self._message(f"{what}: measuring…")
+        self._message(f"{what}: {doing}…")
 
     def poll(self) -> bool:
         job = self._job
@@ -181,9 +183,17 @@ class CalibrationPanel(QtWidgets.QGroupBox):
             then(job.result())
         except (DaqError, ValueError, OSError) as err:
             self._message(f"{what}: {err}; nothing written", error=True)
-        self._resume()
+        if self._job is None:  # ``then`` did not start the next measurement
+            self._resume()
         self.set_allowed(self._allowed)
         return True
+
+    def _checked_then(self, what: str, ask: Callable[[], None]) -> None:
+        """Check the bench (its lease, the hardware's identity), then ``ask`` the operator
+        (who starts the measurement); a refusal of the check comes before the question."""
+        channels = self.channels
+        self._measure(what, lambda source: source.check_identity(channels),
+                      lambda _reports: ask(), doing="checking the bench")
 
     def _save(self, result: calibration.CalibrationResult) -> None:
         assert self._bench_path is not None
@@ -196,12 +206,6 @@ class CalibrationPanel(QtWidgets.QGroupBox):
 
     @QtCore.Slot()
     def tare(self) -> None:
-        answer = QtWidgets.QMessageBox.question(
-            self, "Tare the load cells",
-            "Slacken every cable (no load on the load cells), then press Yes to measure their "
-            "new zeros.")
-        if answer != QtWidgets.QMessageBox.StandardButton.Yes:
-            return
         channels = self.channels
 
         def then(result: calibration.TareResult) -> None:
@@ -209,7 +213,17 @@ class CalibrationPanel(QtWidgets.QGroupBox):
             self._message(f"tare: new zeros measured (readings shift by {shifts})")
             self._save(result)
 
-        self._measure("tare", lambda source: calibration.tare(source, channels), then)
+        def slack() -> None:
+            answer = QtWidgets.QMessageBox.question(
+                self, "Tare the load cells",
+                "Slacken every cable (no load on the load cells), then press Yes to measure "
+                "their new zeros.")
+            if answer != QtWidgets.QMessageBox.StandardButton.Yes:
+                self._message("tare cancelled: nothing written")
+                return
+            self._measure("tare", lambda source: calibration.tare(source, channels), then)
+
+        self._checked_then("tare", slack)
 
     @QtCore.Slot()
     def laser(self) -> None:
@@ -245,7 +259,7 @@ class CalibrationPanel(QtWidgets.QGroupBox):
                           f"{result.scale.offset * MM:+.4f} mm")
             self._save(result)
 
-        ask_point()
+        self._checked_then(f"laser {name}", ask_point)
 
     @QtCore.Slot()
     def shunt(self) -> None:
