@@ -1,9 +1,10 @@
 """``cdpr-bench calibrate``: load-cell tare, laser two-point scale, shunt check, status.
 
 A thin shell over ``daq.calibration`` (the GUI's calibration panel calls the same functions):
-it prompts the operator, measures through the NI backend, prints the numbers and writes them
-into the bench file (``--bench``) with their date, the previous values kept in its history and
-the previous file kept as a backup.
+it takes the bench's lease and checks the hardware's identity (``NiBackend.check_identity``),
+then prompts the operator (a bench in use is refused before any prompt), measures through the
+NI backend, prints the numbers and writes them into the bench file (``--bench``) with their
+date, the previous values kept in its history and the previous file kept as a backup.
 """
 
 from __future__ import annotations
