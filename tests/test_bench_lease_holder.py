@@ -5,6 +5,7 @@ is refused at once, before any prompt, by either spelling of the server's addres
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -37,6 +38,24 @@ def cli(*args):
     return [sys.executable, "-m", "app.cli", *args]
 
 
+def stop_outside_the_lease_lock(pid, lease):
+    """SIGSTOP ``pid`` at a moment it does not hold the lock of its ``lease`` (renewing)."""
+    import fcntl
+
+    with Path(f"{lease}.lock").open("a+b") as lock:
+        for _ in range(1000):
+            os.kill(pid, signal.SIGSTOP)
+            try:
+                fcntl.flock(lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.kill(pid, signal.SIGCONT)
+                time.sleep(0.01)
+                continue
+            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+            return
+    raise AssertionError("the lease's lock stayed held")
+
+
 def test_a_stopped_record_keeps_the_bench_and_completes_after_sigcont(tmp_path, capsys):
     benches = []
 
@@ -63,8 +82,8 @@ def test_a_stopped_record_keeps_the_bench_and_completes_after_sigcont(tmp_path, 
                     break
                 time.sleep(0.01)
             assert benches, recorder.communicate()
-            os.kill(recorder.pid, signal.SIGSTOP)
             path = bench_lease.lease_path(server.address)
+            stop_outside_the_lease_lock(recorder.pid, path)
             lease = json.loads(path.read_text())
             lease["renewed"] -= 82.0  # as if stopped for 82 s: no waiting here
             path.write_text(json.dumps(lease))
@@ -86,7 +105,8 @@ def test_a_stopped_record_keeps_the_bench_and_completes_after_sigcont(tmp_path, 
     holder = f"the bench is in use by record, pid {recorder.pid} on {socket.gethostname()}"
     for refused in (calibrate.stderr, devices.out):
         assert holder in refused
-        assert "it is alive but has not renewed its lease for 8" in refused
+        assert re.search(r"; it is alive but has not renewed its lease for 8\d s \(stopped",
+                         refused), refused
     assert calibrate.returncode == 1 and "Slacken" not in calibrate.stdout
     assert bench_file.read_text() == Path(CHANNELS.source).read_text()
     assert recorder.returncode == 0, stderr
