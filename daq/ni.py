@@ -36,12 +36,17 @@ import math
 import os
 import re
 import secrets
+import socket
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
+# gRPC's C core logs to stderr on its own (e.g. "Got goaway" after a client was stopped and
+# resumed): the operator's terminal is not its place, its errors reach us as RpcError. Set
+# GRPC_VERBOSITY (ERROR, INFO, DEBUG) to see it when debugging the gRPC path.
+os.environ.setdefault("GRPC_VERBOSITY", "NONE")
 try:  # the NI extra: pip install 'cdpr-bench[ni]'
     import grpc
     import nidaqmx
@@ -230,6 +235,10 @@ class NiBackend:
             return
         try:
             self._lease = bench_lease.claim(self.bench)
+        except socket.gaierror as err:
+            raise DeviceLostError(
+                f"the NI gRPC Device Server at {self.grpc_address} does not answer: its host "
+                f"cannot be resolved ({err.strerror}); check the address") from None
         except OSError as err:
             raise ConfigurationError(
                 f"cannot write the bench lease in {bench_lease.lease_dir()}: {err}; set "
