@@ -85,6 +85,9 @@ OK = 0
 STOPPED_SETTLED = 1
 """Stopped by a settling proof (``settling_proof``): the energy bound or the locked damper."""
 TOO_MANY_SWITCHES = 2
+GAVE_UP = 3
+"""``integrate_tally`` stopped at a sample outside the band later than its ``give_up_s``: the
+settling time exceeds ``give_up_s``."""
 
 # Results of ``settling_proof``.
 NOT_PROVEN = 0
@@ -369,8 +372,10 @@ KEPT_NEXT = 2
 
 
 @numba.njit(cache=True, error_model="numpy")
-def integrate_tally(state0, mode0, c, dt, n_sub, stop_energy, n, threshold, kept):
-    """The run of ``integrate`` over up to ``n`` samples, without storing them.
+def integrate_tally(state0, mode0, c, dt, n_sub, stop_energy, n, threshold, kept,
+                    give_up_s=np.inf):
+    """The run of ``integrate`` over up to ``n`` samples, without storing them; stopped early
+    (status GAVE_UP) at the first sample outside the threshold later than ``give_up_s`` (s).
 
     Keeps in ``kept`` (shape (4, 4), rows (z1, v1, z2, v2)) only the samples a settling time
     needs: the first (column 0), the last with ``|z1| > threshold`` (KEPT_OUTSIDE), the one
@@ -411,6 +416,9 @@ def integrate_tally(state0, mode0, c, dt, n_sub, stop_energy, n, threshold, kept
             if abs(z1) - threshold > 0.0:
                 outside = k
                 kept[0, 1], kept[1, 1], kept[2, 1], kept[3, 1] = z1, v1, z2, v2
+                if k * dt > give_up_s:
+                    written, code = k + 1, GAVE_UP
+                    break
             elif k == outside + 1:
                 kept[0, 2], kept[1, 2], kept[2, 2], kept[3, 2] = z1, v1, z2, v2
             previous_s, previous_d = p_s, p_d

@@ -260,6 +260,12 @@ class SettlingDistribution:
     strokes_m: np.ndarray
     failed: int = 0
     """Samples the integrator refused (counted as never settled)."""
+    simulated_s: float = 0.0
+    """How long the releases were simulated in all (s)."""
+    given_up_above_s: float | None = None
+    """Set when the releases were given up once the statistic asked for provably exceeded it
+    (s): then ``times_s`` is incomplete (NaN: not released or given up) and has no
+    statistics."""
 
     @property
     def n(self) -> int:
@@ -267,6 +273,8 @@ class SettlingDistribution:
 
     def statistic(self, name: str) -> float:
         """``min``, ``median``, ``p90`` or ``max`` (s; inf: never settled)."""
+        if self.given_up_above_s is not None:
+            raise ValueError(f"given up above {self.given_up_above_s:g} s: no statistics")
         return percentile(self.times_s, PERCENTILES[name])
 
     @property
@@ -324,15 +332,64 @@ def evaluate_sample(model: Model, parameters: Parameters, sample: Mapping[str, f
     return evaluate_point(model, parameters.replace(**changes), z1_0=z0, **options)
 
 
+def samples_above(statistic: str, n: int) -> int:
+    """How many of ``n`` samples longer than a time put ``statistic`` above it (the count from
+    the sample ``percentile`` interpolates from up)."""
+    return n - math.floor(PERCENTILES[statistic] / 100.0 * (n - 1))
+
+
+@dataclass(frozen=True)
+class GiveUp:
+    """Stop releasing a design once ``statistic`` of its distribution provably exceeds
+    ``above_s`` (s): ``samples_above`` of them longer, each release stopped outside the band
+    after ``above_s``."""
+
+    statistic: str
+    above_s: float
+
+
+def _interleaved(n: int) -> list[int]:
+    """0, n-1, 1, n-2, ...: the grid's ends (its likely longest releases) first."""
+    return [k // 2 if k % 2 == 0 else n - 1 - k // 2 for k in range(n)]
+
+
 def settling_distribution(model: Model, parameters: Parameters, samples: Sequence[Sample], *,
-                          z1_0: float, **options: float) -> SettlingDistribution:
-    """Every sample released (one design, batched: one task of an executor)."""
-    points = [evaluate_sample(model, parameters, s, z1_0=z1_0, **options) for s in samples]
-    times = np.array([p.settling_time_s if p.status is PointStatus.SETTLED else math.inf
-                      for p in points])
-    strokes = np.array([p.stroke_m for p in points])
-    failed = sum(p.status is PointStatus.FAILED for p in points)
-    return SettlingDistribution(tuple(dict(s) for s in samples), times, strokes, failed)
+                          z1_0: float, give_up: GiveUp | None = None, **options: float
+                          ) -> SettlingDistribution:
+    """Every sample released (one design, batched: one task of an executor), or, with
+    ``give_up``, until its statistic provably exceeds ``give_up.above_s`` (the grid's ends
+    first): then ``given_up_above_s`` is set; otherwise the releases given up on the way are
+    released again in full, and the distribution is the same as without ``give_up``."""
+    points: dict[int, PointResult] = {}
+    simulated = 0.0
+    if give_up is not None:
+        need, longer = samples_above(give_up.statistic, len(samples)), 0
+        for k in _interleaved(len(samples)):
+            points[k] = evaluate_sample(model, parameters, samples[k], z1_0=z1_0,
+                                        give_up_s=give_up.above_s, **options)
+            simulated += np.nan_to_num(points[k].simulated_s)
+            p = points[k]
+            longer += p.status is not PointStatus.SETTLED or p.settling_time_s > give_up.above_s
+            if longer >= need:
+                times = np.array([math.nan if k not in points or points[k].gave_up else
+                                  _time(points[k]) for k in range(len(samples))])
+                return SettlingDistribution(
+                    tuple(dict(s) for s in samples), times, np.full(len(samples), math.nan),
+                    simulated_s=simulated, given_up_above_s=give_up.above_s)
+    for k, s in enumerate(samples):
+        if k not in points or points[k].gave_up:
+            points[k] = evaluate_sample(model, parameters, s, z1_0=z1_0, **options)
+            simulated += np.nan_to_num(points[k].simulated_s)
+    ordered = [points[k] for k in range(len(samples))]
+    times = np.array([_time(p) for p in ordered])
+    strokes = np.array([p.stroke_m for p in ordered])
+    failed = sum(p.status is PointStatus.FAILED for p in ordered)
+    return SettlingDistribution(tuple(dict(s) for s in samples), times, strokes, failed,
+                                float(simulated))
+
+
+def _time(point: PointResult) -> float:
+    return point.settling_time_s if point.status is PointStatus.SETTLED else math.inf
 
 
 @dataclass(frozen=True)
@@ -432,13 +489,16 @@ class RobustSettling:
 
 def robust_settling(model: Model, parameters: Parameters, samples: Sequence[Sample], *,
                     z1_0: float, nominal: bool = True, limits: DesignLimits | None = None,
-                    **options: float) -> RobustSettling:
+                    give_up: GiveUp | None = None, **options: float) -> RobustSettling:
     """``parameters`` released at the nominal point (``nominal``) and over ``samples`` (none:
-    no distribution), checked against ``limits``."""
+    no distribution), checked against ``limits``; ``give_up``: see ``settling_distribution``
+    (a distribution given up is not checked against the limits)."""
     point = evaluate_point(model, parameters, z1_0=z1_0, **options) if nominal else None
-    dist = (settling_distribution(model, parameters, samples, z1_0=z1_0, **options)
-            if samples else None)
+    dist = (settling_distribution(model, parameters, samples, z1_0=z1_0, give_up=give_up,
+                                  **options) if samples else None)
     broken: list[LimitBreach] = []
+    if dist is not None and dist.given_up_above_s is not None:
+        return RobustSettling(parameters, point, dist)
     if limits is not None and limits.any:
         released = [parameters.replace(**release_options(s, z1_0)[0]) for s in samples]
         strokes = [] if dist is None else list(dist.strokes_m)

@@ -411,6 +411,8 @@ class Tally:
     stroke_m: float = 0.0
     """The damper's stroke, the largest ``|z1 - z2|`` (m) of the run: at its samples and, after
     an early stop, the most the rest of the decay can reach (``settled_stroke``)."""
+    gave_up: bool = False
+    """Stopped outside the band later than ``give_up_s``: the settling time exceeds it."""
 
     def settling(self) -> Settling:
         """``Trajectory.settling(band)`` of the whole run."""
@@ -427,17 +429,20 @@ def simulate_tally(
     rate: float = DEFAULT_RATE_HZ,
     friction: Friction = Friction.EXACT,
     friction_velocity: float = DEFAULT_FRICTION_VELOCITY,
+    give_up_s: float = math.inf,
 ) -> Tally:
     """``simulate(..., stop_band=band)`` without storing the samples (a sweep's point): the
     compiled integrator keeps the few samples that decide the settling time for ``band`` and
-    integrates the dissipated powers on the way; the same arithmetic, so the same numbers."""
+    integrates the dissipated powers on the way; the same arithmetic, so the same numbers.
+    ``give_up_s``: stop at the first sample outside the band after it (``Tally.gave_up``)."""
     p = parameters if parameters is not None else Parameters()
     k = _kernel(model, p, z1_0, None, 0.0, 0.0, duration, rate, friction, friction_velocity,
                 band, None)
     kept = np.empty((4, 4))
     threshold = float(band * abs(k.state0[0]))  # as in settling_time
     written, switches, code, outside, structure, damper, stroke = integrator.integrate_tally(
-        k.state0, k.mode, k.c, k.dt, k.n_sub, k.stop_energy, k.n_samples, threshold, kept)
+        k.state0, k.mode, k.c, k.dt, k.n_sub, k.stop_energy, k.n_samples, threshold, kept,
+        give_up_s)
     if code == integrator.TOO_MANY_SWITCHES:
         _raise_chattering(written, k.dt)
     index = {0: 0, written - 1: 3}
@@ -451,7 +456,8 @@ def simulate_tally(
     if code == integrator.STOPPED_SETTLED and model.has_damper:
         stroke = settled_stroke(kept[:, 3], k.mode != integrator.REGULARISED, k.c,
                                 k.stop_energy, float(stroke))
-    return Tally(ends, band, float(structure), float(damper), float(stroke))
+    return Tally(ends, band, float(structure), float(damper), float(stroke),
+                 code == integrator.GAVE_UP)
 
 
 def settled_stroke(state: np.ndarray, exact: bool, c: np.ndarray, stop_energy: float,

@@ -66,6 +66,11 @@ class PointResult:
     """Fraction of the energy dissipated until the run stopped that the damper dissipated."""
     stroke_m: float = math.nan
     """The damper's largest ``|z1 - z2|`` over the decay (m; ``Tally.stroke_m``)."""
+    simulated_s: float = math.nan
+    """How long a decay was simulated (s)."""
+    gave_up: bool = False
+    """Stopped outside the band later than ``give_up_s`` (``NOT_SETTLED``: the settling time
+    exceeds it)."""
 
 
 @dataclass(frozen=True)
@@ -235,18 +240,20 @@ class SweepResult:
 
 def evaluate_point(model: Model, parameters: Parameters, *, z1_0: float = 0.03,
                    band: float = DEFAULT_BAND, duration: float = DEFAULT_DURATION_S,
-                   rate: float = DEFAULT_RATE_HZ, index: int = 0) -> PointResult:
+                   rate: float = DEFAULT_RATE_HZ, index: int = 0,
+                   give_up_s: float = math.inf) -> PointResult:
     """Settling time, switches and damper share of one release (the same simulation and verdict
-    as ``simulated_settling_time``)."""
+    as ``simulated_settling_time``); given up outside the band after ``give_up_s``."""
     try:
         tally = simulate_tally(model, parameters, z1_0=z1_0, band=band, duration=duration,
-                               rate=rate)
+                               rate=rate, give_up_s=give_up_s)
     except SimulationError:
         return PointResult(index, math.nan, PointStatus.FAILED, -1, math.nan)
     settling = tally.settling()
     status = PointStatus.SETTLED if settling.settled else PointStatus.NOT_SETTLED
     return PointResult(index, settling.time_s, status, tally.ends.switches,
-                       tallied_dissipation(tally).damper_share, tally.stroke_m)
+                       tallied_dissipation(tally).damper_share, tally.stroke_m,
+                       float(tally.ends.t[-1]), tally.gave_up)
 
 
 def evaluate_chunk(spec: SweepSpec, indices: Sequence[int]) -> list[PointResult]:

@@ -33,6 +33,7 @@ from analysis.settling import DEFAULT_BAND
 from analysis.settling_distribution import (
     STATISTICS,
     DesignLimits,
+    GiveUp,
     RobustSettling,
     Sample,
     Uncertainty,
@@ -153,6 +154,20 @@ class Evaluation:
     def infeasible(self) -> bool:
         return bool(self.robust is not None and self.robust.broken)
 
+    @property
+    def given_up_above_s(self) -> float | None:
+        """Set when its releases were given up: the objective exceeds this (s)."""
+        if self.robust is None or self.robust.distribution is None:
+            return None
+        return self.robust.distribution.given_up_above_s
+
+    @property
+    def simulated_s(self) -> float:
+        """How long its distribution's releases were simulated (s; 0 without one)."""
+        if self.robust is None or self.robust.distribution is None:
+            return 0.0
+        return self.robust.distribution.simulated_s
+
 
 @dataclass(frozen=True)
 class Tuning:
@@ -162,6 +177,16 @@ class Tuning:
     grid_best: Evaluation
     evaluations: list[Evaluation]
     message: str
+
+    @property
+    def simulated_s(self) -> float:
+        """How long the designs' distributions were simulated in all (s)."""
+        return sum(e.simulated_s for e in self.evaluations)
+
+    @property
+    def given_up(self) -> int:
+        """The designs whose releases were given up."""
+        return sum(e.given_up_above_s is not None for e in self.evaluations)
 
 
 def check_bounds(model: Model, bounds: Mapping[str, tuple[float, float]]) -> None:
@@ -205,6 +230,10 @@ class TuningSpec:
     objective: str = "nominal"
     """``nominal`` or a statistic of ``uncertainty`` (``median``, ``p90``, ...)."""
     limits: DesignLimits = field(default_factory=DesignLimits)
+    give_up: bool = True
+    """A statistic's tuning stops releasing a trial design once its statistic provably exceeds
+    the value of the population member it would replace (differential evolution keeps a trial
+    only when it is no worse): the same decisions, less work. False: every design in full."""
 
     def __post_init__(self) -> None:
         check_bounds(self.model, self.bounds)
@@ -264,7 +293,10 @@ class TuningSpec:
 
 def _penalised(e: Evaluation, duration: float) -> float:
     """Objective: the value, twice the duration for a design that never settled, three times
-    (and its excess) for one that breaks a limit."""
+    (and its excess) for one that breaks a limit; for a design given up above a value, the
+    least value above it."""
+    if e.given_up_above_s is not None:
+        return math.nextafter(e.given_up_above_s, math.inf)
     if e.infeasible:
         return 3.0 * duration * (1.0 + sum(b.excess for b in e.robust.broken))
     return e.settling_time_s if e.status is PointStatus.SETTLED else 2.0 * duration
@@ -273,6 +305,8 @@ def _penalised(e: Evaluation, duration: float) -> float:
 def evaluation(parameters: dict[str, float], robust: RobustSettling, objective: str
                ) -> Evaluation:
     """The evaluation of a design judged by ``objective``."""
+    if robust.distribution is not None and robust.distribution.given_up_above_s is not None:
+        return Evaluation(parameters, math.nan, PointStatus.NOT_SETTLED, robust)
     value = robust.value(objective)
     settled = math.isfinite(value)
     return Evaluation(parameters, value if settled else math.nan,
@@ -281,12 +315,14 @@ def evaluation(parameters: dict[str, float], robust: RobustSettling, objective: 
 
 def _evaluate_vectors(model: Model, base: Parameters, names: tuple[str, ...],
                       xs: Sequence[Sequence[float]], samples: Sequence[Sample],
-                      options: Mapping[str, float], objective: str, limits: DesignLimits
-                      ) -> list[Evaluation]:
+                      options: Mapping[str, float], objective: str, limits: DesignLimits,
+                      above_s: Sequence[float]) -> list[Evaluation]:
     """Each design vector released nominally (objective ``nominal``) or over ``samples``,
-    checked against ``limits`` (one executor task: designs batched with all their samples)."""
+    checked against ``limits`` (one executor task: designs batched with all their samples);
+    a statistic's releases given up once it provably exceeds the design's ``above_s`` (s; only
+    below the duration, where every penalised value above it is above it)."""
     out = []
-    for x in xs:
+    for x, above in zip(xs, above_s, strict=True):
         changes = dict(zip(names, map(float, x), strict=True))
         p = base.replace(**changes)
         if objective == "nominal" and not limits.any:
@@ -295,8 +331,10 @@ def _evaluate_vectors(model: Model, base: Parameters, names: tuple[str, ...],
             continue
         options_ = dict(options)
         z1_0 = options_.pop("z1_0")
+        give_up = (GiveUp(objective, above) if objective in STATISTICS
+                   and above < options_["duration"] else None)
         robust = robust_settling(model, p, samples, z1_0=z1_0, nominal=objective == "nominal",
-                                 limits=limits, **options_)
+                                 limits=limits, give_up=give_up, **options_)
         out.append(evaluation(changes, robust, objective))
     return out
 
@@ -331,17 +369,20 @@ def tune(
     start = time.perf_counter()
     seconds_per_design = SECONDS_PER_RELEASE * max(1, len(samples))
 
-    def evaluate(new: list[tuple[float, ...]]) -> None:
-        """Evaluate the design vectors ``new`` (in tasks of whole designs), in their order."""
+    def evaluate(new: list[tuple[float, ...]], above_s: Sequence[float] | None = None) -> None:
+        """Evaluate the design vectors ``new`` (in tasks of whole designs), in their order,
+        each given up above its ``above_s`` (None: none given up)."""
         batch = (spec.model, base, names)
         rest = (samples, options, spec.objective, spec.limits)
+        above = [math.inf] * len(new) if above_s is None or not spec.give_up else list(above_s)
         if executor is None:
             size = max(1, math.ceil(TASK_SECONDS / seconds_per_design))
-            chunks = [new[k:k + size] for k in range(0, len(new), size)]
-            results = (_evaluate_vectors(*batch, chunk, *rest) for chunk in chunks)
+            results = (_evaluate_vectors(*batch, new[k:k + size], *rest, above[k:k + size])
+                       for k in range(0, len(new), size))
         else:
             size = chunk_size(len(new), workers, seconds_per_design)
-            futures = [executor.submit(_evaluate_vectors, *batch, new[k:k + size], *rest)
+            futures = [executor.submit(_evaluate_vectors, *batch, new[k:k + size], *rest,
+                                       above[k:k + size])
                        for k in range(0, len(new), size)]
             results = (f.result() for f in futures)
         for chunk in results:
@@ -363,13 +404,35 @@ def tune(
              [:max(0, max_evaluations - len(evaluations))])
     low, high = [bounds[n][0] for n in names], [bounds[n][1] for n in names]
 
-    def objective_values(xs: list[np.ndarray]) -> list[float]:
+    def objective_values(xs: list[np.ndarray], above_s: Sequence[float]) -> list[float]:
+        """The penalised objective of each design, or a value above its ``above_s`` when it
+        provably exceeds it."""
         keys = [tuple(np.clip(x, low, high).tolist()) for x in xs]
-        evaluate(list(dict.fromkeys(k for k in keys if k not in known)))
+        needed: dict[tuple[float, ...], float] = {}
+        for key, above in zip(keys, above_s, strict=True):
+            given_up = known[key].given_up_above_s if key in known else None
+            if key not in known or (given_up is not None and given_up < above):
+                needed[key] = max(above, needed.get(key, -math.inf))
+        evaluate(list(needed), list(needed.values()))
         return [_penalised(known[k], duration) for k in keys]
 
+    members: list[np.ndarray] = []
+    """The population's values after the last generation: a trial replaces the member of
+    its index only when no worse, so it may be given up above that member's value."""
+
     def mapper(_func, iterable):  # scipy's ``workers``: evaluate a generation at once
-        return objective_values(list(iterable))
+        xs = list(iterable)
+        if not members:  # the initial population, its best then swapped to the front
+            values = objective_values(xs, [math.inf] * len(xs))
+            first = np.array(values)
+            best = int(np.argmin(first))
+            first[[0, best]] = first[[best, 0]]
+            members.append(first)
+            return values
+        return objective_values(xs, members[-1])
+
+    def generation_done(intermediate_result) -> None:
+        members.append(np.array(intermediate_result.population_energies, dtype=float))
 
     d = len(names)
     scores = np.array([_penalised(e, duration) for e in evaluations])
@@ -384,7 +447,7 @@ def tune(
         outcome = differential_evolution(
             lambda x: math.nan, [bounds[n] for n in names], init=np.array(init),
             maxiter=remaining // population, polish=False, updating="deferred",
-            workers=mapper, seed=spec.seed, tol=1e-6,
+            workers=mapper, seed=spec.seed, tol=1e-6, callback=generation_done,
         )
         message = f"differential evolution: {outcome.message}"
     best = min(evaluations, key=lambda e: _penalised(e, duration))

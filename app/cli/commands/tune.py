@@ -218,6 +218,8 @@ def _entry(design, tuning=None, robust=None, objective: str = "nominal") -> dict
 def _evaluation(e) -> dict:
     out = {"parameters": e.parameters, "settling_time_s": _seconds(e),
            "status": e.status.name.lower()}
+    if e.given_up_above_s is not None:
+        return dict(out, status="given_up", above_s=e.given_up_above_s)
     if e.robust is not None:
         dist = e.robust.distribution
         out.update(nominal_settling_time_s=_finite(e.robust.nominal_s),
