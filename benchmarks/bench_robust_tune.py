@@ -3,16 +3,19 @@
 Our side: ``analysis.tuning.tuning_study`` with the objective p90 over z0 27 to 33 mm (7) x mu
 0.09 to 0.11 (3), k_a 4 to 40, b_a 0.05 to 3, 400 designs (its nominal tuning and the table's
 designs included), on a local process pool (one worker per core), pool start-up included.
-Baseline, in the same run: the sweep's own rate, a 1-D sweep of k_a at Table 1 on the same
-pool (points/s), against the tune's releases/s.
+Baselines, in the same run: the same tune releasing every design in full (``give_up=False``:
+the same decisions, so the same optimum, checked), for the time and the simulated seconds that
+giving up trial designs saves; and the sweep's own rate, a 1-D sweep of k_a at Table 1 on the
+same pool (points/s), against the tune's releases/s.
 Target (issue 20): the whole robust tune in under 60 s on a 2-core machine.
 
-Run: ``.venv/bin/python benchmarks/bench_robust_tune.py [--evaluations N]``.
+Run: ``.venv/bin/python benchmarks/bench_robust_tune.py [--evaluations N] [--no-full]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -35,6 +38,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--evaluations", type=int, default=400, help="designs (default 400)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--no-full", action="store_true",
+                        help="skip the baseline tune that releases every design in full")
     args = parser.parse_args()
 
     simulate(Model.TMD, duration=1.0)  # compile or load the cache in this process
@@ -51,6 +56,13 @@ def main() -> None:
         run_sweep(sweep, pool, workers=args.workers)
         sweep_s = time.perf_counter() - start
     cpu = cpu_seconds() - cpu  # the workers' CPU counts once the pool has ended
+    full = full_s = None
+    if not args.no_full:
+        with ProcessPoolExecutor(args.workers) as pool:
+            start = time.perf_counter()
+            full = tuning_study(dataclasses.replace(spec, give_up=False), pool,
+                                workers=args.workers)
+            full_s = time.perf_counter() - start
     releases = (len(study.tuning.evaluations) * UNCERTAINTY.size
                 + len(study.nominal_tuning.evaluations)
                 + len(study.comparison.designs) * (2 + UNCERTAINTY.size))
@@ -64,6 +76,15 @@ def main() -> None:
     print(f"sweep of {sweep.size} points in {sweep_s:.1f} s: {sweep.size / sweep_s:.0f} "
           f"points/s; the tune's rate is {releases / tune_s / (sweep.size / sweep_s):.2f} x "
           "the sweep's")
+    tuning = study.tuning
+    print(f"  {tuning.given_up} of {len(tuning.evaluations)} designs given up; the "
+          f"distributions simulated {tuning.simulated_s:.0f} s of decays")
+    if full is not None:
+        same = full.optimum.parameters == study.optimum.parameters
+        print(f"  every design in full: {full_s:.1f} s, {full.tuning.simulated_s:.0f} s "
+              f"simulated; giving up saved {full.tuning.simulated_s - tuning.simulated_s:.0f} "
+              f"simulated s ({1 - tuning.simulated_s / full.tuning.simulated_s:.0%}), "
+              f"{full_s / tune_s:.2f} x faster; the same optimum: {same}")
     print(f"CPU, tune and sweep together, workers included: {cpu:.1f} s")
     print(f"target: under 60 s -> {'met' if tune_s < 60 else 'NOT met'}")
 
