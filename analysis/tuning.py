@@ -136,6 +136,9 @@ OBJECTIVES = ("nominal", *STATISTICS)
 distribution over the uncertain quantities."""
 START_DESIGNS = 15
 """The nominal tuning's best designs that join a statistic's coarse grid as starting points."""
+ROUND_DESIGNS = 4
+"""Designs a worker releases in each round of the coarse grid beyond the optimiser's first
+population (each round given up above what the rounds before found)."""
 SECONDS_PER_RELEASE = 0.01
 """About what one release costs on the sweep's kernel (s): sizes the executor's tasks."""
 
@@ -346,6 +349,7 @@ def tune(
     workers: int = 1,
     progress: Callable[[int, int, float], None] | None = None,
     starts: Sequence[Mapping[str, float]] = (),
+    priority: Sequence[Mapping[str, float]] = (),
 ) -> Tuning:
     """Minimise the objective over ``spec.bounds``.
 
@@ -354,6 +358,11 @@ def tune(
     evolution (no gradient polish: the settling time is not smooth), which runs until
     ``spec.max_evaluations`` designs in all. Each design is released at every sample of the
     objective (``spec.samples``) on the sweep's kernel, a task holding whole designs.
+    A statistic's tuning (``spec.give_up``) gives a design up once its statistic provably
+    exceeds what it must beat: on the grid and the starts, released in rounds (the designs of
+    ``priority`` first, in its order, say the nominal tuning's ranking, then the starts), the
+    value of the population's last member and the grid's best known so far; in the optimiser,
+    the member a trial would replace. No decision changes: the same designs, the same optimum.
     ``executor``: any ``concurrent.futures.Executor`` (None evaluates in this process);
     ``workers`` only sizes its tasks.
     """
@@ -398,10 +407,28 @@ def tune(
                  for i in range(grid_spec.size)]
     if progress is not None:
         progress(0, max_evaluations, 0.0)
-    evaluate(grid_keys)
     seeds = [tuple(float(d[n]) for n in names) for d in starts]
-    evaluate(list(dict.fromkeys(k for k in seeds if k not in known))
-             [:max(0, max_evaluations - len(evaluations))])
+    fresh = list(dict.fromkeys(k for k in seeds if k not in set(grid_keys)))
+    fresh = fresh[:max(0, max_evaluations - len(grid_keys))]
+    first = [tuple(float(d[n]) for n in names) for d in priority] + fresh
+    rank = {k: i for i, k in reversed(list(enumerate(first)))}
+    candidates = grid_keys + fresh
+    keep = max(5, min(15 * len(names), len(candidates)))  # the optimiser's first population
+    if not spec.give_up or spec.objective not in STATISTICS or len(candidates) <= keep:
+        evaluate(candidates)
+    else:
+        ordered = sorted(candidates, key=lambda k: rank.get(k, len(rank)))
+        evaluate(ordered[:keep])
+        grid = set(grid_keys)
+        step = ROUND_DESIGNS * max(1, workers)
+        for k in range(keep, len(ordered), step):
+            exact = [(_penalised(known[c], duration), c in grid) for c in ordered[:k]
+                     if known[c].given_up_above_s is None]
+            last = sorted(v for v, _ in exact)[keep - 1] if len(exact) >= keep else math.inf
+            grid_best = min((v for v, on_grid in exact if on_grid), default=math.inf)
+            batch = ordered[k:k + step]
+            evaluate(batch, [max(last, grid_best)] * len(batch))
+        evaluations[:] = [known[c] for c in candidates]
     low, high = [bounds[n][0] for n in names], [bounds[n][1] for n in names]
 
     def objective_values(xs: list[np.ndarray], above_s: Sequence[float]) -> list[float]:
@@ -529,13 +556,15 @@ def tuning_study(
     GridError, before anything is computed, for a model without a damper.
     """
     baselines = classical_tunings(spec.model, spec.base)
-    nominal_tuning, starts = None, []
+    nominal_tuning, starts, priority = None, [], []
     robust_objective = spec.objective != "nominal"
     if robust_objective:  # cheap: one release a design; its best designs start the robust one
         nominal_tuning = tune(spec.nominal(), executor, workers=workers, progress=progress)
         ranked = sorted(nominal_tuning.evaluations, key=lambda e: _penalised(e, spec.duration))
         starts = [e.parameters for e in ranked[:START_DESIGNS]]
-    tuning = tune(spec, executor, workers=workers, progress=progress, starts=starts)
+        priority = [e.parameters for e in ranked]
+    tuning = tune(spec, executor, workers=workers, progress=progress, starts=starts,
+                  priority=priority)
     designs = [Design(reference),
                Design("robust optimum" if robust_objective else "optimum",
                       tuning.best.parameters),

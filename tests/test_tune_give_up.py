@@ -1,6 +1,7 @@
 """Giving up a trial design's releases once its statistic provably exceeds the population member
 it would replace: the same tuning, less simulated time; and the kernel's give-up itself."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -88,3 +89,31 @@ def test_giving_up_changes_no_decision_of_the_optimiser():
     assert fast.best.parameters == full.best.parameters and fast.message == full.message
     assert fast.best.settling_time_s == full.best.settling_time_s
     assert fast.simulated_s < full.simulated_s
+
+
+def test_giving_up_on_the_coarse_grid_keeps_its_best_and_the_first_population():
+    """A grid larger than the first population (15 of 24 + 2 starts), released in rounds: the
+    priority puts the starts, the grid's 11 best and 2 worst first, so that its 12th and 13th
+    best, still in the first population, come in a later round with the worst, given up. The
+    grid's best, the best, every design released in full and the designs the optimiser tried
+    are the same as without giving up."""
+    spec = TuningSpec(Model.TMD, Parameters(), {"k_a": (4.0, 40.0)}, max_evaluations=40,
+                      uncertainty=UNCERTAINTY, objective="p90", grid_points=24, **QUICK)
+    starts = [{"k_a": 10.4}, {"k_a": 11.0}]
+    full = tune(dataclasses.replace(spec, give_up=False), starts=starts)
+    ranked = [full.evaluations[k].parameters for k in
+              np.argsort([e.settling_time_s for e in full.evaluations[:24]], kind="stable")]
+    priority = starts + ranked[:11] + ranked[-2:] + ranked[11:-2]
+    fast = tune(spec, starts=starts, priority=priority)
+    assert [e.parameters for e in fast.evaluations] == [e.parameters for e in full.evaluations]
+    given_up = [e.parameters for e in fast.evaluations[:24] if e.given_up_above_s is not None]
+    assert given_up and all(p in ranked[13:] for p in given_up)  # never the first population
+    assert fast.grid_best.parameters == full.grid_best.parameters
+    assert fast.grid_best.settling_time_s == full.grid_best.settling_time_s
+    assert fast.best.parameters == full.best.parameters and fast.message == full.message
+    for cut, whole in zip(fast.evaluations, full.evaluations, strict=True):
+        if cut.given_up_above_s is None:
+            np.testing.assert_array_equal(cut.robust.distribution.times_s,
+                                          whole.robust.distribution.times_s)
+        else:
+            assert not whole.settling_time_s <= cut.given_up_above_s
