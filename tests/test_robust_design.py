@@ -107,6 +107,9 @@ def test_a_robust_tune_claims_what_an_exact_event_driven_evaluation_finds(capsys
     assert best["distribution"]["max"] == pytest.approx(np.max(times), rel=0.05)
     assert best["distribution"]["p90"] < 392.5 / 2
     assert data["message"].startswith("differential evolution")
+    given_up = [e for e in data["evaluations"] if e["status"] == "given_up"]
+    assert given_up and all(e["settling_time_s"] is None and "p90" not in e
+                            and e["above_s"] >= best["settling_time_s"] for e in given_up)
     assert data["reference"]["distribution"]["p90"] == pytest.approx(392.5, rel=0.01)
     assert {"min", "median", "p90", "max", "n", "not_settled", "worst"} <= set(
         data["baselines"][0]["distribution"])
