@@ -150,6 +150,35 @@ def _second_interrupt_ignored():
     return _interrupts_ignored()
 
 
+@contextmanager
+def _signals_held() -> Iterator[None]:
+    """While a local pool starts (its workers forked, its thread started): SIGINT and SIGTERM
+    are held, then handed to the handler of the moment once the pool has started. Raised in
+    the middle of the start, a KeyboardInterrupt leaves forked workers that no shutdown
+    reaches (the process hangs at its exit). A worker forked meanwhile ignores a Ctrl-C and
+    ends at a SIGTERM, as its initialiser makes it do after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    owner, held = os.getpid(), []
+
+    def hold(signum: int, _frame) -> None:
+        if os.getpid() == owner:
+            held.append(signum)
+        elif signum == signal.SIGTERM:  # a worker not yet initialised
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+
+    previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        for s in dict.fromkeys(held):  # each once, in the order they came
+            signal.raise_signal(s)
+
+
 def _started_ignoring_interrupts():
     """While a local Dask cluster starts: its worker processes inherit SIGINT ignored. Ctrl-C
     at a terminal reaches the whole process group, and a Dask worker interrupted prints
@@ -194,13 +223,17 @@ def open_executor(choice: ExecutorChoice) -> Iterator[Workers]:
         yield Workers(None, 1)
         return
     if choice.scheduler is None and not choice.local_dask:
-        pool = ProcessPoolExecutor(max_workers=choice.workers, initializer=_worker_init,
-                                   initargs=(os.getpid(),))
+        pool = None
         try:
+            with _signals_held():
+                pool = ProcessPoolExecutor(max_workers=choice.workers,
+                                           initializer=_worker_init, initargs=(os.getpid(),))
+                pool.submit(int)  # its workers and thread start now, not at the first task
             yield Workers(pool, choice.workers)
         except BaseException:
-            with _second_interrupt_ignored():
-                pool.shutdown(wait=True, cancel_futures=True)
+            if pool is not None:
+                with _second_interrupt_ignored():
+                    pool.shutdown(wait=True, cancel_futures=True)
             raise
         pool.shutdown(wait=True)
         return
