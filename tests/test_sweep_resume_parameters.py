@@ -95,3 +95,26 @@ def test_the_estimate_survives_both_formats_and_a_resume_without_it_is_refused(t
                  str(tmp_path / "ident.json")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "keeps no --parameters estimate" in err
+
+
+def test_a_resume_refuses_any_flag_other_than_its_files_value(tmp_path, capsys):
+    """The release, band and duration given with ``--resume`` are the file's or refused in one
+    line naming the flag and both values, the default value given too (it used to be taken as
+    'not given' and the file's value used silently)."""
+    path = tmp_path / "half.h5"
+    spec = SweepSpec(Model.TMD, Parameters(), (GridAxis("k_a", 4.0, 30.0, 3),), z1_0=0.025,
+                     band=0.3, duration=60)
+    write_sweep(claim_new_file(path, "--out", RESULT_FORMATS), SweepResult.empty(spec))
+    before = path.read_bytes()
+    for flag, value, kept in (("--band", "0.2", "0.3"), ("--band", "0.05", "0.3"),
+                              ("--z0", "0.03", "0.025"), ("--duration", "600", "60")):
+        assert main(["sweep", "--resume", str(path), flag, value]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"{flag} {value}: this sweep was computed with {flag} {kept} " \
+            in err[0], err
+    assert main(["sweep", "--resume", str(path), "--log", "k_a"]) == 2
+    assert "give none of them" in capsys.readouterr().err
+    assert path.read_bytes() == before
+    assert main(["sweep", "--resume", str(path), "--band", "0.3", "--z0", "0.025",
+                 "--duration", "60"]) == 0
+    assert read_sweep(path)[0].complete

@@ -33,6 +33,9 @@ from app.outputs import (
 
 RESULT_FORMATS = ("h5", "hdf5", "nxs", "csv")
 MAX_POINTS_PER_TASK = 10_000
+RESULT_FLAGS = (("--z0", "z0", DEFAULT_RELEASE_M), ("--band", "band", DEFAULT_BAND),
+                ("--duration", "duration", DEFAULT_DURATION_S))
+"""The flags whose value a sweep file keeps in its spec: (flag, attribute, default)."""
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -71,7 +74,23 @@ def register(commands: argparse._SubParsersAction) -> None:
                         "map; --out stores every statistic; not with --resume")
     add_executor_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(run=run)
+    # None: not given, so that --resume can tell a flag given (compared with its file) from
+    # a default (the file's value)
+    p.set_defaults(run=run, z0=None, band=None, duration=None, samples=None)
+
+
+def _take_defaults(args: argparse.Namespace) -> dict[str, float]:
+    """The flags of RESULT_FLAGS and ``--samples`` given, with their values; those not given
+    get their defaults in ``args``."""
+    from app.cli.parameters_file import DEFAULT_SAMPLES
+
+    given = {}
+    for flag, name, default in (*RESULT_FLAGS, ("--samples", "samples", DEFAULT_SAMPLES)):
+        if getattr(args, name) is None:
+            setattr(args, name, default)
+        else:
+            given[flag] = getattr(args, name)
+    return given
 
 
 def _spec_from_args(args: argparse.Namespace):
@@ -103,22 +122,16 @@ def _spec_from_args(args: argparse.Namespace):
                                  identified.names, args.samples)
 
 
-def _resume(args: argparse.Namespace):
+def _resume(args: argparse.Namespace, flags: dict[str, float]):
     from analysis.sweep import SweepResult
     from app.sweep_file import format_of, read_sweep
 
     path: Path = args.resume
-    if args.model is not None or args.grid or args.assignments:
+    if args.model is not None or args.grid or args.log or args.assignments:
         raise UsageError("--resume takes the model, grid and parameters from its file: "
                          "give none of them")
     if args.out is not None:
         raise UsageError("--resume writes back to its own file: no --out")
-    defaults = (("--z0", args.z0, DEFAULT_RELEASE_M), ("--band", args.band, DEFAULT_BAND),
-                ("--duration", args.duration, DEFAULT_DURATION_S))
-    changed = [flag for flag, value, default in defaults if value != default]
-    if changed:
-        raise UsageError(f"--resume takes the release, band and duration from its file: no "
-                         f"{changed[0]}")
     if not path.is_file() or format_of(path) is None:
         raise UsageError(f"--resume {path}: no such sweep file (.h5, .hdf5, .nxs, .csv)")
     claim = claim_existing_file(path, "--resume")  # the file as read below, written back
@@ -129,14 +142,24 @@ def _resume(args: argparse.Namespace):
     if not isinstance(result, SweepResult):
         raise UsageError(f"--resume {path}: a sweep under uncertainty (--over); --resume of a "
                          "statistic sweep is not supported yet")
-    _check_resumed_parameters(args, given)
+    _check_resumed_flags(path, result.spec, flags)
+    _check_resumed_parameters(args, given, flags)
     return result, given, claim
 
 
-def _check_resumed_parameters(args: argparse.Namespace, given) -> None:
+def _check_resumed_flags(path: Path, spec, flags: dict[str, float]) -> None:
+    """Each flag of RESULT_FLAGS given with ``--resume`` must be the value its file keeps."""
+    kept = {"--z0": spec.z1_0, "--band": spec.band, "--duration": spec.duration}
+    for flag, value in flags.items():
+        if flag in kept and value != kept[flag]:
+            raise UsageError(f"{flag} {value:g}: this sweep was computed with {flag} "
+                             f"{kept[flag]:g} (kept in {path}): give the same or leave it out")
+
+
+def _check_resumed_parameters(args: argparse.Namespace, given, flags: dict[str, float]) -> None:
     """``--parameters`` and ``--samples`` with ``--resume``: the file keeps what its sweep was
     given; the same may be given again, anything else is refused."""
-    from app.cli.parameters_file import DEFAULT_SAMPLES, load_identified
+    from app.cli.parameters_file import load_identified
 
     path, kept = args.resume, None if given is None else given.estimate
     if args.parameters is not None:
@@ -147,9 +170,10 @@ def _check_resumed_parameters(args: argparse.Namespace, given) -> None:
             raise UsageError(f"--parameters {args.parameters}: not the estimate this sweep was "
                              f"computed with (from {given.file}, kept in {path}): resume it "
                              "without --parameters")
-    if args.samples != DEFAULT_SAMPLES and (kept is None or args.samples != given.samples):
+    if "--samples" in flags and (kept is None or args.samples != given.samples):
+        drawn = "it has no interval" if kept is None else f"it keeps --samples {given.samples}"
         raise UsageError(f"--resume takes the interval's draws from its file: no --samples "
-                         f"{args.samples}")
+                         f"{args.samples} ({drawn})")
 
 
 def _point_label(spec, p) -> str:
@@ -158,6 +182,7 @@ def _point_label(spec, p) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    flags = _take_defaults(args)
     where = executor_choice(args)
     if args.points_per_task is not None and not 1 <= args.points_per_task <= MAX_POINTS_PER_TASK:
         raise UsageError(f"--points-per-task {args.points_per_task}: must be from 1 to "
@@ -169,19 +194,20 @@ def run(args: argparse.Namespace) -> int:
         return _run_statistic(args, where)
     claims: list[ClaimedFile] = []
     try:
-        return _run(args, where, claims)
+        return _run(args, where, claims, flags)
     finally:
         for claim in claims:  # the placeholders of files never written
             claim.release()
 
 
-def _run(args: argparse.Namespace, where, claims: list[ClaimedFile]) -> int:
+def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
+         flags: dict[str, float]) -> int:
     from analysis.sweep import SweepResult
     from analysis.sweep_summary import summarise_sweep
     from app.sweep_file import write_sweep
 
     if args.resume is not None:
-        partial, given, claim = _resume(args)
+        partial, given, claim = _resume(args, flags)
         spec = partial.spec
         claims.append(claim)
     else:
