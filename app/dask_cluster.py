@@ -2,8 +2,9 @@
 
 ``Client(address)`` waits for ever on anything that accepts a connection and does not answer
 as a Dask scheduler (a silent listener, an HTTP server), and a cluster without workers keeps its
-tasks for ever. Here the address is probed first (``probe_scheduler``: a plain connection, then
-Dask's own handshake, within ``timeout_s``), and the executor (``ClusterExecutor``) fails its
+tasks for ever. Here the address is probed first (``probe_scheduler``: a plain connection and
+its first bytes, then Dask's own handshake, within ``timeout_s``), and the executor
+(``ClusterExecutor``) fails its
 unfinished tasks with ``NoWorkersError`` once the cluster has had no worker for ``timeout_s``.
 dask.distributed is imported inside the functions (it is an optional extra).
 """
@@ -23,8 +24,10 @@ from app.errors import UsageError
 
 DEFAULT_PORT = 8786
 """Dask's scheduler port, where an address names none."""
-HTTP_PROBE_S = 1.0
-"""After a failed handshake: how long a plain HTTP request may take to name what answered."""
+SPEAKS_FIRST_S = 0.5
+"""How long a Dask server may take to send its handshake on a new connection (it does at once,
+before the client says anything); at most half the timeout. A server silent that long is asked
+an HTTP request instead, whose first bytes name it."""
 
 
 class NoWorkersError(Exception):
@@ -33,9 +36,9 @@ class NoWorkersError(Exception):
 
 
 def probe_scheduler(address: str, timeout_s: float) -> None:
-    """Return when a Dask scheduler answers at ``address`` within ``timeout_s`` (and as long
-    again, HTTP_PROBE_S at most, to name what else answered); otherwise UsageError, one line
-    naming the address and what was found there."""
+    """Return when a Dask scheduler answers at ``address`` within ``timeout_s``; otherwise
+    UsageError within that time, one line naming the address and what was found there (an
+    HTTP server at its first bytes)."""
     from distributed.comm.addressing import parse_address, parse_host_port
 
     try:
@@ -46,12 +49,13 @@ def probe_scheduler(address: str, timeout_s: float) -> None:
         raise UsageError(f"--scheduler {address}: not a Dask address ({err})") from None
     deadline = time.monotonic() + timeout_s
     if host is not None:
-        _plain_connection(address, host, port, timeout_s)
+        _first_bytes(address, host, port, timeout_s, deadline)
     try:
         identity = asyncio.run(asyncio.wait_for(
             _identity(address, timeout_s), max(0.01, deadline - time.monotonic())))
     except (TimeoutError, OSError, EOFError, ValueError) as err:
-        found = (_what_answers(host, port, timeout_s) if host is not None
+        found = (f"a server there does not speak Dask's protocol (not a Dask scheduler; its "
+                 f"port is usually {DEFAULT_PORT})" if host is not None
                  else f"no Dask handshake within {timeout_s:g} s ({type(err).__name__})")
         raise UsageError(f"--scheduler {address}: {found}") from None
     kind = identity.get("type") if isinstance(identity, dict) else None
@@ -60,19 +64,47 @@ def probe_scheduler(address: str, timeout_s: float) -> None:
                          "a scheduler")
 
 
-def _plain_connection(address: str, host: str, port: int, timeout_s: float) -> None:
+def _first_bytes(address: str, host: str, port: int, timeout_s: float,
+                 deadline: float) -> None:
+    """Return when the server at ``host:port`` sends something first (a Dask server's
+    handshake), or answers an HTTP request with something other than HTTP; otherwise
+    UsageError by ``deadline``: nothing listens, nothing answers, an HTTP server."""
+    usual = f"not a Dask scheduler; its port is usually {DEFAULT_PORT}"
+    refused = f"--scheduler {address}:"
     try:
-        with socket.create_connection((host, port), timeout=timeout_s):
-            return
+        conn = socket.create_connection((host, port), timeout=timeout_s)
     except socket.gaierror as err:
-        found = f"unknown host {host} ({err.strerror})"
+        raise UsageError(f"{refused} unknown host {host} ({err.strerror})") from None
     except ConnectionRefusedError:
-        found = f"connection refused: nothing listens on port {port}"
+        raise UsageError(f"{refused} connection refused: nothing listens on port {port}"
+                         ) from None
     except TimeoutError:
-        found = f"no answer to a connection within {timeout_s:g} s (host down, or a firewall?)"
+        raise UsageError(f"{refused} no answer to a connection within {timeout_s:g} s (host "
+                         "down, or a firewall?)") from None
     except OSError as err:
-        found = f"cannot connect ({err.strerror or err})"
-    raise UsageError(f"--scheduler {address}: {found}")
+        raise UsageError(f"{refused} cannot connect ({err.strerror or err})") from None
+    with conn:
+        try:
+            conn.settimeout(max(0.01, min(SPEAKS_FIRST_S, timeout_s / 2,
+                                          deadline - time.monotonic())))
+            try:
+                first = conn.recv(64)
+            except TimeoutError:  # silent: not Dask; an HTTP server waits for a request
+                conn.sendall(f"HEAD / HTTP/1.0\r\nHost: {host}\r\n\r\n".encode("ascii"))
+                conn.settimeout(max(0.01, deadline - time.monotonic()))
+                first = conn.recv(64)
+        except TimeoutError:
+            raise UsageError(f"{refused} something accepts connections there but gives no "
+                             f"Dask handshake within {timeout_s:g} s ({usual})") from None
+        except OSError as err:
+            raise UsageError(f"{refused} no Dask handshake, then the connection failed "
+                             f"({err.strerror or err})") from None
+    if first.startswith(b"HTTP/"):
+        raise UsageError(f"{refused} an HTTP server answers there, not a Dask scheduler (a "
+                         f"dashboard? the scheduler's port is usually {DEFAULT_PORT})")
+    if not first:
+        raise UsageError(f"{refused} a server there closes connections without a Dask "
+                         f"handshake ({usual})")
 
 
 async def _identity(address: str, timeout_s: float) -> Any:
@@ -80,27 +112,6 @@ async def _identity(address: str, timeout_s: float) -> Any:
 
     async with rpc(address, timeout=timeout_s) as scheduler:
         return await scheduler.identity()
-
-
-def _what_answers(host: str, port: int, timeout_s: float) -> str:
-    """What listens at ``host:port`` that gave no Dask handshake: an HTTP server (a Dask
-    dashboard?), a server of another protocol, or something silent."""
-    usual = f"not a Dask scheduler; its port is usually {DEFAULT_PORT}"
-    try:
-        with socket.create_connection((host, port), timeout=min(HTTP_PROBE_S, timeout_s)) as conn:
-            conn.sendall(f"HEAD / HTTP/1.0\r\nHost: {host}\r\n\r\n".encode("ascii"))
-            answer = conn.recv(64)
-    except TimeoutError:
-        return (f"something accepts connections there but gives no Dask handshake within "
-                f"{timeout_s:g} s ({usual})")
-    except OSError as err:
-        return f"no Dask handshake, then the connection failed ({err.strerror or err})"
-    if answer.startswith(b"HTTP/"):
-        return (f"an HTTP server answers there, not a Dask scheduler (a dashboard? the "
-                f"scheduler's port is usually {DEFAULT_PORT})")
-    if not answer:
-        return f"a server there closes connections without a Dask handshake ({usual})"
-    return f"a server there does not speak Dask's protocol ({usual})"
 
 
 class ClusterExecutor(Executor):

@@ -4,6 +4,7 @@ and exit 2 within the timeout (and nothing written); a scheduler without workers
 after the timeout and exit 1, keeping what was computed. Ctrl-C of a ``--dask`` sweep is one line.
 Real listeners, a real Dask scheduler, real signals; short timeouts by the option."""
 
+import contextlib
 import faulthandler
 import http.server
 import json
@@ -40,8 +41,14 @@ def no_hang():
 
 
 @pytest.fixture
-def silent():
-    """A TCP listener that accepts connections and never says anything."""
+def silent(listener):
+    return listener[0]
+
+
+@pytest.fixture
+def listener():
+    """A TCP listener that accepts connections and never says anything: its address and the
+    connections it accepted."""
     server = socket.create_server(("127.0.0.1", 0))
     accepted: list[socket.socket] = []
 
@@ -53,7 +60,7 @@ def silent():
                 return
 
     threading.Thread(target=accept, daemon=True).start()
-    yield f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    yield f"tcp://127.0.0.1:{server.getsockname()[1]}", accepted
     server.close()
     for conn in accepted:
         conn.close()
@@ -120,6 +127,53 @@ def test_analyze_and_tune_pointed_at_a_silent_listener_are_one_line(silent, caps
     for argv in (["analyze", *files, "--jobs", "2"], TUNE):
         err = refusal(capsys, [*argv, "--scheduler", silent, *TIMEOUT])
         assert f"--scheduler {silent}: something accepts connections" in err
+
+
+def waits_on(port: int, monkeypatch) -> list[float]:
+    """The timeouts set on sockets connected to ``port`` (the longest each wait can be)."""
+    waits: list[float] = []
+    real = socket.socket.settimeout
+
+    def settimeout(sock, value):
+        with contextlib.suppress(OSError):
+            if value is not None and sock.getpeername()[1] == port:
+                waits.append(value)
+        real(sock, value)
+
+    monkeypatch.setattr(socket.socket, "settimeout", settimeout)
+    return waits
+
+
+COMMANDS = [SWEEP, ["analyze", str(RECORDINGS / "tmd.h5"), str(RECORDINGS / "free.h5"),
+                    "--jobs", "2"], TUNE]
+
+
+@pytest.mark.parametrize("argv", COMMANDS, ids=["sweep", "analyze", "tune"])
+def test_a_silent_listener_is_refused_on_one_connection_within_the_timeout(
+        listener, argv, capsys, monkeypatch):
+    """One probe a command, on one connection (analyze used to wait about twice the
+    timeout), whose waits add up to the timeout at most; Dask's handshake never tried."""
+    address, accepted = listener
+    waits = waits_on(int(address.rsplit(":", 1)[1]), monkeypatch)
+    monkeypatch.setattr("app.dask_cluster._identity", handshake_tried)
+    err = refusal(capsys, [*argv, "--scheduler", address, "--scheduler-timeout", "0.4"])
+    assert "gives no Dask handshake within 0.4 s" in err
+    assert len(accepted) == 1 and len(waits) == 2 and sum(waits) <= 0.4, waits
+
+
+def handshake_tried(*_args):
+    raise AssertionError("Dask's handshake was tried")
+
+
+@pytest.mark.parametrize("argv", COMMANDS, ids=["sweep", "analyze", "tune"])
+def test_an_http_server_is_refused_at_its_first_bytes(http_server, argv, capsys, monkeypatch):
+    """An HTTP server answers at once: the refusal comes then, not after the timeout (a
+    timeout of an hour would be waited otherwise)."""
+    waits = waits_on(int(http_server.rsplit(":", 1)[1]), monkeypatch)
+    monkeypatch.setattr("app.dask_cluster._identity", handshake_tried)
+    err = refusal(capsys, [*argv, "--scheduler", http_server, "--scheduler-timeout", "3600"])
+    assert "an HTTP server answers there" in err
+    assert waits[0] <= 0.5 and len(waits) == 2, waits  # its silence, then its answer
 
 
 def test_a_scheduler_without_workers_keeps_what_was_computed(no_workers, tmp_path, capsys):
