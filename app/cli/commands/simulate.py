@@ -14,7 +14,7 @@ from analysis.simulation import (
     highest_frequency,
 )
 from app import __version__
-from app.cli.option_types import output_path
+from app.cli.option_types import output_path, seed_number
 from app.cli.parameters_file import add_parameters_options
 from app.cli.study_options import (
     DEFAULT_RELEASE_M,
@@ -73,6 +73,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="stop as soon as a proof (energy bound, locked damper) shows the band is "
                    "never left again")
     add_uncertainty_options(p)
+    p.add_argument("--seed", type=seed_number, default=None, metavar="N",
+                   help="seed of --draws and of the --parameters draws per sample, from 0 to "
+                        "2**32 - 1 (default 0; in --json)")
     p.add_argument("--plot", type=output_path, metavar="FILE.png",
                    help="draw z1 (and z2) against time with the band into a new file (.png, "
                         ".pdf, .svg, ...; never overwritten)")
@@ -132,9 +135,13 @@ def check_arguments(args: argparse.Namespace, model: Model):
 
 def check_distribution(args: argparse.Namespace, model: Model, params: Parameters, identified):
     """The uncertainty (None without --over / --draws / --protocol) and the limits, checked."""
-    uncertainty = uncertainty_from_args(args, model, params, identified, [], rate=args.rate)
+    uncertainty = uncertainty_from_args(args, model, params, identified, [], rate=args.rate,
+                                        seed=0 if args.seed is None else args.seed)
     limits = limits_from_args(args)
     if uncertainty is None:
+        if args.seed is not None:
+            raise UsageError("--seed: seeds the samples of a distribution; give --over (or "
+                             "--protocol) with it")
         if limits.any:
             raise UsageError("--limit: judged over a distribution; give --over (or --protocol)")
         return None, limits
@@ -205,6 +212,7 @@ def run(args: argparse.Namespace) -> int:
         "software_version": __version__,
         "distribution": None if robust is None else robust.distribution.as_dict(),
         "uncertain": None if uncertainty_over is None else list(uncertainty_over.names),
+        "seed": None if uncertainty_over is None else uncertainty_over.seed,
         "limits": limits.as_dict(),
         "limits_broken": None if robust is None else [b.describe() for b in robust.broken],
         "warning": None if robust is None else (robust.warning() or None),
@@ -234,7 +242,8 @@ def _print_distribution(robust, uncertainty) -> None:
     dist = robust.distribution
     over = ", ".join(f"{r.name} {r.low:g} to {r.high:g}" + (f" ({r.n})" if r.n else "")
                      for r in uncertainty.ranges)
-    how = (f"{uncertainty.draws} Latin-hypercube draws" if uncertainty.draws
+    how = (f"{uncertainty.draws} Latin-hypercube draws (seed {uncertainty.seed})"
+           if uncertainty.draws
            else "a full-factorial grid")
     drawn = (f", identified {', '.join(uncertainty.identified.names)} drawn per sample"
              if uncertainty.identified is not None and uncertainty.identified.names else "")

@@ -10,6 +10,7 @@ from concurrent.futures import BrokenExecutor
 from pathlib import Path
 
 from app.cli.executor_options import add_executor_options, executor_choice
+from app.cli.option_types import seed_number
 from app.cli.study_options import (
     DEFAULT_BAND,
     DEFAULT_DURATION_S,
@@ -72,6 +73,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="with --over / --protocol: map this statistic of each point's "
                         "settling-time distribution (default p90), plotted beside the nominal "
                         "map; --out stores every statistic; not with --resume")
+    p.add_argument("--seed", type=seed_number, default=None, metavar="N",
+                   help="with --draws: seed of the Latin-hypercube samples, from 0 to "
+                        "2**32 - 1 (default 0; kept in --out and --json)")
     add_executor_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     # None: not given, so that --resume can tell a flag given (compared with its file) from
@@ -192,6 +196,9 @@ def run(args: argparse.Namespace) -> int:
     if args.over or args.protocol is not None or args.draws is not None or args.limit \
             or args.statistic is not None:
         return _run_statistic(args, where)
+    if args.seed is not None:
+        raise UsageError("--seed: seeds the samples of a distribution; give --over (or "
+                         "--protocol) with it")
     claims: list[ClaimedFile] = []
     try:
         return _run(args, where, claims, flags)
@@ -292,7 +299,8 @@ def _run_statistic(args: argparse.Namespace, where) -> int:
         check_new_file(args.out, "--out", RESULT_FORMATS)
     spec, _ = _spec_from_args(args)
     uncertainty = uncertainty_from_args(args, spec.model, spec.base, None,
-                                        [a.name for a in spec.axes], rate=DEFAULT_RATE_HZ)
+                                        [a.name for a in spec.axes], rate=DEFAULT_RATE_HZ,
+                                        seed=0 if args.seed is None else args.seed)
     if uncertainty is None:
         raise UsageError("--statistic: give the uncertain quantities with --over (or "
                          "--protocol)")
@@ -342,7 +350,7 @@ def _run_statistic(args: argparse.Namespace, where) -> int:
         data = _summary_data(result, summary, files)
         nominal = whole.nominal.settling_time_s
         print(json.dumps(dict(data, statistic=statistic, samples=uncertainty.size,
-                              uncertain=list(uncertainty.names),
+                              uncertain=list(uncertainty.names), seed=uncertainty.seed,
                               nominal_settling_time_s=np.where(np.isfinite(nominal), nominal,
                                                                None).tolist()), indent=2))
     else:
