@@ -9,6 +9,7 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -21,10 +22,13 @@ from analysis.settling_distribution import (
 from analysis.sweep import (
     PointResult,
     PointStatus,
+    Progress,
+    StopRequests,
     SweepResult,
     SweepSpec,
     chunk_size,
     evaluate_chunk,
+    run_chunks,
 )
 
 
@@ -56,6 +60,38 @@ class DistributionSweep:
                            np.full(self.spec.shape, np.nan), self.nominal.elapsed_s)
 
 
+    @classmethod
+    def empty(cls, spec: SweepSpec, uncertainty: Uncertainty) -> DistributionSweep:
+        """Every point pending (NaN)."""
+        return cls(SweepResult.empty(spec), uncertainty,
+                   {s: np.full(spec.shape, np.nan) for s in STATISTICS},
+                   np.full(spec.shape, np.nan),
+                   {n: np.full(spec.shape, np.nan) for n in uncertainty.names})
+
+    @property
+    def pending(self) -> np.ndarray:
+        """Flat indices of the points not yet computed (nominal and distribution alike)."""
+        return self.nominal.pending
+
+    @property
+    def complete(self) -> bool:
+        return self.nominal.complete
+
+    def store(self, point: PointResult, dist: SettlingDistribution) -> None:
+        self.nominal.store(point)
+        where = np.unravel_index(point.index, self.spec.shape)
+        for s in STATISTICS:
+            self.statistics[s][where] = dist.statistic(s)
+        self.not_settled[where] = dist.not_settled
+        for name, value in dist.worst.items():
+            if name in self.worst:
+                self.worst[name][where] = value
+
+    def with_elapsed(self, seconds: float) -> DistributionSweep:
+        return DistributionSweep(self.nominal.with_elapsed(seconds), self.uncertainty,
+                                 self.statistics, self.not_settled, self.worst)
+
+
 def _grid_distributions(spec: SweepSpec, indices: Sequence[int], samples: Sequence[dict]
                         ) -> list[tuple[PointResult, SettlingDistribution]]:
     """The nominal release and the distribution at each grid point ``indices`` (one task)."""
@@ -64,34 +100,37 @@ def _grid_distributions(spec: SweepSpec, indices: Sequence[int], samples: Sequen
         duration=spec.duration, rate=spec.rate)) for point in evaluate_chunk(spec, indices)]
 
 
-def sweep_distributions(spec: SweepSpec, uncertainty: Uncertainty,
-                        executor: Executor | None = None, *, workers: int = 1
+def sweep_distributions(result: DistributionSweep, executor: Executor | None = None, *,
+                        workers: int = 1, points_per_task: int | None = None,
+                        progress: Progress | None = None, stops: StopRequests | None = None
                         ) -> DistributionSweep:
-    """Every grid point of ``spec`` released nominally and over ``uncertainty``'s samples
-    (drawn about the spec's base), on any executor, whole points a task."""
-    start = time.perf_counter()
-    samples = uncertainty.samples(spec.base)
-    indices = np.arange(spec.size)
-    size = chunk_size(spec.size, workers, 0.01 * (1 + len(samples)))
-    count = math.ceil(spec.size / size)
-    chunks = [indices[k::count] for k in range(count)]
+    """Every pending point of ``result`` (``DistributionSweep.empty`` for a new sweep, filled
+    in place) released nominally and over its uncertainty's samples (drawn about the spec's
+    base, the same draws each time), on any executor, whole points a task. Stops, and a task
+    that fails, as ``run_sweep``: the points computed are kept, the others stay pending."""
+    spec, start = result.spec, time.perf_counter()
+    requests: StopRequests = stops if stops is not None else (lambda: 0)
+    samples = result.uncertainty.samples(spec.base)
+    pending = result.pending
+    done = spec.size - pending.size
+
+    def store(part: list[tuple[PointResult, SettlingDistribution]]) -> None:
+        nonlocal done
+        for point, dist in part:
+            result.store(point, dist)
+        done += len(part)
+        if progress is not None:
+            progress(done, spec.size, time.perf_counter() - start)
+
+    size = points_per_task or chunk_size(pending.size, workers, 0.01 * (1 + len(samples)))
+    count = math.ceil(pending.size / size)
+    chunks = [pending[k::count] for k in range(count)]
+    task = partial(_grid_distributions, spec, samples=samples)
     if executor is None:
-        parts = [_grid_distributions(spec, c, samples) for c in chunks]
+        for chunk in chunks:
+            if requests():
+                break
+            store(task(chunk))
     else:
-        futures = [executor.submit(_grid_distributions, spec, c, samples) for c in chunks]
-        parts = [f.result() for f in futures]
-    nominal = SweepResult.empty(spec)
-    statistics = {s: np.full(spec.shape, np.nan) for s in STATISTICS}
-    not_settled = np.full(spec.shape, np.nan)
-    worst = {n: np.full(spec.shape, np.nan) for n in uncertainty.names}
-    for point, dist in (pair for part in parts for pair in part):
-        nominal.store(point)
-        where = np.unravel_index(point.index, spec.shape)
-        for s in STATISTICS:
-            statistics[s][where] = dist.statistic(s)
-        not_settled[where] = dist.not_settled
-        for name, value in dist.worst.items():
-            if name in worst:
-                worst[name][where] = value
-    return DistributionSweep(nominal.with_elapsed(time.perf_counter() - start), uncertainty,
-                             statistics, not_settled, worst)
+        run_chunks(executor, task, chunks, store, requests)
+    return result.with_elapsed(time.perf_counter() - start)

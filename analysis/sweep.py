@@ -19,6 +19,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -341,11 +342,29 @@ def run_sweep(
             report()
         return timed()
 
-    futures: set[Future] = {executor.submit(evaluate_chunk, spec, chunk) for chunk in chunks}
+    def store(points: list[PointResult]) -> None:
+        nonlocal done
+        for point in points:
+            result.store(point)
+        done += len(points)
+        report()
+
+    run_chunks(executor, partial(evaluate_chunk, spec), chunks, store, requests)
+    return timed()
+
+
+def run_chunks(executor: Executor, task: Callable[[np.ndarray], list], chunks: list[np.ndarray],
+               store: Callable[[list], None], stops: StopRequests) -> None:
+    """``task(chunk)`` for every chunk on ``executor``, each task's results handed to ``store``
+    as it finishes; the stops of ``run_sweep``: at the first request no task starts any more
+    and the running ones are awaited (GRACE_SECONDS at most, until a further request); without
+    one, on KeyboardInterrupt the same, and the interrupt propagates. A task that fails (its
+    worker died: ``BrokenExecutor``): the tasks finished are stored, the others cancelled, its
+    error propagates."""
+    futures: set[Future] = {executor.submit(task, chunk) for chunk in chunks}
 
     def collect(finished: set[Future]) -> BaseException | None:
-        """Store the points of the tasks in ``finished`` that succeeded; the first failure."""
-        nonlocal done
+        """Store the results of the tasks in ``finished`` that succeeded; the first failure."""
         failure = None
         for future in finished:
             if future.cancelled():
@@ -354,22 +373,18 @@ def run_sweep(
             if error is not None:
                 failure = failure or error
                 continue
-            points = future.result()
-            for point in points:
-                result.store(point)
-            done += len(points)
-        report()
+            store(future.result())
         return failure
 
     def wind_down(running: set[Future], first_request: int) -> None:
         """Await the running tasks (GRACE_SECONDS at most, until a further stop request)."""
         deadline = time.monotonic() + GRACE_SECONDS
-        while running and requests() <= first_request and time.monotonic() < deadline:
+        while running and stops() <= first_request and time.monotonic() < deadline:
             finished, running = wait(running, timeout=POLL_SECONDS)
             collect(finished)
 
     try:
-        while futures and not requests():
+        while futures and not stops():
             finished, futures = wait(futures, timeout=POLL_SECONDS,
                                      return_when=FIRST_COMPLETED)
             failure = collect(finished)
@@ -381,8 +396,7 @@ def run_sweep(
     except KeyboardInterrupt:
         running = {f for f in futures if not f.cancel()}
         with contextlib.suppress(KeyboardInterrupt):
-            wind_down(running, requests())
+            wind_down(running, stops())
         raise
     if futures:  # a stop request
-        wind_down({f for f in futures if not f.cancel()}, requests())
-    return timed()
+        wind_down({f for f in futures if not f.cancel()}, stops())

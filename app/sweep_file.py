@@ -134,11 +134,13 @@ def _distribution(nominal: SweepResult, uncertainty: object,
         return nominal
     u = Uncertainty.from_dict(uncertainty)
     shape = nominal.spec.shape
+    computed = nominal.status != PointStatus.PENDING
 
     def array(name: str) -> np.ndarray:
-        values = np.asarray(column(name), dtype=float)
-        if values.shape != shape or np.isnan(values).any():
-            raise ValueError(f"{name}: not a number at each of the {nominal.spec.size} points")
+        values = np.array(column(name), dtype=float)  # its own: a resume fills it
+        if values.shape != shape or np.isnan(values[computed]).any():
+            raise ValueError(f"{name}: not a number at each of the {nominal.spec.size} points "
+                             "computed")
         return values
 
     statistics = {s: array(f"{s}_s") for s in STATISTICS}

@@ -74,17 +74,20 @@ def test_never_settled_statistics_are_kept_infinite(tmp_path, capsys, name):
     assert (back.nominal.status == PointStatus.NOT_SETTLED).all()
 
 
-def test_a_statistic_sweep_file_is_not_resumed_and_stays_as_it_was(tmp_path, capsys):
+def test_a_statistic_sweep_resumed_takes_its_uncertainty_from_its_file(tmp_path, capsys):
     _sweep(tmp_path, capsys, "s.h5")
     path = tmp_path / "s.h5"
     before = path.read_bytes()
-    assert main(["sweep", "--resume", str(path)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--resume of a statistic sweep is not supported yet" in err[0]
+    for extra, words in ((["--over", "z0=0.028:0.032:3"], "takes the uncertainty from its file"),
+                         (["--seed", "4"], "--seed 4: this sweep was computed with --seed 0"),
+                         (["--band", "0.2"], "--band 0.2: this sweep was computed with --band")):
+        assert main(["sweep", "--resume", str(path), *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0], err
     assert path.read_bytes() == before
-    assert main(["sweep", "--resume", str(path), "--over", "z0=0.028:0.032:3"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--resume of a statistic sweep is not supported yet" in err[0]
+    assert main(["sweep", "--resume", str(path), "--statistic", "max", "--json"]) == 0
+    resumed = json.loads(capsys.readouterr().out)
+    assert resumed["statistic"] == "max" and resumed["counts"]["pending"] == 0
 
 
 Z0 = '{"name": "z0", "low": 0.028, "high": 0.032, "n": 3}'

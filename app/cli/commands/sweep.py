@@ -126,14 +126,23 @@ def _spec_from_args(args: argparse.Namespace):
                                  identified.names, args.samples)
 
 
+def _statistic_asked(args: argparse.Namespace) -> bool:
+    """A sweep under uncertainty asked for (``--over``, ``--protocol``, ...)."""
+    return bool(args.over or args.protocol is not None or args.draws is not None or args.limit
+                or args.statistic is not None)
+
+
 def _resume(args: argparse.Namespace, flags: dict[str, float]):
-    from analysis.sweep import SweepResult
+    from analysis.distribution_sweep import DistributionSweep
     from app.sweep_file import format_of, read_sweep
 
     path: Path = args.resume
     if args.model is not None or args.grid or args.log or args.assignments:
         raise UsageError("--resume takes the model, grid and parameters from its file: "
                          "give none of them")
+    if args.over or args.protocol is not None or args.draws is not None or args.limit:
+        raise UsageError("--resume takes the uncertainty from its file: no --over, --draws, "
+                         "--protocol, --limit")
     if args.out is not None:
         raise UsageError("--resume writes back to its own file: no --out")
     if not path.is_file() or format_of(path) is None:
@@ -143,10 +152,15 @@ def _resume(args: argparse.Namespace, flags: dict[str, float]):
         result, given = read_sweep(path)
     except (OSError, KeyError, ValueError) as err:
         raise UsageError(f"--resume {path}: not a readable sweep file ({err})") from err
-    if not isinstance(result, SweepResult):
-        raise UsageError(f"--resume {path}: a sweep under uncertainty (--over); --resume of a "
-                         "statistic sweep is not supported yet")
     _check_resumed_flags(path, result.spec, flags)
+    if isinstance(result, DistributionSweep):
+        if args.seed is not None and args.seed != result.uncertainty.seed:
+            raise UsageError(f"--seed {args.seed}: this sweep was computed with --seed "
+                             f"{result.uncertainty.seed} (kept in {path}): give the same or "
+                             "leave it out")
+    elif args.statistic is not None or args.seed is not None:
+        raise UsageError(f"--resume {path}: a sweep without uncertainty: no --statistic, "
+                         "--seed")
     _check_resumed_parameters(args, given, flags)
     return result, given, claim
 
@@ -180,6 +194,24 @@ def _check_resumed_parameters(args: argparse.Namespace, given, flags: dict[str, 
                          f"{args.samples} ({drawn})")
 
 
+def _new_statistic(args: argparse.Namespace):
+    """A new sweep under uncertainty (``--over``, ``--protocol``): every point pending."""
+    from analysis.distribution_sweep import DistributionSweep
+    from analysis.simulation import DEFAULT_RATE_HZ
+
+    for flag, given in (("--limit", args.limit or None), ("--parameters", args.parameters)):
+        if given is not None:
+            raise UsageError(f"{flag}: not with a distribution sweep (--over, --protocol)")
+    spec, _ = _spec_from_args(args)
+    uncertainty = uncertainty_from_args(args, spec.model, spec.base, None,
+                                        [a.name for a in spec.axes], rate=DEFAULT_RATE_HZ,
+                                        seed=0 if args.seed is None else args.seed)
+    if uncertainty is None:
+        raise UsageError("--statistic: give the uncertain quantities with --over (or "
+                         "--protocol)")
+    return DistributionSweep.empty(spec, uncertainty)
+
+
 def _point_label(spec, p) -> str:
     units = {a.name: "" if p.unit(a.name) == "1" else " " + p.unit(a.name) for a in spec.axes}
     return ", ".join(f"{a.name} = {getattr(p, a.name):.4g}{units[a.name]}" for a in spec.axes)
@@ -193,10 +225,7 @@ def run(args: argparse.Namespace) -> int:
                          f"{MAX_POINTS_PER_TASK}")
     if args.plot is not None:
         check_new_file(args.plot, "--plot", PLOT_FORMATS)
-    if args.over or args.protocol is not None or args.draws is not None or args.limit \
-            or args.statistic is not None:
-        return _run_statistic(args, where)
-    if args.seed is not None:
+    if args.resume is None and not _statistic_asked(args) and args.seed is not None:
         raise UsageError("--seed: seeds the samples of a distribution; give --over (or "
                          "--protocol) with it")
     claims: list[ClaimedFile] = []
@@ -209,22 +238,28 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
          flags: dict[str, float]) -> int:
+    from analysis.distribution_sweep import DistributionSweep
     from analysis.sweep import SweepResult
     from analysis.sweep_summary import summarise_sweep
     from app.sweep_file import write_sweep
 
     if args.resume is not None:
         partial, given, claim = _resume(args, flags)
-        spec = partial.spec
         claims.append(claim)
     else:
         check_study_options(args)
         if args.out is not None:
             check_new_file(args.out, "--out", RESULT_FORMATS)
-        spec, given = _spec_from_args(args)
-        partial = SweepResult.empty(spec)
+        if _statistic_asked(args):
+            partial, given = _new_statistic(args), None
+        else:
+            spec, given = _spec_from_args(args)
+            partial = SweepResult.empty(spec)
         if args.out is not None:
             claims.append(claim_new_file(args.out, "--out", RESULT_FORMATS))
+    spec = partial.spec
+    under_uncertainty = isinstance(partial, DistributionSweep)
+    statistic = args.statistic or "p90"
     out = claims[0] if claims else None
     plot = None
     if args.plot is not None:
@@ -233,11 +268,11 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
 
     to_compute = partial.pending.size
     with stop_on_signals(lambda: None, then_ignore=True) as signals:  # nothing below is cut
-        result, lost = _compute(args, where, partial, signals)
-        done = spec.size - result.pending.size
+        whole, lost = _compute(args, where, partial, signals)
+        done = spec.size - whole.pending.size
         if out is not None:
             try:
-                write_sweep(out, result, given)
+                write_sweep(out, whole, given)
             except OSError as err:
                 kept = (f"; {out.path} keeps what it held before" if not out.new else "")
                 _say(f"cannot write {out.path}: {err.strerror or err}; the {done} of "
@@ -250,27 +285,41 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
                    "died again in a fresh pool (killed, or out of memory?)")
             _say(f"{why}: {done} of {spec.size} points computed, {saved}")
             return EXIT_FAILED
-        if signals and not result.complete:
+        if signals and not whole.complete:
             _say(f"interrupted after {done} of {spec.size} points, {saved}")
             return EXIT_ABORTED
+        result = whole.map(statistic) if under_uncertainty else whole
         if plot is not None:
             from app.design_plots import plot_sweep
 
             names = " x ".join(a.name for a in spec.axes)
+            title = f"{spec.model.value.upper()}: settling time over {names}"
             try:
-                plot_sweep(plot, result, f"{spec.model.value.upper()}: settling time over "
-                           f"{names} (band {spec.band:.0%}, z1(0) = {spec.z1_0 * 1e3:g} mm)")
+                if under_uncertainty:
+                    u = whole.uncertainty
+                    plot_sweep(plot, result, f"{title}, band {spec.band:.0%}",
+                               nominal=whole.nominal, label=f"{statistic} over {u.size} "
+                               f"samples of {', '.join(u.names)}")
+                else:
+                    plot_sweep(plot, result, f"{title} (band {spec.band:.0%}, z1(0) = "
+                               f"{spec.z1_0 * 1e3:g} mm)")
             except OSError as err:
+                results = ("in " + str(out.path) if out is not None
+                           else "not written: no --out")
                 _say(f"cannot write {plot.path}: {err.strerror or err} (the results are "
-                     f"{'in ' + str(out.path) if out is not None else 'not written: no --out'})")
+                     f"{results})")
                 return EXIT_FAILED
 
-    identified = None if given is None else given.identified
-    summary = summarise_sweep(result, computed=to_compute, identified=identified,
-                              samples=args.samples if identified is None else given.samples)
     files = {"parameters_file": None if given is None else given.file,
              "out": None if out is None else str(out.path),
              "plot": None if plot is None else str(plot.path)}
+    if under_uncertainty:
+        _print_statistic(args, whole, result, summarise_sweep(result, computed=to_compute),
+                         files, statistic)
+        return EXIT_OK
+    identified = None if given is None else given.identified
+    summary = summarise_sweep(result, computed=to_compute, identified=identified,
+                              samples=args.samples if identified is None else given.samples)
     if args.json:
         print(json.dumps(_summary_data(result, summary, files), indent=2))
     else:
@@ -278,93 +327,32 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
     return EXIT_OK
 
 
-def _run_statistic(args: argparse.Namespace, where) -> int:
-    """``--over``: the map of a statistic of each point's distribution beside the nominal one
-    (printed, plotted side by side, and with ``--out`` stored with every statistic)."""
+def _print_statistic(args: argparse.Namespace, whole, result, summary, files,
+                     statistic: str) -> None:
+    """The map of ``statistic`` of a sweep under uncertainty (``whole``), printed or JSON."""
     import numpy as np
 
-    from analysis.distribution_sweep import sweep_distributions
-    from analysis.simulation import DEFAULT_RATE_HZ
-    from analysis.sweep_summary import summarise_sweep
-    from app.sweep_file import write_sweep
-
-    if args.resume is not None:
-        raise UsageError("--resume of a statistic sweep is not supported yet (no --over, "
-                         "--protocol, --statistic with --resume)")
-    for flag, given in (("--limit", args.limit or None), ("--parameters", args.parameters)):
-        if given is not None:
-            raise UsageError(f"{flag}: not with a distribution sweep (--over, --protocol)")
-    check_study_options(args)
-    if args.out is not None:
-        check_new_file(args.out, "--out", RESULT_FORMATS)
-    spec, _ = _spec_from_args(args)
-    uncertainty = uncertainty_from_args(args, spec.model, spec.base, None,
-                                        [a.name for a in spec.axes], rate=DEFAULT_RATE_HZ,
-                                        seed=0 if args.seed is None else args.seed)
-    if uncertainty is None:
-        raise UsageError("--statistic: give the uncertain quantities with --over (or "
-                         "--protocol)")
-    statistic = args.statistic or "p90"
-    claims: list[ClaimedFile] = []
-    out = plot = None
-    try:
-        if args.out is not None:
-            out = claim_new_file(args.out, "--out", RESULT_FORMATS)
-            claims.append(out)
-        if args.plot is not None:
-            plot = claim_new_file(args.plot, "--plot", PLOT_FORMATS)
-            claims.append(plot)
-
-        def work(workers):
-            return sweep_distributions(spec, uncertainty, workers.executor,
-                                       workers=workers.count)
-
-        whole = run_with_workers(where, work)
-        result = whole.map(statistic)
-        if out is not None:
-            try:
-                write_sweep(out, whole)
-            except OSError as err:
-                _say(f"cannot write {out.path}: {err.strerror or err}; the {spec.size} points "
-                     "computed are lost")
-                return EXIT_FAILED
-        if plot is not None:
-            from app.design_plots import plot_sweep
-
-            names = " x ".join(a.name for a in spec.axes)
-            try:
-                plot_sweep(plot, result, f"{spec.model.value.upper()}: settling time over "
-                           f"{names}, band {spec.band:.0%}", nominal=whole.nominal,
-                           label=f"{statistic} over {uncertainty.size} samples of "
-                                 f"{', '.join(uncertainty.names)}")
-            except OSError as err:
-                _say(f"cannot write {plot.path}: {err.strerror or err}")
-                return EXIT_FAILED
-    finally:
-        for claim in claims:  # the placeholders of files never written
-            claim.release()
-    summary = summarise_sweep(result, computed=spec.size)
-    files = {"parameters_file": None, "out": None if out is None else str(out.path),
-             "plot": None if plot is None else str(plot.path)}
+    u = whole.uncertainty
     if args.json:
         data = _summary_data(result, summary, files)
         nominal = whole.nominal.settling_time_s
-        print(json.dumps(dict(data, statistic=statistic, samples=uncertainty.size,
-                              uncertain=list(uncertainty.names), seed=uncertainty.seed,
+        print(json.dumps(dict(data, statistic=statistic, samples=u.size,
+                              uncertain=list(u.names), seed=u.seed,
                               nominal_settling_time_s=np.where(np.isfinite(nominal), nominal,
                                                                None).tolist()), indent=2))
     else:
-        print(f"{statistic} of the settling time over {uncertainty.size} samples of "
-              f"{', '.join(uncertainty.names)} at every point:")
+        print(f"{statistic} of the settling time over {u.size} samples of "
+              f"{', '.join(u.names)} at every point:")
         _print_summary(result, summary, files)
-    return EXIT_OK
 
 
 def _compute(args: argparse.Namespace, where, partial, signals: list[str]):
-    """The sweep's pending points on the executor of ``where``, until done or a stop signal;
-    a worker process that dies costs a retry in a fresh pool (its chunk's points computed
-    again). Returns the result (``partial``, filled in) and what ended it early: the
-    BrokenExecutor of a second death, or a Dask cluster without workers (NoWorkersError)."""
+    """The sweep's pending points (a plain sweep, or one under uncertainty) on the executor
+    of ``where``, until done or a stop signal; a worker process that dies costs a retry in a
+    fresh pool (its chunk's points computed again). Returns the result (``partial``, filled
+    in) and what ended it early: the BrokenExecutor of a second death, or a Dask cluster
+    without workers (NoWorkersError)."""
+    from analysis.distribution_sweep import DistributionSweep, sweep_distributions
     from analysis.sweep import run_sweep
     from app.cli.terminal import CountProgress, warn
     from app.dask_cluster import NoWorkersError
@@ -372,6 +360,10 @@ def _compute(args: argparse.Namespace, where, partial, signals: list[str]):
     bar = CountProgress("points", force=args.progress)
 
     def work(workers):
+        if isinstance(partial, DistributionSweep):
+            return sweep_distributions(partial, workers.executor, workers=workers.count,
+                                       points_per_task=args.points_per_task, progress=bar,
+                                       stops=lambda: len(signals))
         return run_sweep(partial.spec, workers.executor, result=partial, workers=workers.count,
                          points_per_task=args.points_per_task, progress=bar,
                          stops=lambda: len(signals))
