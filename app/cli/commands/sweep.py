@@ -72,7 +72,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--statistic", choices=["median", "p90", "max"], default=None,
                    help="with --over / --protocol: map this statistic of each point's "
                         "settling-time distribution (default p90), plotted beside the nominal "
-                        "map; --out stores every statistic; not with --resume")
+                        "map; --out stores every statistic; with --resume, the one printed")
     p.add_argument("--seed", type=seed_number, default=None, metavar="N",
                    help="with --draws: seed of the Latin-hypercube samples, from 0 to "
                         "2**32 - 1 (default 0; kept in --out and --json)")
