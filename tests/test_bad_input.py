@@ -244,7 +244,7 @@ def _commands_with_a_seed() -> list[str]:
 
 
 def test_the_commands_with_a_seed_are_the_expected_ones():
-    assert _commands_with_a_seed() == ["record", "run", "gui", "tune"]
+    assert _commands_with_a_seed() == ["simulate", "record", "run", "gui", "sweep", "tune"]
 
 
 @pytest.mark.parametrize("command", _commands_with_a_seed())
