@@ -10,6 +10,7 @@ from concurrent.futures import BrokenExecutor
 from pathlib import Path
 
 from app.cli.executor_options import add_executor_options, executor_choice
+from app.cli.option_types import seed_number
 from app.cli.study_options import (
     DEFAULT_BAND,
     DEFAULT_DURATION_S,
@@ -33,6 +34,9 @@ from app.outputs import (
 
 RESULT_FORMATS = ("h5", "hdf5", "nxs", "csv")
 MAX_POINTS_PER_TASK = 10_000
+RESULT_FLAGS = (("--z0", "z0", DEFAULT_RELEASE_M), ("--band", "band", DEFAULT_BAND),
+                ("--duration", "duration", DEFAULT_DURATION_S))
+"""The flags whose value a sweep file keeps in its spec: (flag, attribute, default)."""
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -68,10 +72,29 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--statistic", choices=["median", "p90", "max"], default=None,
                    help="with --over / --protocol: map this statistic of each point's "
                         "settling-time distribution (default p90), plotted beside the nominal "
-                        "map; --out stores every statistic; not with --resume")
+                        "map; --out stores every statistic; with --resume, the one printed")
+    p.add_argument("--seed", type=seed_number, default=None, metavar="N",
+                   help="with --draws: seed of the Latin-hypercube samples, from 0 to "
+                        "2**32 - 1 (default 0; kept in --out and --json)")
     add_executor_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(run=run)
+    # None: not given, so that --resume can tell a flag given (compared with its file) from
+    # a default (the file's value)
+    p.set_defaults(run=run, z0=None, band=None, duration=None, samples=None)
+
+
+def _take_defaults(args: argparse.Namespace) -> dict[str, float]:
+    """The flags of RESULT_FLAGS and ``--samples`` given, with their values; those not given
+    get their defaults in ``args``."""
+    from app.cli.parameters_file import DEFAULT_SAMPLES
+
+    given = {}
+    for flag, name, default in (*RESULT_FLAGS, ("--samples", "samples", DEFAULT_SAMPLES)):
+        if getattr(args, name) is None:
+            setattr(args, name, default)
+        else:
+            given[flag] = getattr(args, name)
+    return given
 
 
 def _spec_from_args(args: argparse.Namespace):
@@ -103,22 +126,25 @@ def _spec_from_args(args: argparse.Namespace):
                                  identified.names, args.samples)
 
 
-def _resume(args: argparse.Namespace):
-    from analysis.sweep import SweepResult
+def _statistic_asked(args: argparse.Namespace) -> bool:
+    """A sweep under uncertainty asked for (``--over``, ``--protocol``, ...)."""
+    return bool(args.over or args.protocol is not None or args.draws is not None or args.limit
+                or args.statistic is not None)
+
+
+def _resume(args: argparse.Namespace, flags: dict[str, float]):
+    from analysis.distribution_sweep import DistributionSweep
     from app.sweep_file import format_of, read_sweep
 
     path: Path = args.resume
-    if args.model is not None or args.grid or args.assignments:
+    if args.model is not None or args.grid or args.log or args.assignments:
         raise UsageError("--resume takes the model, grid and parameters from its file: "
                          "give none of them")
+    if args.over or args.protocol is not None or args.draws is not None or args.limit:
+        raise UsageError("--resume takes the uncertainty from its file: no --over, --draws, "
+                         "--protocol, --limit")
     if args.out is not None:
         raise UsageError("--resume writes back to its own file: no --out")
-    defaults = (("--z0", args.z0, DEFAULT_RELEASE_M), ("--band", args.band, DEFAULT_BAND),
-                ("--duration", args.duration, DEFAULT_DURATION_S))
-    changed = [flag for flag, value, default in defaults if value != default]
-    if changed:
-        raise UsageError(f"--resume takes the release, band and duration from its file: no "
-                         f"{changed[0]}")
     if not path.is_file() or format_of(path) is None:
         raise UsageError(f"--resume {path}: no such sweep file (.h5, .hdf5, .nxs, .csv)")
     claim = claim_existing_file(path, "--resume")  # the file as read below, written back
@@ -126,17 +152,32 @@ def _resume(args: argparse.Namespace):
         result, given = read_sweep(path)
     except (OSError, KeyError, ValueError) as err:
         raise UsageError(f"--resume {path}: not a readable sweep file ({err})") from err
-    if not isinstance(result, SweepResult):
-        raise UsageError(f"--resume {path}: a sweep under uncertainty (--over); --resume of a "
-                         "statistic sweep is not supported yet")
-    _check_resumed_parameters(args, given)
+    _check_resumed_flags(path, result.spec, flags)
+    if isinstance(result, DistributionSweep):
+        if args.seed is not None and args.seed != result.uncertainty.seed:
+            raise UsageError(f"--seed {args.seed}: this sweep was computed with --seed "
+                             f"{result.uncertainty.seed} (kept in {path}): give the same or "
+                             "leave it out")
+    elif args.statistic is not None or args.seed is not None:
+        raise UsageError(f"--resume {path}: a sweep without uncertainty: no --statistic, "
+                         "--seed")
+    _check_resumed_parameters(args, given, flags)
     return result, given, claim
 
 
-def _check_resumed_parameters(args: argparse.Namespace, given) -> None:
+def _check_resumed_flags(path: Path, spec, flags: dict[str, float]) -> None:
+    """Each flag of RESULT_FLAGS given with ``--resume`` must be the value its file keeps."""
+    kept = {"--z0": spec.z1_0, "--band": spec.band, "--duration": spec.duration}
+    for flag, value in flags.items():
+        if flag in kept and value != kept[flag]:
+            raise UsageError(f"{flag} {value:g}: this sweep was computed with {flag} "
+                             f"{kept[flag]:g} (kept in {path}): give the same or leave it out")
+
+
+def _check_resumed_parameters(args: argparse.Namespace, given, flags: dict[str, float]) -> None:
     """``--parameters`` and ``--samples`` with ``--resume``: the file keeps what its sweep was
     given; the same may be given again, anything else is refused."""
-    from app.cli.parameters_file import DEFAULT_SAMPLES, load_identified
+    from app.cli.parameters_file import load_identified
 
     path, kept = args.resume, None if given is None else given.estimate
     if args.parameters is not None:
@@ -147,9 +188,28 @@ def _check_resumed_parameters(args: argparse.Namespace, given) -> None:
             raise UsageError(f"--parameters {args.parameters}: not the estimate this sweep was "
                              f"computed with (from {given.file}, kept in {path}): resume it "
                              "without --parameters")
-    if args.samples != DEFAULT_SAMPLES and (kept is None or args.samples != given.samples):
+    if "--samples" in flags and (kept is None or args.samples != given.samples):
+        drawn = "it has no interval" if kept is None else f"it keeps --samples {given.samples}"
         raise UsageError(f"--resume takes the interval's draws from its file: no --samples "
-                         f"{args.samples}")
+                         f"{args.samples} ({drawn})")
+
+
+def _new_statistic(args: argparse.Namespace):
+    """A new sweep under uncertainty (``--over``, ``--protocol``): every point pending."""
+    from analysis.distribution_sweep import DistributionSweep
+    from analysis.simulation import DEFAULT_RATE_HZ
+
+    for flag, given in (("--limit", args.limit or None), ("--parameters", args.parameters)):
+        if given is not None:
+            raise UsageError(f"{flag}: not with a distribution sweep (--over, --protocol)")
+    spec, _ = _spec_from_args(args)
+    uncertainty = uncertainty_from_args(args, spec.model, spec.base, None,
+                                        [a.name for a in spec.axes], rate=DEFAULT_RATE_HZ,
+                                        seed=0 if args.seed is None else args.seed)
+    if uncertainty is None:
+        raise UsageError("--statistic: give the uncertain quantities with --over (or "
+                         "--protocol)")
+    return DistributionSweep.empty(spec, uncertainty)
 
 
 def _point_label(spec, p) -> str:
@@ -158,40 +218,48 @@ def _point_label(spec, p) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    flags = _take_defaults(args)
     where = executor_choice(args)
     if args.points_per_task is not None and not 1 <= args.points_per_task <= MAX_POINTS_PER_TASK:
         raise UsageError(f"--points-per-task {args.points_per_task}: must be from 1 to "
                          f"{MAX_POINTS_PER_TASK}")
     if args.plot is not None:
         check_new_file(args.plot, "--plot", PLOT_FORMATS)
-    if args.over or args.protocol is not None or args.draws is not None or args.limit \
-            or args.statistic is not None:
-        return _run_statistic(args, where)
+    if args.resume is None and not _statistic_asked(args) and args.seed is not None:
+        raise UsageError("--seed: seeds the samples of a distribution; give --over (or "
+                         "--protocol) with it")
     claims: list[ClaimedFile] = []
     try:
-        return _run(args, where, claims)
+        return _run(args, where, claims, flags)
     finally:
         for claim in claims:  # the placeholders of files never written
             claim.release()
 
 
-def _run(args: argparse.Namespace, where, claims: list[ClaimedFile]) -> int:
+def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
+         flags: dict[str, float]) -> int:
+    from analysis.distribution_sweep import DistributionSweep
     from analysis.sweep import SweepResult
     from analysis.sweep_summary import summarise_sweep
     from app.sweep_file import write_sweep
 
     if args.resume is not None:
-        partial, given, claim = _resume(args)
-        spec = partial.spec
+        partial, given, claim = _resume(args, flags)
         claims.append(claim)
     else:
         check_study_options(args)
         if args.out is not None:
             check_new_file(args.out, "--out", RESULT_FORMATS)
-        spec, given = _spec_from_args(args)
-        partial = SweepResult.empty(spec)
+        if _statistic_asked(args):
+            partial, given = _new_statistic(args), None
+        else:
+            spec, given = _spec_from_args(args)
+            partial = SweepResult.empty(spec)
         if args.out is not None:
             claims.append(claim_new_file(args.out, "--out", RESULT_FORMATS))
+    spec = partial.spec
+    under_uncertainty = isinstance(partial, DistributionSweep)
+    statistic = args.statistic or "p90"
     out = claims[0] if claims else None
     plot = None
     if args.plot is not None:
@@ -200,11 +268,11 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile]) -> int:
 
     to_compute = partial.pending.size
     with stop_on_signals(lambda: None, then_ignore=True) as signals:  # nothing below is cut
-        result, lost = _compute(args, where, partial, signals)
-        done = spec.size - result.pending.size
+        whole, lost = _compute(args, where, partial, signals)
+        done = spec.size - whole.pending.size
         if out is not None:
             try:
-                write_sweep(out, result, given)
+                write_sweep(out, whole, given)
             except OSError as err:
                 kept = (f"; {out.path} keeps what it held before" if not out.new else "")
                 _say(f"cannot write {out.path}: {err.strerror or err}; the {done} of "
@@ -217,27 +285,41 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile]) -> int:
                    "died again in a fresh pool (killed, or out of memory?)")
             _say(f"{why}: {done} of {spec.size} points computed, {saved}")
             return EXIT_FAILED
-        if signals and not result.complete:
+        if signals and not whole.complete:
             _say(f"interrupted after {done} of {spec.size} points, {saved}")
             return EXIT_ABORTED
+        result = whole.map(statistic) if under_uncertainty else whole
         if plot is not None:
             from app.design_plots import plot_sweep
 
             names = " x ".join(a.name for a in spec.axes)
+            title = f"{spec.model.value.upper()}: settling time over {names}"
             try:
-                plot_sweep(plot, result, f"{spec.model.value.upper()}: settling time over "
-                           f"{names} (band {spec.band:.0%}, z1(0) = {spec.z1_0 * 1e3:g} mm)")
+                if under_uncertainty:
+                    u = whole.uncertainty
+                    plot_sweep(plot, result, f"{title}, band {spec.band:.0%}",
+                               nominal=whole.nominal, label=f"{statistic} over {u.size} "
+                               f"samples of {', '.join(u.names)}")
+                else:
+                    plot_sweep(plot, result, f"{title} (band {spec.band:.0%}, z1(0) = "
+                               f"{spec.z1_0 * 1e3:g} mm)")
             except OSError as err:
+                results = ("in " + str(out.path) if out is not None
+                           else "not written: no --out")
                 _say(f"cannot write {plot.path}: {err.strerror or err} (the results are "
-                     f"{'in ' + str(out.path) if out is not None else 'not written: no --out'})")
+                     f"{results})")
                 return EXIT_FAILED
 
-    identified = None if given is None else given.identified
-    summary = summarise_sweep(result, computed=to_compute, identified=identified,
-                              samples=args.samples if identified is None else given.samples)
     files = {"parameters_file": None if given is None else given.file,
              "out": None if out is None else str(out.path),
              "plot": None if plot is None else str(plot.path)}
+    if under_uncertainty:
+        _print_statistic(args, whole, result, summarise_sweep(result, computed=to_compute),
+                         files, statistic)
+        return EXIT_OK
+    identified = None if given is None else given.identified
+    summary = summarise_sweep(result, computed=to_compute, identified=identified,
+                              samples=args.samples if identified is None else given.samples)
     if args.json:
         print(json.dumps(_summary_data(result, summary, files), indent=2))
     else:
@@ -245,92 +327,32 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile]) -> int:
     return EXIT_OK
 
 
-def _run_statistic(args: argparse.Namespace, where) -> int:
-    """``--over``: the map of a statistic of each point's distribution beside the nominal one
-    (printed, plotted side by side, and with ``--out`` stored with every statistic)."""
+def _print_statistic(args: argparse.Namespace, whole, result, summary, files,
+                     statistic: str) -> None:
+    """The map of ``statistic`` of a sweep under uncertainty (``whole``), printed or JSON."""
     import numpy as np
 
-    from analysis.distribution_sweep import sweep_distributions
-    from analysis.simulation import DEFAULT_RATE_HZ
-    from analysis.sweep_summary import summarise_sweep
-    from app.sweep_file import write_sweep
-
-    if args.resume is not None:
-        raise UsageError("--resume of a statistic sweep is not supported yet (no --over, "
-                         "--protocol, --statistic with --resume)")
-    for flag, given in (("--limit", args.limit or None), ("--parameters", args.parameters)):
-        if given is not None:
-            raise UsageError(f"{flag}: not with a distribution sweep (--over, --protocol)")
-    check_study_options(args)
-    if args.out is not None:
-        check_new_file(args.out, "--out", RESULT_FORMATS)
-    spec, _ = _spec_from_args(args)
-    uncertainty = uncertainty_from_args(args, spec.model, spec.base, None,
-                                        [a.name for a in spec.axes], rate=DEFAULT_RATE_HZ)
-    if uncertainty is None:
-        raise UsageError("--statistic: give the uncertain quantities with --over (or "
-                         "--protocol)")
-    statistic = args.statistic or "p90"
-    claims: list[ClaimedFile] = []
-    out = plot = None
-    try:
-        if args.out is not None:
-            out = claim_new_file(args.out, "--out", RESULT_FORMATS)
-            claims.append(out)
-        if args.plot is not None:
-            plot = claim_new_file(args.plot, "--plot", PLOT_FORMATS)
-            claims.append(plot)
-
-        def work(workers):
-            return sweep_distributions(spec, uncertainty, workers.executor,
-                                       workers=workers.count)
-
-        whole = run_with_workers(where, work)
-        result = whole.map(statistic)
-        if out is not None:
-            try:
-                write_sweep(out, whole)
-            except OSError as err:
-                _say(f"cannot write {out.path}: {err.strerror or err}; the {spec.size} points "
-                     "computed are lost")
-                return EXIT_FAILED
-        if plot is not None:
-            from app.design_plots import plot_sweep
-
-            names = " x ".join(a.name for a in spec.axes)
-            try:
-                plot_sweep(plot, result, f"{spec.model.value.upper()}: settling time over "
-                           f"{names}, band {spec.band:.0%}", nominal=whole.nominal,
-                           label=f"{statistic} over {uncertainty.size} samples of "
-                                 f"{', '.join(uncertainty.names)}")
-            except OSError as err:
-                _say(f"cannot write {plot.path}: {err.strerror or err}")
-                return EXIT_FAILED
-    finally:
-        for claim in claims:  # the placeholders of files never written
-            claim.release()
-    summary = summarise_sweep(result, computed=spec.size)
-    files = {"parameters_file": None, "out": None if out is None else str(out.path),
-             "plot": None if plot is None else str(plot.path)}
+    u = whole.uncertainty
     if args.json:
         data = _summary_data(result, summary, files)
         nominal = whole.nominal.settling_time_s
-        print(json.dumps(dict(data, statistic=statistic, samples=uncertainty.size,
-                              uncertain=list(uncertainty.names),
+        print(json.dumps(dict(data, statistic=statistic, samples=u.size,
+                              uncertain=list(u.names), seed=u.seed,
                               nominal_settling_time_s=np.where(np.isfinite(nominal), nominal,
                                                                None).tolist()), indent=2))
     else:
-        print(f"{statistic} of the settling time over {uncertainty.size} samples of "
-              f"{', '.join(uncertainty.names)} at every point:")
+        print(f"{statistic} of the settling time over {u.size} samples of "
+              f"{', '.join(u.names)} at every point:")
         _print_summary(result, summary, files)
-    return EXIT_OK
 
 
 def _compute(args: argparse.Namespace, where, partial, signals: list[str]):
-    """The sweep's pending points on the executor of ``where``, until done or a stop signal;
-    a worker process that dies costs a retry in a fresh pool (its chunk's points computed
-    again). Returns the result (``partial``, filled in) and what ended it early: the
-    BrokenExecutor of a second death, or a Dask cluster without workers (NoWorkersError)."""
+    """The sweep's pending points (a plain sweep, or one under uncertainty) on the executor
+    of ``where``, until done or a stop signal; a worker process that dies costs a retry in a
+    fresh pool (its chunk's points computed again). Returns the result (``partial``, filled
+    in) and what ended it early: the BrokenExecutor of a second death, or a Dask cluster
+    without workers (NoWorkersError)."""
+    from analysis.distribution_sweep import DistributionSweep, sweep_distributions
     from analysis.sweep import run_sweep
     from app.cli.terminal import CountProgress, warn
     from app.dask_cluster import NoWorkersError
@@ -338,6 +360,10 @@ def _compute(args: argparse.Namespace, where, partial, signals: list[str]):
     bar = CountProgress("points", force=args.progress)
 
     def work(workers):
+        if isinstance(partial, DistributionSweep):
+            return sweep_distributions(partial, workers.executor, workers=workers.count,
+                                       points_per_task=args.points_per_task, progress=bar,
+                                       stops=lambda: len(signals))
         return run_sweep(partial.spec, workers.executor, result=partial, workers=workers.count,
                          points_per_task=args.points_per_task, progress=bar,
                          stops=lambda: len(signals))
