@@ -6,12 +6,16 @@ millihertz already puts the model half a cycle out. Here every record is cut int
 has to match its own two cycles; the physical parameters are shared by all windows of all
 records. Each record also has a constant zero offset per laser. The windows' states start from
 the data (positions from the samples, velocities from a local fit), the parameters from Table 1,
-and scipy's ``least_squares`` (trust region, sparse Jacobian) refines everything together.
-Standard errors come from the Jacobian at the solution.
+and scipy's ``least_squares`` (trust region, sparse Jacobian) refines everything together,
+every fitted parameter kept within its physical range (:func:`lower_bound`). Standard errors
+come from the Jacobian at the solution. A fit has a budget of integration steps, counted before
+each model evaluation: one that would exceed it, or that ends with a parameter on its bound,
+raises :class:`FitFailedError`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -22,8 +26,9 @@ from scipy.sparse import lil_matrix
 
 from analysis import integrator
 from analysis.grid import MAX_POINT_STEPS
+from analysis.identification_budget import MAX_EVALUATIONS, MAX_FIT_STEPS
 from analysis.models import Friction, Model
-from analysis.parameters import FITTABLE, Parameters
+from analysis.parameters import FITTABLE, Limit, Parameters
 from analysis.simulation import SimulationError, coefficients, initial_mode, sub_steps
 
 # Parameters that act only in some configurations: what a run must be for the data to show them.
@@ -38,6 +43,12 @@ OFFSET_SCALE = 1e-4  # laser zero offsets, m
 NOISE_SCALE = 1e-5  # residuals, m
 FIT_AMPLITUDE_M = 0.04  # the displacement the fit's integration step is chosen for
 FIT_FRICTION_VELOCITY = 1e-4  # m/s, the dry friction's regularisation in the fit
+FLOOR_FRACTION = 1e-6
+"""A parameter that must stay above its limit (``k_c > 0``) is kept this fraction of the way
+from the limit to its starting value: 0.025 N/m for k_c from Table 1."""
+AT_BOUND = 1e-3
+"""A fitted parameter this fraction of its starting value from its lower bound is on it."""
+LIMITS: dict[str, Limit] = {f.name: f.metadata["limit"] for f in dataclasses.fields(Parameters)}
 
 
 @dataclass(frozen=True)
@@ -66,6 +77,25 @@ class Identification:
     message: str
     evaluations: int = 0
     offsets_m: dict[str, tuple[float, ...]] = field(default_factory=dict)
+    steps: int = 0
+    """Integration steps over all the model evaluations of the fit."""
+
+
+class FitFailedError(RuntimeError):
+    """A fit that cannot describe the data: over its budget of integration steps, or ended
+    with a parameter on the bound of its range (named in the message)."""
+
+    def __init__(self, message: str, evaluations: int, steps: int) -> None:
+        super().__init__(message)
+        self.evaluations = evaluations
+        self.steps = steps
+
+
+def lower_bound(name: str, start: float) -> float:
+    """The least value the fit may give ``name``, started from ``start``: its limit where the
+    limit is allowed (``mu >= 0``), else FLOOR_FRACTION of the way to ``start`` (``k_c > 0``)."""
+    limit = LIMITS[name]
+    return limit.lower if limit.inclusive else limit.lower + FLOOR_FRACTION * (start - limit.lower)
 
 
 def unidentifiable(records: Sequence[DecayRecord], fit: Sequence[str]) -> dict[str, str]:
@@ -109,12 +139,23 @@ class FitCostError(ValueError):
     """A fit too costly to compute (named in the message)."""
 
 
-def check_cost(records: Sequence[DecayRecord], *, window_s: float = 1.0,
-               dense_s: float = 10.0, sparse_every_s: float = 40.0) -> None:
-    """Raise FitCostError, naming the run, when integrating its windows once (one evaluation
-    of the residuals; a fit takes hundreds) would need more than MAX_POINT_STEPS integration
-    steps at its starting values, the limit of one point of a study: a stiffness or mass far
-    from the bench's (``k_a=1e12``) or not in SI units. Costs nothing."""
+def _widest_row(records: Sequence[DecayRecord], fit: Sequence[str]) -> int:
+    """The most unknowns one residual depends on (the fitted parameters, its run's laser
+    offsets, its window's state): a Jacobian by finite differences takes at least this many
+    model evaluations."""
+    return len(fit) + max(6 if rec.z2 is not None else 3 for rec in records)
+
+
+def check_cost(records: Sequence[DecayRecord], fit: Sequence[str] = FITTABLE, *,
+               max_evaluations: int = MAX_EVALUATIONS, window_s: float = 1.0,
+               dense_s: float = 10.0, sparse_every_s: float = 40.0) -> int:
+    """The integration steps of one evaluation of the residuals at the starting values (every
+    window of every run integrated once). Raise FitCostError, naming the run, when one run's
+    share would exceed MAX_POINT_STEPS, the limit of one point of a study (a stiffness or mass
+    far from the bench's, ``k_a=1e12``, or not in SI units), or when the least a fit of
+    ``fit`` takes (one evaluation and a Jacobian) exceeds ``max_evaluations`` or
+    MAX_FIT_STEPS. Costs nothing."""
+    total = 0
     for r, rec in enumerate(records):
         dt = rec.t[1] - rec.t[0]
         samples = sum(sl.stop - sl.start
@@ -131,12 +172,25 @@ def check_cost(records: Sequence[DecayRecord], *, window_s: float = 1.0,
                 f"samples x {n_sub:.3g} sub-steps = {n_sub * samples:.3g} integration steps "
                 f"(at most {MAX_POINT_STEPS:.0e}; a fit takes hundreds): a stiffness or mass "
                 "far from the bench's? check the values and their SI units")
+        total += n_sub * samples
+    least = 1 + _widest_row(records, fit)
+    if least > max_evaluations:
+        raise FitCostError(f"a budget of {max_evaluations} model evaluations is below the "
+                           f"least a fit of {', '.join(fit)} takes ({least}: one and a "
+                           "Jacobian)")
+    if least * total > MAX_FIT_STEPS:
+        raise FitCostError(
+            f"a fit of these runs takes at least {least} model evaluations (one and a Jacobian) "
+            f"of {total:.3g} integration steps each, {least * total:.3g} in all, beyond the "
+            f"{MAX_FIT_STEPS:.0e} steps any fit may take: fit fewer runs")
+    return total
 
 
 def identify(
     records: Sequence[DecayRecord],
     fit: Sequence[str] = FITTABLE,
     *,
+    max_evaluations: int = MAX_EVALUATIONS,
     window_s: float = 1.0,
     dense_s: float = 10.0,
     sparse_every_s: float = 40.0,
@@ -145,6 +199,10 @@ def identify(
 
     Windows of ``window_s`` cover the first ``dense_s`` of each record (the slip phase of a
     damper, the large, strongly nonlinear amplitudes) and then one every ``sparse_every_s``.
+    The fit's budget is ``max_evaluations`` model evaluations, and as many times the
+    integration steps of one at the starting values (at most MAX_FIT_STEPS): FitFailedError says
+    so before the evaluation that would exceed it, and when a fitted parameter ends on its
+    :func:`lower_bound`.
     """
     fit = tuple(fit)
     unknown = [n for n in fit if n not in FITTABLE]
@@ -159,7 +217,9 @@ def identify(
     if hidden:
         name, why = next(iter(hidden.items()))
         raise ValueError(f"cannot fit {name}: {why}")
-    check_cost(records, window_s=window_s, dense_s=dense_s, sparse_every_s=sparse_every_s)
+    max_steps = min(max_evaluations * check_cost(
+        records, fit, max_evaluations=max_evaluations, window_s=window_s, dense_s=dense_s,
+        sparse_every_s=sparse_every_s), MAX_FIT_STEPS)
     start = records[0].parameters
     x_params = np.array([getattr(start, n) for n in fit])
     scale_params = np.where(x_params != 0, np.abs(x_params), 1.0)
@@ -183,6 +243,9 @@ def identify(
             x0.append(np.array(state) / STATE_SCALE[: len(state)])
             columns += len(state)
     x0 = np.concatenate(x0)
+    lower = np.full(columns, -np.inf)
+    lower[: len(fit)] = [lower_bound(n, v) / s
+                         for n, v, s in zip(fit, x_params, scale_params, strict=True)]
     rows = sum((2 if records[r].z2 is not None else 1) * (sl.stop - sl.start)
                for r, sl, _, _ in windows)
     sparsity = lil_matrix((rows, columns), dtype=int)
@@ -194,26 +257,55 @@ def identify(
         sparsity[row:row + m, offsets_col[r]: offsets_col[r] + lasers] = 1
         sparsity[row:row + m, col: col + width] = 1
         row += m
-    evaluations = [0]
+    samples = [sum(sl.stop - sl.start for w, sl, _, _ in windows if w == r)
+               for r in range(len(records))]
+    spent = {"evaluations": 0, "steps": 0}
 
     def params_of(x, rec):
-        values = dict(zip(fit, x[: len(fit)] * scale_params, strict=True))
-        return rec.parameters.replace(**{k: max(v, 0.0) for k, v in values.items()})
+        return rec.parameters.replace(**dict(zip(fit, x[: len(fit)] * scale_params,
+                                                 strict=True)))
+
+    def stopped(x, why: str) -> FitFailedError:
+        at = ", ".join(f"{n} = {v:.4g}" for n, v in zip(fit, x[: len(fit)] * scale_params,
+                                                          strict=True))
+        return FitFailedError(
+            f"stopped after {spent['evaluations']} model evaluations "
+            f"({spent['evaluations'] * len(windows) * window_s:.3g} s of simulated time, "
+            f"{spent['steps']:.3g} integration steps) without converging, at {at}, {why}",
+            spent["evaluations"], spent["steps"])
+
+    def models(x):
+        """Each record's coefficients, step and sub-steps at ``x``; counts the evaluation, or
+        raises FitFailedError when it would exceed the budget."""
+        out = []
+        for rec in records:
+            p = params_of(x, rec)
+            dt = rec.t[1] - rec.t[0]
+            try:
+                n_sub = sub_steps(rec.model, p, FIT_AMPLITUDE_M, Friction.EXACT,
+                                  FIT_FRICTION_VELOCITY, dt)
+            except SimulationError as err:
+                raise stopped(x, f"where {err}: check the runs' other settings and their SI "
+                                 "units") from None
+            out.append((coefficients(rec.model, p, FIT_FRICTION_VELOCITY), dt, n_sub))
+        steps = sum(n_sub * n for (_, _, n_sub), n in zip(out, samples, strict=True))
+        if spent["evaluations"] == max_evaluations or spent["steps"] + steps > max_steps:
+            raise stopped(x, f"where the next evaluation needs {steps:.3g} steps, beyond the "
+                             f"budget ({max_evaluations} evaluations or {max_steps:.3g} "
+                             "steps): with the runs' other settings the model may not "
+                             "describe these data (check them and their SI units), or the "
+                             "budget is too small")
+        spent["evaluations"] += 1
+        spent["steps"] += steps
+        return out
 
     def residuals(x):
-        evaluations[0] += 1
         out = np.empty(rows)
         row = 0
-        cache = {}
+        per_record = models(x)
         for r, sl, col, width in windows:
             rec = records[r]
-            if r not in cache:
-                p = params_of(x, rec)
-                c = coefficients(rec.model, p, FIT_FRICTION_VELOCITY)
-                dt = rec.t[1] - rec.t[0]
-                cache[r] = (c, dt, sub_steps(rec.model, p, FIT_AMPLITUDE_M, Friction.EXACT,
-                                             FIT_FRICTION_VELOCITY, dt))
-            c, dt, n_sub = cache[r]
+            c, dt, n_sub = per_record[r]
             state = x[col: col + width] * STATE_SCALE[:width]
             n = sl.stop - sl.start
             sim = np.empty((4, n))
@@ -230,10 +322,21 @@ def identify(
         return out
 
     result = least_squares(residuals, x0, jac_sparsity=sparsity, method="trf",
-                           x_scale="jac", xtol=1e-8, ftol=1e-6, gtol=1e-8, max_nfev=100)
+                           bounds=(lower, np.inf), x_scale="jac", xtol=1e-8, ftol=1e-6,
+                           gtol=1e-8, max_nfev=100)
     x = result.x
     final = params_of(x, records[0])
     values = {n: getattr(final, n) for n in fit}
+    # the cost falls towards the bound and the fit stopped on it: the data want beyond it
+    on_bound = [n for i, n in enumerate(fit)
+                if x[i] - lower[i] <= AT_BOUND and result.grad[i] > 0]
+    if on_bound:
+        raise FitFailedError(
+            f"drove {' and '.join(on_bound)} to the bound of the range after "
+            f"{spent['evaluations']} model evaluations "
+            f"({'; '.join(_bound_text(n, values[n]) for n in on_bound)}): with the runs' other "
+            "settings the model cannot describe these data (check them and their SI units)",
+            spent["evaluations"], spent["steps"])
     jac = result.jac.toarray() if hasattr(result.jac, "toarray") else result.jac
     dof = max(1, rows - columns)
     s2 = float(np.sum(result.fun**2)) / dof
@@ -272,7 +375,13 @@ def identify(
         x[offsets_col[r]: offsets_col[r] + (2 if rec.z2 is not None else 1)] * OFFSET_SCALE)
         for r, rec in enumerate(records)}
     return Identification(final, values, stderr, corr, fit, rms, tuple(warnings),
-                          bool(result.success), str(result.message), evaluations[0], offsets)
+                          bool(result.success), str(result.message), spent["evaluations"],
+                          offsets, spent["steps"])
+
+
+def _bound_text(name: str, value: float) -> str:
+    unit = "" if Parameters.unit(name) == "1" else " " + Parameters.unit(name)
+    return f"{name} = {value:.3g}{unit}, its range {LIMITS[name].describe()}{unit}"
 
 
 def _covariance(jac: np.ndarray, s2: float) -> np.ndarray:

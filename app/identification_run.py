@@ -14,6 +14,7 @@ from analysis import ParameterError, Parameters, simulate
 from analysis.identification import (
     DecayRecord,
     FitCostError,
+    FitFailedError,
     Identification,
     TensionCheck,
     check_cost,
@@ -21,6 +22,7 @@ from analysis.identification import (
     tension_check,
     unidentifiable,
 )
+from analysis.identification_budget import MAX_EVALUATIONS
 from app.decay import recorded_decay
 from app.errors import UsageError
 from app.plots import RepetitionCurves, plot_repetitions
@@ -127,7 +129,8 @@ def load_decays(paths: Iterable[Path], fit: Sequence[str], fixes: Sequence[str] 
 def identify_recordings(paths: Iterable[Path], fit: Sequence[str], fixes: Sequence[str] = (),
                         *, f_pt_from_load_cells: bool = False, per_run: bool = False,
                         drop_unidentifiable: bool = False, plot: Path | None = None,
-                        note: Callable[[str], None] | None = None) -> IdentificationRun:
+                        note: Callable[[str], None] | None = None,
+                        max_evaluations: int = MAX_EVALUATIONS) -> IdentificationRun:
     """Fit ``fit`` jointly to the recordings in ``paths`` (see :func:`load_decays` for the
     settings of each run); with ``per_run`` also each run alone.
 
@@ -135,7 +138,10 @@ def identify_recordings(paths: Iterable[Path], fit: Sequence[str], fixes: Sequen
     that no recording can show, and fits each run alone (``per_run``) to those of ``fit`` its
     own configuration shows; otherwise fitting one is a UsageError, as it is when one run
     alone cannot show it. With ``plot`` (a new file) each run is drawn beside the model with
-    the fitted values."""
+    the fitted values. Each fit (the joint one, each run alone) has the budget
+    ``max_evaluations`` (:func:`analysis.identification.identify`); one that exceeds it or
+    ends with a parameter on its bound raises FitFailedError naming the fit and the ``fixes``.
+    """
     fit = tuple(fit)
     decays = load_decays(paths, fit, fixes, f_pt_from_load_cells=f_pt_from_load_cells)
     hidden = unidentifiable(decays.records, fit) if drop_unidentifiable else {}
@@ -150,12 +156,20 @@ def identify_recordings(paths: Iterable[Path], fit: Sequence[str], fixes: Sequen
         alone_fits[rec.name] = tuple(n for n in fit if n not in own)
         _refuse_unidentifiable([rec], alone_fits[rec.name], f"{rec.name} alone (--per-run)")
     try:
-        check_cost(decays.records)
+        check_cost(decays.records, fit, max_evaluations=max_evaluations)
     except FitCostError as err:
         raise UsageError(str(err)) from err
-    joint = identify(decays.records, fit)
-    alone = [(rec, identify([rec], alone_fits[rec.name])) for rec in decays.records
-             if per_run]
+
+    def fitted(records: list[DecayRecord], names: tuple[str, ...], which: str) -> Identification:
+        try:
+            return identify(records, names, max_evaluations=max_evaluations)
+        except FitFailedError as err:
+            fixed = f"; set by --fix: {' '.join(fixes)}" if fixes else ""
+            raise FitFailedError(f"{which} {err}{fixed}", err.evaluations, err.steps) from None
+
+    joint = fitted(decays.records, fit, "the joint fit")
+    alone = [(rec, fitted([rec], alone_fits[rec.name], f"{rec.name} alone"))
+             for rec in decays.records if per_run]
     if plot is not None:
         _plot_fit(plot, decays.records, joint)
     return IdentificationRun(decays, fit, joint, alone, hidden)

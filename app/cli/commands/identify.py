@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from analysis.identification_budget import MAX_EVALUATIONS, MAX_FIT_STEPS
 from analysis.parameters import FITTABLE
 from app.cli.option_types import output_path
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
@@ -48,6 +49,12 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--per-run", action="store_true",
                    help="also fit each run alone and report the parameters' scatter between "
                         "runs (mean, SD, standard error of the mean)")
+    p.add_argument("--max-evaluations", type=int, default=MAX_EVALUATIONS, metavar="N",
+                   help=f"budget of each fit (the joint one, each run alone): N model "
+                        f"evaluations, and N times the integration steps of one at the "
+                        f"starting values, at most {MAX_FIT_STEPS:.0e} (default {MAX_EVALUATIONS}; "
+                        "a fit of Table 1 takes about 60 to ...); a fit that would exceed it "
+                        "stops with one line, exit 1")
     p.add_argument("--plot", type=output_path, default=None, metavar="FILE.png",
                    help="draw each run beside the fitted model into a new file (.png, .pdf, "
                         ".svg, ...; never overwritten)")
@@ -72,14 +79,24 @@ def run(args: argparse.Namespace) -> int:
                          "once)")
     if fixed & set(fit):
         raise UsageError(f"{sorted(fixed & set(fit))[0]} is both fitted and fixed")
+    if args.max_evaluations < 1:
+        raise UsageError(f"--max-evaluations {args.max_evaluations}: must be at least 1")
     if args.plot is not None:
         check_new_file(args.plot, "--plot", PLOT_FORMATS)
+    from analysis.identification import FitFailedError
+    from app.cli.terminal import sigterm_as_interrupt
     from app.identification_run import identify_recordings
 
-    found = identify_recordings(args.paths, fit, args.fix,
-                                f_pt_from_load_cells=args.f_pt_from_load_cells,
-                                per_run=args.per_run, drop_unidentifiable=args.fit is None,
-                                plot=args.plot, note=_note)
+    try:
+        with sigterm_as_interrupt():
+            found = identify_recordings(args.paths, fit, args.fix,
+                                        f_pt_from_load_cells=args.f_pt_from_load_cells,
+                                        per_run=args.per_run,
+                                        drop_unidentifiable=args.fit is None, plot=args.plot,
+                                        note=_note, max_evaluations=args.max_evaluations)
+    except FitFailedError as err:
+        print(f"cdpr-bench identify: {err}; nothing written", file=sys.stderr)
+        return EXIT_FAILED
     if args.json:
         print(json.dumps(_summary(found, args.plot), indent=2))
     else:
