@@ -16,7 +16,13 @@ from scipy.stats import chi2
 
 from analysis import Model, Parameters, cables, identify, simulate, tension_check
 from analysis.grid import MAX_POINT_STEPS
-from analysis.identification import DecayRecord, FitCostError, check_cost, unidentifiable
+from analysis.identification import (
+    DecayRecord,
+    FitCostError,
+    FitFailedError,
+    check_cost,
+    unidentifiable,
+)
 from analysis.parameters import FITTABLE
 from app.cli.main import main
 from app.errors import UsageError
@@ -318,7 +324,7 @@ def _fake_identify(per_run_values):
     run alone, ``per_run_values[run]`` (for the joint fit, Table 1), standard errors 1."""
     calls = []
 
-    def fake(records, fit):
+    def fake(records, fit, **budget):
         calls.append(([r.name for r in records], tuple(fit)))
         values = (per_run_values[records[0].name] if len(records) == 1
                   else {n: getattr(Parameters(), n) for n in fit})
@@ -402,10 +408,14 @@ def test_a_nearly_singular_fit_gives_no_numpy_warning():
     """identify printed "RuntimeWarning: invalid value encountered in sqrt": pinv of a nearly
     singular J^T J returned a negative variance (here: z2 of a TMD record on half its clock,
     as a TDMS file with two increments was imported). The covariance is now positive
-    semi-definite by construction; an undefined error is NaN, never a warning."""
+    semi-definite by construction; an undefined error is NaN, never a warning. Fitting all
+    four to this record drives b_c and mu to their bound 0 (the clamp at 0 that made J^T J
+    singular is now a bound): a FitFailedError, without a warning either."""
     run = simulate(Model.TMD, Parameters(), z1_0=0.03, duration=1.5)
     rec = DecayRecord(Model.TMD, Parameters(), np.arange(run.t.size) * 0.004, run.z1, run.z2)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
-        result = identify([rec], ("k_c", "b_c", "mu", "b_a"))
+        result = identify([rec], ("k_c", "mu"))
+        with pytest.raises(FitFailedError, match="drove b_c and mu to the bound"):
+            identify([rec], ("k_c", "b_c", "mu", "b_a"))
     assert all(math.isnan(e) or e > 0 for e in result.stderr.values())
