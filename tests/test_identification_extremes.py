@@ -2,6 +2,7 @@
 in its range, every fit ends within its budget of model evaluations, in one line, never a
 traceback; Ctrl-C and SIGTERM during a fit end it cleanly."""
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -112,11 +113,13 @@ def record(duration=2.0, **changes):
 
 
 def test_the_fit_stops_at_its_budget_of_evaluations(counted):
-    records = [record(k_c=21_000.0)]
+    """Started from b_a = 50 (17 sub-steps a sample) towards the truth's 0.4 (one): the steps
+    of 40 evaluations at the start would allow more there; the count stops it at 40."""
+    records = [dataclasses.replace(record(k_c=21_000.0), parameters=NOMINAL.replace(b_a=50.0))]
     counted.update(steps=0)  # the simulation of the record aside
-    with pytest.raises(FitFailedError, match="stopped after 15 model evaluations") as err:
-        identify(records, ("k_c", "b_c", "mu", "b_a"), max_evaluations=15)
-    assert err.value.evaluations == 15 == counted["evaluations"]
+    with pytest.raises(FitFailedError, match="stopped after 40 model evaluations") as err:
+        identify(records, ("k_c", "b_c", "mu", "b_a"), max_evaluations=40)
+    assert err.value.evaluations == 40 == counted["evaluations"]
     assert err.value.steps == counted["steps"]
 
 
