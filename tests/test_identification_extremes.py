@@ -18,7 +18,7 @@ from app.cli.main import main
 
 ROOT = Path(__file__).resolve().parent.parent
 TMD = ROOT / "fixtures" / "recordings" / "tmd.h5"  # 3 s of decay: two one-second windows
-BUDGET = 40  # evaluations: a fit of this fixture from Table 1 takes about 60
+BUDGET = 80  # evaluations: a fit of this fixture from Table 1 takes 60 to 66
 STEP_CAP = 2_000_000  # integration steps, instead of MAX_FIT_STEPS: keeps each case short
 
 

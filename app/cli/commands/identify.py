@@ -53,8 +53,8 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help=f"budget of each fit (the joint one, each run alone): N model "
                         f"evaluations, and N times the integration steps of one at the "
                         f"starting values, at most {MAX_FIT_STEPS:.0e} (default {MAX_EVALUATIONS}; "
-                        "a fit of Table 1 takes about 60 to ...); a fit that would exceed it "
-                        "stops with one line, exit 1")
+                        "a fit of Table 1 takes 60 to 160); a fit that would exceed it stops "
+                        "with one line, exit 1")
     p.add_argument("--plot", type=output_path, default=None, metavar="FILE.png",
                    help="draw each run beside the fitted model into a new file (.png, .pdf, "
                         ".svg, ...; never overwritten)")
