@@ -147,16 +147,41 @@ def test_the_bounds_are_the_parameters_ranges():
     assert lower_bound("k_c", 25_000.0) == pytest.approx(0.025)
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_ctrl_c_and_sigterm_during_a_fit_end_it_in_one_line(signum):
+def test_ctrl_c_during_a_fit_ends_it_in_one_line():
     """m_a = 1e-6 makes each evaluation about 8e6 integration steps: the fit runs for minutes.
-    The signal, sent once the fit begins (its note is printed just before), ends it: exit 130,
+    Ctrl-C, sent once the fit begins (its note is printed just before), ends it: exit 130,
     one line, nothing written."""
     with subprocess.Popen([sys.executable, "-m", "app.cli", "identify", str(TMD), "--fix",
                            "m_a=1e-6"], cwd=ROOT, stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True) as fit:
         assert fit.stderr.readline().startswith("note: not fitting C_em")
-        fit.send_signal(signum)
+        fit.send_signal(signal.SIGINT)
         out, err = fit.communicate(timeout=120)
     assert fit.returncode == 130 and out == ""
     assert err.strip().splitlines() == ["cdpr-bench identify: interrupted"]
+
+
+def test_sigterm_during_a_fit_ends_it_as_ctrl_c_does(counted, capsys, monkeypatch):
+    """SIGTERM (as a job scheduler stops a job) in the middle of the fit: the same line and
+    exit 130 as Ctrl-C, instead of dying at once with 143."""
+    from analysis import identification
+
+    fitter = identification.least_squares
+
+    def terminated(fun, *args, **kwargs):
+        def fun_then_sigterm(x):
+            if counted["evaluations"] == 3:
+                signal.raise_signal(signal.SIGTERM)
+            return fun(x)
+        return fitter(fun_then_sigterm, *args, **kwargs)
+
+    monkeypatch.setattr(identification, "least_squares", terminated)
+    previous = signal.signal(signal.SIGTERM, lambda *_: None)  # without identify's: ignored
+    try:
+        code = main(["identify", str(TMD), "--json"])
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert code == 130
+    out, err = capsys.readouterr()
+    assert out == "" and err.strip().splitlines()[-1] == "cdpr-bench identify: interrupted"
+    assert counted["evaluations"] == 3
