@@ -358,6 +358,21 @@ def test_per_run_over_free_tmd_and_etmd_fits_each_run_its_own_parameters(monkeyp
     assert spread["k_c"]["consistent"] and not summary["warnings"]  # 1 apart, stderr 1
 
 
+def test_a_joint_fit_of_several_runs_says_its_errors_assume_they_agree(monkeypatch, capsys):
+    """Bench variability: k_c 25659.6 +- 8.2 jointly while the runs scatter by 760 N/m; without
+    --per-run nothing tested it, and nothing said so."""
+    values = {name: {n: 1.0 for n in FITTABLE} for name in ("free", "tmd")}
+    fake, _ = _fake_identify(values)
+    monkeypatch.setattr("app.identification_run.identify", fake)
+    paths = [str(FIXTURES / "recordings" / f"{m}.h5") for m in ("free", "tmd")]
+    assert main(["identify", *paths, "--fit", "k_c,b_c"]) == 0
+    assert "assume the 2 runs share the fitted values; --per-run" in capsys.readouterr().err
+    assert main(["identify", *paths, "--fit", "k_c,b_c", "--per-run"]) == 0
+    assert "assume the" not in capsys.readouterr().err  # tested instead
+    assert main(["identify", paths[1], "--fit", "k_c,b_c"]) == 0
+    assert "assume the" not in capsys.readouterr().err  # one run: nothing to assume
+
+
 def test_runs_that_disagree_beyond_their_errors_are_warned_about(tmp_path, capsys,
                                                                  monkeypatch):
     """Bench variability (f_pt and mu drawn per repetition, f_pt not taken from the load

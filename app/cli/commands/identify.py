@@ -97,6 +97,10 @@ def run(args: argparse.Namespace) -> int:
     except FitFailedError as err:
         print(f"cdpr-bench identify: {err}; nothing written", file=sys.stderr)
         return EXIT_FAILED
+    runs = len(found.decays.records)
+    if runs > 1 and not args.per_run:
+        _note(f"the standard errors assume the {runs} runs share the fitted values; --per-run "
+              "fits each alone and warns where they disagree beyond their errors")
     if args.json:
         print(json.dumps(_summary(found, args.plot), indent=2))
     else:
