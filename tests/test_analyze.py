@@ -208,7 +208,7 @@ def test_a_stop_cancels_the_queued_files_and_reports_those_done(batch, tmp_path,
     cancelled, the table and --csv hold the files analysed, one line says so, exit 130. (It
     used to wait for every queued file, then print nothing but 'interrupted'.)"""
     table = tmp_path / "rows.csv"
-    proc = subprocess.Popen([*CLI, str(batch), "--jobs", jobs, "--progress", "--csv",
+    proc = subprocess.Popen([*CLI, str(batch), "--workers", jobs, "--progress", "--csv",
                              str(table)], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
     try:

@@ -124,7 +124,7 @@ def test_a_sweep_pointed_at_no_scheduler_is_one_line_and_writes_nothing(
 
 def test_analyze_and_tune_pointed_at_a_silent_listener_are_one_line(silent, capsys):
     files = [str(RECORDINGS / "tmd.h5"), str(RECORDINGS / "free.h5")]
-    for argv in (["analyze", *files, "--jobs", "2"], TUNE):
+    for argv in (["analyze", *files, "--workers", "2"], TUNE):
         err = refusal(capsys, [*argv, "--scheduler", silent, *TIMEOUT])
         assert f"--scheduler {silent}: something accepts connections" in err
 
@@ -145,7 +145,7 @@ def waits_on(port: int, monkeypatch) -> list[float]:
 
 
 COMMANDS = [SWEEP, ["analyze", str(RECORDINGS / "tmd.h5"), str(RECORDINGS / "free.h5"),
-                    "--jobs", "2"], TUNE]
+                    "--workers", "2"], TUNE]
 
 
 @pytest.mark.parametrize("argv", COMMANDS, ids=["sweep", "analyze", "tune"])
@@ -192,7 +192,7 @@ def test_a_scheduler_without_workers_keeps_what_was_computed(no_workers, tmp_pat
 def test_analyze_and_tune_on_a_scheduler_without_workers_end_with_one_line(no_workers,
                                                                           capsys):
     files = [str(RECORDINGS / "tmd.h5"), str(RECORDINGS / "free.h5")]
-    assert main(["analyze", *files, "--jobs", "2", "--scheduler", no_workers, *TIMEOUT]) == 1
+    assert main(["analyze", *files, "--workers", "2", "--scheduler", no_workers, *TIMEOUT]) == 1
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "has had no worker for 0.3 s" in lines[0], lines
     assert "after 0 of 2 recordings" in lines[0]

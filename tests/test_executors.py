@@ -46,7 +46,7 @@ def test_local_workers_are_bounded_by_cores_and_memory(cores, available_kb, most
                                                        monkeypatch, tmp_path, capsys):
     _machine(monkeypatch, tmp_path, cores, available_kb)
     assert local_worker_limit().count == most
-    for command, flag in (("sweep", "--workers"), ("tune", "--workers"), ("analyze", "--jobs")):
+    for command, flag in (("sweep", "--workers"), ("tune", "--workers"), ("analyze", "--workers")):
         args = {"sweep": ["tmd", "--grid", "k_a=5:6:3"], "tune": ["tmd", "--vary", "k_a"],
                 "analyze": [str(tmp_path)]}[command]
         assert main([command, *args, flag, str(most + 1)]) == 2

@@ -47,7 +47,7 @@ def test_validate_gives_every_file_its_expected_verdict_line():
 
 def test_analyze_gives_every_recording_a_row():
     files = corpus()
-    done = subprocess.run([*CLI, "analyze", str(RECORDINGS), "--json", "--jobs", "2"],
+    done = subprocess.run([*CLI, "analyze", str(RECORDINGS), "--json", "--workers", "2"],
                           capture_output=True, text=True,
                           timeout=30 + SECONDS_PER_FILE * len(files), check=False)
     assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr

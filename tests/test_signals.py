@@ -78,6 +78,6 @@ def test_a_sweep_interrupted_while_its_pool_starts_saves_and_says_so(tmp_path):
 def test_analyze_interrupted_while_its_pool_starts_ends_in_one_line(tmp_path):
     for k in range(3):
         shutil.copy(ROOT / "fixtures" / "recordings" / "tmd.h5", tmp_path / f"run{k}.h5")
-    code, lines = interrupted_at("workers forked", ["analyze", str(tmp_path), "--jobs", "2"])
+    code, lines = interrupted_at("workers forked", ["analyze", str(tmp_path), "--workers", "2"])
     assert code == 130 and len(lines) == 1, lines
     assert lines[0].startswith("cdpr-bench analyze: interrupted (SIGINT) after ")

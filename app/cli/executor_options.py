@@ -16,9 +16,8 @@ from app.executors import (
 )
 
 
-def add_executor_options(parser: argparse.ArgumentParser, workers_flag: str = "--workers"
-                         ) -> None:
-    parser.add_argument(workers_flag, type=int, default=None, metavar="N", dest="workers",
+def add_executor_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--workers", type=int, default=None, metavar="N", dest="workers",
                         help="local worker processes (default: one per core; at most 4 a "
                              "core and as many as the available memory holds, about 90 MB "
                              "each); with --dask, the local cluster's workers")
@@ -27,14 +26,13 @@ def add_executor_options(parser: argparse.ArgumentParser, workers_flag: str = "-
                        help="run on the Dask cluster whose scheduler is at ADDRESS "
                             "(e.g. tcp://10.0.0.5:8786; needs the 'dask' extra)")
     where.add_argument("--dask", action="store_true",
-                       help=f"start a local Dask cluster of {workers_flag} processes for this "
+                       help="start a local Dask cluster of --workers processes for this "
                             "command")
     parser.add_argument("--scheduler-timeout", type=float, default=DEFAULT_SCHEDULER_TIMEOUT_S,
                         metavar="S",
                         help="with --scheduler or --dask: how long the scheduler may take to "
                              "answer, and its cluster be without any worker, before the "
                              f"command gives up (default {DEFAULT_SCHEDULER_TIMEOUT_S:g} s)")
-    parser.set_defaults(workers_flag=workers_flag)
 
 
 def executor_choice(args: argparse.Namespace, *, most: int | None = None) -> ExecutorChoice:
@@ -47,9 +45,9 @@ def executor_choice(args: argparse.Namespace, *, most: int | None = None) -> Exe
     if args.workers is None:
         workers = min(usable_cores(), limit.count)
     elif not 1 <= args.workers <= MAX_WORKERS:
-        raise UsageError(f"{args.workers_flag} {args.workers}: must be from 1 to {MAX_WORKERS}")
+        raise UsageError(f"--workers {args.workers}: must be from 1 to {MAX_WORKERS}")
     elif args.scheduler is None and args.workers > limit.count:
-        raise UsageError(f"{args.workers_flag} {args.workers}: this machine runs at most "
+        raise UsageError(f"--workers {args.workers}: this machine runs at most "
                          f"{limit.count} local workers ({limit.reason})")
     else:
         workers = args.workers

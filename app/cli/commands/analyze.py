@@ -39,7 +39,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="write the table into a new CSV file (never overwritten)")
     p.add_argument("--plots", type=output_path, default=None, metavar="DIR",
                    help="write one envelope/backbone figure per run into DIR (new or empty)")
-    add_executor_options(p, "--jobs")
+    add_executor_options(p)
     p.add_argument("--progress", action="store_true",
                    help="show the progress line even when stderr is not a terminal")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
