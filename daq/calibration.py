@@ -23,8 +23,8 @@ writes them into the bench configuration.
     history_entries(result) -> list[HistoryEntry]
         What ``save`` adds to the history for a result (pure).
     check_writable(bench_path) -> None
-        ConfigurationError when a save into ``bench_path`` could not be written (checked
-        before measuring).
+        ConfigurationError when a save into ``bench_path`` could not be written: its folder,
+        or a calibration section a save cannot edit in place (checked before measuring).
     save(bench_path, result, *, now=None) -> SavedCalibration
         Write a Tare/Laser/Shunt result into the bench file's [calibration] section: the current
         values replaced, the act appended to its history, the previous file kept as a backup.
@@ -52,7 +52,6 @@ Bench files are read by ``daq.config_file.read_config_text``, as the channel map
 from __future__ import annotations
 
 import datetime as dt
-import json
 import math
 import os
 from collections.abc import Iterator, Mapping, Sequence
@@ -63,6 +62,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from daq.calibration_text import HISTORY, layout_problem, with_current, with_rows
 from daq.channels import (
     KNOWN_CHANNELS,
     ChannelKind,
@@ -579,8 +579,9 @@ def _history_rows(calibration: Mapping[str, object], path: Path) -> list[dict[st
 
 def check_writable(bench_path: Path) -> None:
     """ConfigurationError when a save could not write ``bench_path``: its folder must take the
-    new file, the backup and the lock beside it (checked before measuring, so that nothing
-    measured is lost to a folder that refuses it)."""
+    new file, the backup and the lock beside it, and its calibration section must be laid out
+    so that a save can edit it in place (checked before measuring, so that nothing measured is
+    lost to a file that refuses it)."""
     path = Path(bench_path)
     folder = path.parent
     probe = folder / f".{path.name}.{os.getpid()}.probe"
@@ -594,6 +595,43 @@ def check_writable(bench_path: Path) -> None:
         raise ConfigurationError(f"{path}: the folder {folder} is not writable ({err.strerror}):"
                                  " a calibration could not be saved into it; nothing measured"
                                  ) from None
+    _check_editable(path, _read(path))
+
+
+_PLACEHOLDER_DATE = "2000-01-01T00:00:00Z"
+
+
+def _check_editable(path: Path, bench: _BenchText) -> None:
+    """ConfigurationError, before measuring, when a save could not edit the calibration
+    section in place (a table defined by dotted keys or inline under ``[calibration]``, a
+    history written inline): each table a save may update is set, a history entry added, in
+    memory, and the result must read back as meant."""
+    if bench.tail is None:
+        return
+    nl = bench.newline
+    for channel in KNOWN_CHANNELS:
+        values = {"method": _METHODS_OF[kind_of(channel)][0], "date": _PLACEHOLDER_DATE}
+        if not _reads_back(with_current(bench.tail, channel, values, nl), bench, path,
+                           {channel: values}, []):
+            raise ConfigurationError(f"{path}: {layout_problem(bench.tail, channel)}")
+    row = {"channel": "z1", "method": "laser two-point", "date": _PLACEHOLDER_DATE}
+    if not _reads_back(with_rows(bench.tail, [row], nl), bench, path, {}, [row]):
+        raise ConfigurationError(f"{path}: {layout_problem(bench.tail, HISTORY[1])}")
+
+
+def _reads_back(tail: str, before: _BenchText, path: Path,
+                current: Mapping[str, Mapping[str, object]],
+                rows: Sequence[Mapping[str, object]]) -> bool:
+    """Whether ``tail``, the text below the calibration line after an edit, holds the old
+    section with ``current`` set and ``rows`` appended."""
+    try:
+        calibration = parse_toml(tail, path).get("calibration", {})
+    except ConfigFileError:
+        return False
+    expected = {k: v for k, v in before.calibration.items() if k != HISTORY[1]}
+    expected.update(current)
+    got = {k: v for k, v in calibration.items() if k != HISTORY[1]}
+    return got == expected and calibration.get(HISTORY[1], []) == [*before.rows, *rows]
 
 
 def load_bench(bench_path: Path) -> ChannelMap:
@@ -614,56 +652,6 @@ def history(bench_path: Path) -> tuple[HistoryEntry, ...]:
     return tuple(found)
 
 
-def _toml_value(value: object) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ValueError(f"cannot store the non-finite value {value!r}")
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, dt.date | dt.datetime):
-        return json.dumps(value.isoformat())
-    if isinstance(value, Mapping):
-        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
-    raise TypeError(f"cannot store {type(value).__name__} in the bench file")
-
-
-def _table_lines(header: str, values: Mapping[str, object]) -> list[str]:
-    return [header, *(f"{k} = {_toml_value(v)}" for k, v in values.items())]
-
-
-def _with_current(tail: str, channel: str, values: Mapping[str, object], nl: str) -> str:
-    """``tail`` (the text below the calibration line) with ``[calibration.<channel>]`` holding
-    ``values``: its key lines replaced where it is (its comments and blank lines kept), or a
-    new table before the history."""
-    lines = tail.split(nl)
-    header = f"[calibration.{channel}]"
-    new = _table_lines(header, values)
-    found = [k for k, line in enumerate(lines) if line.strip() == header]
-    if found:
-        start = found[0]
-        end = next((k for k in range(start + 1, len(lines)) if lines[k].lstrip().startswith("[")),
-                   len(lines))
-        kept = [line for line in lines[start + 1:end]
-                if not line.strip() or line.lstrip().startswith("#")]
-        return nl.join([*lines[:start], *new, *kept, *lines[end:]])
-    first_row = next((k for k, line in enumerate(lines)
-                      if line.strip() == "[[calibration.history]]"), None)
-    if first_row is None:
-        return _appended(tail, new, nl)
-    return nl.join([*lines[:first_row], *new, "", *lines[first_row:]])
-
-
-def _appended(text: str, lines: Sequence[str], nl: str) -> str:
-    """``text`` and then ``lines``, a blank line between."""
-    body = text if text.endswith(nl) or not text else text + nl
-    return body + nl + nl.join(lines) + nl
-
-
 def _new_text(bench: _BenchText, current: Mapping[str, Mapping[str, object]],
               rows: Sequence[Mapping[str, object]]) -> str:
     """The bench file with ``current`` tables set and ``rows`` added to the history: every other
@@ -677,10 +665,8 @@ def _new_text(bench: _BenchText, current: Mapping[str, Mapping[str, object]],
         tail = bench.tail
         start = bench.head + MARKER
     for channel, values in current.items():
-        tail = _with_current(tail, channel, values, nl)
-    for row in rows:
-        tail = _appended(tail, _table_lines("[[calibration.history]]", row), nl)
-    return start + tail
+        tail = with_current(tail, channel, values, nl)
+    return start + with_rows(tail, rows, nl)
 
 
 def save(bench_path: Path, result: CalibrationResult, *,
@@ -716,8 +702,11 @@ def save(bench_path: Path, result: CalibrationResult, *,
             handle.flush()
             os.fsync(handle.fileno())
         try:
-            _check_written(temporary, bench, current, rows)
-            load_channel_map(temporary)
+            try:
+                _check_written(temporary, bench, current, rows)
+                load_channel_map(temporary)
+            except (ConfigurationError, ConfigFileError) as err:  # named after the bench file
+                raise ConfigurationError(str(err).replace(str(temporary), str(path))) from None
             backup = _write_backup(path, bench.text, now)
             os.replace(temporary, path)
         finally:

@@ -155,6 +155,7 @@ class CalibrationPanel(QtWidgets.QGroupBox):
         if self._bench_path is not None:
             try:
                 calibration.load_bench(self._bench_path)
+                calibration.check_writable(self._bench_path)
             except (DaqError, ValueError, OSError) as err:
                 self._message(f"{what}: not measured: {err}", error=True)
                 return
