@@ -583,6 +583,7 @@ def check_writable(bench_path: Path) -> None:
     so that a save can edit it in place (checked before measuring, so that nothing measured is
     lost to a file that refuses it)."""
     path = Path(bench_path)
+    _check_editable(path, _read(path))
     folder = path.parent
     probe = folder / f".{path.name}.{os.getpid()}.probe"
     try:
@@ -595,7 +596,6 @@ def check_writable(bench_path: Path) -> None:
         raise ConfigurationError(f"{path}: the folder {folder} is not writable ({err.strerror}):"
                                  " a calibration could not be saved into it; nothing measured"
                                  ) from None
-    _check_editable(path, _read(path))
 
 
 _PLACEHOLDER_DATE = "2000-01-01T00:00:00Z"

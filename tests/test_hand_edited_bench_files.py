@@ -6,6 +6,7 @@ the entries it adds."""
 
 import json
 import shutil
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -19,7 +20,9 @@ from daq.testing.ni_server.grpc_server import SimulatedDaqmxServer
 
 FOLDER = Path(__file__).resolve().parent.parent / "fixtures" / "bench_files"
 EXPECTED = json.loads((FOLDER / "expected.json").read_text())
-DAMAGED = sorted(name for name, words in EXPECTED.items() if words is not None)
+DAMAGED = sorted(name for name, words in EXPECTED.items() if isinstance(words, str))
+UNSAVABLE = sorted(name for name, words in EXPECTED.items() if isinstance(words, dict))
+"""Layouts ``status`` reads but a save cannot edit in place: ``tare`` refuses them."""
 GOOD = sorted(name for name, words in EXPECTED.items() if words is None)
 ZEROS = {"tension_1": 0.041, "tension_2": -0.022, "tension_3": 0.0274, "tension_4": -0.0109}
 """The server's zero balances: within 1 % of the rated output of the corpus's tare (0.051,
@@ -41,7 +44,7 @@ def command(argv: list[str], capsys) -> tuple[int, str, str]:
 
 def test_the_corpus_is_as_its_generator_made_it():
     assert {p.name for p in FOLDER.iterdir()} - {"expected.json"} == set(EXPECTED)
-    assert len(DAMAGED) >= 47 and len(GOOD) >= 8
+    assert len(DAMAGED) >= 47 and len(GOOD) >= 10 and len(UNSAVABLE) >= 4
 
 
 @pytest.fixture
@@ -77,6 +80,30 @@ def test_a_good_bench_file_gives_its_status(tmp_path, capsys, no_measuring, name
     assert len(history) == (0 if name in ("good_marker_only.toml", "good_no_section.toml")
                             else 5)
     assert path.read_bytes() == (FOLDER / name).read_bytes()
+
+
+@pytest.mark.parametrize("name", UNSAVABLE)
+def test_a_layout_a_save_cannot_edit_is_read_and_refused_before_measuring(
+        tmp_path, capsys, no_measuring, name):
+    path = copied(tmp_path, name)
+    code, out, err = command(["calibrate", "status", "--bench", str(path)], capsys)
+    assert code == 0, err
+    for what in (["tare", "--yes"], ["shunt", "--yes"], ["laser", "z1", "--positions-mm", "-50", "50"]):
+        code, out, err = command(["calibrate", *what, "--bench", str(path)], capsys)
+        assert code == 2, err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+        assert f"{path}: " in err and EXPECTED[name]["tare"] in err, err
+        assert ".new" not in err and out == ""
+    assert path.read_bytes() == (FOLDER / name).read_bytes()
+    assert [p.name for p in tmp_path.iterdir()] == [name]  # no backup, no temporary file
+
+
+def _header(line: bytes) -> dict | None:
+    """What a table header line declares, as TOML reads it (None: not a header)."""
+    try:
+        return tomllib.loads(line.decode()) if line.lstrip().startswith(b"[") else None
+    except tomllib.TOMLDecodeError:
+        return None
 
 
 def _subsequence(short: list[str], long: list[str]) -> bool:
@@ -117,12 +144,13 @@ def test_a_tare_keeps_every_byte_it_does_not_update(tmp_path, capsys, server, na
     if sep:
         assert after.startswith(head + marker)
         # below the line, only the updated tables' key lines changed: every other line kept
-        updated = {f"[calibration.{c}]".encode() for c in ZEROS}
+        updated = [{"calibration": {c: {}}} for c in ZEROS]
         kept, inside = [], False
         for line in lines_before[head.count(newline):]:
-            if line.startswith(b"["):
-                inside = line in updated
-            if not inside or not line.strip() or line.startswith((b"#", b"[")):
+            declared = _header(line)
+            if declared is not None:
+                inside = declared in updated
+            if not inside or not line.strip() or line.lstrip().startswith((b"#", b"[")):
                 kept.append(line)
         assert _subsequence(kept, lines_after)
     else:
