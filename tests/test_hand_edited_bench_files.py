@@ -14,7 +14,9 @@ import pytest
 import app.cli.main as cli
 from analysis import Model
 from daq import calibration
+from daq.calibration_text import with_current
 from daq.channels import load_channel_map
+from daq.errors import ConfigurationError
 from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
 from daq.testing.ni_server.grpc_server import SimulatedDaqmxServer
 
@@ -88,7 +90,8 @@ def test_a_layout_a_save_cannot_edit_is_read_and_refused_before_measuring(
     path = copied(tmp_path, name)
     code, out, err = command(["calibrate", "status", "--bench", str(path)], capsys)
     assert code == 0, err
-    for what in (["tare", "--yes"], ["shunt", "--yes"], ["laser", "z1", "--positions-mm", "-50", "50"]):
+    for what in (["tare", "--yes"], ["shunt", "--yes"],
+                 ["laser", "z1", "--positions-mm", "-50", "50"]):
         code, out, err = command(["calibrate", *what, "--bench", str(path)], capsys)
         assert code == 2, err
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
@@ -160,3 +163,41 @@ def test_a_tare_keeps_every_byte_it_does_not_update(tmp_path, capsys, server, na
     assert len(rows) == len(calibration.history(FOLDER / name)) + 4
     cells = load_channel_map(path)
     assert {c: cells[c].bridge.zero_mv_per_v for c in ZEROS} == pytest.approx(ZEROS)
+
+
+def _tare_result() -> calibration.TareResult:
+    zeros = tuple(calibration.ZeroChange(
+        name, zero, 0.0, calibration.Reading(name, zero, 1e-4, 1000, "mV/V"), 15.0)
+        for name, zero in ZEROS.items())
+    return calibration.TareResult("2026-12-17T09:30:00Z", zeros)
+
+
+@pytest.mark.parametrize("name", UNSAVABLE)
+def test_a_save_that_cannot_edit_the_file_names_the_bench_file_not_its_temporary(tmp_path,
+                                                                                 name):
+    path = copied(tmp_path, name)
+    with pytest.raises(ConfigurationError) as refused:
+        calibration.save(path, _tare_result())
+    assert str(refused.value).startswith(f"{path}: ") and ".new" not in str(refused.value)
+    assert path.read_bytes() == (FOLDER / name).read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([name, f".{name}.lock"])
+
+
+def test_a_tare_whose_save_fails_after_measuring_prints_the_values_not_written(
+        tmp_path, capsys, server, monkeypatch):
+    """The file edited into a layout a save cannot update between the check and the save."""
+    path = copied(tmp_path, "layout_inline_table.toml")
+    monkeypatch.setattr(calibration, "check_writable", lambda bench_path: None)
+    code, out, err = command(["calibrate", "tare", "--bench", str(path), "--ni-grpc",
+                              server.address, "--yes", "--seconds", "0.2"], capsys)
+    assert code == 1, err
+    assert f"NOT written to {path}" in out and "tension_1  +0.041" in out
+    assert f"cannot update {path}: {path}: " in err and ".new" not in err, err
+    assert path.read_bytes() == (FOLDER / "layout_inline_table.toml").read_bytes()
+
+
+def test_a_new_table_goes_before_the_history_however_its_first_header_is_spelled():
+    tail = '\n[calibration.z1]\nmethod = "x"\n\n[[ calibration . history ]] # first\nchannel = "z1"\n'
+    assert with_current(tail, "z2", {"method": "laser two-point"}, "\n") == (
+        '\n[calibration.z1]\nmethod = "x"\n\n[calibration.z2]\nmethod = "laser two-point"\n\n'
+        '[[ calibration . history ]] # first\nchannel = "z1"\n')
