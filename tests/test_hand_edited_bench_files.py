@@ -197,7 +197,8 @@ def test_a_tare_whose_save_fails_after_measuring_prints_the_values_not_written(
 
 
 def test_a_new_table_goes_before_the_history_however_its_first_header_is_spelled():
-    tail = '\n[calibration.z1]\nmethod = "x"\n\n[[ calibration . history ]] # first\nchannel = "z1"\n'
+    tail = ('\n[calibration.z1]\nmethod = "x"\n\n[[ calibration . history ]] # first\n'
+            'channel = "z1"\n')
     assert with_current(tail, "z2", {"method": "laser two-point"}, "\n") == (
         '\n[calibration.z1]\nmethod = "x"\n\n[calibration.z2]\nmethod = "laser two-point"\n\n'
         '[[ calibration . history ]] # first\nchannel = "z1"\n')
