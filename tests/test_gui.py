@@ -317,6 +317,12 @@ def test_a_bench_file_damaged_while_the_window_is_open_is_not_measured_into(
         click(qtbot, window.calibration_panel.tare_button)
         assert "tare: not measured" in messages(window) and "history" in messages(window)
         assert not window.calibration_panel.busy and bench_file.read_bytes() == damaged
+        # a layout the file reads in but a save cannot edit in place: refused as well
+        inline = (ROOT / "fixtures" / "bench_files" / "layout_inline_table.toml").read_bytes()
+        bench_file.write_bytes(inline)
+        click(qtbot, window.calibration_panel.tare_button)
+        assert "defines tension_1 as an inline table" in messages(window)
+        assert not window.calibration_panel.busy and bench_file.read_bytes() == inline
         window.shutdown()
 
 
