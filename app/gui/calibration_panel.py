@@ -149,8 +149,8 @@ class CalibrationPanel(QtWidgets.QGroupBox):
 
     def _measure(self, what: str, measure, then, *, doing: str = "measuring") -> None:
         """Pause the monitor, run ``measure(source)`` in the pool, then ``then(result)`` in
-        ``poll``; nothing measured when the bench file does not read whole (one a save could
-        not update)."""
+        ``poll``; nothing measured when the bench file does not read whole or could not be
+        saved into (its folder, or a layout a save could not update)."""
         assert self._choice is not None
         if self._bench_path is not None:
             try:
