@@ -33,7 +33,8 @@ writes them into the bench configuration.
     history(bench_path) -> tuple[HistoryEntry, ...]
         Every calibration recorded in a bench file, oldest first.
 
-How current each channel's calibration is: ``daq.calibration_age``.
+How current each channel's calibration is: ``daq.calibration_age``; the text edits a save makes
+below the calibration line: ``daq.calibration_text``.
 
 Results: ``TareResult(date, zeros: (ZeroChange(channel, zero_mv_per_v, previous_mv_per_v,
 reading, shift_per_mv_per_v; .shift_n),...))``, ``LaserCalibration(date, channel, points,
