@@ -6,6 +6,7 @@ the entries it adds."""
 
 import json
 import shutil
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -13,13 +14,17 @@ import pytest
 import app.cli.main as cli
 from analysis import Model
 from daq import calibration
+from daq.calibration_text import with_current
 from daq.channels import load_channel_map
+from daq.errors import ConfigurationError
 from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
 from daq.testing.ni_server.grpc_server import SimulatedDaqmxServer
 
 FOLDER = Path(__file__).resolve().parent.parent / "fixtures" / "bench_files"
 EXPECTED = json.loads((FOLDER / "expected.json").read_text())
-DAMAGED = sorted(name for name, words in EXPECTED.items() if words is not None)
+DAMAGED = sorted(name for name, words in EXPECTED.items() if isinstance(words, str))
+UNSAVABLE = sorted(name for name, words in EXPECTED.items() if isinstance(words, dict))
+"""Layouts ``status`` reads but a save cannot edit in place: ``tare`` refuses them."""
 GOOD = sorted(name for name, words in EXPECTED.items() if words is None)
 ZEROS = {"tension_1": 0.041, "tension_2": -0.022, "tension_3": 0.0274, "tension_4": -0.0109}
 """The server's zero balances: within 1 % of the rated output of the corpus's tare (0.051,
@@ -41,7 +46,7 @@ def command(argv: list[str], capsys) -> tuple[int, str, str]:
 
 def test_the_corpus_is_as_its_generator_made_it():
     assert {p.name for p in FOLDER.iterdir()} - {"expected.json"} == set(EXPECTED)
-    assert len(DAMAGED) >= 47 and len(GOOD) >= 8
+    assert len(DAMAGED) >= 47 and len(GOOD) >= 10 and len(UNSAVABLE) >= 4
 
 
 @pytest.fixture
@@ -77,6 +82,31 @@ def test_a_good_bench_file_gives_its_status(tmp_path, capsys, no_measuring, name
     assert len(history) == (0 if name in ("good_marker_only.toml", "good_no_section.toml")
                             else 5)
     assert path.read_bytes() == (FOLDER / name).read_bytes()
+
+
+@pytest.mark.parametrize("name", UNSAVABLE)
+def test_a_layout_a_save_cannot_edit_is_read_and_refused_before_measuring(
+        tmp_path, capsys, no_measuring, name):
+    path = copied(tmp_path, name)
+    code, out, err = command(["calibrate", "status", "--bench", str(path)], capsys)
+    assert code == 0, err
+    for what in (["tare", "--yes"], ["shunt", "--yes"],
+                 ["laser", "z1", "--positions-mm", "-50", "50"]):
+        code, out, err = command(["calibrate", *what, "--bench", str(path)], capsys)
+        assert code == 2, err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+        assert f"{path}: " in err and EXPECTED[name]["tare"] in err, err
+        assert ".new" not in err and out == ""
+    assert path.read_bytes() == (FOLDER / name).read_bytes()
+    assert [p.name for p in tmp_path.iterdir()] == [name]  # no backup, no temporary file
+
+
+def _header(line: bytes) -> dict | None:
+    """What a table header line declares, as TOML reads it (None: not a header)."""
+    try:
+        return tomllib.loads(line.decode()) if line.lstrip().startswith(b"[") else None
+    except tomllib.TOMLDecodeError:
+        return None
 
 
 def _subsequence(short: list[str], long: list[str]) -> bool:
@@ -117,12 +147,13 @@ def test_a_tare_keeps_every_byte_it_does_not_update(tmp_path, capsys, server, na
     if sep:
         assert after.startswith(head + marker)
         # below the line, only the updated tables' key lines changed: every other line kept
-        updated = {f"[calibration.{c}]".encode() for c in ZEROS}
+        updated = [{"calibration": {c: {}}} for c in ZEROS]
         kept, inside = [], False
         for line in lines_before[head.count(newline):]:
-            if line.startswith(b"["):
-                inside = line in updated
-            if not inside or not line.strip() or line.startswith((b"#", b"[")):
+            declared = _header(line)
+            if declared is not None:
+                inside = declared in updated
+            if not inside or not line.strip() or line.lstrip().startswith((b"#", b"[")):
                 kept.append(line)
         assert _subsequence(kept, lines_after)
     else:
@@ -132,3 +163,42 @@ def test_a_tare_keeps_every_byte_it_does_not_update(tmp_path, capsys, server, na
     assert len(rows) == len(calibration.history(FOLDER / name)) + 4
     cells = load_channel_map(path)
     assert {c: cells[c].bridge.zero_mv_per_v for c in ZEROS} == pytest.approx(ZEROS)
+
+
+def _tare_result() -> calibration.TareResult:
+    zeros = tuple(calibration.ZeroChange(
+        name, zero, 0.0, calibration.Reading(name, zero, 1e-4, 1000, "mV/V"), 15.0)
+        for name, zero in ZEROS.items())
+    return calibration.TareResult("2026-12-17T09:30:00Z", zeros)
+
+
+@pytest.mark.parametrize("name", UNSAVABLE)
+def test_a_save_that_cannot_edit_the_file_names_the_bench_file_not_its_temporary(tmp_path,
+                                                                                 name):
+    path = copied(tmp_path, name)
+    with pytest.raises(ConfigurationError) as refused:
+        calibration.save(path, _tare_result())
+    assert str(refused.value).startswith(f"{path}: ") and ".new" not in str(refused.value)
+    assert path.read_bytes() == (FOLDER / name).read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([name, f".{name}.lock"])
+
+
+def test_a_tare_whose_save_fails_after_measuring_prints_the_values_not_written(
+        tmp_path, capsys, server, monkeypatch):
+    """The file edited into a layout a save cannot update between the check and the save."""
+    path = copied(tmp_path, "layout_inline_table.toml")
+    monkeypatch.setattr(calibration, "check_writable", lambda bench_path: None)
+    code, out, err = command(["calibrate", "tare", "--bench", str(path), "--ni-grpc",
+                              server.address, "--yes", "--seconds", "0.2"], capsys)
+    assert code == 1, err
+    assert f"NOT written to {path}" in out and "tension_1  +0.041" in out
+    assert f"cannot update {path}: {path}: " in err and ".new" not in err, err
+    assert path.read_bytes() == (FOLDER / "layout_inline_table.toml").read_bytes()
+
+
+def test_a_new_table_goes_before_the_history_however_its_first_header_is_spelled():
+    tail = ('\n[calibration.z1]\nmethod = "x"\n\n[[ calibration . history ]] # first\n'
+            'channel = "z1"\n')
+    assert with_current(tail, "z2", {"method": "laser two-point"}, "\n") == (
+        '\n[calibration.z1]\nmethod = "x"\n\n[calibration.z2]\nmethod = "laser two-point"\n\n'
+        '[[ calibration . history ]] # first\nchannel = "z1"\n')
