@@ -50,13 +50,14 @@ class CatalogueWriter:
 
     def add_run(self, folder: Path) -> None:
         """Index a run folder whose summary.json and report.md are written."""
-        from app.catalogue.index import run_row
+        from app.catalogue.index import SUMMARY, SummaryError, run_row
         from app.catalogue.store import Catalogue
 
         def add() -> None:
-            row = run_row(folder)
-            if row is None:
-                raise ValueError(f"{folder}: no readable summary.json")
+            try:
+                row = run_row(folder)
+            except SummaryError as err:
+                raise ValueError(f"{Path(folder) / SUMMARY}: {err}") from None
             with Catalogue.open(self.path) as catalogue:
                 catalogue.put_run(row)
 

@@ -34,15 +34,68 @@ class Unindexed:
     verdict: str
 
 
-def run_verdicts(folder: Path) -> dict[str, str]:
-    """File name -> the repetition's verdict, from the run's summary.json (empty without)."""
+class SummaryError(ValueError):
+    """A run's summary.json that does not read as one: the reason, one line."""
+
+
+def read_summary(folder: Path) -> dict:
+    """The run's summary.json as a JSON object; SummaryError saying why it is not one (cannot
+    be read, not UTF-8, a byte-order mark, not JSON, nested too deep, not an object)."""
+    path = folder / SUMMARY
     try:
-        summary = json.loads((folder / SUMMARY).read_text(encoding="utf-8"))
-        return {Path(str(a["path"])).name: str(a["verdict"])
-                for p in summary["protocols"] for r in p["repetitions"]
-                for a in r.get("attempts", [r]) if a.get("path")}
-    except (OSError, ValueError, KeyError, TypeError):
+        data = path.read_bytes()
+    except OSError as err:
+        raise SummaryError(f"cannot be read ({err.strerror or type(err).__name__})") from None
+    if data.startswith(b"\xef\xbb\xbf"):
+        raise SummaryError("begins with a byte-order mark; save it as UTF-8 without one")
+    try:
+        summary = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise SummaryError(f"is not UTF-8 (byte {err.start}); save it as UTF-8") from None
+    except RecursionError:
+        raise SummaryError("is nested too deep to read") from None
+    except ValueError as err:
+        raise SummaryError(f"is not JSON ({str(err).splitlines()[0]})") from None
+    if not isinstance(summary, dict):
+        raise SummaryError("is not a JSON object")
+    return summary
+
+
+def _objects(value: object) -> list[dict]:
+    """The JSON objects in ``value`` when it is a list (none otherwise)."""
+    return [v for v in value if isinstance(v, dict)] if isinstance(value, list) else []
+
+
+def _run_summary(folder: Path) -> dict:
+    """The run's summary.json when it reads as a run's (a status, whether all passed, a list
+    of protocols); SummaryError saying why not."""
+    summary = read_summary(folder)
+    for key in ("status", "all_passed", "protocols"):
+        if key not in summary:
+            raise SummaryError(f"has no '{key}'")
+    if not isinstance(summary["protocols"], list) or not all(
+            isinstance(p, dict) for p in summary["protocols"]):
+        raise SummaryError("'protocols' is not a list of objects")
+    if not isinstance(summary["all_passed"], bool):
+        raise SummaryError("'all_passed' is not true or false")
+    return summary
+
+
+def run_verdicts(folder: Path) -> dict[str, str]:
+    """File name -> the repetition's verdict, from the run's summary.json (empty without, or
+    when it does not read as a run's; an entry that is not an object is passed over)."""
+    try:
+        summary = _run_summary(folder)
+    except SummaryError:
         return {}
+    verdicts = {}
+    for protocol in summary["protocols"]:
+        for repetition in _objects(protocol.get("repetitions")):
+            for attempt in _objects(repetition.get("attempts", [repetition])):
+                path, verdict = attempt.get("path"), attempt.get("verdict")
+                if isinstance(path, str) and path and isinstance(verdict, str):
+                    verdicts[Path(path).name] = verdict
+    return verdicts
 
 
 def recording_row(path: Path, verdict: str | None = None) -> RecordingRow | Unindexed:
@@ -112,25 +165,28 @@ def _utc(text: str) -> str:
         return text
     if moment.tzinfo is None:
         moment = moment.replace(tzinfo=dt.UTC)
-    return moment.astimezone(dt.UTC).isoformat(timespec="milliseconds")
-
-
-def run_row(folder: Path) -> RunRow | None:
-    """The row of a run folder from its summary.json; None when it has none that reads."""
-    folder = Path(folder).absolute()
     try:
-        summary = json.loads((folder / SUMMARY).read_text(encoding="utf-8"))
+        return moment.astimezone(dt.UTC).isoformat(timespec="milliseconds")
+    except OverflowError:  # within a day of year 1 or 9999: beyond UTC's calendar
+        return text
+
+
+def run_row(folder: Path) -> RunRow:
+    """The row of a run folder from its summary.json; SummaryError saying why it has none."""
+    folder = Path(folder).absolute()
+    summary = _run_summary(folder)
+    try:
         return RunRow(folder=str(folder), summary=str(folder / SUMMARY),
                       report=str(folder / REPORT) if (folder / REPORT).is_file() else "",
-                      status=str(summary["status"]), all_passed=bool(summary["all_passed"]),
-                      protocols=", ".join(str(p["name"]) for p in summary["protocols"]),
+                      status=str(summary["status"]), all_passed=summary["all_passed"],
+                      protocols=", ".join(str(p.get("name", "")) for p in summary["protocols"]),
                       operator=str(summary.get("operator", "")),
                       note=str(summary.get("note", "")),
                       started=_utc(str(summary.get("started", ""))),
                       finished=_utc(str(summary.get("finished", ""))),
                       software_version=str(summary.get("software_version", "")))
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
+    except ValueError as err:  # a number too long to write as text
+        raise SummaryError(str(err).splitlines()[0]) from None
 
 
 def _used(rec: Recording) -> dict[str, float]:

@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from app.catalogue.index import SUMMARY, Unindexed, recording_row, run_row
+from app.catalogue.index import SUMMARY, SummaryError, Unindexed, recording_row, run_row
 from app.catalogue.rows import RecordingRow
 from app.catalogue.store import Catalogue, CatalogueError, DamagedCatalogueError
 from app.executors import ExecutorChoice, open_executor
@@ -58,11 +58,13 @@ def _index(catalogue: Catalogue, files: list[Path], where: ExecutorChoice,
             if progress is not None:
                 progress(done, len(files), time.monotonic() - start)
     for folder in sorted({f.parent.absolute() for f in files}):
-        if (folder / SUMMARY).is_file():
-            row = run_row(folder)
-            if row is not None:
-                catalogue.put_run(row)
-                result.runs += 1
+        if (folder / SUMMARY).exists():
+            try:
+                catalogue.put_run(run_row(folder))
+            except SummaryError as err:  # its recordings are indexed, without a run verdict
+                result.unindexed.append(Unindexed(folder / SUMMARY, str(err)))
+                continue
+            result.runs += 1
     result.seconds = time.monotonic() - start
 
 
