@@ -12,7 +12,8 @@ import logging
 import math
 import re
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -165,23 +166,23 @@ def read_tdms(path: Path, mapping: Sequence[str], *, need_interval: bool = True
             raise UsageError(f"--map {text}: {name!r} is not one of {', '.join(CHANNEL_ORDER)}")
         if name in sources:
             raise UsageError(f"--map names {name} twice ({sources[name]} and {source})")
+        twice = next((other for other, known in sources.items() if known == source), None)
+        if twice is not None:
+            raise UsageError(f"--map {text}: {source} is mapped to {twice} already; map each "
+                             "channel to its own TDMS channel")
         sources[name] = source
     if "z1" not in sources:
         raise UsageError("--map must name z1")
-    tdms = _read_whole_tdms(path, TdmsFile)
-    channels, intervals = {}, {}
-    for name, source in sources.items():
-        group, _, channel = source.partition("/")
-        try:
-            tdms_channel = tdms[group][channel]
-            data = tdms_channel[:]
-        except KeyError:
-            raise UsageError(f"{path}: no TDMS channel {source!r}") from None
-        except Exception as err:  # a truncated or damaged segment
-            raise UsageError(f"{path}: TDMS channel {source!r} cannot be read: {err}") from None
-        channels[name] = _numbers(path, source, data)
-        if need_interval:
-            intervals[name] = _increment(path, source, tdms_channel.properties)
+    with _watched() as watched:
+        tdms = _read_whole_tdms(path, TdmsFile, watched)
+        channels, intervals = {}, {}
+        for name, source in sources.items():
+            tdms_channel = _channel(path, tdms, source)
+            channels[name] = _numbers(path, source, _samples(path, source, tdms_channel,
+                                                              watched))
+            _one_increment(path, source, watched.increments.get(tdms_channel.path, []))
+            if need_interval:
+                intervals[name] = _increment(path, source, tdms_channel.properties)
     sizes = {name: v.size for name, v in channels.items()}
     if len(set(sizes.values())) > 1:
         raise UsageError(f"{path}: the mapped TDMS channels differ in length: "
@@ -208,40 +209,109 @@ def _distinguished(a: float, b: float) -> tuple[str, str]:
     return first, second
 
 
-class _Complaints(logging.Handler):
-    """npTDMS's warnings on a damaged file (it logs them and reads what it can)."""
+class _Watch(logging.Handler):
+    """What npTDMS says while it reads: its warnings (it logs them and reads what it can), and
+    each object's ``wf_increment`` in every segment (its properties keep only the last)."""
 
     def __init__(self) -> None:
         super().__init__(logging.WARNING)
         self.messages: list[str] = []
+        self.increments: dict[str, list[object]] = {}
 
     def emit(self, record: logging.LogRecord) -> None:
         self.messages.append(record.getMessage())
 
 
-def _read_whole_tdms(path: Path, reader: type) -> object:
-    """The TDMS file at ``path``, refused when npTDMS fails, warns (a truncated segment: it
-    would read part of the data) or finds no channel at all (empty, or not TDMS)."""
-    complaints = _Complaints()
+@contextmanager
+def _watched() -> Iterator[_Watch]:
+    """A :class:`_Watch` on npTDMS while the block reads. The per-segment properties have no
+    public API: the reader's ``_update_object_properties`` (npTDMS 1.x) is wrapped."""
+    from nptdms.reader import TdmsReader
+
+    watch = _Watch()
     loggers = [logging.getLogger(name) for name in list(logging.root.manager.loggerDict)
                if name.split(".")[0] == "nptdms"]  # each of its modules prints to stderr
     handlers = [logger.handlers for logger in loggers]
+    update = TdmsReader._update_object_properties
+
+    def recorded(reader: object, segment_properties: dict | None, *args: object) -> object:
+        for object_path, properties in (segment_properties or {}).items():
+            watch.increments.setdefault(object_path, []).extend(
+                value for name, value in properties if name == "wf_increment")
+        return update(reader, segment_properties, *args)
+
     for logger in loggers:
-        logger.handlers = [complaints]
+        logger.handlers = [watch]
+    TdmsReader._update_object_properties = recorded
+    try:
+        yield watch
+    finally:
+        TdmsReader._update_object_properties = update
+        for logger, kept in zip(loggers, handlers, strict=True):
+            logger.handlers = kept
+
+
+def _read_whole_tdms(path: Path, reader: type, watch: _Watch) -> object:
+    """The TDMS file at ``path``, refused when npTDMS fails, warns (a truncated segment: it
+    would read part of the data) or finds no channel at all (empty, or not TDMS)."""
     try:
         tdms = reader.read(path)
     except Exception as err:  # npTDMS raises anything on a damaged file
-        raise UsageError(f"{path}: cannot be read as TDMS: {err}") from None
-    finally:
-        for logger, kept in zip(loggers, handlers, strict=True):
-            logger.handlers = kept
-    if complaints.messages:
-        raise UsageError(f"{path}: cannot be read as TDMS: {complaints.messages[0]} (a copy "
+        raise UsageError(f"{path}: cannot be read as TDMS: {_reason(err)}") from None
+    if watch.messages:
+        raise UsageError(f"{path}: cannot be read as TDMS: {watch.messages[0]} (a copy "
                          "cut short?)")
     if not any(group.channels() for group in tdms.groups()):
         raise UsageError(f"{path}: cannot be read as TDMS: it holds no channel (empty, or not "
                          "a TDMS file)")
     return tdms
+
+
+def _reason(err: BaseException) -> str:
+    """An exception's first line, or its type when it says nothing."""
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def _channel(path: Path, tdms: object, source: str) -> object:
+    """The TDMS channel ``GROUP/NAME``, or a refusal."""
+    group, _, channel = source.partition("/")
+    try:
+        return tdms[group][channel]
+    except KeyError:
+        raise UsageError(f"{path}: no TDMS channel {source!r}") from None
+
+
+def _samples(path: Path, source: str, channel: object, watch: _Watch) -> object:
+    """A channel's scaled samples, refused when its scaling is incomplete or one npTDMS does not
+    apply (it warns and gives the raw, unscaled values)."""
+    try:
+        data = channel[:]
+    except KeyError as err:  # a scaling property it needs is missing
+        raise UsageError(f"{path}: TDMS channel {source!r}: its scaling (NI_Scale[...] "
+                         f"properties) is incomplete or inconsistent (npTDMS: KeyError {err}): "
+                         "fix or remove it") from None
+    except Exception as err:  # a truncated or damaged segment
+        raise UsageError(f"{path}: TDMS channel {source!r} cannot be read: {_reason(err)}"
+                         ) from None
+    if watch.messages:
+        raise UsageError(f"{path}: TDMS channel {source!r}: {watch.messages[0]}; its values "
+                         "would be imported unscaled: scale them in the software that wrote "
+                         "the file")
+    return data
+
+
+def _one_increment(path: Path, source: str, increments: list[object]) -> None:
+    """Refuse a channel whose segments give different sample intervals (npTDMS would give the
+    last one for all its samples)."""
+    values = [v for v in increments if isinstance(v, (int, float, np.integer, np.floating))
+              and not isinstance(v, (bool, np.bool_))]
+    for value in values[1:]:
+        if not math.isclose(float(value), float(values[0]), rel_tol=FLOAT32_PRECISION):
+            first, second = _distinguished(float(values[0]), float(value))
+            raise UsageError(f"{path}: TDMS channel {source!r} changes its sample interval "
+                             f"between segments (every {first}, then every {second}): import "
+                             "each part on its own")
 
 
 def _numbers(path: Path, source: str, data: object) -> np.ndarray:
