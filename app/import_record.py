@@ -9,6 +9,7 @@ Refusals are UsageErrors naming the file and the likely cause.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,10 +74,13 @@ def import_record(source: Path, out: Path, model: Model, parameters: Parameters,
     if release_time is None:
         release = int(np.argmax(np.abs(channels["z1"])))  # first sample of the largest |z1|
     else:
-        release = round((release_time * time_scale - first) / dt)
-        if not 0 <= release < n - 1:
+        position = (release_time * time_scale - first) / dt
+        if not -0.5 <= position < n - 1.5:
+            digits = max(0, 1 - math.floor(math.log10(dt)))  # one more than the interval's
+            ends = (f"{round(t / time_scale, digits) + 0.0:g}" for t in (time[0], time[-1]))
             raise UsageError(f"--release-time {release_time:g}: outside the record "
-                             f"({time[0]:g} to {time[-1]:g} s)")
+                             f"({' to '.join(ends)} s)")
+        release = round(position)
     check_record(str(source), time, channels, release, model, parameters, bench)
     names = [c for c in CHANNEL_ORDER if c in channels]
     write_imported(out, source, model, parameters, 1.0 / dt, first, channels, names, release)

@@ -53,17 +53,20 @@ def read_csv(path: Path, *, need_time: bool = True) -> SourceRecord:
     left out when the rate is given (``need_time`` False)."""
     import pandas as pd
 
+    names = _header(path)
+    named = [i for i, name in enumerate(names) if name.strip()]
     try:
         with warnings.catch_warnings():  # more cells than names: pandas would drop the rest
             warnings.simplefilter("error", pd.errors.ParserWarning)
             # 'nan' in a cell is named as written; a trailing comma does not shift the columns
-            table = pd.read_csv(path, keep_default_na=False, index_col=False)
+            table = pd.read_csv(path, keep_default_na=False, index_col=False,
+                                usecols=named if len(named) < len(names) else None)
     except pd.errors.ParserWarning:
         raise UsageError(f"{path}: cannot be read as CSV: its rows hold more cells than the "
                          "header names columns") from None
     except (OSError, ValueError, pd.errors.ParserError) as err:
         raise UsageError(f"{path}: cannot be read as CSV: {str(err).splitlines()[0]}") from None
-    table = _without_empty_columns(path, table)
+    _refuse_unnamed_values(path, names)
     columns = [str(c) for c in table.columns]
     for column in columns:
         if column != "time_s" and column not in CSV_COLUMNS:
@@ -86,19 +89,47 @@ def read_csv(path: Path, *, need_time: bool = True) -> SourceRecord:
     return SourceRecord({CSV_COLUMNS[c]: v for c, v in values.items()}, time)
 
 
-def _without_empty_columns(path: Path, table: object) -> object:
-    """``table`` without the columns that have no name and no value (a comma at the end of
-    each line); a column without a name that holds values is refused."""
-    import pandas as pd
+def _header(path: Path) -> list[str]:
+    """The names in a CSV's first line, refused first when that line is not a header of
+    comma-separated names (a comment, Excel's ``sep=`` line, semicolons or tabs)."""
+    import csv
 
-    header = pd.read_csv(path, header=None, nrows=1, dtype=str, keep_default_na=False)
-    unnamed = [i for i, name in enumerate(header.iloc[0]) if not str(name).strip()]
-    for i in unnamed:
-        if (table.iloc[:, i].astype(str).str.strip() != "").any():
-            last = " (a trailing comma?)" if i == table.shape[1] - 1 else ""
-            raise UsageError(f"{path}: column {i + 1} has no name in the header but holds "
-                             f"values{last}: name it ({', '.join(CSV_COLUMNS)}) or remove it")
-    return table.drop(columns=table.columns[unnamed])
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as file:
+            names = next(csv.reader(file), [])
+    except (OSError, ValueError, csv.Error) as err:  # ValueError: not UTF-8
+        raise UsageError(f"{path}: cannot be read as CSV: {str(err).splitlines()[0]}") from None
+    line = ",".join(names)
+    if line.lstrip().startswith("#"):
+        raise UsageError(f"{path}: line 1 is a comment ({line[:40]!r}): the first line must be "
+                         "the header (time_s,z1_m,...); delete the lines above it")
+    if re.fullmatch(r"\s*sep=.?\s*", line, flags=re.IGNORECASE):
+        raise UsageError(f"{path}: line 1 is Excel's separator line ({line!r}): delete it, the "
+                         "header (time_s,z1_m,...) must come first")
+    for name in names:
+        if ";" in name or "\t" in name:
+            raise UsageError(f"{path}: {_unknown_column(name, names)}")
+    return names
+
+
+def _refuse_unnamed_values(path: Path, names: list[str]) -> None:
+    """Refuse a column without a name in the header that holds values (one without values, a
+    comma at the end of each line, is left out). One pass over the rows."""
+    import csv
+
+    unnamed = [i for i, name in enumerate(names) if not name.strip()]
+    if not unnamed:
+        return
+    with open(path, encoding="utf-8-sig", newline="") as file:
+        rows = csv.reader(file)
+        next(rows, None)
+        for row in rows:
+            for i in unnamed:
+                if i < len(row) and row[i].strip():
+                    last = " (a trailing comma?)" if i == len(names) - 1 else ""
+                    raise UsageError(f"{path}: column {i + 1} has no name in the header but "
+                                     f"holds values{last}: name it "
+                                     f"({', '.join(CSV_COLUMNS)}) or remove it")
 
 
 def _as_written(path: Path, column: str, cells: object, row: int) -> str:
@@ -130,6 +161,10 @@ def _unknown_column(column: str, columns: list[str]) -> str:
     return (f"unknown column {column!r} (allowed: time_s, {', '.join(CSV_COLUMNS)}){hint}")
 
 
+EXPONENT_LIMIT = 1000
+"""An exponent beyond any float's, to which a longer printed one is clipped."""
+
+
 def _printed_resolution(cells: np.ndarray) -> np.ndarray:
     """One unit of the last digit of each number as printed (``0.0033`` -> 1e-4, ``2e-3`` ->
     1e-3): a value printed in shortest form is never coarser than this. ``cells`` are the
@@ -143,9 +178,11 @@ def _printed_resolution(cells: np.ndarray) -> np.ndarray:
     exponent = np.zeros(text.size, dtype=int)
     scientific = mark >= 0
     if scientific.any():
-        exponent[scientific] = np.strings.slice(text[scientific], mark[scientific] + 1,
-                                                length[scientific]).astype(int)
-    return 10.0 ** (exponent - decimals).astype(float)
+        exponent[scientific] = np.clip(np.strings.slice(  # '1e-99999999999999999999'
+            text[scientific], mark[scientific] + 1, length[scientific]).astype(float),
+            -EXPONENT_LIMIT, EXPONENT_LIMIT)
+    with np.errstate(over="ignore", under="ignore"):
+        return 10.0 ** (exponent - decimals).astype(float)
 
 
 def read_tdms(path: Path, mapping: Sequence[str], *, need_interval: bool = True
@@ -365,11 +402,19 @@ def time_base(path: Path, record: SourceRecord, time_scale: float,
     digit (``%.4f`` of a 300 Hz clock), and the base may start anywhere (an epoch time)."""
     first = float(record.time[0]) * time_scale if record.time is not None else 0.0
     if rate_hz is not None:
-        return first, 1.0 / rate_hz
-    if record.interval is not None:
-        return 0.0, record.interval * time_scale
-    assert record.time is not None
-    return _fitted_base(path, record.time, time_scale)
+        base = first, 1.0 / rate_hz
+    elif record.interval is not None:
+        base = 0.0, record.interval * time_scale
+    else:
+        assert record.time is not None
+        base = _fitted_base(path, record.time, time_scale)
+    start, dt = base
+    last = abs(start) + dt * record.samples
+    if not math.isfinite(last) or 2 * np.spacing(last) > dt:
+        raise UsageError(f"{path}: times about {start:g} s cannot hold a {dt:g} s sample "
+                         "interval (a float's precision there is coarser): subtract the "
+                         "offset from time_s")
+    return base
 
 
 def _fitted_base(path: Path, time: np.ndarray, time_scale: float) -> tuple[float, float]:

@@ -58,7 +58,12 @@ def check_record(source: str, time: np.ndarray, channels: dict[str, np.ndarray],
             raise UsageError(f"{source}: {name} spans [{low:g}, {high:g}] {spec.units}, beyond "
                              f"the {spec.kind.value}'s range [{spec.minimum:g}, "
                              f"{spec.maximum:g}] {spec.units}{hint}")
-    nyquist = NYQUIST_FACTOR * highest_frequency(model, parameters, amplitude)
+    highest = highest_frequency(model, parameters, amplitude)
+    if not highest * NYQUIST_FACTOR <= MAX_RATE_HZ:
+        raise UsageError(f"{source}: the {model.value} model's parameters give a natural "
+                         f"frequency of {highest:.3g} Hz, beyond any sample rate: check the "
+                         "--set values")
+    nyquist = NYQUIST_FACTOR * highest
     if rate <= nyquist:
         raise UsageError(f"{source}: sampled at {rate:g} Hz, below the Nyquist rate "
                          f"{nyquist:.3g} Hz of the {model.value} model: is time_s in ms? "
