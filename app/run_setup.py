@@ -20,7 +20,7 @@ from pathlib import Path
 
 from app.catalogue.hook import CatalogueWriter
 from app.limits import MAX_PROTOCOLS
-from app.protocol import Protocol, ProtocolError, load_protocol
+from app.protocol import SETTLING_CHART, Protocol, ProtocolError, load_protocol
 from app.report import write_report
 from app.runner import (
     BackendFactory,
@@ -174,6 +174,18 @@ class PreparedRun:
         return summary, report
 
 
+def _refuse_names_alike_in_case(names: list[str]) -> None:
+    """Refuse protocol names that differ from each other or from the report's settling chart
+    only in case: their files would be one on a case-insensitive disk (Windows, macOS)."""
+    seen = {SETTLING_CHART.casefold(): f"the report's {SETTLING_CHART}.png"}
+    for name in names:
+        other = seen.setdefault(name.casefold(), f"protocol {name!r}")
+        if other != f"protocol {name!r}":
+            raise RunSetupError(f"protocol {name!r} and {other} differ only in case: their "
+                                "files would collide on a case-insensitive disk (Windows, "
+                                "macOS); rename the protocol")
+
+
 def prepare_run(request: RunRequest) -> PreparedRun:
     """Check and resolve ``request`` (RunSetupError), then probe its hardware
     (BenchUnavailableError); see the module docstring."""
@@ -194,6 +206,7 @@ def prepare_run(request: RunRequest) -> PreparedRun:
     if len(set(names)) != len(names):
         raise RunSetupError("the same protocol name appears twice; its recordings would "
                             "collide")
+    _refuse_names_alike_in_case(names)
     choice = dataclasses.replace(choice, variability=variability)
     if not choice.simulated:
         probe_ni(choice, channels)
