@@ -142,3 +142,14 @@ def test_sync_and_the_run_hook_name_a_bad_summary(tmp_path, recording):
     said = []
     CatalogueWriter(catalogue, said.append).add_run(folder)
     assert len(said) == 1 and f"{folder / SUMMARY}: is not a JSON object" in said[0]
+
+
+def test_history_rebuild_names_the_summary_and_goes_on(tmp_path, recording, capsys):
+    from app.cli.main import main
+
+    folder = run_folder(tmp_path, recording, b'{"a":' + b"[" * 100_000 + b"]" * 100_000 + b"}")
+    code = main(["history", "--rebuild", str(folder), "--catalog", str(tmp_path / "C.sqlite")])
+    out, err = capsys.readouterr()
+    assert code == 1 and "Traceback" not in err
+    assert err.splitlines() == [f"not indexed: {folder / SUMMARY}: is nested too deep to read"]
+    assert "1 recordings indexed" in out and "0 runs" in out
