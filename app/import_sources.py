@@ -319,9 +319,17 @@ def _channel(path: Path, tdms: object, source: str) -> object:
         raise UsageError(f"{path}: no TDMS channel {source!r}") from None
 
 
+MAX_SCALES = 100
+"""The most scalings a TDMS channel may chain (npTDMS makes room for as many as it says)."""
+
+
 def _samples(path: Path, source: str, channel: object, watch: _Watch) -> object:
     """A channel's scaled samples, refused when its scaling is incomplete or one npTDMS does not
     apply (it warns and gives the raw, unscaled values)."""
+    scales = channel.properties.get("NI_Number_Of_Scales", 0)
+    if isinstance(scales, (int, np.integer)) and not 0 <= scales <= MAX_SCALES:
+        raise UsageError(f"{path}: TDMS channel {source!r}: NI_Number_Of_Scales {scales} is not "
+                         f"a count of scalings (at most {MAX_SCALES}): fix or remove it")
     try:
         data = channel[:]
     except KeyError as err:  # a scaling property it needs is missing
