@@ -12,7 +12,8 @@ import logging
 import math
 import re
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,17 +53,20 @@ def read_csv(path: Path, *, need_time: bool = True) -> SourceRecord:
     left out when the rate is given (``need_time`` False)."""
     import pandas as pd
 
+    names = _header(path)
+    named = [i for i, name in enumerate(names) if name.strip()]
     try:
         with warnings.catch_warnings():  # more cells than names: pandas would drop the rest
             warnings.simplefilter("error", pd.errors.ParserWarning)
             # 'nan' in a cell is named as written; a trailing comma does not shift the columns
-            table = pd.read_csv(path, keep_default_na=False, index_col=False)
+            table = pd.read_csv(path, keep_default_na=False, index_col=False,
+                                usecols=named if len(named) < len(names) else None)
     except pd.errors.ParserWarning:
         raise UsageError(f"{path}: cannot be read as CSV: its rows hold more cells than the "
                          "header names columns") from None
     except (OSError, ValueError, pd.errors.ParserError) as err:
         raise UsageError(f"{path}: cannot be read as CSV: {str(err).splitlines()[0]}") from None
-    table = _without_empty_columns(path, table)
+    _refuse_unnamed_values(path, names)
     columns = [str(c) for c in table.columns]
     for column in columns:
         if column != "time_s" and column not in CSV_COLUMNS:
@@ -85,19 +89,47 @@ def read_csv(path: Path, *, need_time: bool = True) -> SourceRecord:
     return SourceRecord({CSV_COLUMNS[c]: v for c, v in values.items()}, time)
 
 
-def _without_empty_columns(path: Path, table: object) -> object:
-    """``table`` without the columns that have no name and no value (a comma at the end of
-    each line); a column without a name that holds values is refused."""
-    import pandas as pd
+def _header(path: Path) -> list[str]:
+    """The names in a CSV's first line, refused first when that line is not a header of
+    comma-separated names (a comment, Excel's ``sep=`` line, semicolons or tabs)."""
+    import csv
 
-    header = pd.read_csv(path, header=None, nrows=1, dtype=str, keep_default_na=False)
-    unnamed = [i for i, name in enumerate(header.iloc[0]) if not str(name).strip()]
-    for i in unnamed:
-        if (table.iloc[:, i].astype(str).str.strip() != "").any():
-            last = " (a trailing comma?)" if i == table.shape[1] - 1 else ""
-            raise UsageError(f"{path}: column {i + 1} has no name in the header but holds "
-                             f"values{last}: name it ({', '.join(CSV_COLUMNS)}) or remove it")
-    return table.drop(columns=table.columns[unnamed])
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as file:
+            names = next(csv.reader(file), [])
+    except (OSError, ValueError, csv.Error) as err:  # ValueError: not UTF-8
+        raise UsageError(f"{path}: cannot be read as CSV: {str(err).splitlines()[0]}") from None
+    line = ",".join(names)
+    if line.lstrip().startswith("#"):
+        raise UsageError(f"{path}: line 1 is a comment ({line[:40]!r}): the first line must be "
+                         "the header (time_s,z1_m,...); delete the lines above it")
+    if re.fullmatch(r"\s*sep=.?\s*", line, flags=re.IGNORECASE):
+        raise UsageError(f"{path}: line 1 is Excel's separator line ({line!r}): delete it, the "
+                         "header (time_s,z1_m,...) must come first")
+    for name in names:
+        if ";" in name or "\t" in name:
+            raise UsageError(f"{path}: {_unknown_column(name, names)}")
+    return names
+
+
+def _refuse_unnamed_values(path: Path, names: list[str]) -> None:
+    """Refuse a column without a name in the header that holds values (one without values, a
+    comma at the end of each line, is left out). One pass over the rows."""
+    import csv
+
+    unnamed = [i for i, name in enumerate(names) if not name.strip()]
+    if not unnamed:
+        return
+    with open(path, encoding="utf-8-sig", newline="") as file:
+        rows = csv.reader(file)
+        next(rows, None)
+        for row in rows:
+            for i in unnamed:
+                if i < len(row) and row[i].strip():
+                    last = " (a trailing comma?)" if i == len(names) - 1 else ""
+                    raise UsageError(f"{path}: column {i + 1} has no name in the header but "
+                                     f"holds values{last}: name it "
+                                     f"({', '.join(CSV_COLUMNS)}) or remove it")
 
 
 def _as_written(path: Path, column: str, cells: object, row: int) -> str:
@@ -129,6 +161,10 @@ def _unknown_column(column: str, columns: list[str]) -> str:
     return (f"unknown column {column!r} (allowed: time_s, {', '.join(CSV_COLUMNS)}){hint}")
 
 
+EXPONENT_LIMIT = 1000
+"""An exponent beyond any float's, to which a longer printed one is clipped."""
+
+
 def _printed_resolution(cells: np.ndarray) -> np.ndarray:
     """One unit of the last digit of each number as printed (``0.0033`` -> 1e-4, ``2e-3`` ->
     1e-3): a value printed in shortest form is never coarser than this. ``cells`` are the
@@ -142,9 +178,11 @@ def _printed_resolution(cells: np.ndarray) -> np.ndarray:
     exponent = np.zeros(text.size, dtype=int)
     scientific = mark >= 0
     if scientific.any():
-        exponent[scientific] = np.strings.slice(text[scientific], mark[scientific] + 1,
-                                                length[scientific]).astype(int)
-    return 10.0 ** (exponent - decimals).astype(float)
+        exponent[scientific] = np.clip(np.strings.slice(  # '1e-99999999999999999999'
+            text[scientific], mark[scientific] + 1, length[scientific]).astype(float),
+            -EXPONENT_LIMIT, EXPONENT_LIMIT)
+    with np.errstate(over="ignore", under="ignore"):
+        return 10.0 ** (exponent - decimals).astype(float)
 
 
 def read_tdms(path: Path, mapping: Sequence[str], *, need_interval: bool = True
@@ -165,23 +203,23 @@ def read_tdms(path: Path, mapping: Sequence[str], *, need_interval: bool = True
             raise UsageError(f"--map {text}: {name!r} is not one of {', '.join(CHANNEL_ORDER)}")
         if name in sources:
             raise UsageError(f"--map names {name} twice ({sources[name]} and {source})")
+        twice = next((other for other, known in sources.items() if known == source), None)
+        if twice is not None:
+            raise UsageError(f"--map {text}: {source} is mapped to {twice} already; map each "
+                             "channel to its own TDMS channel")
         sources[name] = source
     if "z1" not in sources:
         raise UsageError("--map must name z1")
-    tdms = _read_whole_tdms(path, TdmsFile)
-    channels, intervals = {}, {}
-    for name, source in sources.items():
-        group, _, channel = source.partition("/")
-        try:
-            tdms_channel = tdms[group][channel]
-            data = tdms_channel[:]
-        except KeyError:
-            raise UsageError(f"{path}: no TDMS channel {source!r}") from None
-        except Exception as err:  # a truncated or damaged segment
-            raise UsageError(f"{path}: TDMS channel {source!r} cannot be read: {err}") from None
-        channels[name] = _numbers(path, source, data)
-        if need_interval:
-            intervals[name] = _increment(path, source, tdms_channel.properties)
+    with _watched() as watched:
+        tdms = _read_whole_tdms(path, TdmsFile, watched)
+        channels, intervals = {}, {}
+        for name, source in sources.items():
+            tdms_channel = _channel(path, tdms, source)
+            channels[name] = _numbers(path, source, _samples(path, source, tdms_channel,
+                                                              watched))
+            _one_increment(path, source, watched.increments.get(tdms_channel.path, []))
+            if need_interval:
+                intervals[name] = _increment(path, source, tdms_channel.properties)
     sizes = {name: v.size for name, v in channels.items()}
     if len(set(sizes.values())) > 1:
         raise UsageError(f"{path}: the mapped TDMS channels differ in length: "
@@ -208,40 +246,117 @@ def _distinguished(a: float, b: float) -> tuple[str, str]:
     return first, second
 
 
-class _Complaints(logging.Handler):
-    """npTDMS's warnings on a damaged file (it logs them and reads what it can)."""
+class _Watch(logging.Handler):
+    """What npTDMS says while it reads: its warnings (it logs them and reads what it can), and
+    each object's ``wf_increment`` in every segment (its properties keep only the last)."""
 
     def __init__(self) -> None:
         super().__init__(logging.WARNING)
         self.messages: list[str] = []
+        self.increments: dict[str, list[object]] = {}
 
     def emit(self, record: logging.LogRecord) -> None:
         self.messages.append(record.getMessage())
 
 
-def _read_whole_tdms(path: Path, reader: type) -> object:
-    """The TDMS file at ``path``, refused when npTDMS fails, warns (a truncated segment: it
-    would read part of the data) or finds no channel at all (empty, or not TDMS)."""
-    complaints = _Complaints()
+@contextmanager
+def _watched() -> Iterator[_Watch]:
+    """A :class:`_Watch` on npTDMS while the block reads. The per-segment properties have no
+    public API: the reader's ``_update_object_properties`` (npTDMS 1.x) is wrapped."""
+    from nptdms.reader import TdmsReader
+
+    watch = _Watch()
     loggers = [logging.getLogger(name) for name in list(logging.root.manager.loggerDict)
                if name.split(".")[0] == "nptdms"]  # each of its modules prints to stderr
     handlers = [logger.handlers for logger in loggers]
+    update = TdmsReader._update_object_properties
+
+    def recorded(reader: object, segment_properties: dict | None, *args: object) -> object:
+        for object_path, properties in (segment_properties or {}).items():
+            watch.increments.setdefault(object_path, []).extend(
+                value for name, value in properties if name == "wf_increment")
+        return update(reader, segment_properties, *args)
+
     for logger in loggers:
-        logger.handlers = [complaints]
+        logger.handlers = [watch]
+    TdmsReader._update_object_properties = recorded
+    try:
+        yield watch
+    finally:
+        TdmsReader._update_object_properties = update
+        for logger, kept in zip(loggers, handlers, strict=True):
+            logger.handlers = kept
+
+
+def _read_whole_tdms(path: Path, reader: type, watch: _Watch) -> object:
+    """The TDMS file at ``path``, refused when npTDMS fails, warns (a truncated segment: it
+    would read part of the data) or finds no channel at all (empty, or not TDMS)."""
     try:
         tdms = reader.read(path)
     except Exception as err:  # npTDMS raises anything on a damaged file
-        raise UsageError(f"{path}: cannot be read as TDMS: {err}") from None
-    finally:
-        for logger, kept in zip(loggers, handlers, strict=True):
-            logger.handlers = kept
-    if complaints.messages:
-        raise UsageError(f"{path}: cannot be read as TDMS: {complaints.messages[0]} (a copy "
+        raise UsageError(f"{path}: cannot be read as TDMS: {_reason(err)}") from None
+    if watch.messages:
+        raise UsageError(f"{path}: cannot be read as TDMS: {watch.messages[0]} (a copy "
                          "cut short?)")
     if not any(group.channels() for group in tdms.groups()):
         raise UsageError(f"{path}: cannot be read as TDMS: it holds no channel (empty, or not "
                          "a TDMS file)")
     return tdms
+
+
+def _reason(err: BaseException) -> str:
+    """An exception's first line, or its type when it says nothing."""
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def _channel(path: Path, tdms: object, source: str) -> object:
+    """The TDMS channel ``GROUP/NAME``, or a refusal."""
+    group, _, channel = source.partition("/")
+    try:
+        return tdms[group][channel]
+    except KeyError:
+        raise UsageError(f"{path}: no TDMS channel {source!r}") from None
+
+
+MAX_SCALES = 100
+"""The most scalings a TDMS channel may chain (npTDMS makes room for as many as it says)."""
+
+
+def _samples(path: Path, source: str, channel: object, watch: _Watch) -> object:
+    """A channel's scaled samples, refused when its scaling is incomplete or one npTDMS does not
+    apply (it warns and gives the raw, unscaled values)."""
+    scales = channel.properties.get("NI_Number_Of_Scales", 0)
+    if isinstance(scales, (int, np.integer)) and not 0 <= scales <= MAX_SCALES:
+        raise UsageError(f"{path}: TDMS channel {source!r}: NI_Number_Of_Scales {scales} is not "
+                         f"a count of scalings (at most {MAX_SCALES}): fix or remove it")
+    try:
+        data = channel[:]
+    except KeyError as err:  # a scaling property it needs is missing
+        raise UsageError(f"{path}: TDMS channel {source!r}: its scaling (NI_Scale[...] "
+                         f"properties) is incomplete or inconsistent (npTDMS: KeyError {err}): "
+                         "fix or remove it") from None
+    except Exception as err:  # a truncated or damaged segment
+        raise UsageError(f"{path}: TDMS channel {source!r} cannot be read: {_reason(err)}"
+                         ) from None
+    if watch.messages:
+        raise UsageError(f"{path}: TDMS channel {source!r}: {watch.messages[0]}; its values "
+                         "would be imported unscaled: scale them in the software that wrote "
+                         "the file")
+    return data
+
+
+def _one_increment(path: Path, source: str, increments: list[object]) -> None:
+    """Refuse a channel whose segments give different sample intervals (npTDMS would give the
+    last one for all its samples)."""
+    values = [v for v in increments if isinstance(v, (int, float, np.integer, np.floating))
+              and not isinstance(v, (bool, np.bool_))]
+    for value in values[1:]:
+        if not math.isclose(float(value), float(values[0]), rel_tol=FLOAT32_PRECISION):
+            first, second = _distinguished(float(values[0]), float(value))
+            raise UsageError(f"{path}: TDMS channel {source!r} changes its sample interval "
+                             f"between segments (every {first}, then every {second}): import "
+                             "each part on its own")
 
 
 def _numbers(path: Path, source: str, data: object) -> np.ndarray:
@@ -295,11 +410,19 @@ def time_base(path: Path, record: SourceRecord, time_scale: float,
     digit (``%.4f`` of a 300 Hz clock), and the base may start anywhere (an epoch time)."""
     first = float(record.time[0]) * time_scale if record.time is not None else 0.0
     if rate_hz is not None:
-        return first, 1.0 / rate_hz
-    if record.interval is not None:
-        return 0.0, record.interval * time_scale
-    assert record.time is not None
-    return _fitted_base(path, record.time, time_scale)
+        base = first, 1.0 / rate_hz
+    elif record.interval is not None:
+        base = 0.0, record.interval * time_scale
+    else:
+        assert record.time is not None
+        base = _fitted_base(path, record.time, time_scale)
+    start, dt = base
+    last = abs(start) + dt * record.samples
+    if not math.isfinite(last) or 2 * np.spacing(last) > dt:
+        raise UsageError(f"{path}: times about {start:g} s cannot hold a {dt:g} s sample "
+                         "interval (a float's precision there is coarser): subtract the "
+                         "offset from time_s")
+    return base
 
 
 def _fitted_base(path: Path, time: np.ndarray, time_scale: float) -> tuple[float, float]:
