@@ -24,7 +24,9 @@ def corpus() -> list[Path]:
 
 def test_the_corpus_is_complete_and_small():
     assert {p.name for p in corpus()} == set(EXPECTED)
-    assert sum(p.stat().st_size for p in FIXTURES.rglob("*") if p.is_file()) < 5e6
+    # every corpus (recordings 3.1 MB, imports 1.3 MB, sweep and bench files 0.8 MB): a clone
+    # stays light
+    assert sum(p.stat().st_size for p in FIXTURES.rglob("*") if p.is_file()) < 6e6
 
 
 def test_validate_gives_every_file_its_expected_verdict_line():
