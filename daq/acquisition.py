@@ -24,7 +24,6 @@ callback that raises never stops a recording: its first error is logged with its
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import enum
 import logging
@@ -352,9 +351,14 @@ class Acquisition:
         )
 
     def _shutdown(self) -> None:
+        """Stop and close the backend; nothing it raises stops the recording being closed."""
         for action in (self.backend.stop, self.backend.close):
-            with contextlib.suppress(DaqError):
+            try:
                 action()
+            except DaqError:
+                pass
+            except Exception as err:  # e.g. the bench lease's folder full: the file first
+                log.error("closing the backend failed: %s: %s", type(err).__name__, err)
 
     def _finish(self, writer, state, reason, status, error) -> DaqError | None:
         """Write the final events and status; a write failure becomes the run's error."""

@@ -116,8 +116,13 @@ class Claim:
         self._update(lambda h: replace(h, tasks=(*h.tasks, *names)))
 
     def forget_tasks(self, names: list[str]) -> None:
-        """Forget tasks this process cleared."""
-        self._update(lambda h: replace(h, tasks=tuple(t for t in h.tasks if t not in names)))
+        """Forget tasks this process cleared. A lease that cannot be written (a full or
+        read-only folder) is a warning, never an error: it must not stop a recording's close
+        (a successor finds the names and skips those the server no longer has)."""
+        try:
+            self._update(lambda h: replace(h, tasks=tuple(t for t in h.tasks if t not in names)))
+        except OSError as err:
+            log.warning("cannot note the cleared tasks in the bench lease %s: %s", self.path, err)
 
     def renew(self) -> bool:
         """Renew the lease; False when it is no longer this process' (taken over as stale)."""
@@ -143,11 +148,17 @@ class Claim:
                 log.error("cannot renew the bench lease %s: %s", self.path, err)
 
     def _end(self) -> None:
+        """Stop renewing and delete the lease; one that cannot be deleted (a full or read-only
+        folder) is a warning: the next command finds its process gone and clears it."""
         self._stop.set()
-        with _locked(self.path):
-            current = _read(self.path)
-            if current is not None and current.token == self.holder.token:
-                self.path.unlink()
+        try:
+            with _locked(self.path):
+                current = _read(self.path)
+                if current is not None and current.token == self.holder.token:
+                    self.path.unlink()
+        except OSError as err:
+            log.warning("cannot end the bench lease %s: %s (the next command clears it)",
+                        self.path, err)
 
 
 class _ProcessLeases:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import ni_test_servers
+from tests.helpers import ni_test_servers, small_tmpfs
 from tests.needs import need
 
 need("nidaqmx")
@@ -153,6 +153,34 @@ def test_a_command_says_on_stderr_that_it_cleared_a_stale_lease(serve, capsys):
     err = capsys.readouterr().err
     assert f"warning: cleared the stale bench lease of record, pid {int(dead.stdout)} on " in err
     assert "(its process is gone)" in err and not path.exists()
+
+
+@pytest.mark.parametrize("spoiled", ["full", "read-only"])
+def test_a_lease_folder_spoiled_mid_record_never_costs_the_recording(
+        serve, writer_factory, tmp_path, monkeypatch, caplog, spoiled):
+    server = serve()
+    with small_tmpfs(tmp_path / "leases", "64k") as folder:
+        monkeypatch.setenv(bench_lease.LEASE_DIR_ENV, str(folder))
+        made = writer_factory("run.h5", CHANNELS)
+
+        def spoil_then_write(device):  # the lease is held and names its tasks by now
+            if spoiled == "full":
+                with (folder / "filler").open("wb", buffering=0) as filler, pytest.raises(OSError):
+                    while True:
+                        filler.write(b"x" * 4096)
+            else:
+                subprocess.run(["mount", "-o", "remount,ro", str(folder)], check=True)
+            return made(device)
+
+        result = record(NiBackend(grpc_address=server.address), spoil_then_write, seconds=1.0)
+        if spoiled == "full":
+            assert bench_lease.holder_of(server.address) is None
+    assert result.status is RunStatus.COMPLETE, result.error
+    report = validate_recording(made.path)
+    assert report.ok and report.verdict.startswith("complete"), report.verdict
+    assert "cannot note the cleared tasks in the bench lease" in caplog.text
+    if spoiled == "read-only":  # a full folder still lets the lease be deleted
+        assert "cannot end the bench lease" in caplog.text
 
 
 # -- the gRPC session statuses, as NI's server answers them ------------------------------------
