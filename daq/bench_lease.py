@@ -10,14 +10,21 @@ time it was last renewed (every ``RENEW_S`` while held) and the DAQmx tasks the
 holder created. Reading and changing it happens under an exclusive lock on ``<lease>.lock``
 beside it (as the bench file's saves in ``daq.calibration``).
 
+A holder also keeps ``<lease>.held`` locked while it holds the bench (the OS ends that lock
+with the process): a lease file deleted or damaged while that lock is held is not free, and
+the holder rewrites its lease at its next renewal.
+
 A second process is refused with ``BenchInUseError`` naming the holder. A lease is stale when
-(same host: the pid check decides, however long since the renewal) its holder's pid is gone or
-is now another process (its start time differs: a reused pid), or (another host) it was not
-renewed within ``STALE_AFTER_S``: it is then taken over, and the new holder is told the tasks
-the old one left (``Claim.stale``). A live lease is never taken over: a holder of this host that
-is alive but does not renew (stopped, in a debugger) is named as such in the refusal. Within
-one process the lease is shared: ``claim`` counts, and the last ``release`` ends it, or,
-inside ``keeping()`` (a command's whole run), the end of that.
+(same host: the pid check decides, however long since the renewal) its holder's pid is gone, a
+zombie, or now another process (its start time differs: a reused pid), or (another host) this
+PC has seen its content unchanged for longer than ``STALE_AFTER_S`` by its own clock (the other
+PC's clock is never compared with this one's: ``<lease>.seen`` notes what this PC saw and
+when): it is then taken over, and the new holder is told the tasks the old one left
+(``Claim.stale``); those tasks stay in the new lease until they are cleared. A live lease is
+never taken over: a holder of this host that is alive but does not renew (stopped, in a
+debugger) is named as such in the refusal. Within one process the lease is shared: ``claim``
+counts, and the last ``release`` ends it, or, inside ``keeping()`` (a command's whole run), the
+end of that.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import datetime as dt
 import ipaddress
 import json
 import logging
+import math
 import os
 import re
 import socket
@@ -35,15 +43,20 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import IO, Any
 
 from daq.errors import BenchInUseError
-from daq.file_lock import exclusive_lock
+from daq.file_lock import exclusive_lock, hold_if_free
 
 LEASE_DIR_ENV = "CDPR_BENCH_LEASE_DIR"
 RENEW_S = 5.0
 """How often a holder renews its lease."""
 STALE_AFTER_S = 60.0
 """A lease not renewed for this long is stale (its holder hangs or its host is gone)."""
+LOCK_WAIT_S = 5.0
+"""How long a command waits for ``<lease>.lock`` before it names its holder and gives up."""
+_LATEST_TIME = 1e11
+"""No lease time is later than this (POSIX seconds, the year 5138): beyond, it is damaged."""
 LOCAL_DRIVER = "local driver"
 log = logging.getLogger(__name__)
 
@@ -73,28 +86,46 @@ class Holder:
         when = since.strftime("%H:%M" if since.date() == dt.date.today() else "%Y-%m-%d %H:%M")
         return f"{self.owner}, pid {self.pid} on {self.host}, since {when}"
 
-    def stale_reason(self, now: float) -> str | None:
+    @property
+    def local(self) -> bool:
+        """Whether the holder runs on this host (then its pid is checked)."""
+        return self.host == socket.gethostname()
+
+    def stale_reason(self, unchanged_s: float | None) -> str | None:
         """Why this lease is stale, None while it is live: on this host the pid decides (gone,
-        or now another process: its start time differs); from another host, the renewal age."""
-        if self.host == socket.gethostname():
+        a zombie, or now another process: its start time differs); from another host, how long
+        this PC has seen the lease unchanged by its own clock (``unchanged_s``, None at a first
+        look)."""
+        if self.local:
             if not _process_alive(self.pid):
                 return "its process is gone"
             started = process_start(self.pid)
             if None not in (started, self.process_start) and started != self.process_start:
                 return f"its pid {self.pid} is now another process"
             return None
-        if now - self.renewed > STALE_AFTER_S:
-            return f"not renewed for {now - self.renewed:.0f} s"
+        if unchanged_s is not None and unchanged_s > STALE_AFTER_S:
+            return f"not renewed for {unchanged_s:.0f} s by this PC's clock"
         return None
 
-    def refusal(self, path: Path, now: float) -> str:
+    def refusal(self, path: Path, now: float, unchanged_s: float | None) -> str:
         """The refusal of a second client while this live holder has the bench."""
+        if not self.local:
+            wait = STALE_AFTER_S - (unchanged_s or 0.0)
+            judged = ("cannot judge whether it is alive yet" if unchanged_s is None else
+                      f"its lease has not changed for {unchanged_s:.0f} s by this PC's clock")
+            return (f"the bench is in use by {self.describe()}; {judged}: if that PC's program "
+                    f"has ended, try again in {max(wait, 1.0):.0f} s (lease {path})")
         quiet = now - self.renewed
         hangs = (f"; it is alive but has not renewed its lease for {quiet:.0f} s (stopped, "
                  "e.g. Ctrl+Z or a debugger: resume it or end it)"
                  if quiet > STALE_AFTER_S else "")
         return (f"the bench is in use by {self.describe()}{hangs} (lease {path}): wait for it "
                 "to end, or stop it")
+
+
+class DamagedLeaseError(ValueError):
+    """A lease file that is not a lease (not JSON, a field missing, of a wrong type or out of
+    range); its message names the file and the field."""
 
 
 @dataclass
@@ -108,6 +139,8 @@ class Claim:
     stale: Holder | None = None
     """The stale lease this claim took over (its tasks are to be cleared), or None."""
     count: int = 1
+    _held: IO[bytes] | None = None
+    """``<lease>.held``, locked while this claim lasts."""
     _stop: threading.Event = field(default_factory=threading.Event)
     _renewer: threading.Thread | None = None
 
@@ -121,7 +154,7 @@ class Claim:
         (a successor finds the names and skips those the server no longer has)."""
         try:
             self._update(lambda h: replace(h, tasks=tuple(t for t in h.tasks if t not in names)))
-        except OSError as err:
+        except (OSError, BenchInUseError) as err:
             log.warning("cannot note the cleared tasks in the bench lease %s: %s", self.path, err)
 
     def renew(self) -> bool:
@@ -129,11 +162,21 @@ class Claim:
         return self._update(lambda h: replace(h, renewed=time.time()))
 
     def _update(self, change: Callable[[Holder], Holder]) -> bool:
+        """Change this process' lease; one found missing or damaged is rewritten (this claim's
+        ``<lease>.held`` lock shows that nobody else took it), with a warning."""
         with _locked(self.path):
-            current = _read(self.path)
-            if current is None or current.token != self.holder.token:
+            try:
+                current = _read(self.path)
+            except DamagedLeaseError as err:
+                log.warning("%s; rewrote it (this process holds the bench)", err)
+                current = self.holder
+            if current is None:
+                log.warning("the bench lease %s was deleted; rewrote it (this process holds "
+                            "the bench)", self.path)
+                current = self.holder
+            if current.token != self.holder.token:
                 log.error("the bench lease %s is no longer this process' (held by %s)",
-                          self.path, current.describe() if current else "nobody")
+                          self.path, current.describe())
                 return False
             self.holder = change(current)
             _write(self.path, self.holder)
@@ -144,21 +187,37 @@ class Claim:
             try:
                 if not self.renew():
                     return
-            except OSError as err:  # a full disk, a folder gone: try again, say so
+            except (OSError, BenchInUseError) as err:  # a full disk, a folder gone, the lock
+                # held by a hung process: try again, say so
                 log.error("cannot renew the bench lease %s: %s", self.path, err)
 
     def _end(self) -> None:
-        """Stop renewing and delete the lease; one that cannot be deleted (a full or read-only
-        folder) is a warning: the next command finds its process gone and clears it."""
+        """Stop renewing and delete the lease, unless it still names tasks to clear (a stale
+        holder's the server did not answer for, or this process' own: the next command clears
+        them). One that cannot be deleted (a full or read-only folder) is a warning: the next
+        command finds its process gone and clears it."""
         self._stop.set()
         try:
             with _locked(self.path):
-                current = _read(self.path)
+                try:
+                    current = _read(self.path)
+                except DamagedLeaseError:
+                    current = replace(self.holder, tasks=())  # this claim's, as its lock shows
                 if current is not None and current.token == self.holder.token:
-                    self.path.unlink()
-        except OSError as err:
+                    if current.tasks:
+                        _mine.ended.add(self.holder.token)
+                        log.warning("left the bench lease %s: it names tasks not cleared (%s); "
+                                    "the next command clears them", self.path,
+                                    ", ".join(current.tasks))
+                    else:
+                        self.path.unlink()
+        except (OSError, BenchInUseError) as err:
             log.warning("cannot end the bench lease %s: %s (the next command clears it)",
                         self.path, err)
+        finally:
+            if self._held is not None:
+                self._held.close()  # unlocks
+                self._held = None
 
 
 class _ProcessLeases:
@@ -168,6 +227,8 @@ class _ProcessLeases:
         self.claims: dict[str, Claim] = {}
         self.lock = threading.Lock()
         self.keeping = 0
+        self.ended: set[str] = set()
+        """The tokens of leases this process ended but left (they name tasks to clear)."""
         self.owner = "a script"
 
 
@@ -193,19 +254,27 @@ def lease_dir() -> Path:
 
 def bench_key(bench: str) -> str:
     """The name of ``bench``'s lease: ``LOCAL_DRIVER``, or a gRPC address ``HOST:PORT`` with its
-    host resolved (``socket.getaddrinfo``) to one IP address, every loopback name to
+    host resolved (``socket.getaddrinfo``) to one IP address (an IPv4-mapped IPv6 address as its
+    IPv4 one), every loopback name and the any-address (``0.0.0.0``, ``::``: this PC) to
     ``127.0.0.1``. socket.gaierror when the host cannot be resolved."""
     host, colon, port = bench.rpartition(":")
     if bench == LOCAL_DRIVER or not colon or not port.isdigit():
         return bench
     found = socket.getaddrinfo(host.strip("[]") or "localhost", int(port),
                                proto=socket.IPPROTO_TCP)
-    addresses = sorted({ipaddress.ip_address(a[4][0].split("%")[0]) for a in found},
+    addresses = sorted({_plain(ipaddress.ip_address(a[4][0].split("%")[0])) for a in found},
                        key=lambda a: (a.version, a))
-    if any(a.is_loopback for a in addresses):
+    if any(a.is_loopback or a.is_unspecified for a in addresses):
         return f"127.0.0.1:{port}"
     first = addresses[0]
     return f"{first}:{port}" if first.version == 4 else f"[{first}]:{port}"
+
+
+def _plain(address: ipaddress.IPv4Address | ipaddress.IPv6Address
+           ) -> ipaddress.IPv4Address | ipaddress.IPv6Address:
+    """An IPv4-mapped IPv6 address (``::ffff:127.0.0.1``) as its IPv4 address."""
+    mapped = getattr(address, "ipv4_mapped", None)
+    return mapped if mapped is not None else address
 
 
 def lease_path(bench: str) -> Path:
@@ -230,14 +299,33 @@ def claim(bench: str) -> Claim:
                     f"{os.getpid()}-{os.urandom(4).hex()}",
                     process_start=process_start(os.getpid()))
         with _locked(path):
-            current = _read(path)
-            reason = None if current is None else current.stale_reason(now)
+            current, damaged = _read_or_damaged(path)
+            unchanged = None if current is None or current.local else _unchanged_for(
+                path, current, now)
+            reason = (None if current is None else "this process ended its hold"
+                      if current.token in _mine.ended else current.stale_reason(unchanged))
             if current is not None and reason is None:
-                raise BenchInUseError(current.refusal(path, now))
-            _write(path, me)
+                raise BenchInUseError(current.refusal(path, now, unchanged))
+            held = hold_if_free(_held_path(path))
+            if held is None:  # the lock of a live holder: its lease is not free
+                whose = damaged or (f"the bench lease {path} is missing" if current is None
+                                    else f"the bench lease of {current.describe()} ({reason})")
+                raise BenchInUseError(f"{whose}, but its holder still runs (it keeps "
+                                      f"{_held_path(path)} locked): wait for it to end, or "
+                                      "stop it")
+            if current is not None:  # its tasks stay named until they are cleared
+                me = replace(me, tasks=current.tasks)
+            try:
+                _write(path, me)
+            except BaseException:
+                held.close()
+                raise
+            _seen_path(path).unlink(missing_ok=True)
+        if damaged is not None:
+            log.warning("cleared %s", damaged)
         if current is not None:
             log.warning("cleared the stale bench lease of %s (%s)", current.describe(), reason)
-        taken = Claim(key, path, me, stale=current)
+        taken = Claim(key, path, me, stale=current, _held=held)
         taken._renewer = threading.Thread(target=taken._renew_while_held, daemon=True,
                                           name=f"bench lease {key}")
         taken._renewer.start()
@@ -275,23 +363,85 @@ def keeping() -> Iterator[None]:
 
 
 def holder_of(bench: str) -> Holder | None:
-    """The holder the lease file of ``bench`` names (live or stale), None without one."""
+    """The holder the lease file of ``bench`` names (live or stale), None without one (or a
+    damaged one: a warning)."""
     path = lease_path(bench)
     if not path.exists():
         return None
     with _locked(path):
-        return _read(path)
+        current, damaged = _read_or_damaged(path)
+    if damaged is not None:
+        log.warning("%s", damaged)
+    return current
+
+
+_TEXT_FIELDS = ("owner", "host", "token")
+_TIME_FIELDS = ("started", "renewed")
 
 
 def _read(path: Path) -> Holder | None:
+    """The lease in ``path``, None without one; DamagedLeaseError naming the file and the
+    field when it is not a lease (each field's type and range checked)."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        return Holder(**{**data, "tasks": tuple(data.get("tasks", ()))})
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         return None
-    except (OSError, ValueError, TypeError) as err:  # a damaged file holds nothing
-        log.warning("ignored the damaged bench lease %s: %s", path, err)
-        return None
+    except (OSError, UnicodeDecodeError) as err:
+        raise DamagedLeaseError(f"the bench lease {path} is damaged: {err}") from None
+    try:
+        data = json.loads(text)
+    except ValueError as err:
+        raise DamagedLeaseError(f"the bench lease {path} is damaged: not JSON ({err})") from None
+
+    def bad(name: str, value: Any, wanted: str) -> DamagedLeaseError:
+        return DamagedLeaseError(f"the bench lease {path} is damaged: field {name!r} is "
+                                 f"{json.dumps(value)[:40]}, not {wanted}")
+
+    if not isinstance(data, dict):
+        raise DamagedLeaseError(f"the bench lease {path} is damaged: not a JSON object")
+    for name in _TEXT_FIELDS:
+        if not isinstance(data.get(name), str) or not data[name]:
+            raise bad(name, data.get(name), "a text")
+    pid = data.get("pid")
+    if type(pid) is not int or not 0 < pid < 2**32:
+        raise bad("pid", pid, "a process id (a whole number from 1)")
+    for name in _TIME_FIELDS:
+        value = data.get(name)
+        if type(value) not in (int, float) or not (
+                math.isfinite(value) and 0 <= value <= _LATEST_TIME):
+            raise bad(name, value, "a time (POSIX seconds)")
+    tasks = data.get("tasks", [])
+    if not isinstance(tasks, list) or not all(isinstance(t, str) and t for t in tasks):
+        raise bad("tasks", tasks, "a list of task names")
+    start = data.get("process_start")
+    if start is not None and (type(start) is not int or not 0 <= start < 2**63):
+        raise bad("process_start", start, "a whole number or null")
+    return Holder(data["owner"], data["host"], pid, float(data["started"]),
+                  float(data["renewed"]), data["token"], tuple(tasks), start)
+
+
+def _read_or_damaged(path: Path) -> tuple[Holder | None, str | None]:
+    """``_read``: (the lease, None), or (None, what is damaged)."""
+    try:
+        return _read(path), None
+    except DamagedLeaseError as err:
+        return None, str(err)
+
+
+def _unchanged_for(path: Path, holder: Holder, now: float) -> float | None:
+    """How long this PC has seen ``holder``'s lease (its token and renewal) unchanged, by this
+    PC's clock; None at a first look (then noted in ``<lease>.seen``)."""
+    seen_file = _seen_path(path)
+    seen = {"token": holder.token, "renewed": holder.renewed}
+    try:
+        noted = json.loads(seen_file.read_text(encoding="utf-8"))
+        if isinstance(noted, dict) and {k: noted.get(k) for k in seen} == seen and type(
+                noted.get("first_seen")) in (int, float) and noted["first_seen"] <= now:
+            return now - noted["first_seen"]
+    except (OSError, ValueError):
+        pass  # none yet, or damaged: a first look
+    seen_file.write_text(json.dumps({**seen, "first_seen": now}), encoding="utf-8")
+    return None
 
 
 def _write(path: Path, holder: Holder) -> None:
@@ -301,9 +451,27 @@ def _write(path: Path, holder: Holder) -> None:
     os.replace(temporary, path)
 
 
-def _locked(path: Path) -> contextlib.AbstractContextManager[None]:
-    """This process alone reads and changes ``path`` while inside."""
-    return exclusive_lock(path.with_name(f"{path.name}.lock"))
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """This process alone reads and changes ``path`` while inside; BenchInUseError naming the
+    lock's holder when it is not free within ``LOCK_WAIT_S``."""
+    lock = path.with_name(f"{path.name}.lock")
+    try:
+        with exclusive_lock(lock, wait_s=LOCK_WAIT_S):
+            yield
+    except TimeoutError as err:
+        raise BenchInUseError(f"the bench lease's lock {lock} is held by {err} for over "
+                              f"{LOCK_WAIT_S:g} s: end that program, or wait") from None
+
+
+def _seen_path(path: Path) -> Path:
+    """``<lease>.seen``: another host's lease as this PC last saw it, and since when."""
+    return path.with_name(f"{path.name}.seen")
+
+
+def _held_path(path: Path) -> Path:
+    """``<lease>.held``: locked by the holder while it holds the bench."""
+    return path.with_name(f"{path.name}.held")
 
 
 def _process_alive(pid: int) -> bool:
@@ -325,8 +493,18 @@ def _process_alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True
-    return True
+        pass
+    return _process_state(pid) not in ("Z", "X")  # a zombie or a dead one has ended
+
+
+def _process_state(pid: int) -> str | None:
+    """The state of process ``pid`` (field 3 of ``/proc/PID/stat``: R, S, Z, ...); None when
+    it cannot be read (no /proc on this OS, or the process gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text(encoding="ascii", errors="replace")
+    except OSError:
+        return None
+    return stat[stat.rindex(")") + 2:].split()[0]
 
 
 def process_start(pid: int) -> int | None:

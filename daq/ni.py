@@ -230,7 +230,8 @@ class NiBackend:
 
     def _hold_bench(self) -> None:
         """Take the bench's lease (once; BenchInUseError when another process holds it) and
-        clear the tasks the holder of a stale lease left."""
+        clear the tasks the holder of a stale lease left (each one cleared, or not on the
+        server, leaves the lease; one the server does not answer for stays named in it)."""
         if self._lease is not None:
             return
         try:
@@ -244,9 +245,12 @@ class NiBackend:
                 f"cannot write the bench lease in {bench_lease.lease_dir()}: {err}; set "
                 f"{bench_lease.LEASE_DIR_ENV} to a writable folder") from None
         stale, self._lease.stale = self._lease.stale, None
-        if stale is not None and stale.tasks:
-            self._call(lambda: self.clear_stale_tasks(stale.tasks, stale.describe()),
+        if stale is None:
+            return
+        for name in stale.tasks:  # each one settled leaves the lease; the rest stay named
+            self._call(lambda name=name: self.clear_stale_tasks([name], stale.describe()),
                        configuring=True)
+            self._lease.forget_tasks([name])
 
     def clear_stale_tasks(self, names: Sequence[str], holder: str) -> list[str]:
         """Clear the tasks ``names`` that the stale lease's ``holder`` left on the gRPC server;

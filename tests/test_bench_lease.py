@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -60,21 +61,50 @@ def test_a_lease_whose_process_is_gone_is_taken_over_with_a_message(caplog):
         assert f"cleared the stale bench lease of record, pid {pid}" in caplog.text
         assert "(its process is gone)" in caplog.text
         assert json.loads(path.read_text())["pid"] == os.getpid()
+        # its tasks stay named in the new lease until they are cleared
+        assert json.loads(path.read_text())["tasks"] == ["cdpr-bench-bridge-1-aa"]
+        held.forget_tasks(["cdpr-bench-bridge-1-aa"])
     finally:
         bench_lease.release(held)
     assert not path.exists()
 
 
-def test_another_host_holds_until_its_lease_is_not_renewed():
+def this_pc_clock(monkeypatch, start):
+    """Patch the lease's clock (this PC's): returns a list whose [0] is the time now."""
+    clock = [start]
+    monkeypatch.setattr(bench_lease, "time", SimpleNamespace(time=lambda: clock[0]))
+    return clock
+
+
+@pytest.mark.parametrize("skew_s", [-120.0, 0.0, 3600.0])
+def test_another_host_is_judged_by_this_pcs_clock_only(monkeypatch, skew_s):
+    """Its renewal value is only compared with itself: 120 s behind, or an hour ahead, of
+    this PC's clock, the lease is stale only after this PC has seen it unchanged for 60 s."""
     path = bench_lease.lease_path(BENCH)
-    now = time.time()
-    other_holder(path, host="bench-pc-2", renewed=now - bench_lease.STALE_AFTER_S + 10)
-    with pytest.raises(BenchInUseError, match="on bench-pc-2"):
+    clock = this_pc_clock(monkeypatch, 1_000_000.0)
+    other_holder(path, host="bench-pc-2", pid=4242, started=clock[0] + skew_s - 4)
+    with pytest.raises(BenchInUseError) as first:
         bench_lease.claim(BENCH)
-    other_holder(path, host="bench-pc-2", renewed=now - bench_lease.STALE_AFTER_S - 10)
+    assert ("the bench is in use by record, pid 4242 on bench-pc-2, since "
+            in str(first.value))
+    assert ("cannot judge whether it is alive yet: if that PC's program has ended, try again "
+            "in 60 s") in str(first.value)
+    clock[0] += 30
+    with pytest.raises(BenchInUseError, match="not changed for 30 s by this PC's clock: if "
+                                               "that PC's program has ended, try again in 30 s"):
+        bench_lease.claim(BENCH)
+    clock[0] += 25  # renewed meanwhile (as seen 55 s after the first look): judged anew
+    other_holder(path, host="bench-pc-2", pid=4242, started=clock[0] + skew_s - 60,
+                 renewed=clock[0] + skew_s)
+    with pytest.raises(BenchInUseError, match="cannot judge whether it is alive yet"):
+        bench_lease.claim(BENCH)
+    clock[0] += bench_lease.STALE_AFTER_S + 1
     held = bench_lease.claim(BENCH)
-    assert "not renewed for" in held.stale.stale_reason(time.time())
-    bench_lease.release(held)
+    try:
+        assert held.stale is not None and held.stale.host == "bench-pc-2"
+        assert json.loads(path.read_text())["token"] == held.holder.token
+    finally:
+        bench_lease.release(held)
 
 
 def test_one_process_shares_its_lease_and_the_last_release_ends_it():

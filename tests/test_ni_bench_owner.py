@@ -173,14 +173,12 @@ def test_a_lease_folder_spoiled_mid_record_never_costs_the_recording(
             return made(device)
 
         result = record(NiBackend(grpc_address=server.address), spoil_then_write, seconds=1.0)
-        if spoiled == "full":
-            assert bench_lease.holder_of(server.address) is None
     assert result.status is RunStatus.COMPLETE, result.error
     report = validate_recording(made.path)
     assert report.ok and report.verdict.startswith("complete"), report.verdict
     assert "cannot note the cleared tasks in the bench lease" in caplog.text
-    if spoiled == "read-only":  # a full folder still lets the lease be deleted
-        assert "cannot end the bench lease" in caplog.text
+    assert ("cannot end the bench lease" if spoiled == "read-only" else  # else it is left,
+            "the next command clears them") in caplog.text  # naming the tasks it could not drop
 
 
 # -- the gRPC session statuses, as NI's server answers them ------------------------------------
