@@ -108,8 +108,8 @@ def channel_flags(spec: ChannelSpec, values: np.ndarray) -> tuple[str, ...]:
 def dry_run(backend: Backend, channels: ChannelMap, seconds: float) -> DryRun:
     """Open (configure and commit) every task of ``channels``, read ``seconds``, close; each
     channel's mean, SD, minimum, maximum and flags. A configuration error is raised as it is."""
-    info: DeviceInfo = backend.open(channels)
-    try:
+    try:  # a refused open (the identity check) ends its lease too
+        info: DeviceInfo = backend.open(channels)
         backend.start()
         rate = info.sample_rate_hz or channels.rate_hz
         wanted = max(1, round(seconds * rate))

@@ -15,6 +15,7 @@ import pytest
 
 from daq import bench_lease
 from daq.errors import BenchInUseError
+from daq.file_lock import exclusive_lock
 
 BENCH = "127.0.0.1:50999"
 
@@ -205,10 +206,89 @@ def test_the_process_start_time_is_when_the_process_started():
 
 def test_every_spelling_of_a_loopback_address_is_one_lease():
     keys = {bench_lease.bench_key(f"{host}:50999")
-            for host in ("127.0.0.1", "localhost", "[::1]", "127.0.1.1")}
+            for host in ("127.0.0.1", "localhost", "[::1]", "127.0.1.1", "0.0.0.0", "[::]",
+                         "[::ffff:127.0.0.1]")}
     assert keys == {"127.0.0.1:50999"}
     assert bench_lease.lease_path("localhost:50999") == bench_lease.lease_path(BENCH)
     assert bench_lease.bench_key(bench_lease.LOCAL_DRIVER) == bench_lease.LOCAL_DRIVER
     assert bench_lease.bench_key("10.0.0.7:50051") == "10.0.0.7:50051"
+    assert bench_lease.bench_key("[::ffff:10.0.0.7]:50051") == "10.0.0.7:50051"
     with pytest.raises(socket.gaierror):
         bench_lease.bench_key("no-such-host.invalid:50051")
+
+
+def claim_elsewhere():
+    """A claim of BENCH by another process of this host: its refusal, or "taken"."""
+    script = ("from daq import bench_lease\nfrom daq.errors import BenchInUseError\n"
+              f"try:\n    bench_lease.claim({BENCH!r})\n    print('taken')\n"
+              "except BenchInUseError as err:\n    print(err)")
+    return subprocess.run([sys.executable, "-c", script], cwd=Path(__file__).parents[1],
+                          capture_output=True, text=True, check=True).stdout
+
+
+def test_a_lease_deleted_or_damaged_while_held_is_not_free_and_its_holder_rewrites_it(caplog):
+    path = bench_lease.lease_path(BENCH)
+    held = bench_lease.claim(BENCH)
+    try:
+        path.unlink()
+        refused = claim_elsewhere()
+        assert f"the bench lease {path} is missing, but its holder still runs" in refused
+        path.write_text("{")
+        refused = claim_elsewhere()
+        assert f"the bench lease {path} is damaged: not JSON" in refused
+        assert "but its holder still runs" in refused
+        with caplog.at_level(logging.WARNING, logger="daq.bench_lease"):
+            assert held.renew()
+        assert "rewrote it (this process holds the bench)" in caplog.text
+        assert json.loads(path.read_text())["token"] == held.holder.token
+        path.unlink()
+        assert held.renew()
+        assert json.loads(path.read_text())["token"] == held.holder.token
+    finally:
+        bench_lease.release(held)
+    assert not path.exists()
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("pid", "4242"), ("pid", 99999999999999), ("started", 1e20), ("renewed", "x"),
+    ("tasks", "a"), ("process_start", 1.5), ("host", None)])
+def test_a_lease_with_a_wrong_field_is_reported_in_one_line_and_cleared(caplog, field, value):
+    path = bench_lease.lease_path(BENCH)
+    other_holder(path, pid=dead_pid())
+    path.write_text(json.dumps({**json.loads(path.read_text()), field: value}))
+    with caplog.at_level(logging.WARNING, logger="daq.bench_lease"):
+        assert bench_lease.holder_of(BENCH) is None
+        held = bench_lease.claim(BENCH)
+    bench_lease.release(held)
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages[0].startswith(
+        f"the bench lease {path} is damaged: field {field!r} is {json.dumps(value)}, not ")
+    assert messages == [messages[0], f"cleared {messages[0]}"]  # one line each, no traceback
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="Linux /proc")
+def test_a_zombie_holder_is_gone(caplog):
+    child = subprocess.Popen(["sleep", "0"])
+    try:
+        while bench_lease._process_state(child.pid) != "Z":  # ended, not waited for
+            time.sleep(0.01)
+        path = bench_lease.lease_path(BENCH)
+        other_holder(path, pid=child.pid, process_start=bench_lease.process_start(child.pid))
+        with caplog.at_level(logging.WARNING, logger="daq.bench_lease"):
+            held = bench_lease.claim(BENCH)
+        bench_lease.release(held)
+        assert f"pid {child.pid}" in caplog.text and "(its process is gone)" in caplog.text
+    finally:
+        child.wait()
+
+
+def test_a_held_lease_lock_is_waited_for_a_few_seconds_naming_its_holder(monkeypatch):
+    monkeypatch.setattr(bench_lease, "LOCK_WAIT_S", 0.2)
+    path = bench_lease.lease_path(BENCH)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = path.with_name(f"{path.name}.lock")
+    with exclusive_lock(lock), pytest.raises(BenchInUseError) as refused:
+        bench_lease.claim(BENCH)
+    assert str(refused.value) == (
+        f"the bench lease's lock {lock} is held by pid {os.getpid()} on "
+        f"{socket.gethostname()} for over 0.2 s: end that program, or wait")

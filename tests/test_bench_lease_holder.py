@@ -103,7 +103,8 @@ def test_a_stopped_record_keeps_the_bench_and_completes_after_sigcont(tmp_path, 
                 recorder.kill()
                 recorder.communicate()
     holder = f"the bench is in use by record, pid {recorder.pid} on {socket.gethostname()}"
-    for refused in (calibrate.stderr, devices.out):
+    assert devices.out == ""  # a refusal goes to stderr
+    for refused in (calibrate.stderr, devices.err):
         assert holder in refused
         assert re.search(r"; it is alive but has not renewed its lease for 8\d s \(stopped",
                          refused), refused
@@ -168,7 +169,8 @@ def test_calibrate_checks_the_bench_before_it_asks_the_operator(tmp_path, capsys
 
 def test_an_address_whose_host_cannot_be_resolved_is_one_line(capsys):
     assert cli_main(["devices", "--ni-grpc", "no-such-host.invalid:50051"]) == 1
-    out = capsys.readouterr().out
-    assert out.startswith("cdpr-bench devices: the NI gRPC Device Server at "
-                          "no-such-host.invalid:50051 does not answer: its host cannot be "
-                          "resolved (") and out.count("\n") == 1
+    printed = capsys.readouterr()
+    assert printed.out == ""
+    assert printed.err.startswith("cdpr-bench devices: the NI gRPC Device Server at "
+                                  "no-such-host.invalid:50051 does not answer: its host cannot "
+                                  "be resolved (") and printed.err.count("\n") == 1

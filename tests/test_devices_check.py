@@ -144,5 +144,5 @@ def test_a_failing_self_test_on_request_stops_the_dry_run():
         server.send_signal(signal.SIGTERM)
         server.wait(30)
     assert check.returncode == 1, check.stderr
-    assert "failed its self-test" in check.stdout and "-200020" in check.stdout
+    assert "failed its self-test" in check.stderr and "-200020" in check.stderr
     assert "Traceback" not in check.stdout + check.stderr

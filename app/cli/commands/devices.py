@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from app.cli.commands.devices_check import add_check_arguments, run_check
@@ -50,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
     uses: dict[str, list[str]] = {}
     for spec in channels.channels:
         uses.setdefault(spec.device, []).append(f"{spec.name} {spec.physical_channel}")
+    if found.error is not None:
+        print(f"cdpr-bench devices: {found.error}", file=sys.stderr)
     if args.json:
         needed = {name: {**r.as_dict(), "ok": not r.problems, "channels": uses[name]}
                   for name, r in found.needed.items()}
@@ -57,7 +60,6 @@ def run(args: argparse.Namespace) -> int:
                           "needed": needed}, indent=2))
         return EXIT_OK if found.ok else EXIT_FAILED
     if found.error is not None:
-        print(f"cdpr-bench devices: {found.error}")
         return EXIT_FAILED
     if not found.present:
         print("no NI devices found")

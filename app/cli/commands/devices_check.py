@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import TYPE_CHECKING
 
 from app.errors import EXIT_FAILED, EXIT_OK, UsageError
@@ -35,10 +36,9 @@ def run_check(args: argparse.Namespace, channels: ChannelMap) -> int:
     try:
         result = dry_run(backend, channels, args.seconds)
     except DaqError as err:
+        print(f"cdpr-bench devices --check: {err}", file=sys.stderr)
         if args.json:
             print(json.dumps({"ok": False, "error": str(err), "channels": []}, indent=2))
-        else:
-            print(f"cdpr-bench devices --check: {err}")
         return EXIT_FAILED
     if args.json:
         print(json.dumps({"ok": result.ok, "error": None, "samples": result.samples,
