@@ -181,6 +181,55 @@ def test_a_lease_folder_spoiled_mid_record_never_costs_the_recording(
             "the next command clears them") in caplog.text  # naming the tasks it could not drop
 
 
+def test_the_tasks_of_a_stale_lease_stay_named_until_a_reachable_server_clears_them(serve):
+    server = serve()
+    with server._chassis.lock:
+        server._chassis.create_task("left-behind", TaskCreation.NEW)
+    with socket.socket() as probe:  # a port where no server answers
+        probe.bind(("127.0.0.1", 0))
+        nobody = f"127.0.0.1:{probe.getsockname()[1]}"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    for address in (nobody, server.address):
+        bench_lease.lease_path(address).parent.mkdir(parents=True, exist_ok=True)
+        bench_lease.lease_path(address).write_text(json.dumps({
+            "owner": "record", "host": socket.gethostname(), "pid": int(dead.stdout),
+            "started": 0, "renewed": 0, "token": "t", "tasks": ["left-behind"]}))
+    unreachable = NiBackend(grpc_address=nobody)
+    with pytest.raises(DeviceLostError):
+        unreachable.open(CHANNELS)
+    unreachable.close()
+    assert bench_lease.holder_of(nobody).tasks == ("left-behind",)  # not lost
+    again = NiBackend(grpc_address=nobody)  # this process' leftover lease: taken again
+    with pytest.raises(DeviceLostError):
+        again.open(CHANNELS)
+    again.close()
+    assert bench_lease.holder_of(nobody).tasks == ("left-behind",)
+    reachable = NiBackend(grpc_address=server.address)
+    reachable.open(CHANNELS)
+    assert "left-behind" not in bench_lease.holder_of(server.address).tasks
+    reachable.close()
+    assert server.task_names() == [] and bench_lease.holder_of(server.address) is None
+
+
+@pytest.mark.parametrize("as_json", [False, True])
+def test_devices_check_refused_by_the_identity_check_leaves_no_lease_and_uses_stderr(
+        capsys, as_json):
+    with ni_test_servers() as start:
+        server = start(lambda: SimulatedBench(Model.TMD, seed=3, speed=AS_FAST_AS_POSSIBLE),
+                       CHANNELS, simulated_devices=True)
+        argv = ["devices", "--check", "--seconds", "0.2", "--ni-grpc", server.address]
+        assert cli_main(argv + ["--json"] * as_json) == 1
+        printed = capsys.readouterr()
+        assert not bench_lease.lease_path(server.address).exists()
+    assert printed.err.startswith("cdpr-bench devices --check: ")
+    assert "is simulated in NI MAX" in printed.err and printed.err.count("\n") == 1
+    if as_json:
+        assert json.loads(printed.out)["ok"] is False
+    else:
+        assert printed.out == ""
+
+
 # -- the gRPC session statuses, as NI's server answers them ------------------------------------
 
 
