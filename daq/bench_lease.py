@@ -206,8 +206,8 @@ class Claim:
                 if current is not None and current.token == self.holder.token:
                     if current.tasks:
                         _mine.ended.add(self.holder.token)
-                        log.warning("left the bench lease %s: it names tasks not cleared (%s); "
-                                    "the next command clears them", self.path,
+                        log.warning("left the bench lease %s: it still names tasks (%s); the "
+                                    "next command clears those the server still has", self.path,
                                     ", ".join(current.tasks))
                     else:
                         self.path.unlink()

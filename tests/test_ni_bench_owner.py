@@ -178,7 +178,7 @@ def test_a_lease_folder_spoiled_mid_record_never_costs_the_recording(
     assert report.ok and report.verdict.startswith("complete"), report.verdict
     assert "cannot note the cleared tasks in the bench lease" in caplog.text
     assert ("cannot end the bench lease" if spoiled == "read-only" else  # else it is left,
-            "the next command clears them") in caplog.text  # naming the tasks it could not drop
+            "the next command clears those") in caplog.text  # naming the tasks it could not drop
 
 
 def test_the_tasks_of_a_stale_lease_stay_named_until_a_reachable_server_clears_them(serve):
