@@ -8,7 +8,8 @@ is a small JSON file in the lease folder (``CDPR_BENCH_LEASE_DIR``, else the use
 the process' start time as the OS counts it (``process_start``), the lease's start time, the
 time it was last renewed (every ``RENEW_S`` while held) and the DAQmx tasks the
 holder created. Reading and changing it happens under an exclusive lock on ``<lease>.lock``
-beside it (as the bench file's saves in ``daq.calibration``).
+beside it (as the bench file's saves in ``daq.calibration``), waited for ``LOCK_WAIT_S`` at most
+(then a refusal naming the lock's holder).
 
 A holder also keeps ``<lease>.held`` locked while it holds the bench (the OS ends that lock
 with the process): a lease file deleted or damaged while that lock is held is not free, and
@@ -46,7 +47,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from daq.errors import BenchInUseError
-from daq.file_lock import exclusive_lock, hold_if_free
+from daq.file_lock import LockTimeoutError, exclusive_lock, hold_if_free
 
 LEASE_DIR_ENV = "CDPR_BENCH_LEASE_DIR"
 RENEW_S = 5.0
@@ -459,7 +460,7 @@ def _locked(path: Path) -> Iterator[None]:
     try:
         with exclusive_lock(lock, wait_s=LOCK_WAIT_S):
             yield
-    except TimeoutError as err:
+    except LockTimeoutError as err:
         raise BenchInUseError(f"the bench lease's lock {lock} is held by {err} for over "
                               f"{LOCK_WAIT_S:g} s: end that program, or wait") from None
 

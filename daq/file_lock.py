@@ -13,16 +13,20 @@ from typing import IO
 _POLL_S = 0.05
 
 
+class LockTimeoutError(TimeoutError):
+    """A lock not free within the wait; the message names its holder."""
+
+
 @contextlib.contextmanager
 def exclusive_lock(lock_file: Path, *, wait_s: float | None = None) -> Iterator[None]:
     """While inside, this process alone holds ``lock_file`` (created if missing): waited for
-    (forever, or ``wait_s``: then TimeoutError whose message names the holder, as it wrote
+    (forever, or ``wait_s``: then LockTimeoutError whose message names the holder, as it wrote
     itself into the file), released when the process ends however it ends."""
     with lock_file.open("a+b") as lock:
         deadline = None if wait_s is None else time.monotonic() + wait_s
         while not _try_lock(lock, blocking=deadline is None):
             if time.monotonic() > deadline:  # type: ignore[operator]
-                raise TimeoutError(_named_holder(lock_file))
+                raise LockTimeoutError(_named_holder(lock_file))
             time.sleep(_POLL_S)
         with contextlib.suppress(OSError):  # a full disk: the lock holds all the same
             lock.truncate(0)
