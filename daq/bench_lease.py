@@ -184,13 +184,21 @@ class Claim:
             return True
 
     def _renew_while_held(self) -> None:
+        failing = ""
         while not self._stop.wait(RENEW_S):
             try:
                 if not self.renew():
                     return
             except (OSError, BenchInUseError) as err:  # a full disk, a folder gone, the lock
-                # held by a hung process: try again, say so
-                log.error("cannot renew the bench lease %s: %s", self.path, err)
+                # held by a hung process: try again, say so once (and when it changes)
+                if str(err) != failing:
+                    log.error("cannot renew the bench lease %s: %s (trying again every "
+                              "%g s)", self.path, err, RENEW_S)
+                failing = str(err)
+            else:
+                if failing:
+                    log.warning("the bench lease %s is renewed again", self.path)
+                failing = ""
 
     def _end(self) -> None:
         """Stop renewing and delete the lease, unless it still names tasks to clear (a stale

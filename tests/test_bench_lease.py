@@ -292,3 +292,29 @@ def test_a_held_lease_lock_is_waited_for_a_few_seconds_naming_its_holder(monkeyp
     assert str(refused.value) == (
         f"the bench lease's lock {lock} is held by pid {os.getpid()} on "
         f"{socket.gethostname()} for over 0.2 s: end that program, or wait")
+
+
+def test_a_renewal_that_keeps_failing_is_said_once_and_its_recovery_too(monkeypatch, caplog):
+    """A full lease folder said 'cannot renew' every 5 s for as long as it stayed full."""
+    monkeypatch.setattr(bench_lease, "RENEW_S", 3600.0)  # claim's own renewer stays asleep
+    taken = bench_lease.claim(BENCH)
+    try:
+        outcomes = iter([OSError(28, "No space left on device")] * 5 + [True, False])
+        calls = []
+
+        def renew():
+            outcome = next(outcomes)
+            calls.append(outcome)
+            if isinstance(outcome, Exception):
+                raise outcome
+            return outcome  # False at last: ends the loop
+
+        monkeypatch.setattr(taken, "renew", renew)
+        monkeypatch.setattr(bench_lease, "RENEW_S", 0.001)
+        with caplog.at_level(logging.WARNING, logger="daq.bench_lease"):
+            taken._renew_while_held()
+        said = [r.getMessage() for r in caplog.records]
+        assert len(calls) == 7 and sum("cannot renew" in m for m in said) == 1
+        assert sum("renewed again" in m for m in said) == 1
+    finally:
+        bench_lease.release(taken)
