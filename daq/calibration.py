@@ -55,6 +55,7 @@ import datetime as dt
 import json
 import math
 import os
+import sys
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -475,6 +476,18 @@ _METHODS_OF = {ChannelKind.LASER: ("laser two-point",),
 _COUNTS = ("samples",)
 """History values that count something: whole numbers, at least 1."""
 _ENTRY_KEYS = ("channel", "method", "date", "previous")
+_ROW_VALUES = {
+    "tare": (("zero_mv_per_v",), ("zero_mv_per_v", "std_mv_per_v", "samples"),
+             ("zero_mv_per_v",)),
+    "laser two-point": (("slope_m_per_v", "offset_m"),
+                        ("slope_m_per_v", "offset_m", "position_1_m", "volts_1", "position_2_m",
+                         "volts_2"), ("slope_m_per_v", "offset_m")),
+    "shunt check": (("measured_mv_per_v", "passed"),
+                    ("expected_mv_per_v", "measured_mv_per_v", "error", "tolerance", "passed",
+                     "shunt_resistance_ohm", "expected_from_certificate"), ()),
+}
+"""Each method's history values, as ``history_entries`` writes them: the required ones, the
+allowed ones, and the allowed ``previous`` ones."""
 
 
 @dataclass(frozen=True)
@@ -566,8 +579,12 @@ def _history_rows(calibration: Mapping[str, object], path: Path) -> list[dict[st
             raise ConfigurationError(f"{where}: previous must be a table of the values "
                                      f"replaced, got {previous!r}")
         values = {k: v for k, v in row.items() if k not in _ENTRY_KEYS}
+        _check_row_keys(where, method, values, previous)
         for key, value in [*values.items(), *((f"previous.{k}", v) for k, v in previous.items())]:
             number_like = isinstance(value, int | float)
+            if isinstance(value, int) and abs(value) > sys.float_info.max:
+                raise ConfigurationError(f"{where}: {key}: {len(str(abs(value)))}-digit "
+                                         "integer, too large")
             if not number_like or (isinstance(value, float) and not math.isfinite(value)):
                 raise ConfigurationError(f"{where}: {key} = {value!r}: expected a finite "
                                          "number or true/false")
@@ -575,6 +592,21 @@ def _history_rows(calibration: Mapping[str, object], path: Path) -> list[dict[st
                 raise ConfigurationError(f"{where}: {key} = {value!r}: expected a count, a "
                                          "whole number of at least 1")
     return rows
+
+
+def _check_row_keys(where: str, method: str, values: Mapping[str, object],
+                    previous: Mapping[str, object]) -> None:
+    """A history entry's values are those its method records (ConfigurationError)."""
+    required, allowed, allowed_previous = _ROW_VALUES[method]
+    missing = [key for key in required if key not in values]
+    if missing:
+        raise ConfigurationError(f"{where}: a {method} entry needs {', '.join(missing)}")
+    for key, known, prefix in ((sorted(set(values) - set(allowed)), allowed, ""),
+                               (sorted(set(previous) - set(allowed_previous)),
+                                allowed_previous, "previous.")):
+        if key:
+            raise ConfigurationError(f"{where}: {prefix}{key[0]} is not a value of a {method} "
+                                     f"entry (known: {', '.join(known) or 'none'})")
 
 
 def check_writable(bench_path: Path) -> None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import enum
+import re
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -57,6 +58,40 @@ class DeviceExpectation:
 
 
 DEFAULT_MAX_CALIBRATION_AGE_DAYS = 365.0
+MAX_CALIBRATION_AGE_DAYS = (1.0, 3650.0)
+"""The ages a bench file may allow: a day to ten years."""
+RATE_HZ = (50.0, 25_600.0)
+"""The sample rates a bench file may name. The bench records at 500 Hz; the decays are 2-3 Hz,
+so 50 Hz is still 17 samples a period at the highest, and below it the acquisition's blocks
+and buffers (sized in samples per second) are too small for the driver. 25.6 kHz is the
+PXIe-4330's highest rate (25.6 kS/s per channel); a rate the modules cannot make exactly is
+refused when configured, by the read-back (docs/real-bench.md, One clock)."""
+LASER_RANGE_M = 1.0
+"""A laser channel's min and max lie within +-1 m (the Omron sensors measure 300 mm)."""
+LOAD_CELL_RANGE_N = 1000.0
+"""A load cell channel's min and max lie within +-1 kN (the bench's cells are 30 N)."""
+RESOLUTION_OF_RANGE = (1e-9, 1e-3)
+"""A channel's resolution as a fraction of its range (max - min): a 24-bit converter resolves
+6e-8 of its range, and the 30 mm release on the lasers' 300 mm range needs steps of 0.3 mm at
+most (a coarser resolution rounds the decay away: no release is ever seen)."""
+SLOPE_M_PER_V = (1e-6, 1.0)
+"""A laser scale's |slope|: from 1 um/V to 1 m/V (+-10 V onto +-10 um .. +-10 m)."""
+OFFSET_M = 1.0
+"""A laser scale's |offset| at most 1 m."""
+RATED_OUTPUT_MV_PER_V = (0.1, 100.0)
+"""A bridge's rated output (mV/V): load cells rate 0.5 to 4 mV/V."""
+RATED_FORCE_N = (0.1, 10_000.0)
+"""A load cell's rated force (N): the bench's are 30 N."""
+BRIDGE_RESISTANCE_OHM = (50.0, 100_000.0)
+"""A bridge's nominal resistance: 120, 350 and 1000 ohm are the usual ones."""
+SHUNT_RESISTANCE_OHM = (1e3, 1e8)
+"""A certificate's shunt resistor (the PXIe-4330's own is 100 kohm)."""
+MAX_CHASSIS, MAX_SLOT = 255, 18
+"""PXI chassis numbers NI MAX gives, and the slots of the largest PXI chassis."""
+PHYSICAL_CHANNEL = re.compile(r"[A-Za-z0-9_]+/ai[0-9]+", re.IGNORECASE)
+"""One analog input, as NI names it: the device, then ``/ai`` and its number (no range such
+as ``ai0:3``, no list ``ai0,ai1``)."""
+HEX_SERIAL = re.compile(r"(0x)?[0-9A-Fa-f]+")
 
 
 @dataclass(frozen=True)
@@ -207,32 +242,30 @@ def _channel(table: Table) -> ChannelSpec:
     if declared != kind.value:
         table.fail(f"{table.where}: channel {name!r} must be of kind {kind.value!r}")
     units = table.string("units", choices=["m"] if kind is ChannelKind.LASER else ["N"])
-    minimum = table.number("min")
-    maximum = table.number("max")
+    reach = LASER_RANGE_M if kind is ChannelKind.LASER else LOAD_CELL_RANGE_N
+    minimum = table.number("min", minimum=-reach, maximum=reach)
+    maximum = table.number("max", minimum=-reach, maximum=reach)
     if maximum <= minimum:
         table.fail(f"{table.where}: max ({maximum:g}) must be greater than min ({minimum:g})")
     physical = table.string("physical_channel")
-    if "/" not in physical:
-        table.fail(f"{table.where}: physical_channel {physical!r} is not like 'PXI1Slot2/ai0'")
+    if not PHYSICAL_CHANNEL.fullmatch(physical):
+        table.fail(f"{table.where}: physical_channel {physical!r} is not one analog input like "
+                   "'PXI1Slot2/ai0' (the device, then /ai and its number; no range, no list)")
     scale = bridge = certificate = None
     if kind is ChannelKind.LASER:
         scale_table = table.table("scale")
-        scale = LinearScale(
-            slope=scale_table.number("slope_m_per_v"),
-            offset=scale_table.number("offset_m", 0.0),
-        )
-        if scale.slope == 0.0:
-            scale_table.fail(f"key '{scale_table.where}.slope_m_per_v': must not be 0 "
-                             "(negative: an inverted mounting)")
+        scale = _scale(scale_table, scale_table.number("slope_m_per_v"),
+                       scale_table.number("offset_m", 0.0, minimum=-OFFSET_M, maximum=OFFSET_M))
         scale_table.finish()
     else:
         bridge_table = table.table("bridge")
         bridge = BridgeCalibration(
-            rated_output_mv_per_v=bridge_table.number("rated_output_mv_per_v", exclusive_minimum=0),
-            rated_force_n=bridge_table.number("rated_force_n", exclusive_minimum=0.0),
+            rated_output_mv_per_v=_within(bridge_table, "rated_output_mv_per_v",
+                                          RATED_OUTPUT_MV_PER_V),
+            rated_force_n=_within(bridge_table, "rated_force_n", RATED_FORCE_N),
             excitation_v=bridge_table.number("excitation_v", exclusive_minimum=0.0, maximum=10.0),
-            nominal_resistance_ohm=bridge_table.number("nominal_resistance_ohm",
-                                                       exclusive_minimum=0.0),
+            nominal_resistance_ohm=_within(bridge_table, "nominal_resistance_ohm",
+                                           BRIDGE_RESISTANCE_OHM),
             remote_sense=bridge_table.boolean("remote_sense", False),
         )
         if bridge_table.has("shunt_resistance_ohm"):
@@ -243,7 +276,8 @@ def _channel(table: Table) -> ChannelSpec:
         bridge_table.finish()
         cert = table.table("certificate", None)
         if cert is not None:
-            certificate = _certificate(cert)
+            certificate = _certificate(cert, bridge.rated_output_mv_per_v)
+    fine, coarse = (fraction * (maximum - minimum) for fraction in RESOLUTION_OF_RANGE)
     spec = ChannelSpec(
         name=name,
         kind=kind,
@@ -251,7 +285,7 @@ def _channel(table: Table) -> ChannelSpec:
         units=units,
         minimum=minimum,
         maximum=maximum,
-        resolution=table.number("resolution", exclusive_minimum=0.0),
+        resolution=table.number("resolution", minimum=fine, maximum=coarse),
         zero=table.boolean("zero", kind is ChannelKind.LASER),
         description=table.string("description", ""),
         scale=scale,
@@ -262,16 +296,40 @@ def _channel(table: Table) -> ChannelSpec:
     return spec
 
 
-def _certificate(cert: Table) -> Certificate:
-    shunt = cert.number("shunt_mv_per_v", None)
-    resistor = cert.number("shunt_resistance_ohm", None, exclusive_minimum=0.0)
+def _within(table: Table, key: str, bounds: tuple[float, float], default: object = ...) -> float:
+    """The number ``key`` of ``table``, refused outside ``bounds`` (low, high)."""
+    return table.number(key, default, minimum=bounds[0], maximum=bounds[1])
+
+
+def _scale(table: Table, slope: float, offset: float) -> LinearScale:
+    """A laser scale, its slope refused when 0 or outside SLOPE_M_PER_V."""
+    low, high = SLOPE_M_PER_V
+    if slope == 0.0:
+        table.fail(f"key '{table.where}.slope_m_per_v': must not be 0 "
+                   "(negative: an inverted mounting)")
+    if not low <= abs(slope) <= high:
+        table.fail(f"key '{table.where}.slope_m_per_v': {slope:g} must be {low:g} to {high:g} "
+                   "m/V, or -1 m/V to -1e-06 m/V (negative: an inverted mounting)")
+    return LinearScale(slope, offset)
+
+
+def _zero(table: Table, rated_output_mv_per_v: float, default: object = ...) -> float:
+    """A bridge's zero balance (mV/V), within its rated output either side."""
+    return table.number("zero_mv_per_v", default, minimum=-rated_output_mv_per_v,
+                        maximum=rated_output_mv_per_v)
+
+
+def _certificate(cert: Table, rated_output_mv_per_v: float) -> Certificate:
+    shunt = cert.number("shunt_mv_per_v", None, minimum=-rated_output_mv_per_v * 100,
+                        maximum=rated_output_mv_per_v * 100)
+    resistor = _within(cert, "shunt_resistance_ohm", SHUNT_RESISTANCE_OHM, None)
     if (shunt is None) != (resistor is None):
         cert.fail(f"{cert.where}: shunt_mv_per_v and shunt_resistance_ohm go together (the "
                   "certificate's shunt output and the resistor it was measured with)")
     if shunt == 0.0:
         cert.fail(f"key {cert.where}.shunt_mv_per_v: must not be 0")
     found = Certificate(cert.string("serial"), _date(cert, "date"),
-                        cert.number("zero_mv_per_v", 0.0), shunt, resistor)
+                        _zero(cert, rated_output_mv_per_v, 0.0), shunt, resistor)
     cert.finish()
     return found
 
@@ -297,13 +355,12 @@ def _devices(table: Table | None, used: set[str]) -> dict[str, DeviceExpectation
             table.fail(f"[devices.{name}]: no channel of this file is on {name!r}")
         device = table.table(name)
         serial = device.string("serial", "")
-        if serial:
-            try:
-                int(serial, 16)
-            except ValueError:
-                device.fail(f"key devices.{name}.serial: {serial!r} is not hexadecimal")
-        found[name] = DeviceExpectation(device.integer("chassis", 0, minimum=1),
-                                        device.integer("slot", 0, minimum=1), serial)
+        if serial and not HEX_SERIAL.fullmatch(serial):
+            device.fail(f"key devices.{name}.serial: {serial!r} is not hexadecimal (digits "
+                        "0-9 and A-F, optionally after 0x, as NI MAX shows it)")
+        found[name] = DeviceExpectation(
+            device.integer("chassis", 0, minimum=1, maximum=MAX_CHASSIS),
+            device.integer("slot", 0, minimum=1, maximum=MAX_SLOT), serial)
         device.finish()
     table.finish()
     return found
@@ -338,14 +395,13 @@ def _apply_calibration(spec: ChannelSpec, table: Table) -> ChannelSpec:
                    f"{spec.kind.value.replace('_', ' ')} ({CURRENT_METHODS[spec.kind]} only)")
     done = ChannelCalibration(_date(table, "date"), method)
     if spec.kind is ChannelKind.LASER:
-        slope = table.number("slope_m_per_v")
-        if slope == 0.0:
-            table.fail(f"key '{table.where}.slope_m_per_v': must not be 0")
-        scale = LinearScale(slope, table.number("offset_m"))
+        scale = _scale(table, table.number("slope_m_per_v"),
+                       table.number("offset_m", minimum=-OFFSET_M, maximum=OFFSET_M))
         spec = dataclasses.replace(spec, scale=scale, calibration=done)
     else:
         assert spec.bridge is not None
-        bridge = dataclasses.replace(spec.bridge, zero_mv_per_v=table.number("zero_mv_per_v"))
+        bridge = dataclasses.replace(
+            spec.bridge, zero_mv_per_v=_zero(table, spec.bridge.rated_output_mv_per_v))
         spec = dataclasses.replace(spec, bridge=bridge, calibration=done)
     for key in table.data:  # the last shunt check and other records: kept, not used here
         if key.startswith("shunt_"):
@@ -382,9 +438,13 @@ def load_channel_map(path: Path | None = None) -> ChannelMap:
         root = Table(path, "", load_toml(path))
         bench = root.table("bench")
         name = bench.string("name")
-        rate = bench.number("rate_hz", exclusive_minimum=0.0)
-        max_age = bench.number("max_calibration_age_days", DEFAULT_MAX_CALIBRATION_AGE_DAYS,
-                               exclusive_minimum=0.0)
+        rate = bench.number("rate_hz")
+        if not RATE_HZ[0] <= rate <= RATE_HZ[1]:
+            bench.fail(f"key 'bench.rate_hz': {rate:g} Hz is outside 50 Hz to 25.6 kHz (the "
+                       "bench records at 500 Hz; the decays are 2-3 Hz; the PXIe-4330 samples "
+                       "at 25.6 kS/s at most)")
+        max_age = _within(bench, "max_calibration_age_days", MAX_CALIBRATION_AGE_DAYS,
+                          DEFAULT_MAX_CALIBRATION_AGE_DAYS)
         bench.finish()
         channels = _distinct(root, tuple(_channel(t) for t in root.tables("channels")))
         devices = _devices(root.table("devices", None), {c.device for c in channels})

@@ -7,7 +7,11 @@ protocols.
 from __future__ import annotations
 
 import math
+import re
+import stat
+import sys
 import tomllib
+import unicodedata
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -22,6 +26,12 @@ BOM = "\ufeff"
 MAX_NESTING = 32
 """The deepest arrays and tables within each other a configuration file may hold (a bench file
 or protocol needs 4): deeper is no hand-written configuration, and would exhaust the stack."""
+MAX_BYTES = 1_000_000
+"""The largest configuration file read (1 MB; a bench file with its calibration history is a
+few kB, and grows by about 1 kB a calibration): a larger file is no configuration written by
+hand or by ``calibrate``, and reading it whole could exhaust the memory (``/dev/zero``)."""
+MAX_INT_DIGITS = sys.get_int_max_str_digits() or 4300
+"""Python's own limit on the digits of an integer read from text (4300)."""
 
 
 def read_config_text(path: Path) -> str:
@@ -31,14 +41,30 @@ def read_config_text(path: Path) -> str:
     ConfigFileError naming it."""
     path = Path(path)
     try:
+        found = path.stat()  # of the file a symbolic link points to: its target is read
+        if stat.S_ISDIR(found.st_mode):
+            raise IsADirectoryError
+        if not stat.S_ISREG(found.st_mode):
+            raise ConfigFileError(f"{path}: not a regular file ({_file_kind(found.st_mode)}): "
+                                  "name a TOML file")
+        if found.st_size > MAX_BYTES:
+            raise ConfigFileError(f"{path}: {found.st_size} bytes, more than the "
+                                  f"{MAX_BYTES // 1_000_000} MB a configuration file may hold")
         with path.open(encoding="utf-8", newline="") as handle:
-            return handle.read()
+            return handle.read(MAX_BYTES + 1)
     except FileNotFoundError:
         raise ConfigFileError(f"{path}: no such file") from None
     except IsADirectoryError:
         raise ConfigFileError(f"{path}: is a folder, not a TOML file") from None
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigFileError(f"{path}: cannot be read: {err}") from None
+
+
+def _file_kind(mode: int) -> str:
+    """What a file that is not a regular one is, in words."""
+    kinds = ((stat.S_ISFIFO, "a named pipe"), (stat.S_ISCHR, "a character device"),
+             (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+    return next((words for test, words in kinds if test(mode)), "not a file")
 
 
 def parse_toml(text: str, path: Path | str, where: str = "") -> dict[str, Any]:
@@ -53,11 +79,21 @@ def parse_toml(text: str, path: Path | str, where: str = "") -> dict[str, Any]:
         parsed = tomllib.loads(lines)
     except tomllib.TOMLDecodeError as err:
         raise ConfigFileError(f"{path}: {place}TOML syntax error: {err}") from None
+    except ValueError:  # an integer longer than Python converts from text
+        raise ConfigFileError(f"{path}: {place}line {_long_integer_line(lines)}: an integer of "
+                              f"more than {MAX_INT_DIGITS} digits, too large") from None
     except RecursionError:
         raise too_deep from None
     if _nesting(parsed) > MAX_NESTING:
         raise too_deep
     return parsed
+
+
+def _long_integer_line(text: str) -> int:
+    """The number of the first line of ``text`` holding a run of more than MAX_INT_DIGITS
+    digits (0 when none does)."""
+    found = re.search(rf"[0-9_]{{{MAX_INT_DIGITS + 1},}}", text)
+    return text.count("\n", 0, found.start()) + 1 if found else 0
 
 
 def _nesting(value: Any) -> int:
@@ -109,11 +145,16 @@ class Table:
         return self.data[key]
 
     def string(self, key: str, default: Any = ..., *, choices: Iterable[str] | None = None) -> Any:
+        """A one-line string (a control character, NUL or a line break, is refused)."""
         value = self.raw(key, default, expected="a string")
         if value is default and default is not ...:
             return value
         if not isinstance(value, str):
             self.fail(f"key {self._key(key)!r}: expected a string, got {_kind(value)}")
+        control = next((c for c in value if unicodedata.category(c) == "Cc"), None)
+        if control is not None:
+            self.fail(f"key {self._key(key)!r}: holds the control character U+{ord(control):04X}"
+                      ": one line of printable text")
         if choices is not None:
             allowed = list(choices)
             if value not in allowed:
@@ -129,6 +170,7 @@ class Table:
             return value
         if isinstance(value, bool) or not isinstance(value, int | float):
             self.fail(f"key {self._key(key)!r}: expected a number, got {_kind(value)}")
+        self._not_huge(key, value)
         value = float(value)
         name = repr(self._key(key))
         if not math.isfinite(value):
@@ -148,11 +190,17 @@ class Table:
             return value
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(f"key {self._key(key)!r}: expected an integer, got {_kind(value)}")
+        self._not_huge(key, value)
         if minimum is not None and value < minimum:
             self.fail(f"key {self._key(key)!r}: {value:.6g} is below the minimum {minimum}")
         if maximum is not None and value > maximum:
             self.fail(f"key {self._key(key)!r}: {value:.6g} is above the maximum {maximum}")
         return value
+
+    def _not_huge(self, key: str, value: int | float) -> None:
+        """Refuse an integer beyond the range of a float (a 401-digit one)."""
+        if isinstance(value, int) and abs(value) > sys.float_info.max:
+            self.fail(f"key {self._key(key)!r}: {len(str(abs(value)))}-digit integer, too large")
 
     def boolean(self, key: str, default: Any = ...) -> Any:
         value = self.raw(key, default, expected="true or false")
@@ -187,7 +235,8 @@ def _kind(value: Any) -> str:
     if isinstance(value, bool):
         return "a boolean"
     if isinstance(value, int | float):
-        return f"the number {value:.6g}"
+        huge = isinstance(value, int) and abs(value) > sys.float_info.max
+        return f"a {len(str(abs(value)))}-digit integer" if huge else f"the number {value:.6g}"
     if isinstance(value, str):
         return f"the string {value!r}"
     if isinstance(value, list):
