@@ -55,7 +55,10 @@ def import_record(source: Path, out: Path, model: Model, parameters: Parameters,
     largest |z1|. The record must fit ``bench``'s channel ranges (``app.plausibility``).
     ``catalogue`` indexes the written recording."""
     if not source.is_file():
-        raise UsageError(f"{source}: no such file")
+        what = ("a folder, not a CSV or TDMS file" if source.is_dir() else
+                "not a regular file (a named pipe or a device): name a CSV or TDMS file"
+                if source.exists() else "no such file")
+        raise UsageError(f"{source}: {what}")
     if source.suffix.lower() == ".tdms":
         record = read_tdms(source, mapping, need_interval=rate_hz is None)
     else:

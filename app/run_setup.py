@@ -35,7 +35,7 @@ from app.runner import (
 from daq import calibration
 from daq.backend import Backend, SyncMode
 from daq.calibration_age import calibration_status
-from daq.channels import ChannelMap, load_channel_map
+from daq.channels import ChannelMap
 from daq.checklist import ITEMS, Checklist, ChecklistItem, ItemState
 from daq.errors import ConfigurationError, DaqError
 from daq.ni import NiBackend
@@ -185,7 +185,7 @@ def prepare_run(request: RunRequest) -> PreparedRun:
     try:
         protocols = tuple(load_protocol(path).with_adjustments(list(request.assignments))
                           for path in request.protocols)
-        channels = load_channel_map(request.bench)
+        channels = calibration.load_bench(request.bench)
         check_operator(request.operator, request.note)
         variability = _variabilities(request, protocols)
     except (ProtocolError, ValueError, ConfigurationError) as err:

@@ -59,6 +59,7 @@ import sys
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -628,9 +629,13 @@ def check_writable(bench_path: Path) -> None:
                                  ) from None
 
 
-def load_bench(bench_path: Path) -> ChannelMap:
-    """The channel map of a bench file, the whole file checked first (its calibration line,
-    section and history too): what ``calibrate`` reads before it measures anything."""
+def load_bench(bench_path: Path | None = None) -> ChannelMap:
+    """The channel map of a bench file (the repository's ``daq/bench.toml`` by default), the
+    whole file checked first (its calibration line, section and history too): what every
+    command that reads a bench file reads, before it measures or connects to anything."""
+    if bench_path is None:
+        with resources.as_file(resources.files("daq") / "bench.toml") as default:
+            return load_bench(default)
     path = Path(bench_path)
     _read(path)
     return load_channel_map(path)

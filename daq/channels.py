@@ -249,8 +249,8 @@ def _channel(table: Table) -> ChannelSpec:
         table.fail(f"{table.where}: max ({maximum:g}) must be greater than min ({minimum:g})")
     physical = table.string("physical_channel")
     if not PHYSICAL_CHANNEL.fullmatch(physical):
-        table.fail(f"{table.where}: physical_channel {physical!r} is not one analog input like "
-                   "'PXI1Slot2/ai0' (the device, then /ai and its number; no range, no list)")
+        table.fail(f"{table.where}: physical_channel {physical!r} is not like 'PXI1Slot2/ai0': "
+                   "one analog input, the device then /ai and its number (no range, no list)")
     scale = bridge = certificate = None
     if kind is ChannelKind.LASER:
         scale_table = table.table("scale")

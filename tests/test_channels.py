@@ -48,7 +48,7 @@ def test_minimal_map(tmp_path):
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        (("rate_hz = 100", "rate_hz = -1"), "'bench.rate_hz': -1 must be > 0"),
+        (("rate_hz = 100", "rate_hz = -1"), "'bench.rate_hz': -1 Hz is outside 50 Hz to 25.6 kHz"),
         (("rate_hz = 100", 'rate_hz = "fast"'), "'bench.rate_hz': expected a number"),
         (('name = "b"', 'name = "b"\ncolour = 3'), "unknown key 'bench.colour'"),
         (("min = -0.1", "min = 0.5"), "max (0.1) must be greater than min (0.5)"),

@@ -34,12 +34,12 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from daq.channels import load_channel_map
+    from daq.calibration import load_bench
     from daq.errors import ConfigurationError
     from daq.ni import check_devices
 
     try:
-        channels = load_channel_map(args.bench)
+        channels = load_bench(args.bench)
     except ConfigurationError as err:
         raise UsageError(str(err)) from err
     if args.check:

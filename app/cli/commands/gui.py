@@ -81,7 +81,7 @@ def _protocols_dir(args: argparse.Namespace) -> Path:
 def run(args: argparse.Namespace) -> int:
     from app.protocol import ProtocolError, load_protocol
     from app.run_setup import check_choice
-    from daq.channels import load_channel_map
+    from daq.calibration import load_bench
     from daq.errors import ConfigurationError
     from daq.simulated import Fault
     from daq.variability import parse_variability
@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     speed = speed_flag(args.speed or {"run": "10", "results": "max"}.get(state, "realtime"))
     try:
         faults = tuple(Fault.parse(text) for text in args.fault)
-        channels = load_channel_map(args.bench)
+        channels = load_bench(args.bench)
         if args.protocol is not None:
             load_protocol(args.protocol)
         if args.bench_variability is not None:

@@ -65,13 +65,13 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from daq.channels import load_channel_map
+    from daq.calibration import load_bench
     from daq.errors import ConfigurationError
 
     model = Model(args.model)
     try:
         params = Parameters().with_assignments(args.assignments)
-        bench = load_channel_map(args.bench)
+        bench = load_bench(args.bench)
     except (ParameterError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
     check_new_file(args.out, "--out", RECORDING_FORMATS)

@@ -160,7 +160,7 @@ def _truth(args: argparse.Namespace, params: Parameters) -> BenchTruth | None:
 
 def run(args: argparse.Namespace) -> int:
     from app.release_record import RecordRequest, ReleaseRecording
-    from daq.channels import load_channel_map
+    from daq.calibration import load_bench
     from daq.errors import ConfigurationError
     from daq.run_log import RunLog
     from daq.simulated import Fault
@@ -168,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
     model = Model(args.model)
     try:
         params = Parameters().with_assignments(args.assignments)
-        channels = load_channel_map(args.bench)
+        channels = load_bench(args.bench)
     except (ParameterError, ConfigurationError) as err:
         raise UsageError(str(err)) from err
     try:
