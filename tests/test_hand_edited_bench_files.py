@@ -1,8 +1,8 @@
-"""Hand-edited bench files (fixtures/bench_files/): ``calibrate status`` and ``calibrate tare``
-refuse a damaged one in one line naming the file and the problem (exit 2) before anything is
-measured, the file untouched; a good one (a byte-order mark, CRLF or CR line endings, comments
-below the calibration line) is read, and a save keeps every byte but the tables it updates and
-the entries it adds."""
+"""Hand-edited bench files (fixtures/bench_files/): ``calibrate status``, ``calibrate tare``,
+``devices`` and ``record`` refuse a damaged one in one line naming the file and the problem
+(exit 2) before anything is measured or any server asked, the file untouched; a good one (a
+byte-order mark, CRLF or CR line endings, comments below the calibration line) is read, and a
+save keeps every byte but the tables it updates and the entries it adds."""
 
 import json
 import shutil
@@ -41,7 +41,7 @@ def command(argv: list[str], capsys) -> tuple[int, str, str]:
 
 def test_the_corpus_is_as_its_generator_made_it():
     assert {p.name for p in FOLDER.iterdir()} - {"expected.json"} == set(EXPECTED)
-    assert len(DAMAGED) >= 47 and len(GOOD) >= 8
+    assert len(DAMAGED) >= 83 and len(GOOD) >= 8
 
 
 @pytest.fixture
@@ -66,6 +66,27 @@ def test_a_hand_edited_bench_file_is_one_line_before_measuring(tmp_path, capsys,
     assert out == ""
     assert path.read_bytes() == (FOLDER / name).read_bytes()
     assert [p.name for p in tmp_path.iterdir()] == [name]  # no backup, no temporary file
+
+
+def _no_devices_asked(*args, **kwargs):
+    raise AssertionError("the devices were asked before the bench file was checked")
+
+
+@pytest.mark.parametrize("name", DAMAGED)
+@pytest.mark.parametrize("what", ["devices", "record"])
+def test_every_command_reading_a_bench_file_refuses_it_alike(tmp_path, capsys, monkeypatch,
+                                                             name, what):
+    monkeypatch.setattr("daq.ni.check_devices", _no_devices_asked)
+    path = copied(tmp_path, name)
+    argv = {"devices": ["devices"],
+            "record": ["record", "--simulated-hardware", "--model", "free", "--speed", "max",
+                       "--duration", "1", "--out", str(tmp_path / "x.h5")]}[what]
+    code, out, err = command([*argv, "--bench", str(path)], capsys)
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert str(path) in err and EXPECTED[name] in err, err
+    assert out == ""
+    assert [p.name for p in tmp_path.iterdir()] == [name]  # no recording, no temporary file
 
 
 @pytest.mark.parametrize("name", GOOD)
