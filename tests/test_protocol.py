@@ -1,5 +1,6 @@
 """Protocol files: the shipped ones load, and every kind of mistake is one clear message."""
 
+import os
 import re
 from pathlib import Path
 
@@ -307,3 +308,34 @@ def test_a_protocol_nested_too_deep_is_one_line_of_run_and_writes_nothing(tmp_pa
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert str(path) in err and "nested more than 32 deep" in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("old", "new", "words"), [
+    ("repetitions = 2", "repetitions = 1" + "0" * 400,
+     "key 'protocol.repetitions': 401-digit integer, too large"),
+    ("k_a = 10.0", "k_a = 1" + "0" * 400, "key 'parameters.k_a': 401-digit integer, too large"),
+    ("displacement_m = 0.03", "displacement_m = 3" + "0" * 400,
+     "key 'release.displacement_m': 401-digit integer, too large"),
+    ("max = 20.0", "max = 0x" + "f" * 400, "482-digit integer, too large"),
+    ("repetitions = 2", "repetitions = 1" + "0" * 5000,
+     "line 4: an integer of more than 4300 digits, too large"),
+    ('name = "t"', 'name = "t\\u0000"', "key 'protocol.name': holds the control character U+0000"),
+], ids=["repetitions", "parameter", "displacement", "hex limit", "5000 digits", "nul"])
+def test_a_huge_integer_or_a_control_character_is_one_line_of_run(tmp_path, capsys, old, new,
+                                                                   words):
+    assert old in BASE
+    path = write(tmp_path, BASE.replace(old, new, 1))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--simulated-hardware", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert str(path) in err and words in err, err
+    assert not out.exists()
+
+
+def test_a_named_pipe_as_protocol_is_refused_without_waiting(tmp_path, capsys):
+    pipe = tmp_path / "p.toml"
+    os.mkfifo(pipe)  # opening it would wait for a writer forever
+    assert main(["run", str(pipe), "--simulated-hardware", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{pipe}: not a regular file (a named pipe)" in err, err
