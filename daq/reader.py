@@ -83,6 +83,9 @@ class Recording:
         if self.path.is_dir():
             raise RecordingFormatError(f"{self.path}: is a folder, not a recording",
                                        VerdictKind.NOT_A_RECORDING)
+        if self.path.exists() and not self.path.is_file():
+            raise RecordingFormatError(f"{self.path}: not a regular file (a named pipe or a "
+                                       "device), not a recording", VerdictKind.NOT_A_RECORDING)
         if not self.path.is_file():
             raise RecordingFormatError(f"{self.path}: no such file", VerdictKind.MISSING)
         try:

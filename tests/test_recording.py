@@ -442,3 +442,13 @@ def test_a_checklist_with_an_unknown_state_is_refused(tmp_path):
     with open_recording(path) as rec, pytest.raises(RecordingFormatError,
                                                     match="state 'amber' is none of ok"):
         _ = rec.checklist
+
+
+def test_a_named_pipe_is_not_a_recording_and_is_not_waited_for(tmp_path):
+    pipe = tmp_path / "run.h5"
+    os.mkfifo(pipe)  # opened, it would wait for a writer forever
+    with pytest.raises(RecordingFormatError) as err:
+        open_recording(pipe)
+    assert err.value.kind is VerdictKind.NOT_A_RECORDING
+    assert str(err.value) == (f"{pipe}: not a regular file (a named pipe or a device), not a "
+                              "recording")
