@@ -1,6 +1,7 @@
 """`cdpr-bench import`: CSV and TDMS records become recordings that validate and analyse."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -120,3 +121,19 @@ def test_a_script_imports_a_record_in_mm_and_ms(tmp_path, decay):
         import_record(csv, tmp_path / "m.h5", Model.TMD, Parameters(k_a=10.0),
                       load_channel_map(), time_scale=1e-3, release_time=5004.0)
     assert not (tmp_path / "m.h5").exists()
+
+
+@pytest.mark.parametrize(("kind", "words"), [
+    ("folder", "a folder, not a CSV or TDMS file"),
+    ("pipe", "not a regular file (a named pipe or a device): name a CSV or TDMS file"),
+    ("missing", "no such file")])
+def test_a_source_that_is_no_file_says_what_it_is(tmp_path, kind, words):
+    source = tmp_path / "run.csv"
+    if kind == "folder":
+        source.mkdir()
+    elif kind == "pipe":
+        os.mkfifo(source)  # opened, it would wait for a writer forever
+    with pytest.raises(UsageError) as err:
+        import_record(source, tmp_path / "x.h5", Model.FREE, Parameters(), load_channel_map())
+    assert str(err.value) == f"{source}: {words}"
+    assert not (tmp_path / "x.h5").exists()
