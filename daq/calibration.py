@@ -76,7 +76,7 @@ from daq.channels import (
     load_channel_map,
     parse_date,
 )
-from daq.config_file import ConfigFileError, parse_toml, read_config_text
+from daq.config_file import ConfigFileError, decimal_digits, parse_toml, read_config_text
 from daq.errors import ConfigurationError
 from daq.file_lock import exclusive_lock
 
@@ -584,7 +584,7 @@ def _history_rows(calibration: Mapping[str, object], path: Path) -> list[dict[st
         for key, value in [*values.items(), *((f"previous.{k}", v) for k, v in previous.items())]:
             number_like = isinstance(value, int | float)
             if isinstance(value, int) and abs(value) > sys.float_info.max:
-                raise ConfigurationError(f"{where}: {key}: {len(str(abs(value)))}-digit "
+                raise ConfigurationError(f"{where}: {key}: {decimal_digits(value)}-digit "
                                          "integer, too large")
             if not number_like or (isinstance(value, float) and not math.isfinite(value)):
                 raise ConfigurationError(f"{where}: {key} = {value!r}: expected a finite "

@@ -83,7 +83,8 @@ def test_a_file_over_the_size_cap_is_refused_and_one_at_it_read(tmp_path):
 
 @pytest.mark.parametrize(("value", "words"), [
     ("1" + "0" * 308, None), ("2" + "0" * 308, "309-digit integer, too large"),
-    ("0x" + "f" * 400, "482-digit integer, too large")])
+    ("0x" + "f" * 400, "482-digit integer, too large"),
+    ("0x" + "f" * 5000, "6021-digit integer, too large")])  # beyond 4300 digits as text
 def test_an_integer_beyond_a_float_is_refused_naming_its_key(tmp_path, value, words):
     path = tmp_path / "n.toml"
     path.write_text(f"[t]\nx = {value}\nn = {value}\n")
