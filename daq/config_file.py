@@ -89,6 +89,14 @@ def parse_toml(text: str, path: Path | str, where: str = "") -> dict[str, Any]:
     return parsed
 
 
+def decimal_digits(number: int) -> int:
+    """How many decimal digits ``number`` has, counted without converting it to text (which
+    Python refuses past 4300 digits: a hexadecimal TOML integer may be longer)."""
+    magnitude = abs(number)
+    digits = max(1, int(magnitude.bit_length() * math.log10(2)))
+    return digits + 1 if magnitude >= 10 ** digits else digits
+
+
 def _long_integer_line(text: str) -> int:
     """The number of the first line of ``text`` holding a run of more than MAX_INT_DIGITS
     digits (0 when none does)."""
@@ -200,7 +208,7 @@ class Table:
     def _not_huge(self, key: str, value: int | float) -> None:
         """Refuse an integer beyond the range of a float (a 401-digit one)."""
         if isinstance(value, int) and abs(value) > sys.float_info.max:
-            self.fail(f"key {self._key(key)!r}: {len(str(abs(value)))}-digit integer, too large")
+            self.fail(f"key {self._key(key)!r}: {decimal_digits(value)}-digit integer, too large")
 
     def boolean(self, key: str, default: Any = ...) -> Any:
         value = self.raw(key, default, expected="true or false")
@@ -236,7 +244,7 @@ def _kind(value: Any) -> str:
         return "a boolean"
     if isinstance(value, int | float):
         huge = isinstance(value, int) and abs(value) > sys.float_info.max
-        return f"a {len(str(abs(value)))}-digit integer" if huge else f"the number {value:.6g}"
+        return f"a {decimal_digits(value)}-digit integer" if huge else f"the number {value:.6g}"
     if isinstance(value, str):
         return f"the string {value!r}"
     if isinstance(value, list):
