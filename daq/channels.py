@@ -88,9 +88,12 @@ SHUNT_RESISTANCE_OHM = (1e3, 1e8)
 """A certificate's shunt resistor (the PXIe-4330's own is 100 kohm)."""
 MAX_CHASSIS, MAX_SLOT = 255, 18
 """PXI chassis numbers NI MAX gives, and the slots of the largest PXI chassis."""
-PHYSICAL_CHANNEL = re.compile(r"[A-Za-z0-9_]+/ai[0-9]+", re.IGNORECASE)
-"""One analog input, as NI names it: the device, then ``/ai`` and its number (no range such
-as ``ai0:3``, no list ``ai0,ai1``)."""
+PHYSICAL_CHANNEL = re.compile(r"[A-Za-z0-9_]{1,64}/ai[0-9]{1,3}", re.IGNORECASE | re.ASCII)
+"""One analog input, as NI names it: the device (ASCII letters, digits, _), then ``/ai`` and
+its number (no range such as ``ai0:3``, no list ``ai0,ai1``; NI modules have at most a few
+hundred inputs)."""
+MAX_BENCH_NAME_CHARS = 200
+"""The bench's name is written into every recording and report heading."""
 HEX_SERIAL = re.compile(r"(0x)?[0-9A-Fa-f]+")
 
 
@@ -438,6 +441,9 @@ def load_channel_map(path: Path | None = None) -> ChannelMap:
         root = Table(path, "", load_toml(path))
         bench = root.table("bench")
         name = bench.string("name")
+        if not 0 < len(name.strip()) <= MAX_BENCH_NAME_CHARS:
+            bench.fail(f"key 'bench.name': {len(name)} characters: name the bench in 1 to "
+                       f"{MAX_BENCH_NAME_CHARS}")
         rate = bench.number("rate_hz")
         if not RATE_HZ[0] <= rate <= RATE_HZ[1]:
             bench.fail(f"key 'bench.rate_hz': {rate:g} Hz is outside 50 Hz to 25.6 kHz (the "

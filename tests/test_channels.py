@@ -134,7 +134,8 @@ def test_every_number_of_a_channel_is_bounded(tmp_path, old, new, words):
     ("Dev1/ai0", True), ("PXI1Slot3/ai15", True), ("pxi1slot3/AI1", True),
     ("cDAQ1Mod_2/ai7", True), ("Dev1/ai0:1", False), ("Dev1/ai0,Dev1/ai1", False),
     ("/", False), ("Dev1/", False), ("/ai0", False), ("Dev1/ao0", False), ("Dev1/ai0 ", False),
-    ("Dev1/ai0/x", False)])
+    ("Dev1/ai0/x", False), ("Dev1/a\u0130", False), ("Dev1/ai999", True), ("Dev1/ai1000", False),
+    ("D" * 64 + "/ai0", True), ("D" * 65 + "/ai0", False)])
 def test_a_physical_channel_is_one_analog_input(tmp_path, physical, accepted):
     path = _map_with(tmp_path, '"Dev1/ai0"', f'"{physical}"')
     if accepted:
@@ -154,4 +155,15 @@ def test_a_device_serial_is_hexadecimal_digits(tmp_path, serial, accepted):
         assert load_channel_map(path).devices["Dev1"].serial == serial
         return
     with pytest.raises(ConfigurationError, match=f"serial: '{re.escape(serial)}' is not hex"):
+        load_channel_map(path)
+
+
+@pytest.mark.parametrize(("name", "accepted"), [("b", True), ("x" * 200, True), ("", False),
+                                                ("  ", False), ("x" * 201, False)])
+def test_the_bench_is_named_in_1_to_200_characters(tmp_path, name, accepted):
+    path = _map_with(tmp_path, 'name = "b"', f'name = "{name}"')
+    if accepted:
+        assert load_channel_map(path).name == name
+        return
+    with pytest.raises(ConfigurationError, match=r"'bench.name': .* name the bench in 1 to 200"):
         load_channel_map(path)

@@ -41,7 +41,7 @@ def command(argv: list[str], capsys) -> tuple[int, str, str]:
 
 def test_the_corpus_is_as_its_generator_made_it():
     assert {p.name for p in FOLDER.iterdir()} - {"expected.json"} == set(EXPECTED)
-    assert len(DAMAGED) >= 83 and len(GOOD) >= 8
+    assert len(DAMAGED) >= 86 and len(GOOD) >= 8
 
 
 @pytest.fixture
