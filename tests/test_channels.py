@@ -134,7 +134,7 @@ def test_every_number_of_a_channel_is_bounded(tmp_path, old, new, words):
     ("Dev1/ai0", True), ("PXI1Slot3/ai15", True), ("pxi1slot3/AI1", True),
     ("cDAQ1Mod_2/ai7", True), ("Dev1/ai0:1", False), ("Dev1/ai0,Dev1/ai1", False),
     ("/", False), ("Dev1/", False), ("/ai0", False), ("Dev1/ao0", False), ("Dev1/ai0 ", False),
-    ("Dev1/ai0/x", False), ("Dev1/a\u0130", False), ("Dev1/ai999", True), ("Dev1/ai1000", False),
+    ("Dev1/ai0/x", False), ("Dev1/a\u01300", False), ("Dev1/ai999", True), ("Dev1/ai1000", False),
     ("D" * 64 + "/ai0", True), ("D" * 65 + "/ai0", False)])
 def test_a_physical_channel_is_one_analog_input(tmp_path, physical, accepted):
     path = _map_with(tmp_path, '"Dev1/ai0"', f'"{physical}"')
