@@ -98,10 +98,11 @@ def decimal_digits(number: int) -> int:
 
 
 def _long_integer_line(text: str) -> int:
-    """The number of the first line of ``text`` holding a run of more than MAX_INT_DIGITS
-    digits (0 when none does)."""
-    found = re.search(rf"[0-9_]{{{MAX_INT_DIGITS + 1},}}", text)
-    return text.count("\n", 0, found.start()) + 1 if found else 0
+    """The number of the first line of ``text`` that is no comment and holds a run of more
+    than MAX_INT_DIGITS digits (0 when none does)."""
+    digits = re.compile(rf"[0-9_]{{{MAX_INT_DIGITS + 1},}}")
+    return next((number for number, line in enumerate(text.split("\n"), start=1)
+                 if not line.lstrip().startswith("#") and digits.search(line)), 0)
 
 
 def _nesting(value: Any) -> int:

@@ -100,7 +100,7 @@ def test_an_integer_beyond_a_float_is_refused_naming_its_key(tmp_path, value, wo
 
 def test_an_integer_longer_than_python_reads_is_one_line_naming_its_line(tmp_path):
     path = tmp_path / "n.toml"
-    path.write_text("a = 1\n\nb = 1" + "0" * 4300 + "\n")
+    path.write_text("a = 1\n# " + "9" * 5000 + "\nb = 1" + "0" * 4300 + "\n")
     with pytest.raises(ConfigFileError) as err:
         load_toml(path)
     assert str(err.value) == f"{path}: line 3: an integer of more than 4300 digits, too large"
