@@ -60,12 +60,12 @@ class DeviceExpectation:
 DEFAULT_MAX_CALIBRATION_AGE_DAYS = 365.0
 MAX_CALIBRATION_AGE_DAYS = (1.0, 3650.0)
 """The ages a bench file may allow: a day to ten years."""
-RATE_HZ = (50.0, 25_600.0)
+RATE_HZ = (100.0, 25_600.0)
 """The sample rates a bench file may name. The bench records at 500 Hz; the decays are 2-3 Hz,
-so 50 Hz is still 17 samples a period at the highest, and below it the acquisition's blocks
-and buffers (sized in samples per second) are too small for the driver. 25.6 kHz is the
-PXIe-4330's highest rate (25.6 kS/s per channel); a rate the modules cannot make exactly is
-refused when configured, by the read-back (docs/real-bench.md, One clock)."""
+so 100 Hz is still 33 samples a period at the highest (and the simulated bench's blocks of 50
+samples overrun its buffer at 50 Hz). 25.6 kHz is the PXIe-4330's highest rate (25.6 kS/s per
+channel); a rate the modules cannot make exactly is refused when configured, by the read-back
+(docs/real-bench.md, One clock)."""
 LASER_RANGE_M = 1.0
 """A laser channel's min and max lie within +-1 m (the Omron sensors measure 300 mm)."""
 LOAD_CELL_RANGE_N = 1000.0
@@ -446,7 +446,7 @@ def load_channel_map(path: Path | None = None) -> ChannelMap:
                        f"{MAX_BENCH_NAME_CHARS}")
         rate = bench.number("rate_hz")
         if not RATE_HZ[0] <= rate <= RATE_HZ[1]:
-            bench.fail(f"key 'bench.rate_hz': {rate:g} Hz is outside 50 Hz to 25.6 kHz (the "
+            bench.fail(f"key 'bench.rate_hz': {rate:g} Hz is outside 100 Hz to 25.6 kHz (the "
                        "bench records at 500 Hz; the decays are 2-3 Hz; the PXIe-4330 samples "
                        "at 25.6 kS/s at most)")
         max_age = _within(bench, "max_calibration_age_days", MAX_CALIBRATION_AGE_DAYS,

@@ -49,7 +49,7 @@ def test_minimal_map(tmp_path):
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        (("rate_hz = 100", "rate_hz = -1"), "'bench.rate_hz': -1 Hz is outside 50 Hz to 25.6 kHz"),
+        (("rate_hz = 100", "rate_hz = -1"), "'bench.rate_hz': -1 Hz is outside 100 Hz to 25.6 kHz"),
         (("rate_hz = 100", 'rate_hz = "fast"'), "'bench.rate_hz': expected a number"),
         (('name = "b"', 'name = "b"\ncolour = 3'), "unknown key 'bench.colour'"),
         (("min = -0.1", "min = 0.5"), "max (0.1) must be greater than min (0.5)"),
@@ -93,9 +93,10 @@ def _map_with(tmp_path, old, new):
 
 
 @pytest.mark.parametrize(("rate", "accepted"), [
-    ("50", True), ("25600", True), ("25_600.0", True), ("49.99", False), ("25600.5", False),
+    ("100", True), ("25600", True), ("25_600.0", True), ("99.99", False), ("50", False),
+    ("25600.5", False),
     ("0.4", False), ("1e7", False), ("1e308", False), ("5e-324", False)])
-def test_the_rate_lies_between_50_hz_and_25_6_khz(tmp_path, rate, accepted):
+def test_the_rate_lies_between_100_hz_and_25_6_khz(tmp_path, rate, accepted):
     path = _map_with(tmp_path, "rate_hz = 100", f"rate_hz = {rate}")
     if accepted:
         assert load_channel_map(path).rate_hz == float(rate.replace("_", ""))
@@ -103,7 +104,7 @@ def test_the_rate_lies_between_50_hz_and_25_6_khz(tmp_path, rate, accepted):
     with pytest.raises(ConfigurationError) as err:
         load_channel_map(path)
     assert str(err.value).startswith(f"{path}: key 'bench.rate_hz': ")
-    assert "Hz is outside 50 Hz to 25.6 kHz (the bench records at 500 Hz" in str(err.value)
+    assert "Hz is outside 100 Hz to 25.6 kHz (the bench records at 500 Hz" in str(err.value)
 
 
 @pytest.mark.parametrize(("old", "new", "words"), [
