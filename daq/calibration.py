@@ -55,9 +55,11 @@ from __future__ import annotations
 import datetime as dt
 import math
 import os
+import sys
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -75,7 +77,7 @@ from daq.channels import (
     load_channel_map,
     parse_date,
 )
-from daq.config_file import ConfigFileError, parse_toml, read_config_text
+from daq.config_file import ConfigFileError, decimal_digits, parse_toml, read_config_text
 from daq.errors import ConfigurationError
 from daq.file_lock import exclusive_lock
 
@@ -476,6 +478,18 @@ _METHODS_OF = {ChannelKind.LASER: ("laser two-point",),
 _COUNTS = ("samples",)
 """History values that count something: whole numbers, at least 1."""
 _ENTRY_KEYS = ("channel", "method", "date", "previous")
+_ROW_VALUES = {
+    "tare": (("zero_mv_per_v",), ("zero_mv_per_v", "std_mv_per_v", "samples"),
+             ("zero_mv_per_v",)),
+    "laser two-point": (("slope_m_per_v", "offset_m"),
+                        ("slope_m_per_v", "offset_m", "position_1_m", "volts_1", "position_2_m",
+                         "volts_2"), ("slope_m_per_v", "offset_m")),
+    "shunt check": (("measured_mv_per_v", "passed"),
+                    ("expected_mv_per_v", "measured_mv_per_v", "error", "tolerance", "passed",
+                     "shunt_resistance_ohm", "expected_from_certificate"), ()),
+}
+"""Each method's history values, as ``history_entries`` writes them: the required ones, the
+allowed ones, and the allowed ``previous`` ones."""
 
 
 @dataclass(frozen=True)
@@ -567,8 +581,12 @@ def _history_rows(calibration: Mapping[str, object], path: Path) -> list[dict[st
             raise ConfigurationError(f"{where}: previous must be a table of the values "
                                      f"replaced, got {previous!r}")
         values = {k: v for k, v in row.items() if k not in _ENTRY_KEYS}
+        _check_row_keys(where, method, values, previous)
         for key, value in [*values.items(), *((f"previous.{k}", v) for k, v in previous.items())]:
             number_like = isinstance(value, int | float)
+            if isinstance(value, int) and abs(value) > sys.float_info.max:
+                raise ConfigurationError(f"{where}: {key}: {decimal_digits(value)}-digit "
+                                         "integer, too large")
             if not number_like or (isinstance(value, float) and not math.isfinite(value)):
                 raise ConfigurationError(f"{where}: {key} = {value!r}: expected a finite "
                                          "number or true/false")
@@ -576,6 +594,21 @@ def _history_rows(calibration: Mapping[str, object], path: Path) -> list[dict[st
                 raise ConfigurationError(f"{where}: {key} = {value!r}: expected a count, a "
                                          "whole number of at least 1")
     return rows
+
+
+def _check_row_keys(where: str, method: str, values: Mapping[str, object],
+                    previous: Mapping[str, object]) -> None:
+    """A history entry's values are those its method records (ConfigurationError)."""
+    required, allowed, allowed_previous = _ROW_VALUES[method]
+    missing = [key for key in required if key not in values]
+    if missing:
+        raise ConfigurationError(f"{where}: a {method} entry needs {', '.join(missing)}")
+    for key, known, prefix in ((sorted(set(values) - set(allowed)), allowed, ""),
+                               (sorted(set(previous) - set(allowed_previous)),
+                                allowed_previous, "previous.")):
+        if key:
+            raise ConfigurationError(f"{where}: {prefix}{key[0]} is not a value of a {method} "
+                                     f"entry (known: {', '.join(known) or 'none'})")
 
 
 def check_writable(bench_path: Path) -> None:
@@ -635,9 +668,13 @@ def _reads_back(tail: str, before: _BenchText, path: Path,
     return got == expected and calibration.get(HISTORY[1], []) == [*before.rows, *rows]
 
 
-def load_bench(bench_path: Path) -> ChannelMap:
-    """The channel map of a bench file, the whole file checked first (its calibration line,
-    section and history too): what ``calibrate`` reads before it measures anything."""
+def load_bench(bench_path: Path | None = None) -> ChannelMap:
+    """The channel map of a bench file (the repository's ``daq/bench.toml`` by default), the
+    whole file checked first (its calibration line, section and history too): what every
+    command that reads a bench file reads, before it measures or connects to anything."""
+    if bench_path is None:
+        with resources.as_file(resources.files("daq") / "bench.toml") as default:
+            return load_bench(default)
     path = Path(bench_path)
     _read(path)
     return load_channel_map(path)
