@@ -283,7 +283,7 @@ def load_protocol(path: Path | str) -> Protocol:
         if name.split(".")[0].upper() in WINDOWS_RESERVED_NAMES:
             head.fail(f"key 'protocol.name': {name!r} is a device name on Windows (CON, PRN, "
                       "AUX, NUL, COM1-9, LPT1-9): no file or folder can be named so there")
-        if name == SETTLING_CHART:
+        if name.casefold() == SETTLING_CHART:  # a case-insensitive disk too
             head.fail(f"key 'protocol.name': {name!r} is the name of a file of every report "
                       "(choose another)")
         description = head.string("description", "")

@@ -178,6 +178,7 @@ def test_protocols_are_data(tmp_path):
     ("repetitions = 2", "repetitions = 1000000000", ["repetitions", "maximum 100"]),
     ('name = "t"', f'name = "{"n" * 5000}"', ["5000 characters"]),
     ('name = "t"', 'name = "settling_times"', ["a file of every report"]),
+    ('name = "t"', 'name = "Settling_Times"', ["a file of every report"]),
     ('name = "t"', 'name = "t"\ntitle = "x\\n# injected\\n| a | b |"', ["title", "one line"]),
     ("k_a = 10.0\n\n[adjustable]\nk_a = { min = 5.0, max = 20.0 }",
      "k_a = 1e300\n\n[adjustable]\nk_a = { min = 5.0, max = 1e301 }",
