@@ -13,12 +13,17 @@ A user mistake ends with one line on stderr and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TextIO, TypeVar
 
 from app import __version__
-from app.errors import EXIT_ABORTED, EXIT_USAGE, UsageError
+from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_USAGE, UsageError
+
+T = TypeVar("T")
 
 COMMANDS: dict[str, str] = {
     "simulate": "simulate one release of a model and report its settling time",
@@ -83,22 +88,80 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = _chosen(argv) or "cdpr-bench"
-    try:
-        args = build_parser(argv).parse_args(argv)
-        from app.cli.terminal import show_warnings_of
-        from daq import bench_lease
+    from app.cli.terminal import sigterm_as_interrupt
 
-        bench_lease.set_owner(args.command)
-        show_warnings_of(bench_lease.log.name)  # a stale lease cleared
-        with bench_lease.keeping():  # a lease the command takes lasts its whole run
-            return int(args.run(args))
+    # SIGTERM as Ctrl-C from the start (a command's own handling takes over inside it); the
+    # window has its own close, and Qt's event loop is no place for KeyboardInterrupt
+    terminate = contextlib.nullcontext() if command == "gui" else sigterm_as_interrupt()
+    stdout = sys.stdout
+    sys.stdout = _GuardedOutput(stdout)  # type: ignore[assignment]
+    try:
+        with terminate:
+            args = build_parser(argv).parse_args(argv)
+            from app.cli.terminal import show_warnings_of
+            from daq import bench_lease
+
+            bench_lease.set_owner(args.command)
+            show_warnings_of(bench_lease.log.name)  # a stale lease cleared
+            with bench_lease.keeping():  # a lease the command takes lasts its whole run
+                code = int(args.run(args))
+            sys.stdout.flush()  # a full or closed output is said here, not at exit
+            return code
     except UsageError as err:
         print(f"cdpr-bench {command}: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except BrokenPipeError:  # output piped into a program that stopped reading (| head)
-        sys.stderr.close()
-        return EXIT_USAGE
+        _quiet_stdout()
+        return EXIT_FAILED
     except KeyboardInterrupt:  # also while a command's modules are still being imported
         print(f"cdpr-bench {command}: interrupted", file=sys.stderr)
         return EXIT_ABORTED
+    except OutputError as err:
+        _quiet_stdout()
+        print(f"cdpr-bench {command}: cannot write the output: {err} (files written are "
+              "kept)", file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        sys.stdout = stdout
+
+
+class OutputError(Exception):
+    """Standard output could not be written (> /dev/full, a full disk)."""
+
+
+class _GuardedOutput:
+    """Standard output whose write failures are an OutputError (a pipe whose reader stopped
+    stays a BrokenPipeError), so that no command's ``except OSError`` takes them for its own."""
+
+    def __init__(self, stream: TextIO):
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        return self._guarded(lambda: self._stream.write(text))
+
+    def flush(self) -> None:
+        self._guarded(self._stream.flush)
+
+    def _guarded(self, act: Callable[[], T]) -> T:
+        try:
+            return act()
+        except BrokenPipeError:
+            raise
+        except OSError as err:
+            raise OutputError(err.strerror or str(err)) from err
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._stream, name)
+
+
+def _quiet_stdout() -> None:
+    """Standard output pointed at /dev/null, so that the interpreter's own flush at exit
+    finds nothing to fail on."""
+    try:
+        fd = sys.stdout.fileno()
+    except (OSError, ValueError):  # not a file (captured in a test): nothing to flush at exit
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
