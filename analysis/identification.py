@@ -28,7 +28,7 @@ from analysis import integrator
 from analysis.grid import MAX_POINT_STEPS
 from analysis.identification_budget import MAX_EVALUATIONS, MAX_FIT_STEPS
 from analysis.models import Friction, Model
-from analysis.parameters import FITTABLE, Limit, Parameters
+from analysis.parameters import FITTABLE, Limit, ParameterError, Parameters
 from analysis.simulation import SimulationError, coefficients, initial_mode, sub_steps
 
 # Parameters that act only in some configurations: what a run must be for the data to show them.
@@ -300,6 +300,10 @@ def identify(
         return out
 
     def residuals(x):
+        with np.errstate(over="ignore", invalid="ignore"):  # non-finite: refused below
+            return _residuals(x)
+
+    def _residuals(x):
         out = np.empty(rows)
         row = 0
         per_record = models(x)
@@ -308,7 +312,7 @@ def identify(
             c, dt, n_sub = per_record[r]
             state = x[col: col + width] * STATE_SCALE[:width]
             n = sl.stop - sl.start
-            sim = np.empty((4, n))
+            sim = np.full((4, n), np.nan)  # a sample the kernel leaves unwritten is no data
             s0 = state.copy() if width == 4 else np.array([state[0], state[1], 0.0, 0.0])
             mode = initial_mode(rec.model, Friction.EXACT, *s0, c)
             integrator.integrate(s0, mode, c, dt, n_sub, -1.0, sim)
@@ -319,6 +323,9 @@ def identify(
             if rec.z2 is not None:
                 out[row: row + n] = (sim[2] + off[1] - rec.z2[sl]) / NOISE_SCALE
                 row += n
+        if not np.all(np.isfinite(out)):  # a value far outside any bench (mu = 1e308, ...)
+            raise stopped(x, "where the model's response is not finite (a parameter far "
+                             "outside any bench: check the runs' settings and their SI units)")
         return out
 
     result = least_squares(residuals, x0, jac_sparsity=sparsity, method="trf",
@@ -415,8 +422,11 @@ def tension_check(t: np.ndarray, z1: np.ndarray, lower_tension: np.ndarray,
     the dynamics: the cable elongation relation of eq. 3-5)."""
     z = np.asarray(z1, float)
     v = np.gradient(z, t)
-    length = np.sqrt(l_o**2 + z * z)
+    length = np.sqrt(l_o * l_o + z * z)  # inf, not OverflowError, for an absurd l_o
     design = np.column_stack([2 * (length - l_o), 2 * z * v / length, 2 * np.ones_like(z)])
+    if not np.all(np.isfinite(design)):  # LAPACK would loop on it
+        raise ParameterError(f"l_o = {l_o:g} m: the cables' elongation is not a number at "
+                             "that length (a value far outside any bench)")
     coeffs, *_ = np.linalg.lstsq(design, np.asarray(lower_tension, float), rcond=None)
     residual = lower_tension - design @ coeffs
     return TensionCheck(k_c=float(coeffs[0]), f_pt=float(coeffs[2]), b_c=float(coeffs[1]),

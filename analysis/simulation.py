@@ -172,7 +172,7 @@ def _rates(model: Model, p: Parameters, amplitude: float, friction: Friction,
     """The system's rates (1/s) by what sets them, for displacements up to ``amplitude``."""
     z = abs(amplitude)
     k_cable = max(_cable_stiffness(p, z), 0.0)
-    c_cable = 8.0 * p.b_c * z * z / (p.l_o**2 + z * z) + p.b_f
+    c_cable = 8.0 * p.b_c * z * z / (p.l_o * p.l_o + z * z) + p.b_f  # inf, not OverflowError
     rates = {"cable stiffness (k_c, f_pt, T_w over m_e)": math.sqrt(k_cable / p.m_e),
              "cable damping (b_c, b_f over m_e)": c_cable / p.m_e}
     if model.has_damper:
@@ -188,8 +188,11 @@ def _rates(model: Model, p: Parameters, amplitude: float, friction: Friction,
 
 def fastest_rate(model: Model, p: Parameters, amplitude: float, friction: Friction,
                  friction_velocity: float) -> float:
-    """Upper estimate of the system's fastest rate (1/s) for displacements up to ``amplitude``."""
-    return max(_rates(model, p, amplitude, friction, friction_velocity).values())
+    """Upper estimate of the system's fastest rate (1/s) for displacements up to ``amplitude``;
+    inf when a rate is not a number (a parameter so far out that the forces are inf - inf:
+    ``l_o = 1e308``), which ``sub_steps`` refuses."""
+    rates = _rates(model, p, amplitude, friction, friction_velocity).values()
+    return max(rates) if all(math.isfinite(r) for r in rates) else math.inf
 
 
 def highest_frequency(model: Model, p: Parameters, amplitude: float) -> float:

@@ -107,8 +107,11 @@ def load_decays(paths: Iterable[Path], fit: Sequence[str], fixes: Sequence[str] 
             lower = [n for n in ("tension_3", "tension_4") if n in rec.channel_names]
             if lower:
                 tension = np.mean([rec.signal(n)[rec.release_index:] for n in lower], axis=0)
-                checks[name] = tension_check(decay.t, decay.z1 - decay.z_eq, tension,
-                                             settings.l_o)
+                try:
+                    checks[name] = tension_check(decay.t, decay.z1 - decay.z_eq, tension,
+                                                 settings.l_o)
+                except ParameterError as err:
+                    raise UsageError(f"{path}: {err}") from err
             if f_pt_from_load_cells:
                 if name not in checks:
                     raise UsageError(f"{path}: --f-pt-from-load-cells needs the lower load "

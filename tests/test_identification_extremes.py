@@ -185,3 +185,18 @@ def test_sigterm_during_a_fit_ends_it_as_ctrl_c_does(counted, capsys, monkeypatc
     out, err = capsys.readouterr()
     assert out == "" and err.strip().splitlines()[-1] == "cdpr-bench identify: interrupted"
     assert counted["evaluations"] == 3
+
+
+@pytest.mark.parametrize(("fix", "code", "said"), [
+    ("l_o=1e308", 2, "the cables' elongation is not a number"),  # was an OverflowError
+    ("l_o=1e-308", 1, "the model's response is not finite"),  # was lsmr's ValueError
+    ("mu=1e308", 1, "the model's response is not finite"),
+    ("m_a=1e308", 1, "the model's response is not finite"),
+])
+def test_a_value_at_the_float_limit_is_one_line(fix, code, said, capsys):
+    from app.cli.main import main
+
+    tmd = Path(__file__).resolve().parent.parent / "fixtures" / "recordings" / "tmd.h5"
+    assert main(["identify", str(tmd), "--fix", fix]) == code
+    err = capsys.readouterr().err
+    assert said in err and "Traceback" not in err and "Warning" not in err
