@@ -139,6 +139,8 @@ START_DESIGNS = 15
 ROUND_DESIGNS = 4
 """Designs a worker releases in each round of the coarse grid beyond the optimiser's first
 population (each round given up above what the rounds before found)."""
+EXPLORERS = 3
+"""One design in this many of a statistic's first population is a Latin-hypercube design."""
 SECONDS_PER_RELEASE = 0.01
 """About what one release costs on the sweep's kernel (s): sizes the executor's tasks."""
 
@@ -294,6 +296,19 @@ class TuningSpec:
         return dataclasses.replace(self, objective="nominal")
 
 
+def first_population(dimensions: int, objective: str, evaluated: int) -> tuple[int, int]:
+    """(the best of ``evaluated`` designs, the Latin-hypercube designs over the whole box) that
+    make the optimiser's first population: fifteen a parameter (scipy's smallest is five, the
+    nominal's fewer with fewer evaluated), a statistic's with a share ``1 / EXPLORERS`` of
+    explorers (its valley need not lie where the grid and the nominal tuning put the others)."""
+    full = max(5, 15 * dimensions)
+    if objective not in STATISTICS:
+        best = min(full, evaluated)
+        return best, max(5, best) - best
+    best = min(full - full // EXPLORERS, evaluated)
+    return best, full - best
+
+
 def _penalised(e: Evaluation, duration: float) -> float:
     """Objective: the value, twice the duration for a design that never settled, three times
     (and its excess) for one that breaks a limit; for a design given up above a value, the
@@ -413,7 +428,7 @@ def tune(
     first = [tuple(float(d[n]) for n in names) for d in priority] + fresh
     rank = {k: i for i, k in reversed(list(enumerate(first)))}
     candidates = grid_keys + fresh
-    keep = max(5, min(15 * len(names), len(candidates)))  # the optimiser's first population
+    keep = first_population(len(names), spec.objective, len(candidates))[0]
     if not spec.give_up or spec.objective not in STATISTICS or len(candidates) <= keep:
         evaluate(candidates)
     else:
@@ -461,16 +476,19 @@ def tune(
     def generation_done(intermediate_result) -> None:
         members.append(np.array(intermediate_result.population_energies, dtype=float))
 
+    from scipy.stats import qmc
+
     d = len(names)
     scores = np.array([_penalised(e, duration) for e in evaluations])
-    population = max(5, min(15 * d, len(evaluations)))  # scipy's smallest is five
-    missing = population - min(population, len(evaluations))  # a smaller grid: random designs
-    remaining = max_evaluations - len(evaluations) - missing
+    evaluated, explorers = first_population(d, spec.objective, len(evaluations))
+    population = evaluated + explorers
+    remaining = max_evaluations - len(evaluations) - explorers
     message = "coarse grid only (no evaluations left for the optimiser)"
     if remaining >= population:
-        order = np.argsort(scores, kind="stable")[:population]
+        order = np.argsort(scores, kind="stable")[:evaluated]
         init = [[evaluations[k].parameters[n] for n in names] for k in order]
-        init += np.random.default_rng(spec.seed).uniform(low, high, (missing, d)).tolist()
+        unit = qmc.LatinHypercube(d=d, seed=spec.seed).random(explorers)
+        init += qmc.scale(unit, low, high).tolist() if explorers else []
         outcome = differential_evolution(
             lambda x: math.nan, [bounds[n] for n in names], init=np.array(init),
             maxiter=remaining // population, polish=False, updating="deferred",
