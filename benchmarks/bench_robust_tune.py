@@ -8,8 +8,12 @@ the same decisions, so the same optimum, checked), for the time and the simulate
 giving up trial designs saves; and the sweep's own rate, a 1-D sweep of k_a at Table 1 on the
 same pool (points/s), against the tune's releases/s.
 Target (issue 20): the whole robust tune in under 60 s on a 2-core machine.
+``--plane m_a,k_a`` tunes (m_a 0.02 to 0.2, k_a 4 to 40) instead, issue 20's second Done-when
+(too slow for a test): its p90 must not exceed 73.05 s, what a random search found at m_a 0.1156,
+k_a 15.15 (an exact event-driven evaluation of its 21 points, tests/reference_stick_slip.py).
 
-Run: ``.venv/bin/python benchmarks/bench_robust_tune.py [--evaluations N] [--no-full]``.
+Run: ``.venv/bin/python benchmarks/bench_robust_tune.py [--evaluations N] [--no-full]
+[--plane m_a,k_a]``.
 """
 
 from __future__ import annotations
@@ -30,6 +34,10 @@ from analysis.sweep import SweepSpec, run_sweep
 from analysis.tuning import TuningSpec, tuning_study
 from benchmarks.measure import cpu_seconds
 
+PLANES = {"k_a,b_a": {"k_a": (4.0, 40.0), "b_a": (0.05, 3.0)},
+          "m_a,k_a": {"m_a": (0.02, 0.2), "k_a": (4.0, 40.0)}}
+"""The two planes of issue 20's Done-when and the p90 (s) the robust optimum must not exceed."""
+TARGET_P90_S = {"k_a,b_a": 30.7, "m_a,k_a": 73.05}
 UNCERTAINTY = Uncertainty((UncertainRange("z0", 0.027, 0.033, 7),
                            UncertainRange("mu", 0.09, 0.11, 3)))
 
@@ -40,11 +48,13 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--no-full", action="store_true",
                         help="skip the baseline tune that releases every design in full")
+    parser.add_argument("--plane", choices=PLANES, default="k_a,b_a",
+                        help="the parameters tuned (default k_a,b_a)")
     args = parser.parse_args()
 
     simulate(Model.TMD, duration=1.0)  # compile or load the cache in this process
     load = os.getloadavg()[0]
-    spec = TuningSpec(Model.TMD, Parameters(), {"k_a": (4.0, 40.0), "b_a": (0.05, 3.0)},
+    spec = TuningSpec(Model.TMD, Parameters(), PLANES[args.plane],
                       max_evaluations=args.evaluations, uncertainty=UNCERTAINTY,
                       objective="p90")
     sweep = SweepSpec(Model.TMD, Parameters(), (GridAxis("k_a", 4.0, 40.0, 200),))
@@ -71,8 +81,11 @@ def main() -> None:
     print(f"robust tune: {len(study.tuning.evaluations)} designs x {UNCERTAINTY.size} samples "
           f"+ {len(study.nominal_tuning.evaluations)} nominal = {releases} releases in "
           f"{tune_s:.1f} s: {releases / tune_s:.0f} releases/s")
-    print(f"  optimum k_a {study.optimum.parameters.k_a:.4g} N/m, b_a "
-          f"{study.optimum.parameters.b_a:.4g} N s/m: {best.describe()}")
+    optimum = ", ".join(f"{n} {getattr(study.optimum.parameters, n):.4g}"
+                        for n in PLANES[args.plane])
+    target = TARGET_P90_S[args.plane]
+    print(f"  optimum {optimum}: {best.describe()}; p90 at most {target} s -> "
+          f"{'met' if best.statistic('p90') <= target else 'NOT met'}")
     print(f"sweep of {sweep.size} points in {sweep_s:.1f} s: {sweep.size / sweep_s:.0f} "
           f"points/s; the tune's rate is {releases / tune_s / (sweep.size / sweep_s):.2f} x "
           "the sweep's")

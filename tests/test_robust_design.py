@@ -95,7 +95,7 @@ def test_a_robust_tune_claims_what_an_exact_event_driven_evaluation_finds(capsys
     """
     assert main(["tune", "tmd", "--vary", "k_a,b_a", "--bounds", "k_a=9:12", "--bounds",
                  "b_a=0.1:0.3", *OVER, "--objective", "p90", "--grid-points", "3",
-                 "--max-evaluations", "50", "--workers", "1", "--json"]) == 0
+                 "--max-evaluations", "70", "--workers", "1", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     best = data["best"]
     assert best["objective"] == "p90" and best["distribution"]["n"] == 21

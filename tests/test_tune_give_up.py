@@ -16,7 +16,7 @@ from analysis.settling_distribution import (
     settling_distribution,
 )
 from analysis.sweep import PointStatus, evaluate_point
-from analysis.tuning import TuningSpec, tune
+from analysis.tuning import TuningSpec, first_population, tune
 
 UNCERTAINTY = Uncertainty((UncertainRange("z0", 0.027, 0.033, 7),
                            UncertainRange("mu", 0.09, 0.11, 3)))
@@ -71,7 +71,7 @@ def test_giving_up_changes_no_decision_of_the_optimiser():
 
     def run(give_up: bool):
         spec = TuningSpec(Model.TMD, Parameters(), {"k_a": (4.0, 40.0), "b_a": (0.05, 3.0)},
-                          max_evaluations=45, uncertainty=UNCERTAINTY, objective="p90",
+                          max_evaluations=60, uncertainty=UNCERTAINTY, objective="p90",
                           grid_points=3, give_up=give_up, **QUICK)
         return tune(spec)
 
@@ -92,22 +92,24 @@ def test_giving_up_changes_no_decision_of_the_optimiser():
 
 
 def test_giving_up_on_the_coarse_grid_keeps_its_best_and_the_first_population():
-    """A grid larger than the first population (15 of 24 + 2 starts), released in rounds: the
-    priority puts the starts, the grid's 11 best and 2 worst first, so that its 12th and 13th
-    best, still in the first population, come in a later round with the worst, given up. The
-    grid's best, the best, every design released in full and the designs the optimiser tried
-    are the same as without giving up."""
+    """A grid larger than the first population's evaluated designs (10 of 24 + 2 starts, the
+    other 5 explorers), released in rounds: the priority puts the starts, the grid's 6 best and
+    2 worst first, so that its 7th and 8th best, still in the first population, come in a later
+    round with the worst, given up. The grid's best, the best, every design released in full
+    and the designs the optimiser tried are the same as without giving up."""
     spec = TuningSpec(Model.TMD, Parameters(), {"k_a": (4.0, 40.0)}, max_evaluations=40,
                       uncertainty=UNCERTAINTY, objective="p90", grid_points=24, **QUICK)
     starts = [{"k_a": 10.4}, {"k_a": 11.0}]
     full = tune(dataclasses.replace(spec, give_up=False), starts=starts)
     ranked = [full.evaluations[k].parameters for k in
               np.argsort([e.settling_time_s for e in full.evaluations[:24]], kind="stable")]
-    priority = starts + ranked[:11] + ranked[-2:] + ranked[11:-2]
+    keep = first_population(1, "p90", 26)[0]
+    assert keep == 10
+    priority = starts + ranked[:keep - 4] + ranked[-2:] + ranked[keep - 4:-2]
     fast = tune(spec, starts=starts, priority=priority)
     assert [e.parameters for e in fast.evaluations] == [e.parameters for e in full.evaluations]
     given_up = [e.parameters for e in fast.evaluations[:24] if e.given_up_above_s is not None]
-    assert given_up and all(p in ranked[13:] for p in given_up)  # never the first population
+    assert given_up and all(p in ranked[keep - 2:] for p in given_up)  # never the first population
     assert fast.grid_best.parameters == full.grid_best.parameters
     assert fast.grid_best.settling_time_s == full.grid_best.settling_time_s
     assert fast.best.parameters == full.best.parameters and fast.message == full.message
