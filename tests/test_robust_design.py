@@ -110,6 +110,8 @@ def test_a_robust_tune_claims_what_an_exact_event_driven_evaluation_finds(capsys
     given_up = [e for e in data["evaluations"] if e["status"] == "given_up"]
     assert given_up and all(e["settling_time_s"] is None and "p90" not in e
                             and e["above_s"] >= best["settling_time_s"] for e in given_up)
+    released = [e for e in data["evaluations"] if e["status"] != "given_up"]
+    assert released and all("p90" in e and "nominal_settling_time_s" not in e for e in released)
     assert data["reference"]["distribution"]["p90"] == pytest.approx(392.5, rel=0.01)
     assert {"min", "median", "p90", "max", "n", "not_settled", "worst"} <= set(
         data["baselines"][0]["distribution"])

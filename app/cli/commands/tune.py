@@ -222,8 +222,9 @@ def _evaluation(e) -> dict:
         return dict(out, status="given_up", above_s=e.given_up_above_s)
     if e.robust is not None:
         dist = e.robust.distribution
-        out.update(nominal_settling_time_s=_finite(e.robust.nominal_s),
-                   limits_broken=[b.describe() for b in e.robust.broken])
+        if e.robust.nominal is not None:  # a statistic's tuning does not release it
+            out.update(nominal_settling_time_s=_finite(e.robust.nominal_s))
+        out.update(limits_broken=[b.describe() for b in e.robust.broken])
         if dist is not None:
             out.update({s: _finite(dist.statistic(s)) for s in ("min", "median", "p90", "max")},
                        not_settled=dist.not_settled)
