@@ -369,7 +369,8 @@ def tune(
     """Minimise the objective over ``spec.bounds``.
 
     The coarse grid is evaluated first, then the designs ``starts`` (say the best of a nominal
-    tuning: a robust valley lies in a nominal one); the best of all seed scipy's differential
+    tuning); the best of all and, for a statistic, Latin-hypercube designs over the whole box
+    (its valley may lie outside the nominal ones: ``first_population``) seed scipy's differential
     evolution (no gradient polish: the settling time is not smooth), which runs until
     ``spec.max_evaluations`` designs in all. Each design is released at every sample of the
     objective (``spec.samples``) on the sweep's kernel, a task holding whole designs.
