@@ -132,5 +132,5 @@ def sweep_distributions(result: DistributionSweep, executor: Executor | None = N
                 break
             store(task(chunk))
     else:
-        run_chunks(executor, task, chunks, store, requests)
+        run_chunks(executor, task, chunks, store, requests, workers + 1)
     return result.with_elapsed(time.perf_counter() - start)

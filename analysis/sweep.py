@@ -17,7 +17,7 @@ import enum
 import math
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
+from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, Executor, Future, wait
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -356,26 +356,29 @@ def run_sweep(
         done += len(points)
         report()
 
-    run_chunks(executor, partial(evaluate_chunk, spec), chunks, store, requests)
+    run_chunks(executor, partial(evaluate_chunk, spec), chunks, store, requests, workers + 1)
     return timed()
 
 
 def run_chunks(executor: Executor, task: Callable[[np.ndarray], list], chunks: list[np.ndarray],
-               store: Callable[[list], None], stops: StopRequests) -> None:
+               store: Callable[[list], None], stops: StopRequests, in_flight: int) -> None:
     """``task(chunk)`` for every chunk on ``executor``, each task's results handed to ``store``
     as it finishes; the stops of ``run_sweep``: at the first request no task starts any more
     and the running ones are awaited (GRACE_SECONDS at most, until a further request); without
     one, on KeyboardInterrupt the same, and the interrupt propagates. A task that fails (its
-    worker died: ``BrokenExecutor``): the tasks finished are stored, the others cancelled, its
-    error propagates."""
-    futures: set[Future] = {executor.submit(task, chunk) for chunk in chunks}
+    worker died: ``BrokenExecutor``): the tasks finished are stored and its error propagates;
+    after a stop request, a broken executor is part of the stop (what finished is stored).
+
+    At most ``in_flight`` tasks are submitted at a time (a process pool's workers and its one
+    queued call): no future is ever cancelled, since a process pool's own thread may be
+    completing it meanwhile (failing a cancelled future raises in that thread)."""
+    waiting = list(reversed(chunks))
+    running: set[Future] = set()
 
     def collect(finished: set[Future]) -> BaseException | None:
         """Store the results of the tasks in ``finished`` that succeeded; the first failure."""
         failure = None
         for future in finished:
-            if future.cancelled():
-                continue
             error = future.exception()
             if error is not None:
                 failure = failure or error
@@ -383,27 +386,31 @@ def run_chunks(executor: Executor, task: Callable[[np.ndarray], list], chunks: l
             store(future.result())
         return failure
 
-    def wind_down(running: set[Future], first_request: int) -> None:
+    def wind_down(first_request: int) -> None:
         """Await the running tasks (GRACE_SECONDS at most, until a further stop request)."""
+        nonlocal running
         deadline = time.monotonic() + GRACE_SECONDS
         while running and stops() <= first_request and time.monotonic() < deadline:
             finished, running = wait(running, timeout=POLL_SECONDS)
             collect(finished)
 
     try:
-        while futures and not stops():
-            finished, futures = wait(futures, timeout=POLL_SECONDS,
+        while (waiting or running) and not stops():
+            while waiting and len(running) < in_flight:
+                running.add(executor.submit(task, waiting.pop()))
+            finished, running = wait(running, timeout=POLL_SECONDS,
                                      return_when=FIRST_COMPLETED)
             failure = collect(finished)
             if failure is not None:  # a task failed (a worker process died, ...)
-                collect({f for f in futures if f.done()})
-                for future in futures:
-                    future.cancel()
+                collect({f for f in running if f.done() and f.exception() is None})
+                if stops() and isinstance(failure, BrokenExecutor):
+                    return
                 raise failure
     except KeyboardInterrupt:
-        running = {f for f in futures if not f.cancel()}
         with contextlib.suppress(KeyboardInterrupt):
-            wind_down(running, stops())
+            wind_down(stops())
         raise
-    if futures:  # a stop request
-        wind_down({f for f in futures if not f.cancel()}, stops())
+    except BrokenExecutor:  # submitting to a pool broken meanwhile
+        if not stops():
+            raise
+    wind_down(stops())

@@ -13,7 +13,7 @@ import signal
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import BrokenExecutor, Executor, ProcessPoolExecutor
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager, nullcontext, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
@@ -131,10 +131,20 @@ def _end_with_parent(parent: int) -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
+def _own_process_group(pid: int) -> None:
+    """Put the process ``pid`` in a process group of its own (both the worker and the parent
+    ask, as a shell does: whichever comes first)."""
+    with suppress(OSError):  # gone already, or its own group already
+        os.setpgid(pid, pid)
+
+
 def _worker_init(parent: int) -> None:
     """Worker initialiser: Ctrl-C is the main process's business (it stops and saves); SIGTERM
     (the pool's terminate, the parent's death) ends a worker, whatever handler the main process
-    had when it forked."""
+    had when it forked. A worker has a process group of its own: a signal sent to the command's
+    group (``timeout``, a hang-up, ``kill -TERM -- -PGID``) reaches the main process only,
+    which stops cooperatively and collects what the workers are computing."""
+    _own_process_group(0)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _end_with_parent(parent)
@@ -229,6 +239,8 @@ def open_executor(choice: ExecutorChoice) -> Iterator[Workers]:
                 pool = ProcessPoolExecutor(max_workers=choice.workers,
                                            initializer=_worker_init, initargs=(os.getpid(),))
                 pool.submit(int)  # its workers and thread start now, not at the first task
+                for pid in pool._processes:  # no public list of its workers
+                    _own_process_group(pid)
             yield Workers(pool, choice.workers)
         except BaseException:
             if pool is not None:
