@@ -35,16 +35,25 @@ SWEEP = ["sweep", "tmd", "--grid", "k_a=4:30:8", "--band", "0.3", "--duration", 
 OVER = ["--grid", "m_a=0.02:0.1:2", "--over", "z0=0.028:0.032:3"]
 
 
-def group_signalled(signum: int, after: int, argv: list[str]) -> tuple[int, list[str]]:
-    """Run the CLI, signal its process group once its pool finished ``after`` tasks; its exit
-    code and stderr lines (the marker apart). A hang fails (the group is killed)."""
+def each_process(pid: int, signum: int) -> None:
+    """Signal ``pid`` and its children, one by one (as systemd ends a service's processes)."""
+    children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    for process in [pid, *map(int, children)]:
+        os.kill(process, signum)
+
+
+def group_signalled(signum: int, after: int, argv: list[str], *,
+                    send=os.killpg) -> tuple[int, list[str]]:
+    """Run the CLI, signal its process group (or as ``send`` does) once its pool finished
+    ``after`` tasks; its exit code and stderr lines (the marker apart). A hang fails (the
+    group is killed)."""
     proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(after), *argv], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True)
     try:
         marker = proc.stderr.readline().decode().strip()
         if marker == f"tasks done: {after}":
-            os.killpg(proc.pid, signum)
+            send(proc.pid, signum)
         _, err = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:
@@ -65,8 +74,20 @@ def test_a_sweep_signalled_as_a_group_saves_and_says_so_in_one_line(tmp_path, si
     assert out.is_file()
 
 
+@pytest.mark.parametrize(("after", "over"), [(0, []), (2, []), (0, OVER), (2, OVER)])
+def test_a_sweep_whose_workers_are_signalled_too_stops_in_one_line(tmp_path, after, over):
+    """Workers dying at the same stop (their pool broken: before the first task, the first
+    point computed here to size the chunks; or while tasks run) are part of the stop."""
+    out = tmp_path / "cut.h5"
+    argv = SWEEP[:-2] if after == 0 else SWEEP  # chunks sized by a first point computed here
+    code, lines = group_signalled(signal.SIGTERM, after, [*argv, *over, "--out", str(out)],
+                                  send=each_process)
+    assert code == 130 and len(lines) == 1, lines
+    assert lines[0].startswith("cdpr-bench sweep: interrupted after ")
+
+
 def test_analyze_signalled_as_a_group_ends_in_one_line(tmp_path):
-    for k in range(6):
+    for k in range(12):
         shutil.copy(ROOT / "fixtures" / "recordings" / "tmd.h5", tmp_path / f"run{k}.h5")
     code, lines = group_signalled(signal.SIGTERM, 1, ["analyze", str(tmp_path), "--workers",
                                                       "2"])
