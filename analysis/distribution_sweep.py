@@ -13,6 +13,7 @@ from functools import partial
 
 import numpy as np
 
+from analysis.grid import MAX_STUDY_RELEASES, GridError
 from analysis.settling_distribution import (
     STATISTICS,
     SettlingDistribution,
@@ -62,7 +63,11 @@ class DistributionSweep:
 
     @classmethod
     def empty(cls, spec: SweepSpec, uncertainty: Uncertainty) -> DistributionSweep:
-        """Every point pending (NaN)."""
+        """Every point pending (NaN). GridError beyond MAX_STUDY_RELEASES points x samples."""
+        releases = spec.size * uncertainty.size
+        if releases > MAX_STUDY_RELEASES:
+            raise GridError(f"{spec.size} points x {uncertainty.size} samples = {releases} "
+                            f"releases: at most {MAX_STUDY_RELEASES}")
         return cls(SweepResult.empty(spec), uncertainty,
                    {s: np.full(spec.shape, np.nan) for s in STATISTICS},
                    np.full(spec.shape, np.nan),

@@ -22,6 +22,9 @@ MAX_AXIS_POINTS = 1000
 MAX_GRID_POINTS = 100_000
 """Largest number of points of a whole grid (about 40 min on two cores at 50 ms a point)."""
 MAX_AXES = 2
+MAX_STUDY_RELEASES = 1_000_000
+"""Largest releases of one study under uncertainty: designs x samples of a tuning, points x
+samples of a sweep (about 1.5 h on two cores at 10 ms a release)."""
 MAX_POINT_STEPS = 20_000_000
 """Largest number of integration steps one point of a study may take (about 1.5 s of one core;
 Table 1 released for 1200 s at 500 Hz takes 600 000)."""

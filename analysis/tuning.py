@@ -26,7 +26,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from analysis.design_comparison import Design, DesignComparison, DesignSettling, compare_designs
-from analysis.grid import GridAxis, GridError, check_adjustable, check_in_domain
+from analysis.grid import (
+    MAX_STUDY_RELEASES,
+    GridAxis,
+    GridError,
+    check_adjustable,
+    check_in_domain,
+)
 from analysis.models import Model
 from analysis.parameters import Parameters
 from analysis.settling import DEFAULT_BAND
@@ -49,8 +55,6 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
 }
 """Search ranges (SI) of the damper's parameters when no bounds are given."""
 MAX_EVALUATIONS = 20_000
-MAX_STUDY_RELEASES = 1_000_000
-"""Largest designs x samples of one tuning (about 1.5 h on two cores at 10 ms a release)."""
 OPEN_CIRCUIT_OHM = 1e6
 """Load resistance standing for an open coil circuit (a nearest feasible R_l)."""
 

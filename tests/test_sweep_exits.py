@@ -469,3 +469,13 @@ def test_sigterm_stops_tune_as_ctrl_c_does_and_its_workers_end():
         proc.kill()
         for pid in alive(workers):  # what the failure left
             os.kill(pid, signal.SIGKILL)
+
+
+def test_a_statistic_sweep_beyond_the_release_bound_is_one_line(tmp_path, capsys):
+    out = tmp_path / "big.h5"
+    code = main(["sweep", "tmd", "--grid", "k_a=5:30:100", "--grid", "b_a=0.1:2:100", "--over",
+                 "z0=0.027:0.033:30", "--over", "mu=0.09:0.11:30", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert (code, err) == (2, ["cdpr-bench sweep: error: 10000 points x 900 samples = 9000000 "
+                               "releases: at most 1000000"])
+    assert not out.exists()

@@ -197,6 +197,7 @@ def _check_resumed_parameters(args: argparse.Namespace, given, flags: dict[str, 
 def _new_statistic(args: argparse.Namespace):
     """A new sweep under uncertainty (``--over``, ``--protocol``): every point pending."""
     from analysis.distribution_sweep import DistributionSweep
+    from analysis.grid import GridError
     from analysis.simulation import DEFAULT_RATE_HZ
 
     for flag, given in (("--limit", args.limit or None), ("--parameters", args.parameters)):
@@ -209,7 +210,10 @@ def _new_statistic(args: argparse.Namespace):
     if uncertainty is None:
         raise UsageError("--statistic: give the uncertain quantities with --over (or "
                          "--protocol)")
-    return DistributionSweep.empty(spec, uncertainty)
+    try:
+        return DistributionSweep.empty(spec, uncertainty)
+    except GridError as err:
+        raise UsageError(str(err)) from err
 
 
 def _point_label(spec, p) -> str:
