@@ -138,4 +138,4 @@ def sweep_distributions(result: DistributionSweep, executor: Executor | None = N
             store(task(chunk))
     else:
         run_chunks(executor, task, chunks, store, requests, workers + 1)
-    return result.with_elapsed(time.perf_counter() - start)
+    return result.with_elapsed(result.nominal.elapsed_s + time.perf_counter() - start)

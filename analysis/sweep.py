@@ -192,7 +192,7 @@ class SweepResult:
     switches: np.ndarray
     damper_share: np.ndarray
     elapsed_s: float = field(default=0.0, compare=False)
-    """Wall time of the computation that produced the result (s)."""
+    """Wall time of the computation that produced the result (s), a resume's included."""
 
     def __post_init__(self) -> None:
         # a result owns writable arrays of its own: ``store`` fills them in place, whatever
@@ -321,12 +321,12 @@ def run_sweep(
         if progress is not None:
             progress(done, spec.size, time.perf_counter() - start)
 
-    def timed() -> SweepResult:
-        return result.with_elapsed(time.perf_counter() - start)
+    def timed() -> SweepResult:  # the time of earlier calls included (a resumed sweep)
+        return result.with_elapsed(result.elapsed_s + time.perf_counter() - start)
 
     report()
     if pending.size == 0:
-        return result.with_elapsed(0.0)
+        return result
     if points_per_task is None:  # size the chunks by the cost of the first point, computed here
         simulate_tally(spec.model, spec.base, z1_0=spec.z1_0, band=spec.band,
                        duration=1.0 / spec.rate)  # compile

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,6 +125,16 @@ def _distribution_columns(result: SweepResult | DistributionSweep) -> dict[str, 
     out["not_settled_share"] = result.not_settled
     out.update({f"worst_{n}": v for n, v in result.worst.items()})
     return out
+
+
+def _elapsed(value: object) -> float:
+    """The computing time a file keeps (s; 0 where it keeps none): a resume adds to it."""
+    if value is None:
+        return 0.0
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not (
+            math.isfinite(value) and value >= 0):
+        raise ValueError(f"elapsed_s {value!r}: not a time in seconds")
+    return float(value)
 
 
 def _distribution(nominal: SweepResult, uncertainty: object,
@@ -283,7 +294,8 @@ def _read_hdf5(path: Path) -> tuple[SweepResult | DistributionSweep, ParametersG
         spec = SweepSpec.from_dict(json.loads(sweep.attrs["spec"]))
         data = f["entry/settling"]
         result = SweepResult(spec, data["settling_time_s"][()], data["status"][()],
-                             data["stick_slip_switches"][()], data["damper_dissipation_share"][()])
+                             data["stick_slip_switches"][()], data["damper_dissipation_share"][()],
+                             _elapsed(sweep.attrs.get("elapsed_s")))
         estimate = sweep.attrs.get("parameters_estimate")
         given = _given(spec, sweep.attrs.get("parameters_file"),
                        None if estimate is None else json.loads(estimate))
@@ -351,6 +363,7 @@ def _read_csv(path: Path) -> tuple[SweepResult | DistributionSweep, ParametersGi
         table["status"].map(codes).to_numpy(np.int8).reshape(spec.shape),
         table["stick_slip_switches"].to_numpy(np.int64).reshape(spec.shape),
         table["damper_dissipation_share"].to_numpy(float).reshape(spec.shape),
+        _elapsed(meta.get("elapsed_s")),
     )
     given = _given(spec, meta.get("parameters_file"), meta.get("parameters_estimate"))
     whole = _distribution(result, meta.get("uncertainty"), lambda n: pd.to_numeric(

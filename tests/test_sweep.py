@@ -272,3 +272,20 @@ def test_resuming_a_complete_sweep_prints_strict_json(small_result, tmp_path, ca
     assert summary["points_per_second"] is None
     assert main(["sweep", "--resume", str(path)]) == 0
     assert "inf" not in capsys.readouterr().out
+
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".h5"])
+def test_a_resumed_sweep_keeps_the_time_of_its_earlier_runs(tmp_path, suffix):
+    spec = SweepSpec(Model.TMD, Parameters(), (GridAxis("k_a", 8.0, 12.0, 3),), band=0.3,
+                     duration=60.0)
+    whole = run_sweep(spec, points_per_task=1)
+    status = whole.status.copy()
+    status[1:] = PointStatus.PENDING
+    cut = SweepResult(spec, np.where(status == PointStatus.PENDING, np.nan,
+                                     whole.settling_time_s), status, whole.switches,
+                      whole.damper_share, 100.0)
+    path = new_sweep_file(tmp_path / f"cut{suffix}", cut)
+    partial, _ = read_sweep(path)
+    assert partial.elapsed_s == 100.0
+    assert run_sweep(spec, result=partial, points_per_task=1).elapsed_s > 100.0

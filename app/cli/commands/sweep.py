@@ -271,6 +271,7 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
         claims.append(plot)
 
     to_compute = partial.pending.size
+    before_s = (partial.nominal if under_uncertainty else partial).elapsed_s  # a resume's file
     with stop_on_signals(lambda: None, then_ignore=True) as signals:  # nothing below is cut
         whole, lost = _compute(args, where, partial, signals)
         done = spec.size - whole.pending.size
@@ -292,7 +293,8 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
         if signals and not whole.complete:
             _say(f"interrupted after {done} of {spec.size} points, {saved}")
             return EXIT_ABORTED
-        result = whole.map(statistic) if under_uncertainty else whole
+        result = (whole.map(statistic) if under_uncertainty else whole).with_elapsed(
+            (whole.nominal if under_uncertainty else whole).elapsed_s - before_s)  # this run
         if plot is not None:
             from app.design_plots import plot_sweep
 
