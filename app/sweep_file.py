@@ -39,7 +39,7 @@ import numpy as np
 from analysis import Parameters
 from analysis.distribution_sweep import DistributionSweep
 from analysis.grid import GridAxis, GridError
-from analysis.settling_distribution import RELEASE, STATISTICS, Uncertainty
+from analysis.settling_distribution import PERCENTILES, RELEASE, STATISTICS, Uncertainty
 from analysis.sweep import PointStatus, SweepResult, SweepSpec
 from analysis.uncertainty import MAX_SAMPLES, IdentifiedValues, identified_from_summary
 from app import __version__
@@ -162,8 +162,26 @@ def _distribution(nominal: SweepResult, uncertainty: object,
     share = array("not_settled_share")
     if ((share < 0) | (share > 1)).any():
         raise ValueError("not_settled_share: not a share from 0 to 1")
+    _check_never_settled(statistics, share, computed, u.size)
     worst = {n: array(f"worst_{n}") for n in u.names}
     return DistributionSweep(nominal, u, statistics, share, worst)
+
+
+def _check_never_settled(statistics: dict[str, np.ndarray], share: np.ndarray,
+                         computed: np.ndarray, n: int) -> None:
+    """At each point computed, ``share`` is a count of ``n`` samples never settled (inf), and
+    a statistic is infinite exactly when that count reaches numpy's linear percentile (the
+    sample at ceil(q (n - 1)) of the sorted times involved is inf)."""
+    count = share[computed] * n
+    never = np.round(count)
+    if (np.abs(count - never) > 1e-9 * n).any():
+        raise ValueError(f"not_settled_share: not a count of the {n} samples at every point")
+    for s in STATISTICS:
+        first_involved = math.ceil(PERCENTILES[s] / 100.0 * (n - 1))
+        infinite = never >= n - first_involved
+        if (np.isinf(statistics[s][computed]) != infinite).any():
+            raise ValueError(f"{s}_s: infinite (never settled) where not_settled_share does not "
+                             f"make it so, or finite where it does ({n} samples)")
 
 
 def _source(value: object) -> str | None:

@@ -53,3 +53,11 @@ def test_the_unedited_partial_files_resume(tmp_path, capsys, name):
     after, _ = read_sweep(path)
     assert before.pending.tolist() == [2] and after.complete
     assert after.settling_time_s[:2].tolist() == before.settling_time_s[:2].tolist()
+
+
+def test_the_unedited_statistic_sweep_reads_with_its_distribution():
+    from app.sweep_file import read_sweep
+
+    whole, _ = read_sweep(FOLDER / "partial_statistic.csv")
+    assert whole.pending.tolist() == [2] and whole.uncertainty.size == 3
+    assert whole.not_settled[:2].tolist() == [0.0, 0.0]
