@@ -137,13 +137,20 @@ def _elapsed(value: object) -> float:
     return float(value)
 
 
-def _distribution(nominal: SweepResult, uncertainty: object,
+def _distribution(nominal: SweepResult, uncertainty: object, samples: object,
                   column: Callable[[str], np.ndarray]) -> SweepResult | DistributionSweep:
     """The file's result: ``nominal`` alone without an ``uncertainty`` (metadata), else with
-    the distribution's arrays (``column(name)``, checked: shape, numbers, order)."""
+    the distribution's arrays (``column(name)``, checked: shape, numbers, order), each point
+    over the ``samples`` its uncertainty makes (an edited ``n`` or ``draws`` would mix
+    distributions of other sizes at a resume)."""
     if uncertainty is None or uncertainty == "":
         return nominal
     u = Uncertainty.from_dict(uncertainty)
+    if isinstance(samples, np.integer):
+        samples = int(samples)
+    if samples != u.size or isinstance(samples, bool):
+        raise ValueError(f"samples {samples!r}: the uncertainty's ranges and draws make "
+                         f"{u.size} a point")
     shape = nominal.spec.shape
     computed = nominal.status != PointStatus.PENDING
 
@@ -245,6 +252,8 @@ def _meta(result: SweepResult | DistributionSweep, given: ParametersGiven | None
             "parameters_estimate": _estimate(given),
             "uncertainty": (result.uncertainty.as_dict()
                             if isinstance(result, DistributionSweep) else None),
+            "samples": (result.uncertainty.size
+                        if isinstance(result, DistributionSweep) else None),
             "complete": nominal.complete, "elapsed_s": nominal.elapsed_s}
 
 
@@ -321,7 +330,8 @@ def _read_hdf5(path: Path) -> tuple[SweepResult | DistributionSweep, ParametersG
             _check_axis(axis, data[axis.name][()])
         uncertainty = sweep.attrs.get("uncertainty")
         whole = _distribution(result, uncertainty if uncertainty in (None, "") else
-                              json.loads(uncertainty), lambda n: f["entry/distribution"][n][()])
+                              json.loads(uncertainty), sweep.attrs.get("samples"),
+                              lambda n: f["entry/distribution"][n][()])
     return whole, given
 
 
@@ -384,6 +394,7 @@ def _read_csv(path: Path) -> tuple[SweepResult | DistributionSweep, ParametersGi
         _elapsed(meta.get("elapsed_s")),
     )
     given = _given(spec, meta.get("parameters_file"), meta.get("parameters_estimate"))
-    whole = _distribution(result, meta.get("uncertainty"), lambda n: pd.to_numeric(
-        table[n], errors="coerce").to_numpy(float).reshape(spec.shape))
+    whole = _distribution(result, meta.get("uncertainty"), meta.get("samples"),
+                          lambda n: pd.to_numeric(table[n], errors="coerce").to_numpy(float)
+                          .reshape(spec.shape))
     return whole, given
