@@ -326,11 +326,48 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
     identified = None if given is None else given.identified
     summary = summarise_sweep(result, computed=to_compute, identified=identified,
                               samples=args.samples if identified is None else given.samples)
+    check = None
+    if summary.best is not None:
+        from app.hold_tolerance import hold_tolerance_settling
+
+        check = hold_tolerance_settling(spec.model, summary.best.parameters, {
+            "z1_0": spec.z1_0, "band": spec.band, "duration": spec.duration, "rate": spec.rate})
+    warning = "" if check is None else check.warning()
     if args.json:
-        print(json.dumps(_summary_data(result, summary, files), indent=2))
+        print(json.dumps(dict(_summary_data(result, summary, files), tolerance_check=None
+                              if check is None else {"distribution": check.distribution.as_dict(),
+                                                     "warning": warning or None}), indent=2))
     else:
         _print_summary(result, summary, files)
+        if warning:
+            print(f"warning: the best point: {warning}; sweep with --over z0=LOW:HIGH:N (or "
+                  "--protocol) for a robust design")
     return EXIT_OK
+
+
+def _statistic_warning(whole, best, statistic: str) -> str:
+    """A sentence when the best point of a sweep under uncertainty is fragile: its p90 more
+    than FRAGILE_RATIO times its nominal settling time (or, where that is not known, its
+    ``statistic`` that many times its shortest sample), else empty."""
+    import math
+
+    from analysis.settling_distribution import FRAGILE_RATIO
+
+    if best is None:
+        return ""
+    nominal = float(whole.nominal.settling_time_s.ravel()[best.index])
+    if math.isfinite(nominal):
+        p90 = float(whole.statistics["p90"].ravel()[best.index])
+        if p90 > FRAGILE_RATIO * nominal:
+            return (f"its p90 ({p90:.3g} s) is more than {FRAGILE_RATIO:g} times its nominal "
+                    f"settling time ({nominal:.3g} s): the nominal value hides a long tail")
+        return ""
+    shortest = float(whole.statistics["min"].ravel()[best.index])
+    value = best.settling_time_s
+    if value > FRAGILE_RATIO * shortest:
+        return (f"its {statistic} ({value:.3g} s) is {value / shortest:.0f} times its shortest "
+                f"sample ({shortest:.3g} s; the nominal release did not settle)")
+    return ""
 
 
 def _print_statistic(args: argparse.Namespace, whole, result, summary, files,
@@ -339,8 +376,9 @@ def _print_statistic(args: argparse.Namespace, whole, result, summary, files,
     import numpy as np
 
     u = whole.uncertainty
+    warning = _statistic_warning(whole, summary.best, statistic)
     if args.json:
-        data = _summary_data(result, summary, files)
+        data = dict(_summary_data(result, summary, files), best_warning=warning or None)
         nominal = whole.nominal.settling_time_s
         print(json.dumps(dict(data, statistic=statistic, samples=u.size,
                               uncertain=list(u.names), seed=u.seed,
@@ -350,6 +388,8 @@ def _print_statistic(args: argparse.Namespace, whole, result, summary, files,
         print(f"{statistic} of the settling time over {u.size} samples of "
               f"{', '.join(u.names)} at every point:")
         _print_summary(result, summary, files)
+        if warning:
+            print(f"warning: the best point: {warning}")
 
 
 def _compute(args: argparse.Namespace, where, partial, signals: list[str]):

@@ -168,20 +168,10 @@ def run(args: argparse.Namespace) -> int:
 def _tolerance_check(study):
     """The optimum released over the default hold tolerance (z0 +- 10 %, seven releases): what
     a nominal tuning without an uncertainty says about its recommendation's tail."""
-    from analysis.settling_distribution import (
-        RELEASE,
-        UncertainRange,
-        Uncertainty,
-        robust_settling,
-    )
-    from app.protocol import HOLD_TOLERANCE
+    from app.hold_tolerance import hold_tolerance_settling
 
-    spec = study.spec
-    z0, tolerance = spec.z1_0, HOLD_TOLERANCE * abs(spec.z1_0)
-    samples = Uncertainty((UncertainRange(RELEASE, z0 - tolerance, z0 + tolerance, 7),)).samples()
-    options = dict(spec.options)
-    return robust_settling(spec.model, study.optimum.parameters, samples,
-                           z1_0=options.pop("z1_0"), **options)
+    return hold_tolerance_settling(study.spec.model, study.optimum.parameters,
+                                   study.spec.options)
 
 
 def _seconds(evaluation) -> float | None:
