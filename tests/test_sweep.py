@@ -289,3 +289,25 @@ def test_a_resumed_sweep_keeps_the_time_of_its_earlier_runs(tmp_path, suffix):
     partial, _ = read_sweep(path)
     assert partial.elapsed_s == 100.0
     assert run_sweep(spec, result=partial, points_per_task=1).elapsed_s > 100.0
+
+
+FRAGILE = ["sweep", "tmd", "--grid", "k_a=10.39:10.39:1", "--grid", "b_a=0.183:0.183:1"]
+"""Tune's old optimum: 0.93 s nominally, a long tail over the hold tolerance."""
+
+
+def test_a_plain_sweeps_fragile_best_point_is_flagged(capsys):
+    assert main(FRAGILE) == 0
+    out = capsys.readouterr().out
+    assert "warning: the best point: its p90 (" in out and "hides a long tail" in out
+    assert main([*FRAGILE, "--json"]) == 0
+    check = json.loads(capsys.readouterr().out)["tolerance_check"]
+    assert check["distribution"]["n"] == 7 and "long tail" in check["warning"]
+    assert check["distribution"]["p90"] > 10 * 0.93
+
+
+def test_a_statistic_sweeps_fragile_best_point_is_flagged(capsys):
+    assert main([*FRAGILE, "--over", "z0=0.027:0.033:5", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert "more than 10 times its nominal settling time (0.931 s)" in data["best_warning"]
+    assert main([*FRAGILE, "--over", "z0=0.027:0.033:5"]) == 0
+    assert "warning: the best point: its p90 (" in capsys.readouterr().out
