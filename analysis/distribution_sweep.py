@@ -13,6 +13,7 @@ from functools import partial
 
 import numpy as np
 
+from analysis.grid import MAX_STUDY_RELEASES, GridError
 from analysis.settling_distribution import (
     STATISTICS,
     SettlingDistribution,
@@ -62,7 +63,11 @@ class DistributionSweep:
 
     @classmethod
     def empty(cls, spec: SweepSpec, uncertainty: Uncertainty) -> DistributionSweep:
-        """Every point pending (NaN)."""
+        """Every point pending (NaN). GridError beyond MAX_STUDY_RELEASES points x samples."""
+        releases = spec.size * uncertainty.size
+        if releases > MAX_STUDY_RELEASES:
+            raise GridError(f"{spec.size} points x {uncertainty.size} samples = {releases} "
+                            f"releases: at most {MAX_STUDY_RELEASES}")
         return cls(SweepResult.empty(spec), uncertainty,
                    {s: np.full(spec.shape, np.nan) for s in STATISTICS},
                    np.full(spec.shape, np.nan),
@@ -132,5 +137,5 @@ def sweep_distributions(result: DistributionSweep, executor: Executor | None = N
                 break
             store(task(chunk))
     else:
-        run_chunks(executor, task, chunks, store, requests)
-    return result.with_elapsed(time.perf_counter() - start)
+        run_chunks(executor, task, chunks, store, requests, workers + 1)
+    return result.with_elapsed(result.nominal.elapsed_s + time.perf_counter() - start)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +39,7 @@ import numpy as np
 from analysis import Parameters
 from analysis.distribution_sweep import DistributionSweep
 from analysis.grid import GridAxis, GridError
-from analysis.settling_distribution import RELEASE, STATISTICS, Uncertainty
+from analysis.settling_distribution import PERCENTILES, RELEASE, STATISTICS, Uncertainty
 from analysis.sweep import PointStatus, SweepResult, SweepSpec
 from analysis.uncertainty import MAX_SAMPLES, IdentifiedValues, identified_from_summary
 from app import __version__
@@ -126,13 +127,30 @@ def _distribution_columns(result: SweepResult | DistributionSweep) -> dict[str, 
     return out
 
 
-def _distribution(nominal: SweepResult, uncertainty: object,
+def _elapsed(value: object) -> float:
+    """The computing time a file keeps (s; 0 where it keeps none): a resume adds to it."""
+    if value is None:
+        return 0.0
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not (
+            math.isfinite(value) and value >= 0):
+        raise ValueError(f"elapsed_s {value!r}: not a time in seconds")
+    return float(value)
+
+
+def _distribution(nominal: SweepResult, uncertainty: object, samples: object,
                   column: Callable[[str], np.ndarray]) -> SweepResult | DistributionSweep:
     """The file's result: ``nominal`` alone without an ``uncertainty`` (metadata), else with
-    the distribution's arrays (``column(name)``, checked: shape, numbers, order)."""
+    the distribution's arrays (``column(name)``, checked: shape, numbers, order), each point
+    over the ``samples`` its uncertainty makes (an edited ``n`` or ``draws`` would mix
+    distributions of other sizes at a resume)."""
     if uncertainty is None or uncertainty == "":
         return nominal
     u = Uncertainty.from_dict(uncertainty)
+    if isinstance(samples, np.integer):
+        samples = int(samples)
+    if samples != u.size or isinstance(samples, bool):
+        raise ValueError(f"samples {samples!r}: the uncertainty's ranges and draws make "
+                         f"{u.size} a point")
     shape = nominal.spec.shape
     computed = nominal.status != PointStatus.PENDING
 
@@ -151,8 +169,26 @@ def _distribution(nominal: SweepResult, uncertainty: object,
     share = array("not_settled_share")
     if ((share < 0) | (share > 1)).any():
         raise ValueError("not_settled_share: not a share from 0 to 1")
+    _check_never_settled(statistics, share, computed, u.size)
     worst = {n: array(f"worst_{n}") for n in u.names}
     return DistributionSweep(nominal, u, statistics, share, worst)
+
+
+def _check_never_settled(statistics: dict[str, np.ndarray], share: np.ndarray,
+                         computed: np.ndarray, n: int) -> None:
+    """At each point computed, ``share`` is a count of ``n`` samples never settled (inf), and
+    a statistic is infinite exactly when that count reaches numpy's linear percentile (the
+    sample at ceil(q (n - 1)) of the sorted times involved is inf)."""
+    count = share[computed] * n
+    never = np.round(count)
+    if (np.abs(count - never) > 1e-9 * n).any():
+        raise ValueError(f"not_settled_share: not a count of the {n} samples at every point")
+    for s in STATISTICS:
+        first_involved = math.ceil(PERCENTILES[s] / 100.0 * (n - 1))
+        infinite = never >= n - first_involved
+        if (np.isinf(statistics[s][computed]) != infinite).any():
+            raise ValueError(f"{s}_s: infinite (never settled) where not_settled_share does not "
+                             f"make it so, or finite where it does ({n} samples)")
 
 
 def _source(value: object) -> str | None:
@@ -216,6 +252,8 @@ def _meta(result: SweepResult | DistributionSweep, given: ParametersGiven | None
             "parameters_estimate": _estimate(given),
             "uncertainty": (result.uncertainty.as_dict()
                             if isinstance(result, DistributionSweep) else None),
+            "samples": (result.uncertainty.size
+                        if isinstance(result, DistributionSweep) else None),
             "complete": nominal.complete, "elapsed_s": nominal.elapsed_s}
 
 
@@ -283,7 +321,8 @@ def _read_hdf5(path: Path) -> tuple[SweepResult | DistributionSweep, ParametersG
         spec = SweepSpec.from_dict(json.loads(sweep.attrs["spec"]))
         data = f["entry/settling"]
         result = SweepResult(spec, data["settling_time_s"][()], data["status"][()],
-                             data["stick_slip_switches"][()], data["damper_dissipation_share"][()])
+                             data["stick_slip_switches"][()], data["damper_dissipation_share"][()],
+                             _elapsed(sweep.attrs.get("elapsed_s")))
         estimate = sweep.attrs.get("parameters_estimate")
         given = _given(spec, sweep.attrs.get("parameters_file"),
                        None if estimate is None else json.loads(estimate))
@@ -291,7 +330,8 @@ def _read_hdf5(path: Path) -> tuple[SweepResult | DistributionSweep, ParametersG
             _check_axis(axis, data[axis.name][()])
         uncertainty = sweep.attrs.get("uncertainty")
         whole = _distribution(result, uncertainty if uncertainty in (None, "") else
-                              json.loads(uncertainty), lambda n: f["entry/distribution"][n][()])
+                              json.loads(uncertainty), sweep.attrs.get("samples"),
+                              lambda n: f["entry/distribution"][n][()])
     return whole, given
 
 
@@ -351,8 +391,10 @@ def _read_csv(path: Path) -> tuple[SweepResult | DistributionSweep, ParametersGi
         table["status"].map(codes).to_numpy(np.int8).reshape(spec.shape),
         table["stick_slip_switches"].to_numpy(np.int64).reshape(spec.shape),
         table["damper_dissipation_share"].to_numpy(float).reshape(spec.shape),
+        _elapsed(meta.get("elapsed_s")),
     )
     given = _given(spec, meta.get("parameters_file"), meta.get("parameters_estimate"))
-    whole = _distribution(result, meta.get("uncertainty"), lambda n: pd.to_numeric(
-        table[n], errors="coerce").to_numpy(float).reshape(spec.shape))
+    whole = _distribution(result, meta.get("uncertainty"), meta.get("samples"),
+                          lambda n: pd.to_numeric(table[n], errors="coerce").to_numpy(float)
+                          .reshape(spec.shape))
     return whole, given

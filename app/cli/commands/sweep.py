@@ -197,6 +197,7 @@ def _check_resumed_parameters(args: argparse.Namespace, given, flags: dict[str, 
 def _new_statistic(args: argparse.Namespace):
     """A new sweep under uncertainty (``--over``, ``--protocol``): every point pending."""
     from analysis.distribution_sweep import DistributionSweep
+    from analysis.grid import GridError
     from analysis.simulation import DEFAULT_RATE_HZ
 
     for flag, given in (("--limit", args.limit or None), ("--parameters", args.parameters)):
@@ -209,7 +210,10 @@ def _new_statistic(args: argparse.Namespace):
     if uncertainty is None:
         raise UsageError("--statistic: give the uncertain quantities with --over (or "
                          "--protocol)")
-    return DistributionSweep.empty(spec, uncertainty)
+    try:
+        return DistributionSweep.empty(spec, uncertainty)
+    except GridError as err:
+        raise UsageError(str(err)) from err
 
 
 def _point_label(spec, p) -> str:
@@ -267,6 +271,7 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
         claims.append(plot)
 
     to_compute = partial.pending.size
+    before_s = (partial.nominal if under_uncertainty else partial).elapsed_s  # a resume's file
     with stop_on_signals(lambda: None, then_ignore=True) as signals:  # nothing below is cut
         whole, lost = _compute(args, where, partial, signals)
         done = spec.size - whole.pending.size
@@ -288,7 +293,8 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
         if signals and not whole.complete:
             _say(f"interrupted after {done} of {spec.size} points, {saved}")
             return EXIT_ABORTED
-        result = whole.map(statistic) if under_uncertainty else whole
+        result = (whole.map(statistic) if under_uncertainty else whole).with_elapsed(
+            (whole.nominal if under_uncertainty else whole).elapsed_s - before_s)  # this run
         if plot is not None:
             from app.design_plots import plot_sweep
 
@@ -320,11 +326,48 @@ def _run(args: argparse.Namespace, where, claims: list[ClaimedFile],
     identified = None if given is None else given.identified
     summary = summarise_sweep(result, computed=to_compute, identified=identified,
                               samples=args.samples if identified is None else given.samples)
+    check = None
+    if summary.best is not None:
+        from app.hold_tolerance import hold_tolerance_settling
+
+        check = hold_tolerance_settling(spec.model, summary.best.parameters, {
+            "z1_0": spec.z1_0, "band": spec.band, "duration": spec.duration, "rate": spec.rate})
+    warning = "" if check is None else check.warning()
     if args.json:
-        print(json.dumps(_summary_data(result, summary, files), indent=2))
+        print(json.dumps(dict(_summary_data(result, summary, files), tolerance_check=None
+                              if check is None else {"distribution": check.distribution.as_dict(),
+                                                     "warning": warning or None}), indent=2))
     else:
         _print_summary(result, summary, files)
+        if warning:
+            print(f"warning: the best point: {warning}; sweep with --over z0=LOW:HIGH:N (or "
+                  "--protocol) for a robust design")
     return EXIT_OK
+
+
+def _statistic_warning(whole, best, statistic: str) -> str:
+    """A sentence when the best point of a sweep under uncertainty is fragile: its p90 more
+    than FRAGILE_RATIO times its nominal settling time (or, where that is not known, its
+    ``statistic`` that many times its shortest sample), else empty."""
+    import math
+
+    from analysis.settling_distribution import FRAGILE_RATIO
+
+    if best is None:
+        return ""
+    nominal = float(whole.nominal.settling_time_s.ravel()[best.index])
+    if math.isfinite(nominal):
+        p90 = float(whole.statistics["p90"].ravel()[best.index])
+        if p90 > FRAGILE_RATIO * nominal:
+            return (f"its p90 ({p90:.3g} s) is more than {FRAGILE_RATIO:g} times its nominal "
+                    f"settling time ({nominal:.3g} s): the nominal value hides a long tail")
+        return ""
+    shortest = float(whole.statistics["min"].ravel()[best.index])
+    value = best.settling_time_s
+    if value > FRAGILE_RATIO * shortest:
+        return (f"its {statistic} ({value:.3g} s) is {value / shortest:.0f} times its shortest "
+                f"sample ({shortest:.3g} s; the nominal release did not settle)")
+    return ""
 
 
 def _print_statistic(args: argparse.Namespace, whole, result, summary, files,
@@ -333,8 +376,9 @@ def _print_statistic(args: argparse.Namespace, whole, result, summary, files,
     import numpy as np
 
     u = whole.uncertainty
+    warning = _statistic_warning(whole, summary.best, statistic)
     if args.json:
-        data = _summary_data(result, summary, files)
+        data = dict(_summary_data(result, summary, files), best_warning=warning or None)
         nominal = whole.nominal.settling_time_s
         print(json.dumps(dict(data, statistic=statistic, samples=u.size,
                               uncertain=list(u.names), seed=u.seed,
@@ -344,6 +388,8 @@ def _print_statistic(args: argparse.Namespace, whole, result, summary, files,
         print(f"{statistic} of the settling time over {u.size} samples of "
               f"{', '.join(u.names)} at every point:")
         _print_summary(result, summary, files)
+        if warning:
+            print(f"warning: the best point: {warning}")
 
 
 def _compute(args: argparse.Namespace, where, partial, signals: list[str]):
