@@ -146,6 +146,9 @@ class ClaimedFile:
     replaces only that file (an inode number alone may be reused at once)."""
     new: bool
     """True when the claim created the (empty) placeholder."""
+    lock: IO[bytes] | None = None
+    """A file to complete: its lock (``.NAME.lock`` beside it), held while this claim lives,
+    so that a second process cannot complete the same file meanwhile."""
 
     def write(self, data: bytes) -> Path:
         """Put ``data`` at ``path``, whole: written to a temporary file in the same folder,
@@ -205,11 +208,17 @@ def claim_new_file(path: Path, flag: str, formats: tuple[str, ...]) -> ClaimedFi
 def claim_existing_file(path: Path, flag: str) -> ClaimedFile:
     """Claim an existing file to write it back completed: its folder must be writable (the
     new content is renamed over it), checked before any computing."""
+    from daq.file_lock import hold_if_free
+
     shown = f"{flag} {str(path)!r}"
     _check_folder_writable(path.parent, shown)
     if not os.access(path, os.R_OK):
         raise UsageError(f"{shown}: is not readable")
-    return ClaimedFile(path, _identity(os.lstat(path)), new=False)
+    lock = hold_if_free(path.with_name(f".{path.name}.lock"))
+    if lock is None:
+        raise UsageError(f"{shown}: another process is completing this file now (it holds "
+                         f".{path.name}.lock): wait for it to end, then resume what it left")
+    return ClaimedFile(path, _identity(os.lstat(path)), new=False, lock=lock)
 
 
 def _identity(st: os.stat_result) -> tuple[int, int, int, int]:

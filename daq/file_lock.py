@@ -41,7 +41,8 @@ def exclusive_lock(lock_file: Path, *, wait_s: float | None = None) -> Iterator[
 def hold_if_free(lock_file: Path) -> IO[bytes] | None:
     """``lock_file`` locked by this process until the returned file is closed (or the process
     ends); None when another process holds it."""
-    lock_file.touch()
+    if not lock_file.exists():
+        lock_file.touch()
     lock = lock_file.open("rb")  # not open for writing: its folder may turn read-only
     if _try_lock(lock, blocking=False):
         return lock

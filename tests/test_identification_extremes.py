@@ -200,3 +200,14 @@ def test_a_value_at_the_float_limit_is_one_line(fix, code, said, capsys):
     assert main(["identify", str(tmd), "--fix", fix]) == code
     err = capsys.readouterr().err
     assert said in err and "Traceback" not in err and "Warning" not in err
+
+
+@pytest.mark.parametrize(("argv", "said"), [
+    (["--fix", "k_c=25000", "--fix", "k_c=26000"], "--fix k_c is given twice"),
+    (["--fix", "f_pt=10", "--f-pt-from-load-cells"], "choose one"),
+])
+def test_two_values_for_one_parameter_are_refused(argv, said, capsys):
+    """Both were accepted silently, one value winning."""
+    assert main(["identify", str(TMD), *argv]) == 2
+    err = capsys.readouterr().err
+    assert said in err and err.count("\n") == 1

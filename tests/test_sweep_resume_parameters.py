@@ -4,6 +4,7 @@ SIGINT) and resumed, it is the uninterrupted sweep, its uncertainty interval inc
 
 import json
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,3 +119,27 @@ def test_a_resume_refuses_any_flag_other_than_its_files_value(tmp_path, capsys):
     assert main(["sweep", "--resume", str(path), "--band", "0.3", "--z0", "0.025",
                  "--duration", "60"]) == 0
     assert read_sweep(path)[0].complete
+
+
+def test_a_file_another_process_completes_is_refused_at_once(tmp_path, capsys):
+    """Seen: two `--resume` of one file both computed every pending point; the second then
+    threw all of its work away ('replaced by another process')."""
+    import shutil
+
+    from app.cli.main import main
+    from daq.file_lock import hold_if_free
+
+    partial = tmp_path / "p.h5"
+    shutil.copy(Path(__file__).resolve().parent.parent / "fixtures" / "sweep_files" /
+                "partial.h5", partial)
+    before = partial.read_bytes()
+    other = hold_if_free(tmp_path / ".p.h5.lock")  # another sweep --resume of it runs
+    assert other is not None
+    try:
+        assert main(["sweep", "--resume", str(partial), "--workers", "1"]) == 2
+        err = capsys.readouterr().err
+        assert "another process is completing this file now" in err and err.count("\n") == 1
+        assert partial.read_bytes() == before
+    finally:
+        other.close()
+    assert main(["sweep", "--resume", str(partial), "--workers", "1"]) == 0  # free again

@@ -63,7 +63,14 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    fixed = {text.partition("=")[0].strip() for text in args.fix}
+    named = [text.partition("=")[0].strip() for text in args.fix]
+    fixed = set(named)
+    again = sorted({n for n in named if named.count(n) > 1})
+    if again:
+        raise UsageError(f"--fix {again[0]} is given twice (give each parameter once)")
+    if args.f_pt_from_load_cells and "f_pt" in fixed:
+        raise UsageError("--fix f_pt and --f-pt-from-load-cells both set the pretension: "
+                         "choose one")
     if args.fit is None:
         fit = tuple(n for n in FITTABLE if n not in fixed)
         if not fit:
