@@ -147,8 +147,9 @@ class ClaimedFile:
     new: bool
     """True when the claim created the (empty) placeholder."""
     lock: IO[bytes] | None = None
-    """A file to complete: its lock (``.NAME.lock`` beside it), held while this claim lives,
-    so that a second process cannot complete the same file meanwhile."""
+    """A file to complete: its lock, held while this claim lives, so that a second process
+    cannot complete the same file meanwhile (kept in the lease folder, keyed by the file's
+    device and inode: nothing is written beside the file)."""
 
     def write(self, data: bytes) -> Path:
         """Put ``data`` at ``path``, whole: written to a temporary file in the same folder,
@@ -208,17 +209,32 @@ def claim_new_file(path: Path, flag: str, formats: tuple[str, ...]) -> ClaimedFi
 def claim_existing_file(path: Path, flag: str) -> ClaimedFile:
     """Claim an existing file to write it back completed: its folder must be writable (the
     new content is renamed over it), checked before any computing."""
-    from daq.file_lock import hold_if_free
-
     shown = f"{flag} {str(path)!r}"
     _check_folder_writable(path.parent, shown)
     if not os.access(path, os.R_OK):
         raise UsageError(f"{shown}: is not readable")
-    lock = hold_if_free(path.with_name(f".{path.name}.lock"))
-    if lock is None:
-        raise UsageError(f"{shown}: another process is completing this file now (it holds "
-                         f".{path.name}.lock): wait for it to end, then resume what it left")
-    return ClaimedFile(path, _identity(os.lstat(path)), new=False, lock=lock)
+    st = os.stat(path)
+    lock = _completing_lock(st)
+    if lock is False:
+        raise UsageError(f"{shown}: another process is completing this file now: wait for it "
+                         "to end, then resume what it left")
+    return ClaimedFile(path, _identity(os.lstat(path)), new=False, lock=lock or None)
+
+
+def _completing_lock(st: os.stat_result) -> IO[bytes] | bool:
+    """The lock of the file ``st`` describes, now held by this process; False when another
+    process holds it; True when no lock can be made (a lease folder that cannot be written:
+    the write-back's own check still keeps a file replaced meanwhile)."""
+    from daq.bench_lease import lease_dir
+    from daq.file_lock import hold_if_free
+
+    try:
+        folder = lease_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        held = hold_if_free(folder / f"completing-{st.st_dev}-{st.st_ino}.lock")
+    except OSError:
+        return True
+    return False if held is None else held
 
 
 def _identity(st: os.stat_result) -> tuple[int, int, int, int]:

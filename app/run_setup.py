@@ -20,7 +20,7 @@ from pathlib import Path
 
 from app.catalogue.hook import CatalogueWriter
 from app.limits import MAX_PROTOCOLS
-from app.protocol import SETTLING_CHART, Protocol, ProtocolError, load_protocol
+from app.protocol import Protocol, ProtocolError, load_protocol
 from app.report import write_report
 from app.runner import (
     BackendFactory,
@@ -175,9 +175,10 @@ class PreparedRun:
 
 
 def _refuse_names_alike_in_case(names: list[str]) -> None:
-    """Refuse protocol names that differ from each other or from the report's settling chart
-    only in case: their files would be one on a case-insensitive disk (Windows, macOS)."""
-    seen = {SETTLING_CHART.casefold(): f"the report's {SETTLING_CHART}.png"}
+    """Refuse protocol names that differ from each other only in case: their files would be
+    one on a case-insensitive disk (Windows, macOS). The report's own chart name is refused in
+    any case at load (``app.protocol``)."""
+    seen: dict[str, str] = {}
     for name in names:
         other = seen.setdefault(name.casefold(), f"protocol {name!r}")
         if other != f"protocol {name!r}":

@@ -20,8 +20,6 @@ def protocol(folder: Path, name: str) -> Path:
 @pytest.mark.parametrize(("names", "words"), [
     (("fast", "FAST"), "protocol 'FAST' and protocol 'fast' differ only in case"),
     (("a", "b", "Tmd_1", "tmd_1"), "protocol 'tmd_1' and protocol 'Tmd_1' differ only"),
-    (("SETTLING_TIMES",), "protocol 'SETTLING_TIMES' and the report's settling_times.png "
-                          "differ only in case"),
 ])
 def test_names_alike_but_for_case_are_refused(tmp_path, names, words):
     paths = []

@@ -127,19 +127,22 @@ def test_a_file_another_process_completes_is_refused_at_once(tmp_path, capsys):
     import shutil
 
     from app.cli.main import main
+    from daq import bench_lease
     from daq.file_lock import hold_if_free
 
     partial = tmp_path / "p.h5"
     shutil.copy(Path(__file__).resolve().parent.parent / "fixtures" / "sweep_files" /
                 "partial.h5", partial)
     before = partial.read_bytes()
-    other = hold_if_free(tmp_path / ".p.h5.lock")  # another sweep --resume of it runs
+    st = partial.stat()
+    other = hold_if_free(bench_lease.lease_dir() / f"completing-{st.st_dev}-{st.st_ino}.lock")
     assert other is not None
     try:
         assert main(["sweep", "--resume", str(partial), "--workers", "1"]) == 2
         err = capsys.readouterr().err
         assert "another process is completing this file now" in err and err.count("\n") == 1
         assert partial.read_bytes() == before
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["p.h5"]  # nothing beside it
     finally:
         other.close()
     assert main(["sweep", "--resume", str(partial), "--workers", "1"]) == 0  # free again
