@@ -22,7 +22,8 @@ import numpy as np
 
 from analysis.integrator import damper_power, structure_power
 from analysis.models import Friction
-from analysis.simulation import DEFAULT_FRICTION_VELOCITY, Tally, Trajectory
+from analysis.simulation import Tally, Trajectory
+from analysis.simulation_defaults import DEFAULT_FRICTION_VELOCITY
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,8 @@ import numpy as np
 
 from analysis.models import Friction, Model
 from analysis.parameters import ParameterError, Parameters
-from analysis.simulation import DEFAULT_FRICTION_VELOCITY, SimulationError, sub_steps
+from analysis.simulation import SimulationError, sub_steps
+from analysis.simulation_defaults import DEFAULT_FRICTION_VELOCITY
 
 MAX_AXIS_POINTS = 1000
 """Largest number of points on one grid axis."""

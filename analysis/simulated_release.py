@@ -8,12 +8,11 @@ from dataclasses import dataclass
 from analysis.models import Friction, Model
 from analysis.parameters import Parameters
 from analysis.settling import DEFAULT_BAND, Settling
-from analysis.simulation import (
+from analysis.simulation import Trajectory, simulate
+from analysis.simulation_defaults import (
     DEFAULT_DURATION_S,
     DEFAULT_FRICTION_VELOCITY,
     DEFAULT_RATE_HZ,
-    Trajectory,
-    simulate,
 )
 from analysis.uncertainty import IdentifiedValues, UncertainSettling, settling_uncertainty
 

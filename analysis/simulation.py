@@ -20,10 +20,12 @@ from analysis import cables, integrator
 from analysis.models import Friction, Model
 from analysis.parameters import Parameters
 from analysis.settling import Settling, settling_time
+from analysis.simulation_defaults import (
+    DEFAULT_DURATION_S,
+    DEFAULT_FRICTION_VELOCITY,
+    DEFAULT_RATE_HZ,
+)
 
-DEFAULT_RATE_HZ = 500.0
-DEFAULT_DURATION_S = 1200.0
-DEFAULT_FRICTION_VELOCITY = 1e-4
 # Largest product (fastest rate of the system) x (step) accepted for the RK4 sub-steps. At 0.1
 # (one 2 ms step per 500 Hz sample for Table 1) settling times agree within 2e-6 s with those
 # of 2e-5 s steps.

@@ -28,12 +28,8 @@ from analysis.grid import MAX_AXES, MAX_GRID_POINTS, GridAxis, GridError, check_
 from analysis.models import Model
 from analysis.parameters import Parameters
 from analysis.settling import DEFAULT_BAND
-from analysis.simulation import (
-    DEFAULT_DURATION_S,
-    DEFAULT_RATE_HZ,
-    SimulationError,
-    simulate_tally,
-)
+from analysis.simulation import SimulationError, simulate_tally
+from analysis.simulation_defaults import DEFAULT_DURATION_S, DEFAULT_RATE_HZ
 
 TASK_SECONDS = 1.0
 """Work aimed at per task (chunk of points)."""

@@ -45,7 +45,7 @@ from analysis.settling_distribution import (
     Uncertainty,
     robust_settling,
 )
-from analysis.simulation import DEFAULT_DURATION_S, DEFAULT_RATE_HZ
+from analysis.simulation_defaults import DEFAULT_DURATION_S, DEFAULT_RATE_HZ
 from analysis.sweep import TASK_SECONDS, PointStatus, SweepSpec, chunk_size, evaluate_point
 from analysis.uncertainty import IdentifiedValues
 

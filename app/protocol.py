@@ -13,7 +13,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from analysis import Model, ParameterError, Parameters, SimulationError
-from analysis.simulation import DEFAULT_RATE_HZ, check_steps
+from analysis.simulation import check_steps
+from analysis.simulation_defaults import DEFAULT_RATE_HZ
 from app.decay import MIN_TAIL_S
 from app.limits import (
     MAX_DESCRIPTION_CHARS,

@@ -21,7 +21,8 @@ from analysis import (
     simulate,
     simulated_settling_time,
 )
-from analysis.simulation import DEFAULT_FRICTION_VELOCITY, coefficients
+from analysis.simulation import coefficients
+from analysis.simulation_defaults import DEFAULT_FRICTION_VELOCITY
 from tests.reference_stick_slip import reference_settling_time
 
 P = Parameters()

@@ -34,9 +34,8 @@ def test_help_and_version_import_nothing_heavy():
     assert imported_after(["--version"]) == []
 
 
-@pytest.mark.parametrize("command", sorted(set(cli.COMMANDS) - {"simulate"}))
+@pytest.mark.parametrize("command", sorted(cli.COMMANDS))
 def test_the_help_of_a_command_imports_nothing_heavy(command):
-    """simulate's help names the integrator's defaults: it loads numba, which it needs anyway."""
     assert imported_after([command, "--help"]) == []
 
 

@@ -6,12 +6,11 @@ import argparse
 import json
 import math
 
-from analysis import DEFAULT_BAND, Friction, Model, Parameters, SimulationError
-from analysis.simulation import (
+from analysis import DEFAULT_BAND, Friction, Model, Parameters
+from analysis.simulation_defaults import (
     DEFAULT_DURATION_S,
     DEFAULT_FRICTION_VELOCITY,
     DEFAULT_RATE_HZ,
-    highest_frequency,
 )
 from app import __version__
 from app.cli.option_types import output_path, seed_number
@@ -86,6 +85,8 @@ def register(commands: argparse._SubParsersAction) -> None:
 def check_arguments(args: argparse.Namespace, model: Model):
     """Every argument checked before any computing; returns the parameters and the identified
     values still uncertain (None without --parameters)."""
+    from analysis.simulation import highest_frequency
+
     params, identified = base_parameters(args, [])
     unused = [text for text in args.assignments
               if text.partition("=")[0].strip() not in model.parameter_names]
@@ -156,6 +157,7 @@ def check_distribution(args: argparse.Namespace, model: Model, params: Parameter
 
 def run(args: argparse.Namespace) -> int:
     from analysis.simulated_release import simulate_release
+    from analysis.simulation import SimulationError
 
     model = Model(args.model)
     params, identified = check_arguments(args, model)

@@ -198,7 +198,7 @@ def _new_statistic(args: argparse.Namespace):
     """A new sweep under uncertainty (``--over``, ``--protocol``): every point pending."""
     from analysis.distribution_sweep import DistributionSweep
     from analysis.grid import GridError
-    from analysis.simulation import DEFAULT_RATE_HZ
+    from analysis.simulation_defaults import DEFAULT_RATE_HZ
 
     for flag, given in (("--limit", args.limit or None), ("--parameters", args.parameters)):
         if given is not None:

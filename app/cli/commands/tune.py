@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     model = Model(args.model)
     bounds = _bounds(args, names)
     base, identified = base_parameters(args, names)
-    from analysis.simulation import DEFAULT_RATE_HZ
+    from analysis.simulation_defaults import DEFAULT_RATE_HZ
 
     uncertainty = uncertainty_from_args(args, model, base, identified, names,
                                         rate=DEFAULT_RATE_HZ, seed=args.seed)
