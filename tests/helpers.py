@@ -4,7 +4,10 @@ import contextlib
 import os
 import shutil
 import subprocess
+import sys
+import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -73,3 +76,52 @@ def ni_test_servers() -> Iterator[Callable[..., Any]]:
     finally:
         for server in servers:
             server.stop()
+
+
+@dataclass(frozen=True)
+class HeldRecord:
+    """A ``record`` process holding the bench (see ``record_holding_the_bench``)."""
+
+    server: Any
+    """The NI gRPC test server it records from."""
+    process: subprocess.Popen
+    """The ``record`` process (text pipes on stdout and stderr)."""
+    bench: Any
+    """Its simulated bench; ``bench.release()`` lets the end effector go."""
+
+
+@contextlib.contextmanager
+def record_holding_the_bench(serve: Callable[..., Any], out: Path) -> Iterator[HeldRecord]:
+    """A real ``cdpr-bench record --backend ni`` of 3 s into ``out``, from a server that
+    ``serve(bench_factory)`` starts, whose operator holds the end effector until
+    ``bench.release()``: yielded once the record holds the bench (its hardware opened); killed
+    at the block's end if still running."""
+    from analysis import Model
+    from daq.simulated import AS_FAST_AS_POSSIBLE, Operator, SimulatedBench
+
+    benches = []
+
+    def held_until_released():
+        bench = SimulatedBench(Model.TMD, seed=3, speed=AS_FAST_AS_POSSIBLE, block_size=50,
+                               operator=Operator(release_after_hold=False, ramp_s=0.3,
+                                                 hold_s=0.0))
+        benches.append(bench)
+        return bench
+
+    server = serve(held_until_released)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "record", "--backend", "ni", "--ni-grpc",
+         server.address, "--out", str(out), "--duration", "3"],
+        cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    try:
+        for _ in range(3000):  # the record holds the bench once its hardware is opened
+            if benches or process.poll() is not None:
+                break
+            time.sleep(0.01)
+        assert benches, process.communicate()
+        yield HeldRecord(server, process, benches[0])
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import ni_test_servers
+from tests.helpers import ni_test_servers, record_holding_the_bench
 from tests.needs import need
 
 need("nidaqmx")
@@ -26,7 +26,7 @@ from app.cli.main import main as cli_main
 from daq import bench_lease
 from daq.channels import load_channel_map
 from daq.reader import validate_recording
-from daq.simulated import AS_FAST_AS_POSSIBLE, Operator, SimulatedBench
+from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
 
 CHANNELS = load_channel_map()
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,51 +57,29 @@ def stop_outside_the_lease_lock(pid, lease):
 
 
 def test_a_stopped_record_keeps_the_bench_and_completes_after_sigcont(tmp_path, capsys):
-    benches = []
-
-    def held_until_released():
-        bench = SimulatedBench(Model.TMD, seed=3, speed=AS_FAST_AS_POSSIBLE, block_size=50,
-                               operator=Operator(release_after_hold=False, ramp_s=0.3,
-                                                 hold_s=0.0))
-        benches.append(bench)
-        return bench
-
-    with ni_test_servers() as start:
-        server = start(held_until_released, CHANNELS)
+    bench_file = tmp_path / "bench.toml"
+    bench_file.write_text(Path(CHANNELS.source).read_text())
+    out = tmp_path / "run.h5"
+    with (ni_test_servers() as start,
+          record_holding_the_bench(lambda factory: start(factory, CHANNELS), out) as held):
+        server, recorder = held.server, held.process
         port = server.address.rpartition(":")[2]
-        bench_file = tmp_path / "bench.toml"
-        bench_file.write_text(Path(CHANNELS.source).read_text())
-        out = tmp_path / "run.h5"
-        recorder = subprocess.Popen(
-            cli("record", "--backend", "ni", "--ni-grpc", f"127.0.0.1:{port}", "--out",
-                str(out), "--duration", "3"),
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
-            for _ in range(3000):  # the record holds the bench once its hardware is opened
-                if benches or recorder.poll() is not None:
-                    break
-                time.sleep(0.01)
-            assert benches, recorder.communicate()
-            path = bench_lease.lease_path(server.address)
-            stop_outside_the_lease_lock(recorder.pid, path)
-            lease = json.loads(path.read_text())
-            lease["renewed"] -= 82.0  # as if stopped for 82 s: no waiting here
-            path.write_text(json.dumps(lease))
-            calibrate = subprocess.run(  # no --yes: it would prompt, if it got that far
-                cli("calibrate", "tare", "--bench", str(bench_file), "--ni-grpc",
-                    f"127.0.0.1:{port}", "--seconds", "0.2"),
-                cwd=ROOT, input="\n", capture_output=True, text=True, check=False,
-                timeout=60)
-            capsys.readouterr()
-            assert cli_main(["devices", "--ni-grpc", f"localhost:{port}"]) == 1
-            devices = capsys.readouterr()
-            os.kill(recorder.pid, signal.SIGCONT)
-            benches[0].release()
-            _, stderr = recorder.communicate(timeout=120)
-        finally:
-            if recorder.poll() is None:
-                recorder.kill()
-                recorder.communicate()
+        path = bench_lease.lease_path(server.address)
+        stop_outside_the_lease_lock(recorder.pid, path)
+        lease = json.loads(path.read_text())
+        lease["renewed"] -= 82.0  # as if stopped for 82 s: no waiting here
+        path.write_text(json.dumps(lease))
+        calibrate = subprocess.run(  # no --yes: it would prompt, if it got that far
+            cli("calibrate", "tare", "--bench", str(bench_file), "--ni-grpc",
+                f"127.0.0.1:{port}", "--seconds", "0.2"),
+            cwd=ROOT, input="\n", capture_output=True, text=True, check=False,
+            timeout=60)
+        capsys.readouterr()
+        assert cli_main(["devices", "--ni-grpc", f"localhost:{port}"]) == 1
+        devices = capsys.readouterr()
+        os.kill(recorder.pid, signal.SIGCONT)
+        held.bench.release()
+        _, stderr = recorder.communicate(timeout=120)
     holder = f"the bench is in use by record, pid {recorder.pid} on {socket.gethostname()}"
     assert devices.out == ""  # a refusal goes to stderr
     for refused in (calibrate.stderr, devices.err):

@@ -7,12 +7,11 @@ import json
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from tests.helpers import ni_test_servers, small_tmpfs
+from tests.helpers import ni_test_servers, record_holding_the_bench, small_tmpfs
 from tests.needs import need
 
 need("nidaqmx")
@@ -47,7 +46,7 @@ from daq.ni import (
 )
 from daq.reader import validate_recording
 from daq.recording import RunStatus
-from daq.simulated import AS_FAST_AS_POSSIBLE, Operator, SimulatedBench
+from daq.simulated import AS_FAST_AS_POSSIBLE, SimulatedBench
 from daq.testing.ni_server.__main__ import main as ni_server_main
 from daq.testing.ni_server.chassis import TaskCreation
 
@@ -76,39 +75,17 @@ def cli(*args):
 
 
 def test_a_live_record_refuses_a_concurrent_calibrate_and_validates_complete(serve, tmp_path):
-    benches = []
-
-    def held_until_released():  # the operator lets go when the test says (after calibrate)
-        bench = SimulatedBench(Model.TMD, seed=3, speed=AS_FAST_AS_POSSIBLE, block_size=50,
-                               operator=Operator(release_after_hold=False, ramp_s=0.3,
-                                                 hold_s=0.0))
-        benches.append(bench)
-        return bench
-
-    server = serve(held_until_released)
     bench_file = tmp_path / "bench.toml"
     bench_file.write_text(Path(CHANNELS.source).read_text())
     out = tmp_path / "run.h5"
-    recorder = subprocess.Popen(
-        cli("record", "--backend", "ni", "--ni-grpc", server.address, "--out", str(out),
-            "--duration", "3"),
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        for _ in range(3000):  # the record holds the bench once its hardware is opened
-            if benches or recorder.poll() is not None:
-                break
-            time.sleep(0.01)
-        assert benches, recorder.communicate()
+    with record_holding_the_bench(serve, out) as held:
+        server, recorder = held.server, held.process
         calibrate = subprocess.run(
             cli("calibrate", "tare", "--bench", str(bench_file), "--ni-grpc", server.address,
                 "--yes", "--seconds", "0.2"),
             cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
-        benches[0].release()
+        held.bench.release()  # the operator lets go when the test says (after calibrate)
         _, stderr = recorder.communicate(timeout=120)
-    finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.communicate()
     assert calibrate.returncode == 1
     assert (f"the bench is in use by record, pid {recorder.pid} on {socket.gethostname()}, "
             "since ") in calibrate.stderr
