@@ -25,7 +25,7 @@ import app.gui.bench_panel
 from analysis import Parameters
 from app.gui import presenter as say
 from app.gui.presenter import RunState
-from app.gui.window import MainWindow
+from app.gui.window import DEFAULT_SIZE, MainWindow
 from app.run_setup import BenchChoice
 from daq.at_rest import AtRestLimits
 from daq.channels import load_channel_map
@@ -93,7 +93,7 @@ def pretension_off(monkeypatch, f_pt: float) -> None:
 
 
 def item(window, name):
-    return window.checklist_panel.items[name].full_text
+    return window.checklist_panel.items[name].text()
 
 
 def connect_and_zero(qtbot, window):
@@ -256,6 +256,30 @@ def test_another_protocol_asks_for_the_note_again(qtbot, make_window):
     assert window.operator_panel.note == ""
     assert window.operator_panel.note_prompt.isVisibleTo(window)
     assert window.windowTitle().startswith("cdpr-bench: release tests: TMD, band 20 %")
+
+
+def test_every_item_is_shown_whole_within_the_panel_at_the_default_size(qtbot, make_window,
+                                                                       monkeypatch):
+    """A long item (two corners out of tolerance, their tensions, errors and targets) wraps
+    onto more lines inside the panel, never cut at its width."""
+    pretension_off(monkeypatch, 10.6)
+    window = make_window()
+    assert window.size() == DEFAULT_SIZE
+    connect_and_zero(qtbot, window)
+    panel = window.checklist_panel
+
+    def shown_whole_within_the_panel():  # the layout follows a new text on the next events
+        for shown in panel.checklist.items:
+            widget = panel.items[shown.name]
+            assert widget.text() == say.checklist_text(shown)
+            assert widget.wordWrap()
+            assert 0 < widget.geometry().right() <= panel.contentsRect().right()
+            assert widget.height() >= widget.heightForWidth(widget.width())
+
+    qtbot.waitUntil(shown_whole_within_the_panel, timeout=5000)
+    pretension = panel.items["pretension"]
+    assert "corner 4 21.20 N, +6.0% of 20.00 N (at most ±5.0%)" in pretension.text()
+    assert pretension.height() > 2 * pretension.fontMetrics().height()  # on several lines
 
 
 # -- the items and their texts (no window) ------------------------------------------------------

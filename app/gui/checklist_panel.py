@@ -1,6 +1,7 @@
 """"Before Start": the pre-run checklist (pretension, lasers zeroed, calibration, at rest),
-each item green or red with its value, and the "start anyway" box that a Start with a red item
-needs. The window judges the items (``app.gui.presenter.window_checklist``); this shows them."""
+each item green or red with its whole value (wrapped to the panel's width), and the "start
+anyway" box that a Start with a red item needs. The window judges the items
+(``app.gui.presenter.window_checklist``); this shows them."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import dataclasses
 from PySide6 import QtCore, QtWidgets
 
 from app.gui import presenter as say
-from app.gui.builders import ElidedLabel
+from app.gui.builders import label
 from daq.checklist import ITEMS, Checklist
 
 
@@ -23,9 +24,9 @@ class ChecklistPanel(QtWidgets.QGroupBox):
         self.unavailable.setWordWrap(True)
         self.unavailable.hide()
         layout.addWidget(self.unavailable)
-        self.items: dict[str, ElidedLabel] = {}
+        self.items: dict[str, QtWidgets.QLabel] = {}
         for name in ITEMS:
-            item = ElidedLabel(f"checklist_{name.replace(' ', '_')}")
+            item = label(name=f"checklist_{name.replace(' ', '_')}")
             item.setContentsMargins(4, 1, 4, 1)
             layout.addWidget(item)
             self.items[name] = item
@@ -43,7 +44,7 @@ class ChecklistPanel(QtWidgets.QGroupBox):
         self._show_items(True)
         for item in checklist.items:
             widget = self.items[item.name]
-            widget.set_full_text(say.checklist_text(item))
+            widget.setText(say.checklist_text(item))
             colour = say.checklist_colour(item)
             if widget.property("colour") != colour:
                 widget.setProperty("colour", colour)
