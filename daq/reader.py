@@ -65,6 +65,9 @@ REQUIRED = ("entry/status", "entry/status_message", "entry/start_time", "entry/e
             "entry/acquisition/samples_written", "entry/acquisition/release_index",
             "entry/acquisition/zero_offset", "entry/sample/model", "entry/sample/parameters")
 SAMPLE_BYTES = 8  # f8, uncompressed: a dataset of n samples needs at least 8 n bytes of file
+RANGE_MARGIN = 0.01
+"""How far (a fraction of max - min) a sample may lie beyond its channel's stated range: the
+engine never writes one outside it, so more is a file whose data are not what it describes."""
 
 
 def _text(value: object) -> str:
@@ -332,6 +335,21 @@ class Recording:
         return _text(self._entry["user/note"][()]) if "user/note" in self._entry else ""
 
     @property
+    def ranges(self) -> dict[str, tuple[float, float, str]]:
+        """Channel -> its stated measuring range (minimum, maximum, units) from
+        ``/entry/instrument/<channel>``; channels whose group states none are left out."""
+        group = self._entry.get("instrument")
+        if not isinstance(group, h5py.Group):
+            return {}
+        ranges = {}
+        for name in self.channel_names:
+            sensor = group.get(name)
+            if isinstance(sensor, h5py.Group) and {"minimum", "maximum"} <= set(sensor.attrs):
+                ranges[name] = (float(sensor.attrs["minimum"]), float(sensor.attrs["maximum"]),
+                                _text(sensor.attrs.get("units", "")))
+        return ranges
+
+    @property
     def calibration(self) -> dict[str, dict[str, object]]:
         """Channel -> the calibration it was scaled with (method, date, age_days at the run,
         values); empty for files written before the calibration group existed."""
@@ -519,11 +537,14 @@ def _consistency_problems(rec: Recording) -> list[str]:
         t = rec.time  # reads every chunk of the time axis
         if not np.allclose(t, np.arange(n) / rec.rate_hz, rtol=0.0, atol=1e-6):
             problems.append("time axis does not match the sample rate")
+        ranges = rec.ranges
         for name in rec.channel_names:
             values = rec.signal(name, zeroed=False)  # every chunk must read and pass its checksum
             bad = int(np.count_nonzero(~np.isfinite(values)))
             if bad:
                 problems.append(f"channel {name} has {bad} non-finite samples")
+            elif name in ranges:
+                problems += _range_problems(name, values, *ranges[name])
     release = rec.release_index
     if release is not None and not 0 <= release < max(n, 1):
         problems.append(f"release index {release} outside the data")
@@ -533,6 +554,21 @@ def _consistency_problems(rec: Recording) -> list[str]:
         if event.sample_index < 0 or event.sample_index > n:
             problems.append(f"event {event.kind} at sample {event.sample_index} outside the data")
     return problems
+
+
+def _range_problems(name: str, values: np.ndarray, low: float, high: float,
+                    units: str) -> list[str]:
+    """A channel's samples beyond its stated range (by more than RANGE_MARGIN of it): the
+    worst one, with its index."""
+    if not (np.isfinite(low) and np.isfinite(high) and low < high):
+        return [f"channel {name} states the range [{low:g}, {high:g}] {units}, not a range"]
+    margin = RANGE_MARGIN * (high - low)
+    beyond = np.maximum(low - values, values - high)
+    worst = int(np.argmax(beyond)) if values.size else 0
+    if not values.size or beyond[worst] <= margin:
+        return []
+    return [f"channel {name} reads {values[worst]:g} {units} at sample {worst}, outside its "
+            f"range [{low:g}, {high:g}] {units} (by more than {RANGE_MARGIN:.0%} of it)"]
 
 
 def _truth_problems(rec: Recording) -> list[str]:

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 from analysis import Model, Parameters
+from app.cli.main import main
 from app.recording_checks import calibration_line, check_recordings
 from daq import recording
 from daq.adjustment import Adjustment
@@ -25,6 +27,7 @@ from tests.helpers import small_tmpfs
 
 CHANNELS = load_channel_map()
 CLI = [sys.executable, "-m", "app.cli"]
+FIXTURE_TMD = Path(__file__).resolve().parent.parent / "fixtures" / "recordings" / "tmd.h5"
 
 
 class FakeClock:
@@ -45,7 +48,10 @@ def metadata(**kw):
 
 
 def block(first, n, value=0.0):
-    return Block(first, np.full((len(CHANNELS.names), n), value) + np.arange(first, first + n))
+    """Samples first..first+n-1, one micrometre (micronewton) a sample: within every channel's
+    range for the 30,000 samples a test writes at most."""
+    return Block(first, np.full((len(CHANNELS.names), n), value)
+                 + 1e-6 * np.arange(first, first + n))
 
 
 def test_layout_is_self_describing_and_nexus(tmp_path):
@@ -333,6 +339,46 @@ def test_complete_runs_must_be_consistent(tmp_path):
         f["entry/acquisition/release_index"][()] = 40
         f["entry/acquisition/samples_written"][()] = 90
     assert "counter says 90" in validate_recording(path).verdict
+
+
+def test_samples_far_outside_their_sensor_range_are_refused_by_validate_and_identify(
+        tmp_path, capsys):
+    """A copy of a good run with z1 scaled by 1e6 (h5py): one line naming the channel, its
+    range, the worst sample and its index; ``identify`` refuses it (exit 2), nothing written."""
+    path = tmp_path / "scaled.h5"
+    shutil.copy(FIXTURE_TMD, path)
+    with h5py.File(path, "r+") as f:
+        z1 = f["entry/data/z1"]
+        z1[...] = z1[...] * 1e6
+        worst = int(np.argmax(np.abs(z1[...])))
+        value = float(z1[worst])
+    verdict = validate_recording(path)
+    assert verdict.kind is VerdictKind.CORRUPT
+    assert (f"channel z1 reads {value:g} m at sample {worst}, outside its range [-0.15, 0.15] m"
+            in verdict.verdict)
+    plot = tmp_path / "fit.png"
+    assert main(["identify", str(path), "--fit", "mu", "--plot", str(plot)]) == 2
+    err = capsys.readouterr().err
+    assert f"reads {value:g} m at sample {worst}" in err and err.count("\n") == 1
+    assert not plot.exists()
+
+
+def test_the_range_check_allows_one_percent_of_the_range_and_needs_a_stated_range(tmp_path):
+    """z1's range is [-0.15, 0.15] m: a sample 2.9 mm beyond it (under 1 % of 0.3 m, noise) is
+    kept, 3.1 mm beyond is refused; a channel whose group states no range is not judged."""
+    path = tmp_path / "r.h5"
+    with RecordingWriter.create(path, CHANNELS, metadata()) as w:
+        w.append(block(0, 100))
+    for beyond, ok in ((0.0029, True), (0.0031, False)):
+        with h5py.File(path, "r+") as f:
+            f["entry/data/z1"][7] = -0.15 - beyond
+        verdict = validate_recording(path)
+        assert verdict.ok is ok, verdict.verdict
+    assert "channel z1 reads -0.1531 m at sample 7" in verdict.verdict
+    with h5py.File(path, "r+") as f:
+        f["entry/data/z1"][7] = 1e6
+        del f["entry/instrument/z1"].attrs["minimum"]
+    assert validate_recording(path).ok
 
 
 def test_the_adjustments_are_written_beside_the_parameters(tmp_path):
