@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime as dt
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -46,13 +47,35 @@ def check_new_file(path: Path, flag: str, formats: tuple[str, ...]) -> Path:
         raise UsageError(f"{shown}: is a folder; give a file name such as "
                          f"{path / ('result.' + formats[0])}")
     if path.exists() or path.is_symlink():
-        raise UsageError(f"{shown}: already exists (nothing is overwritten; choose another name)")
+        raise UsageError(f"{shown}: {_why_taken(path)}")
     suffix = path.suffix.lower().lstrip(".")
     if suffix not in formats:
         what = f"unknown format '.{suffix}'" if suffix else "no extension"
         raise UsageError(f"{shown}: {what}; use one of " + ", ".join("." + f for f in formats))
     _check_folder_writable(path.parent, shown)
     return path
+
+
+def _why_taken(path: Path) -> str:
+    """What the existing ``path`` is, for the refusal: an empty regular file is a claim's
+    placeholder (:func:`claim_new_file`), of a sweep computing now (it holds the file's lock)
+    or of one killed before it wrote its result; anything else is plainly there."""
+    plain = "already exists (nothing is overwritten; choose another name)"
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return plain
+    if not stat.S_ISREG(st.st_mode) or st.st_size:
+        return plain
+    lock = _completing_lock(st)
+    if lock is False:
+        return ("already exists: the empty placeholder of a sweep computing into it now "
+                "(nothing is overwritten; choose another name, or wait for that sweep to end)")
+    if lock is not True:
+        lock.close()
+    return ("already exists and is empty: the placeholder of a sweep that was killed before it "
+            "wrote its result (or an empty file of yours); nothing is overwritten: delete it "
+            "and run the sweep again")
 
 
 def check_new_folder(path: Path, flag: str) -> Path:
@@ -147,9 +170,10 @@ class ClaimedFile:
     new: bool
     """True when the claim created the (empty) placeholder."""
     lock: IO[bytes] | None = None
-    """A file to complete: its lock, held while this claim lives, so that a second process
-    cannot complete the same file meanwhile (kept in the lease folder, keyed by the file's
-    device and inode: nothing is written beside the file)."""
+    """The file's lock, held while this claim lives, so that a second process cannot complete
+    the same file meanwhile, and a placeholder's lock tells a sweep computing now from one
+    killed (kept in the lease folder, keyed by the file's device and inode: nothing is written
+    beside the file)."""
 
     def write(self, data: bytes) -> Path:
         """Put ``data`` at ``path``, whole: written to a temporary file in the same folder,
@@ -203,7 +227,9 @@ def claim_new_file(path: Path, flag: str, formats: tuple[str, ...]) -> ClaimedFi
         raise UsageError(f"{shown}: cannot be created: {err.strerror or err}") from None
     st = os.fstat(fd)
     os.close(fd)
-    return ClaimedFile(path, _identity(st), new=True)
+    lock = _completing_lock(st)
+    return ClaimedFile(path, _identity(st), new=True,
+                       lock=lock if not isinstance(lock, bool) else None)
 
 
 def claim_existing_file(path: Path, flag: str) -> ClaimedFile:

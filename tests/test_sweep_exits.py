@@ -397,6 +397,34 @@ def test_two_sweeps_with_the_same_out_one_refused(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["race.h5"]
 
 
+def test_the_placeholder_of_a_killed_sweep_is_named_and_a_real_file_is_not(tmp_path, capsys):
+    """`sweep --out F` SIGKILLed (the OOM killer) leaves F empty: while it computes, another
+    sweep is told F is being computed; after the kill, that F is the placeholder of a killed
+    sweep, to delete (it is not deleted for the user). A file with content is plainly there."""
+    out = tmp_path / "f.h5"
+    again = ["sweep", *TINY, "--out", str(out)]
+    proc = sweep(*GRID, "--workers", "1", "--progress", "--out", str(out))
+    try:
+        read_until(proc, points_at_least(1))
+        assert main(again) == 2
+        assert "the empty placeholder of a sweep computing into it now" in capsys.readouterr().err
+        proc.kill()
+        proc.wait(timeout=10)
+    finally:
+        proc.kill()
+    assert main(again) == 2
+    err = capsys.readouterr().err
+    assert err == (f"cdpr-bench sweep: error: --out '{out}': already exists and is empty: the "
+                   "placeholder of a sweep that was killed before it wrote its result (or an "
+                   "empty file of yours); nothing is overwritten: delete it and run the sweep "
+                   "again\n")
+    assert out.read_bytes() == b""
+    out.write_bytes(b"mine")
+    assert main(again) == 2
+    assert capsys.readouterr().err == (f"cdpr-bench sweep: error: --out '{out}': already exists "
+                                       "(nothing is overwritten; choose another name)\n")
+
+
 def test_two_sweeps_with_the_same_plot_one_refused(tmp_path):
     plot = tmp_path / "race.png"
     outs = [tmp_path / "a.csv", tmp_path / "b.csv"]
