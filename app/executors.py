@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
-from app.errors import UsageError
+from app.errors import TERMINATION_SIGNALS, UsageError
 
 MAX_WORKERS = 256
 WORKERS_PER_CORE = 4
@@ -140,13 +140,14 @@ def _own_process_group(pid: int) -> None:
 
 def _worker_init(parent: int) -> None:
     """Worker initialiser: Ctrl-C is the main process's business (it stops and saves); SIGTERM
-    (the pool's terminate, the parent's death) ends a worker, whatever handler the main process
-    had when it forked. A worker has a process group of its own: a signal sent to the command's
-    group (``timeout``, a hang-up, ``kill -TERM -- -PGID``) reaches the main process only,
-    which stops cooperatively and collects what the workers are computing."""
+    (the pool's terminate, the parent's death) and SIGHUP end a worker, whatever handler the
+    main process had when it forked. A worker has a process group of its own: a signal sent to
+    the command's group (``timeout``, a hang-up, ``kill -TERM -- -PGID``) reaches the main
+    process only, which stops cooperatively and collects what the workers are computing."""
     _own_process_group(0)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    for s in TERMINATION_SIGNALS:
+        signal.signal(s, signal.SIG_DFL)
     _end_with_parent(parent)
 
 
@@ -162,11 +163,11 @@ def _second_interrupt_ignored():
 
 @contextmanager
 def _signals_held() -> Iterator[None]:
-    """While a local pool starts (its workers forked, its thread started): SIGINT and SIGTERM
-    are held, then handed to the handler of the moment once the pool has started. Raised in
-    the middle of the start, a KeyboardInterrupt leaves forked workers that no shutdown
-    reaches (the process hangs at its exit). A worker forked meanwhile ignores a Ctrl-C and
-    ends at a SIGTERM, as its initialiser makes it do after."""
+    """While a local pool starts (its workers forked, its thread started): SIGINT and
+    TERMINATION_SIGNALS are held, then handed to the handler of the moment once the pool has
+    started. Raised in the middle of the start, a KeyboardInterrupt leaves forked workers that
+    no shutdown reaches (the process hangs at its exit). A worker forked meanwhile ignores a
+    Ctrl-C and ends at a termination signal, as its initialiser makes it do after."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -175,11 +176,11 @@ def _signals_held() -> Iterator[None]:
     def hold(signum: int, _frame) -> None:
         if os.getpid() == owner:
             held.append(signum)
-        elif signum == signal.SIGTERM:  # a worker not yet initialised
+        elif signum in TERMINATION_SIGNALS:  # a worker not yet initialised
             signal.signal(signum, signal.SIG_DFL)
             os.kill(os.getpid(), signum)
 
-    previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, *TERMINATION_SIGNALS)}
     try:
         yield
     finally:

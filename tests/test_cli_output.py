@@ -9,24 +9,29 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from app.cli.main import main
+from app.errors import TERMINATION_SIGNALS
 
 ROOT = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-m", "app.cli"]
 
 
-def test_a_sigterm_before_the_commands_own_handling_is_ctrl_c(monkeypatch, capsys):
+@pytest.mark.parametrize("signum", TERMINATION_SIGNALS, ids=lambda s: s.name)
+def test_a_sigterm_before_the_commands_own_handling_is_ctrl_c(monkeypatch, capsys, signum):
     """Seen: SIGTERM while sweep, analyze or identify still imported their modules killed them
-    with 143 and no line; after identify's fit, its values were lost the same way."""
+    with 143 and no line; after identify's fit, its values were lost the same way. SIGHUP (the
+    terminal closed over the command) is the same stop (it killed them with 129)."""
     def importing(_args):
-        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), signum)
         time.sleep(5)  # the handler interrupts this
         return 0
 
     monkeypatch.setattr("app.cli.commands.validate.run", importing)
     assert main(["validate", "x.h5"]) == 130
     assert capsys.readouterr().err == "cdpr-bench validate: interrupted\n"
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored after the command
+    assert signal.getsignal(signum) is signal.SIG_DFL  # restored after the command
 
 
 def test_an_output_that_cannot_be_written_is_one_line_and_exit_1():

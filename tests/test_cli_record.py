@@ -7,6 +7,7 @@ import sys
 
 import pytest
 
+from app.errors import TERMINATION_SIGNALS
 from daq.at_rest import AtRestLimits
 from daq.reader import open_recording, validate_recording
 from daq.recording import RunStatus
@@ -76,8 +77,9 @@ def test_bad_arguments_exit_2(tmp_path, argv, message):
     assert not (tmp_path / "x.h5").exists()
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("signum", [*TERMINATION_SIGNALS, signal.SIGINT], ids=lambda s: s.name)
 def test_signal_saves_the_run_as_aborted(tmp_path, signum):
+    """Ctrl-C, SIGTERM and SIGHUP (the terminal closed over the run) stop it the same way."""
     out = tmp_path / "s.h5"
     proc = subprocess.Popen([*CLI, "--speed", "realtime", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

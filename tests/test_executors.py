@@ -2,11 +2,14 @@
 
 import operator
 import os
+import signal
 
 import pytest
 
 from app.cli.executor_options import executor_choice
 from app.cli.main import build_parser, main
+from app.cli.terminal import stop_on_signals
+from app.errors import TERMINATION_SIGNALS
 from app.executors import MAX_WORKERS, ExecutorChoice, local_worker_limit, open_executor
 
 
@@ -20,6 +23,14 @@ def test_a_pool_gives_the_same_results_in_the_order_given():
     with open_executor(ExecutorChoice(2)) as workers:
         assert workers.executor is not None and workers.count == 2
         assert list(workers.map(pow, range(20), [2] * 20)) == [k * k for k in range(20)]
+
+
+def test_pool_workers_end_at_a_termination_signal_whatever_the_parent_had():
+    """Forked while the command stops on SIGTERM and SIGHUP cooperatively, a worker still ends
+    at them (the pool's terminate, the parent's death, a hang-up) and ignores Ctrl-C."""
+    with stop_on_signals(lambda: None), open_executor(ExecutorChoice(2)) as workers:
+        handlers = list(workers.map(signal.getsignal, [*TERMINATION_SIGNALS, signal.SIGINT]))
+    assert handlers == [signal.SIG_DFL] * len(TERMINATION_SIGNALS) + [signal.SIG_IGN]
 
 
 @pytest.mark.parametrize("count", [0, -1, MAX_WORKERS + 1])

@@ -1,6 +1,6 @@
-"""A Ctrl-C at any moment of a local pool's start ends a command with its one line and exit 130:
-never lost, never a hang. Real processes; the signal is sent by the process to itself at a
-named step of the pool's start (no timing, no clock)."""
+"""A Ctrl-C (or SIGHUP: a terminal closed) at any moment of a local pool's start ends a command
+with its one line and exit 130: never lost, never a hang. Real processes; the signal is sent by
+the process to itself at a named step of the pool's start (no timing, no clock)."""
 
 import os
 import shutil
@@ -15,7 +15,7 @@ ROOT = Path(__file__).parent.parent
 DRIVER = """
 import concurrent.futures.process as pool, os, signal, sys
 
-phase, argv = sys.argv[1], sys.argv[2:]
+phase, signum, argv = sys.argv[1], getattr(signal, sys.argv[2]), sys.argv[3:]
 owner, name = {
     "pool created": (pool.ProcessPoolExecutor, "__init__"),
     "first worker forked": (os, "fork"),
@@ -29,7 +29,7 @@ def then_interrupted(*args, **kwargs):
     if not fired and os.getpid() == parent:  # the parent, after the step
         fired.append(phase)
         print("signalled after: " + phase, file=sys.stderr, flush=True)
-        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signum)
     return value
 
 parent = os.getpid()
@@ -42,10 +42,10 @@ TUNE = ["tune", "tmd", "--vary", "k_a,m_a", "--band", "0.3", "--duration", "60",
         "--max-evaluations", "200", "--workers", "2"]
 
 
-def interrupted_at(phase: str, argv: list[str]) -> tuple[int, list[str]]:
-    """Run the CLI with a SIGINT after ``phase``; its exit code and stderr lines (the marker
+def interrupted_at(phase: str, argv: list[str], signame: str = "SIGINT") -> tuple[int, list[str]]:
+    """Run the CLI with ``signame`` after ``phase``; its exit code and stderr lines (the marker
     apart). A hang fails (the process group is killed)."""
-    proc = subprocess.Popen([sys.executable, "-c", DRIVER, phase, *argv], cwd=ROOT,
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER, phase, signame, *argv], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True)
     try:
@@ -61,6 +61,12 @@ def interrupted_at(phase: str, argv: list[str]) -> tuple[int, list[str]]:
 @pytest.mark.parametrize("phase", PHASES)
 def test_tune_interrupted_while_its_pool_starts_ends_in_one_line(phase):
     code, lines = interrupted_at(phase, TUNE)
+    assert (code, lines) == (130, ["cdpr-bench tune: interrupted"])
+
+
+def test_a_hang_up_while_tunes_pool_starts_is_held_and_ends_in_one_line():
+    """SIGHUP is held while the pool starts, then stops the command as SIGTERM does."""
+    code, lines = interrupted_at("workers forked", TUNE, "SIGHUP")
     assert (code, lines) == (130, ["cdpr-bench tune: interrupted"])
 
 

@@ -88,11 +88,11 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = _chosen(argv) or "cdpr-bench"
-    from app.cli.terminal import sigterm_as_interrupt
+    from app.cli.terminal import termination_as_interrupt
 
-    # SIGTERM as Ctrl-C from the start (a command's own handling takes over inside it); the
-    # window has its own close, and Qt's event loop is no place for KeyboardInterrupt
-    terminate = contextlib.nullcontext() if command == "gui" else sigterm_as_interrupt()
+    # SIGTERM and SIGHUP as Ctrl-C from the start (a command's own handling takes over inside
+    # it); the window has its own close, and Qt's event loop is no place for KeyboardInterrupt
+    terminate = contextlib.nullcontext() if command == "gui" else termination_as_interrupt()
     stdout = sys.stdout
     sys.stdout = _GuardedOutput(stdout)  # type: ignore[assignment]
     try:

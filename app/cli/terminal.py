@@ -1,4 +1,5 @@
-"""Long work from a terminal: a progress line, and Ctrl-C / SIGTERM as a clean, cooperative stop."""
+"""Long work from a terminal: a progress line, and Ctrl-C / SIGTERM / SIGHUP as a clean,
+cooperative stop."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, TextIO, TypeVar
+
+from app.errors import TERMINATION_SIGNALS
 
 if TYPE_CHECKING:
     from daq.acquisition import Progress
@@ -102,16 +105,16 @@ class CountProgress(ProgressLine):
 @contextmanager
 def stop_on_signals(stop: Callable[[], None], *,
                     then_ignore: bool = False) -> Iterator[list[str]]:
-    """While inside, SIGINT and SIGTERM call ``stop`` (a cooperative stop); yields the signals
-    seen. ``then_ignore``: when a signal was seen, they stay ignored after the block (the
-    process is ending; a later Ctrl-C must not cut its exit with a traceback)."""
+    """While inside, SIGINT and TERMINATION_SIGNALS call ``stop`` (a cooperative stop); yields
+    the signals seen. ``then_ignore``: when a signal was seen, they stay ignored after the block
+    (the process is ending; a later Ctrl-C must not cut its exit with a traceback)."""
     seen: list[str] = []
 
     def handler(signum, _frame):
         seen.append(signal.Signals(signum).name)
         stop()
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, *TERMINATION_SIGNALS)}
     try:
         yield seen
     finally:
@@ -120,22 +123,25 @@ def stop_on_signals(stop: Callable[[], None], *,
 
 
 @contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """While inside, SIGTERM raises KeyboardInterrupt as Ctrl-C does: the same stop, the same
-    line, exit 130 (instead of dying at once with 143, the work's pool left behind)."""
+def termination_as_interrupt() -> Iterator[None]:
+    """While inside, TERMINATION_SIGNALS raise KeyboardInterrupt as Ctrl-C does: the same stop,
+    the same line, exit 130 (instead of dying at once with 143 or 129, the work's pool left
+    behind)."""
     def handler(_signum, _frame):
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, handler)
+    previous = {s: signal.signal(s, handler) for s in TERMINATION_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def run_with_signals(work: Callable[[], T], stop: Callable[[], None]) -> tuple[T, list[str]]:
-    """Run ``work`` in a worker thread while the main thread waits and turns SIGINT / SIGTERM
-    into ``stop()``. Returns work's result and the names of the signals received."""
+    """Run ``work`` in a worker thread while the main thread waits and turns SIGINT /
+    TERMINATION_SIGNALS into ``stop()``. Returns work's result and the names of the signals
+    received."""
     outcome: list[T] = []
     failure: list[BaseException] = []
 

@@ -91,11 +91,11 @@ def run(args: argparse.Namespace) -> int:
     if args.plot is not None:
         check_new_file(args.plot, "--plot", PLOT_FORMATS)
     from analysis.identification import FitFailedError
-    from app.cli.terminal import sigterm_as_interrupt
+    from app.cli.terminal import termination_as_interrupt
     from app.identification_run import identify_recordings
 
     try:
-        with sigterm_as_interrupt():
+        with termination_as_interrupt():
             found = identify_recordings(args.paths, fit, args.fix,
                                         f_pt_from_load_cells=args.f_pt_from_load_cells,
                                         per_run=args.per_run,

@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
 
     from concurrent.futures import BrokenExecutor
 
-    from app.cli.terminal import CountProgress, sigterm_as_interrupt, warn
+    from app.cli.terminal import CountProgress, termination_as_interrupt, warn
     from app.dask_cluster import NoWorkersError
 
     bar = CountProgress("evaluations", force=args.progress)
@@ -144,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
              "fresh pool (the same seed: the same result)")
 
     try:
-        with sigterm_as_interrupt():
+        with termination_as_interrupt():
             study = run_with_workers(where, work, lost=lost)
     except BrokenExecutor:
         print("cdpr-bench tune: a worker process died again in a fresh pool (killed, or out of "
