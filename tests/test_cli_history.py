@@ -6,12 +6,15 @@ import json
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 from pathlib import Path
 
 import pytest
 
+from app.catalogue import rebuild
 from app.cli.main import main
+from app.errors import TERMINATION_SIGNALS
 from daq.reader import VerdictKind, validate_recording
 from tests.helpers import small_tmpfs
 
@@ -142,6 +145,42 @@ def test_rebuild_restores_the_catalogue_and_names_a_damaged_file(two_runs, capsy
     rows = json.loads(out)
     assert code == 0 and len(rows) == 6 and {r["verdict"] for r in rows} == {"pass"}
     assert {Path(r["path"]).parent for r in rows} == {copy_a, copy_b}
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, *TERMINATION_SIGNALS], ids=lambda s: s.name)
+def test_a_rebuild_stopped_by_a_signal_keeps_a_consistent_catalogue_in_one_line(
+        capsys, tmp_path, monkeypatch, signum):
+    """Ctrl-C, SIGTERM or SIGHUP (a real signal, sent as the second chunk of files starts):
+    the rows stored before it stay (the previous catalogue's and the first chunk's, whole),
+    one line after the progress bar, exit 130."""
+    old, new = tmp_path / "old", tmp_path / "new"
+    for folder, n in ((old, 2), (new, 2 * rebuild.CHUNK_FILES + 3)):
+        folder.mkdir()
+        for k in range(n):
+            shutil.copy(ROOT / "fixtures" / "recordings" / "small.h5", folder / f"r{k}.h5")
+    catalogue = tmp_path / "C.sqlite"
+    assert history(capsys, "--rebuild", str(old), "--catalog", str(catalogue))[0] == 0
+    real, chunks = rebuild._index_chunk, []
+
+    def signalled_at_the_second(paths):
+        chunks.append(paths)
+        if len(chunks) == 2:
+            os.kill(os.getpid(), signum)
+        return real(paths)
+
+    monkeypatch.setattr(rebuild, "_index_chunk", signalled_at_the_second)
+    code, out, err = history(capsys, "--rebuild", str(new), "--catalog", str(catalogue),
+                             "--progress", "--workers", "1")  # in this process: patched
+    assert (code, out) == (130, "") and len(chunks) == 2
+    bar, line = err.rsplit("\n", 2)[:2]
+    assert bar.startswith("\r[") and f"] {rebuild.CHUNK_FILES}/35 files" in bar
+    assert line == (f"cdpr-bench history: interrupted: {catalogue} keeps every row stored "
+                    f"before the stop (each chunk of {rebuild.CHUNK_FILES} files is stored "
+                    "whole, never half); --rebuild again indexes the rest")
+    monkeypatch.undo()
+    _, out, _ = history(capsys, "--catalog", str(catalogue), "--paths")
+    assert sorted(Path(p) for p in out.splitlines()) == sorted(
+        [old / "r0.h5", old / "r1.h5", *(new / p.name for p in chunks[0])])
 
 
 def test_sync_drops_gone_and_changed_files_and_adds_new_ones(two_runs, capsys, tmp_path):

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 from analysis import Model
 from app.cli.catalog_option import add_catalog_option
 from app.cli.executor_options import add_executor_options, executor_choice
-from app.errors import EXIT_FAILED, EXIT_OK, UsageError
+from app.errors import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, UsageError
 
 if TYPE_CHECKING:
     from app.catalogue.rebuild import ScanResult
@@ -165,15 +165,23 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _scan(args: argparse.Namespace, path: Path) -> int:
-    from app.catalogue.rebuild import rebuild, sync
+    from app.catalogue.rebuild import CHUNK_FILES, rebuild, sync
     from app.cli.terminal import CountProgress
 
     bar = CountProgress("files", force=args.progress)
     where = executor_choice(args)
-    if args.sync:
-        result = sync(path, where, progress=bar)
-    else:
-        result = rebuild(path, args.rebuild, where, progress=bar)
+    try:
+        if args.sync:
+            result = sync(path, where, progress=bar)
+        else:
+            result = rebuild(path, args.rebuild, where, progress=bar)
+    except KeyboardInterrupt:  # Ctrl-C or a termination signal (app.cli.main's handler)
+        bar.finish()
+        again = "--sync" if args.sync else "--rebuild"
+        print(f"cdpr-bench history: interrupted: {path} keeps every row stored before the "
+              f"stop (each chunk of {CHUNK_FILES} files is stored whole, never half); {again} "
+              "again indexes the rest", file=sys.stderr)
+        return EXIT_ABORTED
     bar.finish()
     _report(path, result, args.sync)
     return EXIT_FAILED if result.unindexed else EXIT_OK
