@@ -406,9 +406,6 @@ def _apply_calibration(spec: ChannelSpec, table: Table) -> ChannelSpec:
         bridge = dataclasses.replace(
             spec.bridge, zero_mv_per_v=_zero(table, spec.bridge.rated_output_mv_per_v))
         spec = dataclasses.replace(spec, bridge=bridge, calibration=done)
-    for key in table.data:  # the last shunt check and other records: kept, not used here
-        if key.startswith("shunt_"):
-            table.raw(key)
     table.finish()
     return spec
 
