@@ -418,6 +418,11 @@ def test_the_placeholder_of_a_killed_sweep_is_named_and_a_real_file_is_not(tmp_p
                    "placeholder of a sweep that was killed before it wrote its result (or an "
                    "empty file of yours); nothing is overwritten: delete it and run the sweep "
                    "again\n")
+    assert main(["sweep", "--resume", str(out)]) == 2
+    assert capsys.readouterr().err == (f"cdpr-bench sweep: error: --resume {out}: empty: the "
+                                       "placeholder of a sweep that was killed before it wrote "
+                                       "its result, nothing to resume; delete it and run the "
+                                       "sweep again\n")
     assert out.read_bytes() == b""
     out.write_bytes(b"mine")
     assert main(again) == 2

@@ -148,6 +148,10 @@ def _resume(args: argparse.Namespace, flags: dict[str, float]):
     if not path.is_file() or format_of(path) is None:
         raise UsageError(f"--resume {path}: no such sweep file (.h5, .hdf5, .nxs, .csv)")
     claim = claim_existing_file(path, "--resume")  # the file as read below, written back
+    if path.stat().st_size == 0:
+        raise UsageError(f"--resume {path}: empty: the placeholder of a sweep that was killed "
+                         "before it wrote its result, nothing to resume; delete it and run the "
+                         "sweep again")
     try:
         result, given = read_sweep(path)
     except (OSError, KeyError, ValueError) as err:
