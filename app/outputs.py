@@ -75,7 +75,7 @@ def _why_taken(path: Path) -> str:
         lock.close()
     return ("already exists and is empty: the placeholder of a sweep that was killed before it "
             "wrote its result (or an empty file of yours); nothing is overwritten: delete it "
-            "and run the sweep again")
+            "and run again")
 
 
 def check_new_folder(path: Path, flag: str) -> Path:

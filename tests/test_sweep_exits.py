@@ -416,8 +416,7 @@ def test_the_placeholder_of_a_killed_sweep_is_named_and_a_real_file_is_not(tmp_p
     err = capsys.readouterr().err
     assert err == (f"cdpr-bench sweep: error: --out '{out}': already exists and is empty: the "
                    "placeholder of a sweep that was killed before it wrote its result (or an "
-                   "empty file of yours); nothing is overwritten: delete it and run the sweep "
-                   "again\n")
+                   "empty file of yours); nothing is overwritten: delete it and run again\n")
     assert main(["sweep", "--resume", str(out)]) == 2
     assert capsys.readouterr().err == (f"cdpr-bench sweep: error: --resume {out}: empty: the "
                                        "placeholder of a sweep that was killed before it wrote "
