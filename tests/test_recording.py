@@ -365,7 +365,8 @@ def test_samples_far_outside_their_sensor_range_are_refused_by_validate_and_iden
 
 def test_the_range_check_allows_one_percent_of_the_range_and_needs_a_stated_range(tmp_path):
     """z1's range is [-0.15, 0.15] m: a sample 2.9 mm beyond it (under 1 % of 0.3 m, noise) is
-    kept, 3.1 mm beyond is refused; a channel whose group states no range is not judged."""
+    kept, 3.1 mm beyond is refused; a stated range that is none is said; a channel whose group
+    states no range is not judged."""
     path = tmp_path / "r.h5"
     with RecordingWriter.create(path, CHANNELS, metadata()) as w:
         w.append(block(0, 100))
@@ -376,6 +377,11 @@ def test_the_range_check_allows_one_percent_of_the_range_and_needs_a_stated_rang
         assert verdict.ok is ok, verdict.verdict
     assert "channel z1 reads -0.1531 m at sample 7" in verdict.verdict
     with h5py.File(path, "r+") as f:
+        f["entry/instrument/z2"].attrs["maximum"] = np.nan
+    assert ("channel z2 states the range [-0.15, nan] m, not a range"
+            in validate_recording(path).verdict)
+    with h5py.File(path, "r+") as f:
+        del f["entry/instrument/z2"].attrs["maximum"]
         f["entry/data/z1"][7] = 1e6
         del f["entry/instrument/z1"].attrs["minimum"]
     assert validate_recording(path).ok
