@@ -35,6 +35,7 @@ from analysis.grid import (
 )
 from analysis.models import Model
 from analysis.parameters import Parameters
+from analysis.refine import refine
 from analysis.settling import DEFAULT_BAND
 from analysis.settling_distribution import (
     STATISTICS,
@@ -139,12 +140,17 @@ OBJECTIVES = ("nominal", *STATISTICS)
 """What a tuning minimises: the nominal release's settling time, or a statistic of the
 distribution over the uncertain quantities."""
 START_DESIGNS = 15
-"""The nominal tuning's best designs that join a statistic's coarse grid as starting points."""
+"""The nominal tuning's designs that join a statistic's coarse grid as starting points."""
+VALLEY_FACTOR = 2.0
+"""A nominal design settling within this factor of the nominal optimum lies in its valley."""
 ROUND_DESIGNS = 4
 """Designs a worker releases in each round of the coarse grid beyond the optimiser's first
 population (each round given up above what the rounds before found)."""
 EXPLORERS = 3
 """One design in this many of a statistic's first population is a Latin-hypercube design."""
+REFINE_SHARE = 0.5
+"""The share of the optimiser's designs left to the local refinement of its best design (with
+whatever the optimiser leaves unused; less when the optimiser would have no generation)."""
 SECONDS_PER_RELEASE = 0.01
 """About what one release costs on the sweep's kernel (s): sizes the executor's tasks."""
 
@@ -375,7 +381,9 @@ def tune(
     The coarse grid is evaluated first, then the designs ``starts`` (say the best of a nominal
     tuning); the best of all and, for a statistic, Latin-hypercube designs over the whole box
     (its valley may lie outside the nominal ones: ``first_population``) seed scipy's differential
-    evolution (no gradient polish: the settling time is not smooth), which runs until
+    evolution (no gradient polish: the settling time is not smooth); a share ``REFINE_SHARE``
+    of the designs, with what it leaves, then refines its best design locally (a (1+1)-CMA
+    evolution strategy, ``analysis.refine``: it follows a narrow oblique valley), until
     ``spec.max_evaluations`` designs in all. Each design is released at every sample of the
     objective (``spec.samples``) on the sweep's kernel, a task holding whole designs.
     A statistic's tuning (``spec.give_up``) gives a design up once its statistic provably
@@ -488,6 +496,7 @@ def tune(
     evaluated, explorers = first_population(d, spec.objective, len(evaluations))
     population = evaluated + explorers
     remaining = max_evaluations - len(evaluations) - explorers
+    remaining -= min(math.floor(REFINE_SHARE * remaining), max(0, remaining - population))
     message = "coarse grid only (no evaluations left for the optimiser)"
     if remaining >= population:
         order = np.argsort(scores, kind="stable")[:evaluated]
@@ -501,8 +510,47 @@ def tune(
         )
         message = f"differential evolution: {outcome.message}"
     best = min(evaluations, key=lambda e: _penalised(e, duration))
+    left = max_evaluations - len(evaluations)
+    if left > 0:
+        span = np.array(high) - np.array(low)
+
+        def unit_objective(u: Sequence[float], above: float) -> float:
+            return objective_values([np.array(low) + np.array(u) * span], [above])[0]
+
+        start_value = _penalised(best, duration)
+        u0 = (np.array([best.parameters[n] for n in names]) - low) / span
+        local = refine(unit_objective, u0.tolist(), start_value, evaluations=left,
+                       seed=spec.seed)
+        best = min(evaluations, key=lambda e: _penalised(e, duration))
+        message += (f"; local refinement: {local.evaluations} designs, {local.improvements} "
+                    f"no worse, {local.restarts} restarts, {start_value:.4g} -> "
+                    f"{_penalised(best, duration):.4g}")
     grid_best = min(evaluations[:grid_spec.size], key=lambda e: _penalised(e, duration))
     return Tuning(best, grid_best, evaluations, message)
+
+
+def valley_starts(ranked: Sequence[Evaluation], bounds: Mapping[str, tuple[float, float]],
+                  duration: float, count: int = START_DESIGNS) -> list[dict[str, float]]:
+    """``count`` designs of a nominal tuning (``ranked``: best first) spread over its valley (the
+    designs within ``VALLEY_FACTOR`` of the best): the best, then each the farthest (in the
+    box's units) from those chosen; the next best fill up a valley of fewer designs. A robust
+    valley lies inside the nominal one, not necessarily beside its optimum."""
+    if not ranked:
+        return []
+    values = [_penalised(e, duration) for e in ranked]
+    valley = [e for e, v in zip(ranked, values, strict=True) if v <= VALLEY_FACTOR * values[0]]
+    low = np.array([lo for lo, _ in bounds.values()])
+    span = np.array([hi for _, hi in bounds.values()]) - low
+    units = np.array([[e.parameters[n] for n in bounds] for e in valley]) - low
+    units /= span
+    chosen = [0]
+    nearest = np.linalg.norm(units - units[0], axis=1)
+    while len(chosen) < min(count, len(valley)) and nearest.max() > 0.0:
+        chosen.append(int(np.argmax(nearest)))
+        nearest = np.minimum(nearest, np.linalg.norm(units - units[chosen[-1]], axis=1))
+    picked = [valley[k] for k in chosen]
+    picked += [e for e in ranked if not any(e is p for p in picked)][:count - len(picked)]
+    return [e.parameters for e in picked]
 
 
 @dataclass(frozen=True)
@@ -584,7 +632,7 @@ def tuning_study(
     if robust_objective:  # cheap: one release a design; its best designs start the robust one
         nominal_tuning = tune(spec.nominal(), executor, workers=workers, progress=progress)
         ranked = sorted(nominal_tuning.evaluations, key=lambda e: _penalised(e, spec.duration))
-        starts = [e.parameters for e in ranked[:START_DESIGNS]]
+        starts = valley_starts(ranked, spec.bounds, spec.duration)
         priority = [e.parameters for e in ranked]
     tuning = tune(spec, executor, workers=workers, progress=progress, starts=starts,
                   priority=priority)

@@ -12,12 +12,14 @@ from analysis import Model, Parameters, cables, simulated_settling_time
 from analysis.grid import GridAxis, GridError
 from analysis.sweep import PointStatus, SweepSpec, run_sweep
 from analysis.tuning import (
+    Evaluation,
     TuningSpec,
     classical_tunings,
     den_hartog,
     free_decay_optimum,
     linear_primary,
     tune,
+    valley_starts,
 )
 from app.cli.main import main
 
@@ -138,6 +140,24 @@ def test_tuning_is_at_least_as_good_as_the_best_grid_point():
     again = simulated_settling_time(Model.TMD, Parameters(**result.best.parameters))
     assert again.time_s == pytest.approx(result.best.settling_time_s, abs=1e-9)
     assert 5 < len(result.evaluations) <= 45
+
+
+def test_the_robust_starts_spread_over_the_nominal_valley():
+    """A nominal valley along k_a = 100 m_a, its optimum at one end (m_a 0.145, 0.7 s), the
+    others up to 1.4 s (twice the best) and two outside it: the starts are the optimum, then
+    the valley's far end, then its middle, never the designs outside it while the valley has
+    more; a valley of fewer designs than asked is filled with the next best."""
+    valley = [Evaluation({"m_a": m, "k_a": 100 * m}, 0.7 + 7 * (0.145 - m), PointStatus.SETTLED)
+              for m in np.linspace(0.145, 0.045, 11)]
+    outside = [Evaluation({"m_a": 0.15, "k_a": 4.0}, 1.5, PointStatus.SETTLED),
+               Evaluation({"m_a": 0.02, "k_a": 40.0}, math.nan, PointStatus.NOT_SETTLED)]
+    ranked = valley + outside
+    bounds = {"m_a": (0.02, 0.2), "k_a": (4.0, 40.0)}
+    starts = valley_starts(ranked, bounds, 600.0, count=3)
+    assert [round(s["m_a"], 3) for s in starts] == [0.145, 0.045, 0.095]
+    every = valley_starts(ranked, bounds, 600.0, count=11)
+    assert sorted(s["m_a"] for s in every) == sorted(e.parameters["m_a"] for e in valley)
+    assert valley_starts(ranked, bounds, 600.0, count=13)[11:] == [e.parameters for e in outside]
 
 
 def test_a_grid_smaller_than_the_optimisers_first_population(capsys):
