@@ -8,6 +8,8 @@ the same decisions, so the same optimum, checked), for the time and the simulate
 giving up trial designs saves; and the sweep's own rate, a 1-D sweep of k_a at Table 1 on the
 same pool (points/s), against the tune's releases/s.
 Target (issue 20): the whole robust tune in under 60 s on a 2-core machine.
+The (k_a, b_a) optimum's p90 must not exceed 30.39 s, what a plain differential evolution
+(scipy's defaults, 798 and 924 designs, seeds 1 and 2) found (30.38 s at k_a 10.440, b_a 0.1949).
 ``--plane m_a,k_a`` tunes (m_a 0.02 to 0.2, k_a 4 to 40) instead, issue 20's second Done-when
 (too slow for a test): its p90 must not exceed 73.05 s, what a random search found at m_a 0.1156,
 k_a 15.15 (an exact event-driven evaluation of its 21 points, tests/reference_stick_slip.py).
@@ -37,7 +39,7 @@ from benchmarks.measure import cpu_seconds
 PLANES = {"k_a,b_a": {"k_a": (4.0, 40.0), "b_a": (0.05, 3.0)},
           "m_a,k_a": {"m_a": (0.02, 0.2), "k_a": (4.0, 40.0)}}
 """The two planes of issue 20's Done-when and the p90 (s) the robust optimum must not exceed."""
-TARGET_P90_S = {"k_a,b_a": 30.7, "m_a,k_a": 73.05}
+TARGET_P90_S = {"k_a,b_a": 30.39, "m_a,k_a": 73.05}
 UNCERTAINTY = Uncertainty((UncertainRange("z0", 0.027, 0.033, 7),
                            UncertainRange("mu", 0.09, 0.11, 3)))
 
