@@ -29,9 +29,10 @@ import numpy as np
 SIGMA_START = 0.02
 """First step size, a share of each parameter's range."""
 SIGMA_RESTART = 1e-4
-"""Once the step size falls below this share of each range (a local floor: no design differs
-from the best by more than this), the search starts again from the best with ``sigma`` and a
-fresh covariance, until its evaluations are spent."""
+"""Once the steps' largest standard deviation (``sigma`` times the root of the covariance's
+largest eigenvalue) falls below this share of each range (a local floor), the search starts
+again from the best with ``sigma`` and its covariance scaled to a largest eigenvalue of one (the
+direction it learned kept), until its evaluations are spent."""
 SUCCESS_TARGET = 2.0 / 11.0
 SUCCESS_THRESHOLD = 0.44
 """Above this success rate the covariance update leaves the evolution path out (stalling)."""
@@ -64,9 +65,10 @@ def refine(objective: Callable[[Sequence[float], float], float], x0: Sequence[fl
     used = improvements = restarts = 0
     start_sigma = sigma
     while used < evaluations:
-        if sigma < SIGMA_RESTART:
+        largest = np.linalg.eigvalsh(cov)[-1]
+        if sigma * math.sqrt(largest) < SIGMA_RESTART:
             sigma, path, success = start_sigma, np.zeros(d), SUCCESS_TARGET
-            cov /= np.linalg.eigvalsh(cov)[-1]  # the valley's direction kept, its scale reset
+            cov = cov / largest
             restarts += 1
         step = np.linalg.cholesky(cov) @ rng.standard_normal(d)
         trial = x + sigma * step

@@ -497,7 +497,9 @@ def tune(
     population = evaluated + explorers
     remaining = max_evaluations - len(evaluations) - explorers
     remaining -= min(math.floor(REFINE_SHARE * remaining), max(0, remaining - population))
-    message = "coarse grid only (no evaluations left for the optimiser)"
+    message = (f"no differential evolution: its explorers and one generation need "
+               f"{explorers + population} designs, {max_evaluations - len(evaluations)} left "
+               "after the coarse grid and the starts")
     if remaining >= population:
         order = np.argsort(scores, kind="stable")[:evaluated]
         init = [[evaluations[k].parameters[n] for n in names] for k in order]
@@ -522,9 +524,9 @@ def tune(
         local = refine(unit_objective, u0.tolist(), start_value, evaluations=left,
                        seed=spec.seed)
         best = min(evaluations, key=lambda e: _penalised(e, duration))
-        message += (f"; local refinement: {local.evaluations} designs, {local.improvements} "
-                    f"no worse, {local.restarts} restarts, {start_value:.4g} -> "
-                    f"{_penalised(best, duration):.4g}")
+        message += (f"; local refinement of its best: {local.evaluations} designs, "
+                    f"{local.improvements} kept (no worse), restarts {local.restarts}, "
+                    f"{start_value:.4g} -> {_penalised(best, duration):.4g}")
     grid_best = min(evaluations[:grid_spec.size], key=lambda e: _penalised(e, duration))
     return Tuning(best, grid_best, evaluations, message)
 

@@ -3,6 +3,7 @@ the grid it starts from."""
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from scipy.optimize import brentq, minimize
 
 from analysis import Model, Parameters, cables, simulated_settling_time
 from analysis.grid import GridAxis, GridError
+from analysis.settling_distribution import UncertainRange, Uncertainty
 from analysis.sweep import PointStatus, SweepSpec, run_sweep
 from analysis.tuning import (
     Evaluation,
@@ -19,6 +21,7 @@ from analysis.tuning import (
     free_decay_optimum,
     linear_primary,
     tune,
+    tuning_study,
     valley_starts,
 )
 from app.cli.main import main
@@ -142,6 +145,36 @@ def test_tuning_is_at_least_as_good_as_the_best_grid_point():
     assert 5 < len(result.evaluations) <= 45
 
 
+def test_the_local_refinement_improves_on_the_optimisers_best():
+    """Inside the nominal valley (k_a 9-12, b_a 0.1-0.3) the designs after the differential
+    evolution are the refinement's: about half the budget, and the best of all among them,
+    strictly better than the evolution's, its settling time that of a fresh simulation."""
+    spec = TuningSpec(Model.TMD, Parameters(), {"k_a": (9.0, 12.0), "b_a": (0.1, 0.3)},
+                      grid_points=3, max_evaluations=80)
+    result = tune(spec)
+    refined = int(re.search(r"local refinement of its best: (\d+) designs", result.message)[1])
+    assert len(result.evaluations) == 80 and refined >= (80 - 9) // 3
+    before, after = result.evaluations[:-refined], result.evaluations[-refined:]
+    assert result.best in after
+    assert result.best.settling_time_s < min(e.settling_time_s for e in before)
+    again = simulated_settling_time(Model.TMD, Parameters(**result.best.parameters))
+    assert again.time_s == pytest.approx(result.best.settling_time_s, abs=1e-9)
+
+
+def test_a_robust_tuning_starts_from_the_nominal_valley_spread():
+    """tuning_study's statistic tuning evaluates valley_starts of its nominal tuning."""
+    spec = TuningSpec(Model.TMD, Parameters(), {"k_a": (9.0, 12.0), "b_a": (0.1, 0.3)},
+                      grid_points=3, max_evaluations=45, objective="p90", band=0.3,
+                      duration=60.0, uncertainty=Uncertainty((UncertainRange("z0", 0.027,
+                                                                             0.033, 3),)))
+    study = tuning_study(spec, samples=2)
+    ranked = sorted(study.nominal_tuning.evaluations,
+                    key=lambda e: (math.isnan(e.settling_time_s), e.settling_time_s))
+    starts = valley_starts(ranked, spec.bounds, spec.duration)
+    tried = [e.parameters for e in study.tuning.evaluations]
+    assert len(starts) == 15 and all(s in tried for s in starts)
+
+
 def test_the_robust_starts_spread_over_the_nominal_valley():
     """A nominal valley along k_a = 100 m_a, its optimum at one end (m_a 0.145, 0.7 s), the
     others up to 1.4 s (twice the best) and two outside it: the starts are the optimum, then
@@ -203,7 +236,15 @@ def test_tune_json_contract(capsys):
     ["tmd", "--vary", "k_a,m_a", "--grid-points", "30", "--max-evaluations", "100"],
     ["tmd", "--vary", "k_a", "--set", "k_a=3"],
     ["tmd", "--vary", "k_a", "--bounds", "k_a=1e-6:1e9"],  # a corner too stiff to integrate
+    ["tmd", "--vary", "k_a,b_a,m_a"],                 # the coarse grid has at most two axes
 ])
 def test_tune_bad_input(argv, capsys):
     assert main(["tune", *argv]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_a_full_coarse_grid_says_what_to_do(capsys):
+    assert main(["tune", "tmd", "--vary", "k_a,b_a", "--max-evaluations", "12"]) == 2
+    err = capsys.readouterr().err
+    assert "coarse grid (49 points) exceeds --max-evaluations 12" in err
+    assert "raise --max-evaluations or lower --grid-points" in err

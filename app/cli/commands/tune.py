@@ -30,7 +30,8 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="minimise the settling time over damper parameters; compare classical tunings",
         description=(
             "Global minimisation of the simulated settling time over the --vary parameters "
-            "(a coarse grid, then scipy's differential evolution seeded with its best points), "
+            "(a coarse grid, then scipy's differential evolution seeded with its best points, "
+            "then a local refinement of the best design on half of the remaining designs), "
             "beside Den Hartog's tuning and the free-decay optimum of the linearised system "
             "(for the ETMD through the load resistance R_l), each simulated with the nonlinear "
             "model, with its dry friction and without (mu = 0)."
@@ -39,7 +40,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     p.add_argument("model", choices=["tmd", "etmd"], help="TMD or ETMD")
     p.add_argument("--vary", required=True, metavar="NAME,NAME",
-                   help="comma-separated parameters to optimise (one to four)")
+                   help="comma-separated parameters to optimise (one or two)")
     p.add_argument("--bounds", action="append", default=[], metavar="NAME=LO:HI",
                    help="search range of a varied parameter (SI); defaults: m_a 0.01:0.2, "
                         "k_a 2:40, b_a 0:1, mu 0:0.2, C_em 0:10, R_l 0:200")
@@ -90,14 +91,15 @@ def _bounds(args: argparse.Namespace, names: list[str]) -> dict[str, tuple[float
 
 def run(args: argparse.Namespace) -> int:
     from analysis import Model
-    from analysis.grid import GridError
+    from analysis.grid import MAX_AXES, GridError
     from analysis.tuning import TuningSpec, coarse_grid_points, tuning_study
 
     where = executor_choice(args)
     check_study_options(args)
     names = [n.strip() for n in args.vary.split(",") if n.strip()]
-    if not 1 <= len(names) <= 4 or len(set(names)) != len(names):
-        raise UsageError(f"--vary {args.vary}: one to four different parameter names")
+    if not 1 <= len(names) <= MAX_AXES or len(set(names)) != len(names):
+        raise UsageError(f"--vary {args.vary}: one or two different parameter names (the "
+                         "coarse grid is a sweep of one or two axes)")
     if not 1 <= args.max_evaluations <= 20_000:
         raise UsageError(f"--max-evaluations {args.max_evaluations}: must be from 1 to 20000")
     if args.grid_points is not None and not 2 <= args.grid_points <= 100:
@@ -117,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
     grid_size = coarse_grid_points(len(names), args.grid_points) ** len(names)
     if grid_size > args.max_evaluations:
         raise UsageError(f"the coarse grid ({grid_size} points) exceeds --max-evaluations "
-                         f"{args.max_evaluations}")
+                         f"{args.max_evaluations}: raise --max-evaluations or lower "
+                         "--grid-points")
     try:
         spec = TuningSpec(model, base, bounds, grid_points=args.grid_points,
                           max_evaluations=args.max_evaluations, seed=args.seed, z1_0=args.z0,
